@@ -1,0 +1,92 @@
+"""Per-face kernels: rotation averaging (Markley) and the Poisson right-hand side."""
+import warp as wp
+
+from .quaternion import align_hemisphere, rotate_point
+
+# Squarings of the normalized 4x4 matrix: the second eigen-direction shrinks by
+# (lambda2/lambda1)^(2^s); 2^12 = 4096 powers resolve gaps down to ~1% exactly
+# and leave any closer near-tie inside the top eigenspace in the Rayleigh sense.
+SQUARINGS = wp.constant(12)
+
+
+@wp.func
+def top_eigenvector(m: wp.mat44, start: wp.vec4):
+    """Unit eigenvector of the largest eigenvalue of a symmetric PSD 4x4 matrix.
+
+    Repeated squaring (a power iteration on m^(2^s), renormalized by the trace
+    each time), applied to ``start``, then one Rayleigh step with m itself.
+    """
+    a = m
+    for s in range(SQUARINGS):
+        a = wp.mul(a, a)
+        tr = a[0, 0] + a[1, 1] + a[2, 2] + a[3, 3]
+        if tr > 0.0:
+            a = a * (1.0 / tr)
+    v = wp.mul(a, start)
+    if wp.length(v) < 1.0e-12:
+        # start orthogonal to the top eigenspace: take the largest column of a
+        best = float(-1.0)
+        for c in range(4):
+            col = wp.vec4(a[0, c], a[1, c], a[2, c], a[3, c])
+            if wp.length(col) > best:
+                best = wp.length(col)
+                v = col
+    v = wp.normalize(v)
+    w = wp.mul(m, v)
+    if wp.length(w) > 1.0e-12:
+        v = wp.normalize(w)
+    return v
+
+
+@wp.kernel
+def average_face_rotations(
+    bone_ids: wp.array2d(dtype=wp.int32),  # (m, k) face influences
+    weights: wp.array2d(dtype=wp.float32),  # (m, k) face weights h_k(f)
+    bone_rotations: wp.array2d(dtype=wp.quat),  # (L, K) unit global rotations
+    start: int,
+    face_rotations: wp.array(dtype=wp.quat),  # out (L*m,)
+):
+    """q_f = argmax_|q|=1 q^T (sum_k h_k q_k q_k^T) q, sign-aligned to the heaviest bone."""
+    index = wp.tid() + start
+    m = bone_ids.shape[0]
+    frame = index // m
+    f = index - frame * m
+    k = bone_ids.shape[1]
+    pivot = int(0)
+    for j in range(1, k):
+        if weights[f, j] > weights[f, pivot]:
+            pivot = j
+    pivot_q = bone_rotations[frame, bone_ids[f, pivot]]
+    mat = wp.mat44(0.0)
+    guess = wp.quat(0.0, 0.0, 0.0, 0.0)
+    for j in range(k):
+        q = bone_rotations[frame, bone_ids[f, j]]
+        h = weights[f, j]
+        v = wp.vec4(q[0], q[1], q[2], q[3])
+        mat = mat + h * wp.outer(v, v)
+        guess = guess + h * align_hemisphere(q, pivot_q)
+    e = top_eigenvector(mat, wp.vec4(guess[0], guess[1], guess[2], guess[3]))
+    out = wp.quat(e[0], e[1], e[2], e[3])
+    face_rotations[index] = align_hemisphere(out, pivot_q)
+
+
+@wp.kernel
+def gather_poisson_rhs(
+    offsets: wp.array(dtype=wp.int32),  # (n+1,) CSR rows: the corners of vertex i
+    corner_faces: wp.array(dtype=wp.int32),  # (3m,) face of each corner
+    corner_vectors: wp.array(dtype=wp.vec3),  # (3m,) A_f sum_j (grad phi_i . grad phi_j) v0_j
+    face_rotations: wp.array(dtype=wp.quat),  # (L*m,)
+    num_faces: int,
+    start: int,
+    rhs: wp.array(dtype=wp.vec3),  # out (L*n,) G^T A T for every frame
+):
+    """rhs_i = sum over faces f at i of R_f c_(f,i): a gather, so no atomics."""
+    index = wp.tid() + start
+    n = offsets.shape[0] - 1
+    frame = index // n
+    i = index - frame * n
+    acc = wp.vec3(0.0)
+    for c in range(offsets[i], offsets[i + 1]):
+        q = face_rotations[frame * num_faces + corner_faces[c]]
+        acc = acc + rotate_point(q, corner_vectors[c])
+    rhs[index] = acc

@@ -1,0 +1,80 @@
+"""Quaternion and dual-quaternion helpers (@wp.func), xyzw order.
+
+A dual quaternion is carried as two ``wp.quat``: the real part ``r`` (the
+rotation) and the dual part ``d = 1/2 t r`` (t the translation as a pure
+quaternion). See ../shared/MATH.md, section 1.
+"""
+import warp as wp
+
+
+@wp.func
+def quat_product(a: wp.quat, b: wp.quat):
+    """Hamilton product a b (apply b first, then a)."""
+    return a * b
+
+
+@wp.func
+def rotate_point(q: wp.quat, v: wp.vec3):
+    """q v conj(q) for a unit quaternion q."""
+    return wp.quat_rotate(q, v)
+
+
+@wp.func
+def align_hemisphere(q: wp.quat, reference: wp.quat):
+    """q or -q, whichever lies in the hemisphere of ``reference`` (q . ref >= 0)."""
+    if wp.dot(q, reference) < 0.0:
+        return -q
+    return q
+
+
+@wp.func
+def dual_from_rotation_translation(r: wp.quat, t: wp.vec3):
+    """Dual part of the unit dual quaternion of x -> R(r) x + t: d = 1/2 (t, 0) r."""
+    return 0.5 * (wp.quat(t[0], t[1], t[2], 0.0) * r)
+
+
+@wp.func
+def dual_quat_product(ar: wp.quat, ad: wp.quat, br: wp.quat, bd: wp.quat):
+    """(ar + eps ad)(br + eps bd) = ar br + eps (ar bd + ad br); returns (real, dual)."""
+    return ar * br, ar * bd + ad * br
+
+
+@wp.func
+def dual_quat_normalize(r: wp.quat, d: wp.quat):
+    """Nearest unit dual quaternion: divide by |r| and remove from d its part along r."""
+    n2 = wp.dot(r, r)
+    inv = 1.0 / wp.sqrt(n2)
+    d_orth = d - (wp.dot(r, d) / n2) * r
+    return r * inv, d_orth * inv
+
+
+@wp.func
+def dual_quat_translation(r: wp.quat, d: wp.quat):
+    """Translation of a unit dual quaternion: t = 2 vec(d conj(r))."""
+    p = d * wp.quat_inverse(r)
+    return wp.vec3(2.0 * p[0], 2.0 * p[1], 2.0 * p[2])
+
+
+@wp.func
+def dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
+    """Apply the unit dual quaternion (r, d) to a point: R v + t."""
+    return wp.quat_rotate(r, v) + dual_quat_translation(r, d)
+
+
+@wp.func
+def slerp_shortest(q0: wp.quat, q1: wp.quat, s: float):
+    """SLERP from q0 to q1 along the short arc (q1 flipped when q0 . q1 < 0).
+
+    The angle comes from atan2(|q1 - q0|, |q1 + q0|), accurate for nearby and
+    distant quaternions alike; below 1e-4 rad it falls back to normalized lerp.
+    """
+    b = align_hemisphere(q1, q0)
+    # omega: the angle between q0 and b on the unit 3-sphere
+    omega = 2.0 * wp.atan2(wp.length(b - q0), wp.length(b + q0))
+    out = q0
+    if omega < 1.0e-4:
+        out = wp.normalize(q0 * (1.0 - s) + b * s)
+    else:
+        sin_omega = wp.sin(omega)
+        out = q0 * (wp.sin((1.0 - s) * omega) / sin_omega) + b * (wp.sin(s * omega) / sin_omega)
+    return out

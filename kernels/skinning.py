@@ -1,0 +1,122 @@
+"""Per-vertex skinning kernels: linear blend and dual quaternion.
+
+Launch layout: 1-D over ``frames * n`` (frame-major), plus a ``start`` offset
+for chunked CPU launches. Influences are ``(n, k)`` bone ids and weights.
+
+Bytes per vertex and frame (k influences, float32): rest point 12, ids 4k,
+weights 4k, output 12; the per-bone transforms are small and stay in cache.
+"""
+import warp as wp
+
+from .quaternion import (
+    align_hemisphere,
+    dual_from_rotation_translation,
+    dual_quat_normalize,
+    dual_quat_transform_point,
+)
+
+
+@wp.kernel
+def convert_bone_transforms(
+    rotations: wp.array(dtype=wp.quat),  # (L*K,) unit rotations
+    translations: wp.array(dtype=wp.vec3),  # (L*K,)
+    matrices: wp.array(dtype=wp.mat33),  # out (L*K,) rotation matrices for LBS
+    dual_real: wp.array(dtype=wp.quat),  # out (L*K,) dual quaternion real parts for DQS
+    dual_dual: wp.array(dtype=wp.quat),  # out (L*K,) dual parts
+):
+    """Per bone and frame: the matrix and the unit dual quaternion of x -> R x + t."""
+    i = wp.tid()
+    q = wp.normalize(rotations[i])
+    matrices[i] = wp.quat_to_matrix(q)
+    dual_real[i] = q
+    dual_dual[i] = dual_from_rotation_translation(q, translations[i])
+
+
+@wp.kernel
+def skin_lbs(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """v = (sum_j w_j R_j) v0 + sum_j w_j t_j."""
+    index = wp.tid() + start
+    n = rest.shape[0]
+    frame = index // n
+    i = index - frame * n
+    blended = wp.mat33(0.0)
+    offset = wp.vec3(0.0)
+    for j in range(bone_ids.shape[1]):
+        b = bone_ids[i, j]
+        w = weights[i, j]
+        blended = blended + w * matrices[frame, b]
+        offset = offset + w * translations[frame, b]
+    posed[index] = blended * rest[i] + offset
+
+
+@wp.kernel
+def skin_lbs_with_normals(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    rest_normals: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+    normals: wp.array(dtype=wp.vec3),  # out (L*n,) unit normals
+):
+    """LBS, and the rest normal rotated by the blended linear part, renormalized."""
+    index = wp.tid() + start
+    n = rest.shape[0]
+    frame = index // n
+    i = index - frame * n
+    blended = wp.mat33(0.0)
+    offset = wp.vec3(0.0)
+    for j in range(bone_ids.shape[1]):
+        b = bone_ids[i, j]
+        w = weights[i, j]
+        blended = blended + w * matrices[frame, b]
+        offset = offset + w * translations[frame, b]
+    posed[index] = blended * rest[i] + offset
+    normals[index] = wp.normalize(blended * rest_normals[i])
+
+
+@wp.kernel
+def skin_dqs(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
+    dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
+    hemisphere_check: int,  # 1: align each influence with the pivot; 0: blend as given
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """Blend unit dual quaternions (sign-aligned to the heaviest influence), normalize, apply."""
+    index = wp.tid() + start
+    n = rest.shape[0]
+    frame = index // n
+    i = index - frame * n
+    k = bone_ids.shape[1]
+    # pivot: the influence of largest weight
+    pivot = int(0)
+    for j in range(1, k):
+        if weights[i, j] > weights[i, pivot]:
+            pivot = j
+    pivot_real = dual_real[frame, bone_ids[i, pivot]]
+    real = wp.quat(0.0, 0.0, 0.0, 0.0)
+    dual = wp.quat(0.0, 0.0, 0.0, 0.0)
+    for j in range(k):
+        b = bone_ids[i, j]
+        w = weights[i, j]
+        r = dual_real[frame, b]
+        if hemisphere_check != 0 and wp.dot(r, pivot_real) < 0.0:
+            w = -w
+        real = real + w * r
+        dual = dual + w * dual_dual[frame, b]
+    real, dual = dual_quat_normalize(real, dual)
+    posed[index] = dual_quat_transform_point(real, dual, rest[i])

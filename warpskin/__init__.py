@@ -1,0 +1,65 @@
+"""warpskin: skeletal animation of triangle meshes with NVIDIA Warp kernels.
+
+Importing warpskin is light: Warp initializes on the first kernel launch, and
+pyvista loads only when something renders. Public names load on first use.
+"""
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.1.0"
+
+# public name -> module that defines it
+_EXPORTS = {
+    "Mesh": "mesh",
+    "Skeleton": "skeleton",
+    "Animation": "animation",
+    "Character": "character",
+    "Example": "character",
+    "load_character": "character",
+    "read_dmat": "io",
+    "write_dmat": "io",
+    "read_skel": "io",
+    "write_skel": "io",
+    "read_obj": "io",
+    "write_obj": "io",
+    "forward_kinematics": "kinematics",
+    "posed_bones": "kinematics",
+    "validate_quaternions": "rotations",
+    "quaternion_to_matrix": "rotations",
+    "matrix_to_quaternion": "rotations",
+    "euler_to_quaternion": "rotations",
+    "quaternion_to_euler": "rotations",
+    "axis_angle_to_quaternion": "rotations",
+    "quaternion_to_axis_angle": "rotations",
+    "to_dual_quaternion": "rotations",
+    "from_dual_quaternion": "rotations",
+    "select_handles": "handles",
+    "harmonic_weights": "weights",
+    "HarmonicSolver": "weights",
+    "face_weights": "weights",
+    "prune_influences": "weights",
+    "save_weights": "weights",
+    "load_weights": "weights",
+    "Skinner": "skinning",
+    "skin_lbs": "skinning",
+    "skin_dqs": "skinning",
+    "skin_faces": "skinning",
+    "PoissonStitcher": "stitching",
+    "demo_character": "demo",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'warpskin' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__

@@ -1,0 +1,169 @@
+"""A character: rest mesh, skeleton, handles, animation and example poses."""
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .animation import DEFAULT_FPS, Animation
+from .io import read_dmat, read_obj, read_skel
+from .mesh import Mesh
+from .rotations import validate_quaternions
+from .skeleton import Skeleton
+
+
+@dataclass
+class Example:
+    """An example shape S_j with its pose P_j.
+
+    mesh : Mesh with the rest mesh's triangulation
+    rotations : (K, 4) float64 unit xyzw relative bone rotations of the pose
+    """
+
+    mesh: Mesh
+    rotations: np.ndarray
+    name: str = "example"
+
+
+@dataclass
+class Character:
+    """Everything the library needs to animate one mesh.
+
+    mesh : Mesh, n vertices, m faces
+    skeleton : Skeleton, K bones
+    handles : (n,) int64 bone id per vertex, -1 for a free vertex
+    animation : Animation, L frames
+    examples : list of Example (possibly empty)
+    quaternion_deviation : largest |(|q| - 1)| seen in the files' quaternions
+    texture : path of a texture image beside the mesh, or None
+    """
+
+    mesh: Mesh
+    skeleton: Skeleton
+    handles: np.ndarray
+    animation: Animation
+    examples: list = field(default_factory=list)
+    name: str = "character"
+    quaternion_deviation: float = 0.0
+    texture: Path | None = None
+
+    def __post_init__(self):
+        self.handles = validate_handles(self.handles, self.mesh.num_vertices, self.skeleton.num_bones, source=f"{self.name} handles")
+        if self.animation.num_bones != self.skeleton.num_bones:
+            raise ValueError(
+                f"{self.name}: the animation has {self.animation.num_bones} bones, the skeleton {self.skeleton.num_bones}"
+            )
+
+
+def validate_handles(handles, num_vertices: int, num_bones: int, *, source: str = "handles") -> np.ndarray:
+    """(n,) int64 bone ids in -1..K-1; raises ValueError naming the first bad entry."""
+    h = np.asarray(handles)
+    if h.ndim == 2 and h.shape[1] == 1:
+        h = h[:, 0]
+    if h.ndim != 1 or h.shape[0] != num_vertices:
+        raise ValueError(f"{source}: expected one bone id per vertex ({num_vertices},), found shape {np.shape(handles)}")
+    if h.dtype.kind == "f":
+        if not np.all(np.isfinite(h)):
+            raise ValueError(f"{source}: entry {int(np.flatnonzero(~np.isfinite(h))[0])} is NaN or infinite")
+        frac = np.flatnonzero(h != np.round(h))
+        if frac.size:
+            raise ValueError(f"{source}: entry {frac[0]} is {h[frac[0]]}, expected an integer bone id")
+    h = h.astype(np.int64)
+    bad = np.flatnonzero((h < -1) | (h >= num_bones))
+    if bad.size:
+        raise ValueError(
+            f"{source}: vertex {bad[0]} has bone id {h[bad[0]]}, expected -1 (free) or 0..{num_bones - 1}"
+        )
+    return h
+
+
+def read_pose(path, num_bones: int) -> np.ndarray:
+    """Read a pose DMAT (4 columns, K*L rows, frame-major) into (L, K, 4) raw xyzw."""
+    P = read_dmat(path)
+    if P.shape[1] != 4:
+        raise ValueError(f"{path}: a pose needs 4 columns (x y z w), found {P.shape[1]}")
+    if P.shape[0] == 0 or P.shape[0] % num_bones:
+        raise ValueError(
+            f"{path}: {P.shape[0]} pose rows is not a positive multiple of the skeleton's {num_bones} bones"
+        )
+    return P.reshape(-1, num_bones, 4)
+
+
+def _unit(q, name):
+    """Validated unit quaternions and their largest deviation from unit length."""
+    norm = np.linalg.norm(np.asarray(q, dtype=np.float64), axis=-1)
+    finite = norm[np.isfinite(norm)]
+    deviation = float(np.abs(finite - 1).max()) if finite.size else 0.0
+    return validate_quaternions(q, name=name), deviation
+
+
+def load_character(folder, *, duration: float | None = None, fps: float = DEFAULT_FPS) -> Character:
+    """Read a character folder: rest.obj, rest.skel, handles.dmat, pose.dmat,
+    rootpos.dmat, and any egN.obj + egN.dmat example pairs.
+
+    handles.dmat and rootpos.dmat may be absent (no handles; no root motion).
+    duration/fps: how long the animation's reference frames play (default:
+    (L - 1) / fps seconds). Raises ValueError naming the file for bad input.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"{folder}: not a character folder (no such directory)")
+    for required in ("rest.obj", "rest.skel", "pose.dmat"):
+        if not (folder / required).is_file():
+            raise ValueError(f"{folder}: missing {required}")
+    mesh = read_obj(folder / "rest.obj")
+    skeleton = read_skel(folder / "rest.skel")
+    K = skeleton.num_bones
+    if (folder / "handles.dmat").is_file():
+        raw = read_dmat(folder / "handles.dmat")
+        if raw.shape[1] != 1:
+            raise ValueError(f"{folder / 'handles.dmat'}: expected 1 column (a bone id per vertex), found {raw.shape[1]}")
+        handles = validate_handles(raw[:, 0], mesh.num_vertices, K, source=str(folder / "handles.dmat"))
+    else:
+        handles = np.full(mesh.num_vertices, -1, dtype=np.int64)
+    pose = read_pose(folder / "pose.dmat", K)
+    L = pose.shape[0]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rotations, deviation = _unit(pose, str(folder / "pose.dmat"))
+    for w in caught:
+        warnings.warn(str(w.message), stacklevel=2)
+    root_positions = None
+    if (folder / "rootpos.dmat").is_file():
+        root_positions = read_dmat(folder / "rootpos.dmat")
+        if root_positions.shape != (L, 3):
+            raise ValueError(
+                f"{folder / 'rootpos.dmat'}: expected {L} frames x 3 (pose.dmat has {L} frames), "
+                f"found {root_positions.shape[0]} x {root_positions.shape[1]}"
+            )
+        if not np.all(np.isfinite(root_positions)):
+            raise ValueError(f"{folder / 'rootpos.dmat'}: contains NaN or infinite values")
+    animation = Animation(rotations, root_positions, duration=duration, fps=fps, name=str(folder / "pose.dmat"))
+    examples = []
+    for obj in sorted(folder.glob("eg*.obj"), key=lambda p: _example_number(p)):
+        dmat = obj.with_suffix(".dmat")
+        if not dmat.is_file():
+            raise ValueError(f"{obj}: example mesh without its pose {dmat.name}")
+        ex_mesh = read_obj(obj)
+        if ex_mesh.num_vertices != mesh.num_vertices or not np.array_equal(ex_mesh.faces, mesh.faces):
+            raise ValueError(
+                f"{obj}: an example must share the rest mesh's triangulation "
+                f"({mesh.num_vertices} vertices, {mesh.num_faces} faces), found {ex_mesh.num_vertices} vertices, "
+                f"{ex_mesh.num_faces} faces" + (" with other face indices" if ex_mesh.num_faces == mesh.num_faces else "")
+            )
+        ex_pose = read_pose(dmat, K)
+        if ex_pose.shape[0] != 1:
+            raise ValueError(f"{dmat}: an example pose is one frame of {K} rotations, found {ex_pose.shape[0]} frames")
+        ex_q, ex_dev = _unit(ex_pose[0], str(dmat))
+        deviation = max(deviation, ex_dev)
+        examples.append(Example(ex_mesh, ex_q, name=obj.stem))
+    texture = next((folder / t for t in ("texture.png", "texture.jpg") if (folder / t).is_file()), None)
+    return Character(mesh, skeleton, handles, animation, examples, name=folder.name, quaternion_deviation=deviation, texture=texture)
+
+
+def _example_number(path: Path) -> int:
+    match = re.match(r"eg(\d+)$", path.stem)
+    return int(match.group(1)) if match else 10**9

@@ -1,0 +1,107 @@
+"""Device selection, host <-> Warp conversion, and chunked kernel launches.
+
+A Warp launch on the CPU device runs on one thread. Warp releases the GIL
+during a CPU launch, so :func:`launch` splits a large 1-D launch into
+contiguous chunks and runs them from a thread pool, one chunk per core.
+Kernels that go through it take a final ``start`` input (see kernels/).
+"""
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import warp as wp
+
+#: Launches smaller than this run as one chunk (thread start-up would dominate).
+CPU_CHUNK_MIN_ITEMS = 32768
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+_initialized = False
+
+
+def init() -> None:
+    """Initialize Warp once, quietly."""
+    global _initialized
+    if not _initialized:
+        # Warp < 1.10 has config.quiet; newer releases a log level
+        if hasattr(wp.config, "log_level"):
+            wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
+        else:
+            wp.config.quiet = True
+        wp.init()
+        _initialized = True
+
+
+def get_device(device=None) -> "wp.context.Device":
+    """The Warp device for ``device`` (None: Warp's default device)."""
+    init()
+    return wp.get_device(device)
+
+
+def cpu_threads() -> int:
+    """Threads for chunked CPU launches: $WARPSKIN_CPU_THREADS, else the usable cores."""
+    env = os.environ.get("WARPSKIN_CPU_THREADS")
+    if env:
+        try:
+            value = int(env)
+        except ValueError:
+            raise ValueError(f"WARPSKIN_CPU_THREADS must be an integer, found {env!r}") from None
+        return max(1, value)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _thread_pool() -> ThreadPoolExecutor:
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=cpu_threads(), thread_name_prefix="warpskin")
+        return _pool
+
+
+def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: int | None = None) -> None:
+    """Launch a 1-D ``kernel`` over ``count`` items, chunked over CPU threads.
+
+    ``inputs`` excludes the trailing ``start`` argument, which this adds.
+    ``threads`` (default :func:`cpu_threads`) only matters on the CPU; 1 means a
+    single launch. On CUDA it is always one launch.
+    """
+    if count <= 0:
+        return
+    device = get_device(device)
+    threads = cpu_threads() if threads is None else max(1, int(threads))
+    if not device.is_cpu or threads == 1 or count < CPU_CHUNK_MIN_ITEMS:
+        wp.launch(kernel, dim=count, inputs=[*inputs, 0], outputs=outputs, device=device)
+        return
+    # compile/load before the threads race to do it
+    wp.load_module(kernel.module, device=device)
+    bounds = np.linspace(0, count, threads + 1).astype(np.int64)
+    pool = _thread_pool()
+    futures = [
+        pool.submit(
+            wp.launch, kernel, dim=int(hi - lo), inputs=[*inputs, int(lo)], outputs=outputs, device=device
+        )
+        for lo, hi in zip(bounds[:-1], bounds[1:])
+        if hi > lo
+    ]
+    for f in futures:
+        f.result()
+
+
+def to_warp(array, dtype, *, device, name: str = "array") -> "wp.array":
+    """Copy a host array to ``device`` as Warp ``dtype``.
+
+    This is where host float64 becomes kernel float32 (int32 for ``wp.int32``).
+    NaN or infinite values raise ValueError naming ``name``.
+    """
+    init()
+    host = np.asarray(array)
+    if host.dtype.kind == "f" and not np.all(np.isfinite(host)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    scalar = np.int32 if dtype is wp.int32 else np.float32
+    return wp.array(np.ascontiguousarray(host, dtype=scalar), dtype=dtype, device=device)
