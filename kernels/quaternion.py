@@ -23,7 +23,7 @@ def rotate_point(q: wp.quat, v: wp.vec3):
 def align_hemisphere(q: wp.quat, reference: wp.quat):
     """q or -q, whichever lies in the hemisphere of ``reference`` (q . ref >= 0)."""
     if wp.dot(q, reference) < 0.0:
-        return -q
+        return q * -1.0  # warp 1.5 has no unary minus for quaternions
     return q
 
 
