@@ -1,0 +1,83 @@
+"""Geometric bone-handle selection."""
+from __future__ import annotations
+
+import numpy as np
+
+from .mesh import Mesh
+from .skeleton import Skeleton
+
+#: Vertices per block when computing (n, K) distances, to bound memory.
+_BLOCK = 65536
+
+
+def segment_distances(points, heads, tails, *, with_parameter: bool = False):
+    """Distances (n, K) from each point to each bone segment [head, tail].
+
+    with_parameter: also return (n, K) the unclamped projection parameter
+    (0 at the head, 1 at the tail).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    H = np.asarray(heads, dtype=np.float64)
+    D = np.asarray(tails, dtype=np.float64) - H
+    length2 = np.sum(D * D, axis=1)
+    dist = np.empty((P.shape[0], H.shape[0]))
+    param = np.empty_like(dist) if with_parameter else None
+    for lo in range(0, P.shape[0], _BLOCK):
+        rel = P[lo : lo + _BLOCK, None, :] - H[None]  # (b, K, 3)
+        s = np.divide(np.einsum("bkd,kd->bk", rel, D), length2, out=np.zeros(rel.shape[:2]), where=length2 > 0)
+        closest = rel - np.clip(s, 0, 1)[..., None] * D[None]
+        dist[lo : lo + _BLOCK] = np.linalg.norm(closest, axis=2)
+        if with_parameter:
+            param[lo : lo + _BLOCK] = s
+    return (dist, param) if with_parameter else dist
+
+
+def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, margin: float = 1.1, within_bone: bool = False) -> np.ndarray:
+    """Bone handles chosen by distance: (n,) int64 bone id per vertex, -1 for free.
+
+    Vertex i joins bone k's handle when k is its nearest bone, and
+    dist(i, k) <= factor * r_k, with r_k the bone's radius: the median distance
+    to bone k of the vertices nearest to it that project inside it (the
+    distance to the single closest vertex is 0 wherever a vertex sits on the
+    bone, e.g. a cap centre on the cylinder's axis, so the median is used).
+    margin >= 1: the second-nearest bone must be at least ``margin`` times as
+    far, which frees a band at each joint. within_bone: also require the
+    vertex to project inside the bone (a cylinder without caps). Handles are
+    disjoint by construction. The defaults are compared with the reference
+    handles of the shared characters in tests/test_weights.py.
+    """
+    if not factor > 0:
+        raise ValueError(f"factor must be positive, found {factor}")
+    if not margin >= 1.0:
+        raise ValueError(f"margin must be >= 1, found {margin}")
+    dist, param = segment_distances(mesh.vertices, skeleton.heads, skeleton.tails, with_parameter=True)
+    rows = np.arange(dist.shape[0])
+    order = np.argsort(dist, axis=1)
+    nearest = order[:, 0]
+    d_near = dist[rows, nearest]
+    s_near = param[rows, nearest]
+    inside = (s_near > 0) & (s_near < 1)
+    radius = np.zeros(skeleton.num_bones)
+    for k in range(skeleton.num_bones):
+        mine = nearest == k
+        if np.any(mine & inside):
+            radius[k] = np.median(d_near[mine & inside])
+        elif np.any(mine):
+            radius[k] = np.median(d_near[mine])
+    chosen = d_near <= factor * radius[nearest]
+    if skeleton.num_bones > 1 and margin > 1.0:
+        chosen &= dist[rows, order[:, 1]] >= margin * d_near
+    if within_bone:
+        chosen &= inside
+    return np.where(chosen, nearest, -1).astype(np.int64)
+
+
+def jaccard_per_bone(selected, reference, num_bones: int) -> np.ndarray:
+    """(K,) |A_k & B_k| / |A_k | B_k| of two handle assignments (NaN where both are empty)."""
+    a, b = np.asarray(selected), np.asarray(reference)
+    out = np.full(num_bones, np.nan)
+    for k in range(num_bones):
+        union = np.sum((a == k) | (b == k))
+        if union:
+            out[k] = np.sum((a == k) & (b == k)) / union
+    return out

@@ -1,0 +1,225 @@
+"""Harmonic and biharmonic skinning weights, face weights, pruning, persistence.
+
+For each bone k: L w_k = 0 on free vertices, w_k = 1 on handle H_k and 0 on the
+other handles (../shared/MATH.md, section 3). The constrained set is the same
+for every bone, so one sparse factorization serves all K right-hand sides.
+"""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .character import validate_handles
+from .mesh import Mesh
+from .operators import barycentric_mass, cotangent_laplacian, face_pieces
+
+UNHANDLED_CHOICES = ("error", "nearest")
+
+
+class UnhandledPiecesError(ValueError):
+    """Raised when connected pieces of the mesh hold no handle vertex."""
+
+
+def _factorize_spd(A: sp.spmatrix):
+    """LU of a symmetric positive definite matrix with symmetric ordering."""
+    return spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
+class HarmonicSolver:
+    """One factorization of the (bi)harmonic system for a mesh and its handles.
+
+    mesh : Mesh (n vertices)
+    handles : (n,) int bone id per vertex, -1 for free vertices
+    num_bones : K (default: max handle id + 1)
+    order : 1 harmonic (L), 2 biharmonic (L M^-1 L)
+    unhandled : what to do with connected pieces that hold no handle vertex:
+        "error" raises UnhandledPiecesError naming them; "nearest" attaches each
+        rigidly to the bone nearest to it (needs ``skeleton``), with a warning.
+    skeleton : Skeleton, needed for unhandled="nearest"
+
+    Attributes: ``constrained`` (c,) vertex ids with fixed values (handle
+    vertices and vertices of attached pieces), ``free`` the rest, and
+    ``attachments`` {piece vertex ids tuple-free: list of (vertex ids, bone)}.
+    """
+
+    def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "error", skeleton=None):
+        if order not in (1, 2):
+            raise ValueError(f"order must be 1 (harmonic) or 2 (biharmonic), found {order}")
+        if unhandled not in UNHANDLED_CHOICES:
+            raise ValueError(f"unhandled must be one of {UNHANDLED_CHOICES}, found {unhandled!r}")
+        n = mesh.num_vertices
+        h = np.asarray(handles)
+        if num_bones is None:
+            num_bones = skeleton.num_bones if skeleton is not None else int(np.max(h, initial=-1)) + 1
+        self.num_bones = K = int(num_bones)
+        if K < 1:
+            raise ValueError("harmonic_weights needs at least one bone with handle vertices")
+        self.handles = validate_handles(h, n, K, source="handles")
+        self.mesh, self.order = mesh, order
+
+        # boundary values: bone id per constrained vertex (attached pieces included)
+        bone_of = self.handles.copy()
+        pieces = face_pieces(n, mesh.faces, mesh.vertices)
+        handled = np.zeros(pieces.max() + 1, dtype=bool)
+        handled[pieces[bone_of >= 0]] = True
+        orphans = np.flatnonzero(~handled)
+        self.attachments = []
+        if orphans.size:
+            members = [np.flatnonzero(pieces == p) for p in orphans]
+            described = ", ".join(f"{len(v)} vertices (e.g. vertex {v[0]})" for v in members[:10])
+            more = "" if len(members) <= 10 else f" and {len(members) - 10} more"
+            if unhandled == "error":
+                raise UnhandledPiecesError(
+                    f"{len(members)} connected pieces of the mesh hold no handle vertex, so their weights are "
+                    f"undefined: {described}{more}. Add handles there, or pass unhandled='nearest' to attach "
+                    f"each piece rigidly to its nearest bone."
+                )
+            if skeleton is None:
+                raise ValueError("unhandled='nearest' needs the skeleton to find each piece's nearest bone")
+            from .handles import segment_distances
+
+            chosen = []
+            for v in members:
+                bone = int(np.argmin(segment_distances(mesh.vertices[v], skeleton.heads, skeleton.tails).min(axis=0)))
+                bone_of[v] = bone
+                self.attachments.append((v, bone))
+                chosen.append(f"{len(v)} vertices (vertex {v[0]}) -> bone {bone}")
+            warnings.warn(
+                f"{len(members)} mesh pieces hold no handle vertex; attached rigidly to the nearest bone: "
+                + "; ".join(chosen[:10]) + more,
+                stacklevel=2,
+            )
+        self.empty_bones = np.setdiff1d(np.arange(K), bone_of[bone_of >= 0])
+        if self.empty_bones.size:
+            warnings.warn(
+                f"bones {self.empty_bones.tolist()} have no handle vertices; they get zero weight everywhere",
+                stacklevel=2,
+            )
+        self.constrained = np.flatnonzero(bone_of >= 0)
+        self.free = np.flatnonzero(bone_of < 0)
+        self._bone_of = bone_of
+
+        L = cotangent_laplacian(mesh.vertices, mesh.faces)
+        if order == 1:
+            Q = -L
+        else:
+            mass = barycentric_mass(mesh.vertices, mesh.faces).diagonal()
+            # a vertex whose faces all have zero area has no mass; give it a tiny one
+            floor = 1e-12 * (mass.mean() if mass.size else 1.0)
+            Q = (L @ sp.diags(1.0 / np.maximum(mass, floor)) @ L).tocsr()
+        Q = Q.tocsr()
+        self._Q_fc = Q[self.free][:, self.constrained].tocsr()
+        self._factor = _factorize_spd(Q[self.free][:, self.free]) if self.free.size else None
+
+    def boundary_values(self) -> np.ndarray:
+        """(c, K) float64 one-hot values at the constrained vertices."""
+        B = np.zeros((self.constrained.size, self.num_bones))
+        B[np.arange(self.constrained.size), self._bone_of[self.constrained]] = 1.0
+        return B
+
+    def solve(self, boundary=None) -> np.ndarray:
+        """(n, K') weights for boundary values (c, K') (default: the one-hot handles)."""
+        B = self.boundary_values() if boundary is None else np.asarray(boundary, dtype=np.float64)
+        if B.ndim != 2 or B.shape[0] != self.constrained.size:
+            raise ValueError(f"boundary: expected ({self.constrained.size}, K) values, found {B.shape}")
+        W = np.zeros((self.mesh.num_vertices, B.shape[1]))
+        W[self.constrained] = B
+        if self._factor is not None:
+            W[self.free] = self._factor.solve(np.ascontiguousarray(-(self._Q_fc @ B)))
+        if not np.all(np.isfinite(W)):
+            raise ValueError("harmonic solve produced non-finite weights; the mesh may have degenerate regions")
+        return W
+
+
+def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "error", skeleton=None) -> np.ndarray:
+    """(n, K) float64 harmonic (order=1) or biharmonic (order=2) skinning weights.
+
+    Rows sum to 1; a bone without handle vertices gets a zero column and a
+    warning. See :class:`HarmonicSolver` for the arguments.
+    """
+    return HarmonicSolver(mesh, handles, num_bones=num_bones, order=order, unhandled=unhandled, skeleton=skeleton).solve()
+
+
+def face_weights(faces, weights) -> np.ndarray:
+    """(m, K) mean of the vertex weights (n, K) over each face's three vertices."""
+    F = np.asarray(faces, dtype=np.int64)
+    W = np.asarray(weights, dtype=np.float64)
+    return W[F].mean(axis=1)
+
+
+def prune_influences(weights, k: int = 4):
+    """Top-k influences per row, renormalized to sum to 1.
+
+    weights : (n, K) float64
+    Returns (bone ids (n, k') int32, weights (n, k') float32), heaviest first,
+    with k' = min(k, K) (keeping all K loses nothing).
+    """
+    W = np.asarray(weights, dtype=np.float64)
+    if W.ndim != 2:
+        raise ValueError(f"weights must be (n, K), found {W.shape}")
+    if int(k) < 1:
+        raise ValueError(f"k must be at least 1, found {k}")
+    k = min(int(k), W.shape[1])
+    if k < W.shape[1]:
+        ids = np.argpartition(-W, k - 1, axis=1)[:, :k]
+    else:
+        ids = np.tile(np.arange(W.shape[1]), (W.shape[0], 1))
+    top = np.take_along_axis(W, ids, axis=1)
+    order = np.argsort(-top, axis=1, kind="stable")
+    ids = np.take_along_axis(ids, order, axis=1)
+    top = np.take_along_axis(top, order, axis=1)
+    total = top.sum(axis=1, keepdims=True)
+    bad = np.flatnonzero(~(total[:, 0] > 0))
+    if bad.size:
+        raise ValueError(f"weights: row {bad[0]}'s top {k} influences sum to {total[bad[0], 0]}, cannot renormalize")
+    return ids.astype(np.int32), (top / total).astype(np.float32)
+
+
+def save_weights(path, weights) -> None:
+    """Save (n, K) weights as .npz (key "weights", no pickle) or .dmat."""
+    from .io import _atomic_open, write_dmat
+
+    path = Path(path)
+    W = np.asarray(weights, dtype=np.float64)
+    if W.ndim != 2:
+        raise ValueError(f"weights must be (n, K), found {W.shape}")
+    if path.suffix == ".dmat":
+        write_dmat(path, W)
+    elif path.suffix == ".npz":
+        with _atomic_open(path, "wb") as fh:
+            np.savez(fh, weights=W)
+    else:
+        raise ValueError(f"{path}: weights are saved as .npz or .dmat, found suffix {path.suffix!r}")
+
+
+def load_weights(path, *, num_vertices: int | None = None, num_bones: int | None = None) -> np.ndarray:
+    """Load (n, K) weights saved by :func:`save_weights`, checking the shape."""
+    from .io import read_dmat
+
+    path = Path(path)
+    if path.suffix == ".dmat":
+        W = read_dmat(path)
+    elif path.suffix == ".npz":
+        try:
+            data = np.load(path, allow_pickle=False)
+        except (OSError, EOFError, ValueError) as err:
+            raise ValueError(f"{path}: not a readable .npz file ({err})") from None
+        with data:
+            if not hasattr(data, "files") or "weights" not in data.files:
+                raise ValueError(f"{path}: no 'weights' array (found {sorted(getattr(data, 'files', []))})")
+            W = np.asarray(data["weights"], dtype=np.float64)
+    else:
+        raise ValueError(f"{path}: weights are read from .npz or .dmat, found suffix {path.suffix!r}")
+    if W.ndim != 2:
+        raise ValueError(f"{path}: weights must be 2-D (n, K), found shape {W.shape}")
+    if num_vertices is not None and W.shape[0] != num_vertices:
+        raise ValueError(f"{path}: weights have {W.shape[0]} rows, the mesh has {num_vertices} vertices")
+    if num_bones is not None and W.shape[1] != num_bones:
+        raise ValueError(f"{path}: weights have {W.shape[1]} columns, the skeleton has {num_bones} bones")
+    if not np.all(np.isfinite(W)):
+        raise ValueError(f"{path}: weights contain NaN or infinite values")
+    return W
