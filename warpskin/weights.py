@@ -208,9 +208,11 @@ def load_weights(path, *, num_vertices: int | None = None, num_bones: int | None
             data = np.load(path, allow_pickle=False)
         except (OSError, EOFError, ValueError) as err:
             raise ValueError(f"{path}: not a readable .npz file ({err})") from None
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path}: expected an .npz archive with a 'weights' array, found a single array")
         with data:
-            if not hasattr(data, "files") or "weights" not in data.files:
-                raise ValueError(f"{path}: no 'weights' array (found {sorted(getattr(data, 'files', []))})")
+            if "weights" not in data.files:
+                raise ValueError(f"{path}: no 'weights' array (found {sorted(data.files)})")
             W = np.asarray(data["weights"], dtype=np.float64)
     else:
         raise ValueError(f"{path}: weights are read from .npz or .dmat, found suffix {path.suffix!r}")

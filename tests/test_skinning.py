@@ -1,0 +1,269 @@
+"""LBS, DQS, per-face rotations and Poisson stitching against dense references
+written here (numpy, scipy Rotation, numpy.linalg.eigh, libigl's grad)."""
+import warnings
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from conftest import load_shared, random_quaternions
+from warpskin import Mesh, Skinner, demo_character, forward_kinematics, harmonic_weights
+from warpskin.weights import face_weights, prune_influences
+
+
+def random_rig(rng, n=300, K=6, L=3, spread=1.0):
+    V = rng.normal(size=(n, 3))
+    W = rng.dirichlet(np.ones(K) * 0.5, size=n)
+    q = random_quaternions(rng, (L, K))
+    q[rng.uniform(size=(L, K)) < 0.5] *= -1
+    t = rng.normal(size=(L, K, 3)) * spread
+    return V, W, q, t
+
+
+def dense_lbs(V, W, q, t):
+    R = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3))
+    per_bone = np.einsum("lkij,nj->lnki", R, V) + t[:, None]
+    return np.einsum("nk,lnki->lni", W, per_bone)
+
+
+def dense_dqs(V, W, q, t, check=True):
+    """Per vertex: dual quaternions of the bones, sign-aligned to the heaviest, blended."""
+    def qmul(a, b):
+        return np.concatenate([a[..., 3:] * b[..., :3] + b[..., 3:] * a[..., :3] + np.cross(a[..., :3], b[..., :3]), a[..., 3:] * b[..., 3:] - np.sum(a[..., :3] * b[..., :3], -1, keepdims=True)], -1)
+
+    L, K = q.shape[:2]
+    out = np.zeros((L, len(V), 3))
+    for l in range(L):
+        real = q[l]
+        dual = 0.5 * qmul(np.concatenate([t[l], np.zeros((K, 1))], 1), real)
+        pivot = W.argmax(1)
+        sign = np.sign(real @ real.T)[pivot] if check else np.ones((len(V), K))
+        sign[sign == 0] = 1
+        a = (W * sign) @ real
+        b = (W * sign) @ dual
+        na = np.linalg.norm(a, axis=1, keepdims=True)
+        rot = Rotation.from_quat(a / na)
+        trans = 2 * qmul(b, a * [-1, -1, -1, 1])[:, :3] / na**2
+        out[l] = rot.apply(V) + trans
+    return out
+
+
+def mesh_of(V):
+    return Mesh(V, np.array([[0, 1, 2]]))
+
+
+def test_lbs_dense_and_pruned(device, rng):
+    V, W, q, t = random_rig(rng)
+    dense = Skinner(mesh_of(V), W, max_influences=None, device=device).lbs(q, t)
+    np.testing.assert_allclose(dense, dense_lbs(V, W, q, t), atol=1e-5 * (1 + np.abs(V).max()))
+    ids, w = prune_influences(W, 3)
+    Wp = np.zeros_like(W)
+    np.put_along_axis(Wp, ids.astype(int), w.astype(float), axis=1)
+    pruned = Skinner(mesh_of(V), W, max_influences=3, device=device).lbs(q, t)
+    np.testing.assert_allclose(pruned, dense_lbs(V, Wp, q, t), atol=1e-5 * (1 + np.abs(V).max()))
+
+
+def test_lbs_normals(device, rng):
+    c = demo_character(segments=10, rings=12)
+    W = harmonic_weights(c.mesh, c.handles, num_bones=3)
+    R, t = forward_kinematics(c.skeleton, c.animation.rotations[[0, 30]], device=device)
+    pos, nrm = Skinner(c.mesh, W, device=device).lbs(R, t, normals=True)
+    from warpskin.mesh import vertex_normals
+
+    np.testing.assert_allclose(nrm[0], vertex_normals(c.mesh.vertices, c.mesh.faces), atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=-1), 1, atol=1e-5)
+    # the skinned normal follows the bone of a fully owned vertex
+    owned = np.flatnonzero(W[:, 2] == 1)
+    rotated = Rotation.from_quat(R[1, 2]).apply(vertex_normals(c.mesh.vertices, c.mesh.faces)[owned])
+    np.testing.assert_allclose(nrm[1, owned], rotated, atol=1e-5)
+
+
+@pytest.mark.parametrize("check", [True, False])
+def test_dqs_against_dense(device, rng, check):
+    V, W, q, t = random_rig(rng)
+    out = Skinner(mesh_of(V), W, max_influences=None, device=device).dqs(q, t, hemisphere_check=check)
+    np.testing.assert_allclose(out, dense_dqs(V, W, q, t, check), atol=2e-5 * (1 + np.abs(V).max()))
+
+
+def test_dqs_sign_invariance_and_special_cases(device, rng):
+    V, W, q, t = random_rig(rng)
+    sk = Skinner(mesh_of(V), W, max_influences=None, device=device)
+    flipped = q * np.where(rng.uniform(size=q.shape[:2] + (1,)) < 0.5, -1, 1)
+    np.testing.assert_allclose(sk.dqs(flipped, t), sk.dqs(q, t), atol=1e-5)
+    # one rigid motion for every bone: exact rigid motion, for LBS and DQS
+    one_q = np.repeat(q[:, :1], q.shape[1], axis=1)
+    one_t = np.repeat(t[:, :1], q.shape[1], axis=1)
+    rigid = Rotation.from_quat(q[0, 0]).apply(V) + t[0, 0]
+    np.testing.assert_allclose(sk.dqs(one_q, one_t)[0], rigid, atol=1e-5)
+    np.testing.assert_allclose(sk.lbs(one_q, one_t)[0], rigid, atol=1e-5)
+    # equal rotations, different translations: DQS equals LBS
+    np.testing.assert_allclose(sk.dqs(one_q, t), sk.lbs(one_q, t), atol=1e-5)
+
+
+def edge_distortion(V0, V, F):
+    """Mean |log(edge length / rest edge length)| over all edges."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    r = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1) / np.linalg.norm(V0[e[:, 0]] - V0[e[:, 1]], axis=1)
+    return np.abs(np.log(r)).mean()
+
+
+def _cylinder_fold(device):
+    c = load_shared("cylinder")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        W = harmonic_weights(c.mesh, c.handles, num_bones=2)
+    R, t = forward_kinematics(c.skeleton, c.animation.rotations, c.animation.root_positions, device=device)
+    return c, Skinner(c.mesh, W, skeleton=c.skeleton, device=device), R[1:], t[1:]
+
+
+def test_cylinder_fold_hemisphere_check(device):
+    """Frame 1 folds bone 1 by ~170 degrees with w < 0: without the check the joint
+    takes the 190-degree way round; measured as edge-length distortion."""
+    c, sk, R, t = _cylinder_fold(device)
+    V0, F = c.mesh.vertices, c.mesh.faces
+    good, bad = sk.dqs(R, t)[0], sk.dqs(R, t, hemisphere_check=False)[0]
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    rest = np.linalg.norm(V0[e[:, 0]] - V0[e[:, 1]], axis=1)
+    p99 = [np.quantile(np.abs(np.log(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1) / rest)), 0.99) for V in (good, bad)]
+    moved = np.abs(good - bad).max() / c.mesh.size
+    print(f"cylinder fold: p99 |log edge ratio| with check {p99[0]:.3f}, without {p99[1]:.3f}; joint moved {moved:.3f} of the size")
+    assert p99[1] > 1.1 * p99[0] and moved > 0.02
+
+
+def test_hemisphere_check_on_a_sign_flip(device):
+    """The demo arm with bone 1's quaternion negated (same rotation): with the check
+    nothing changes; without it the joint's blend nearly cancels and collapses."""
+    c = demo_character(segments=16, rings=30)
+    W = harmonic_weights(c.mesh, c.handles, num_bones=3)
+    R, t = forward_kinematics(c.skeleton, c.animation.rotations[[15]], device=device)
+    flipped = R.copy()
+    flipped[:, 1] *= -1
+    sk = Skinner(c.mesh, W, device=device)
+    np.testing.assert_allclose(sk.dqs(flipped, t), sk.dqs(R, t), atol=1e-5)
+    good = edge_distortion(c.mesh.vertices, sk.dqs(flipped, t)[0], c.mesh.faces)
+    bad = edge_distortion(c.mesh.vertices, sk.dqs(flipped, t, hemisphere_check=False)[0], c.mesh.faces)
+    print(f"sign flip: mean |log edge ratio| with check {good:.4f}, without {bad:.4f}")
+    assert bad > 1.3 * good
+
+
+def test_face_rotations_against_eigh(device, rng):
+    m, K = 400, 5
+    V = rng.normal(size=(m * 3, 3))
+    F = np.arange(m * 3).reshape(m, 3)
+    W = rng.dirichlet(np.ones(K) * 0.3, size=m * 3)
+    q = random_quaternions(rng, (2, K))
+    # near-ties: frame 1 uses two bones almost opposite on S^3 with equal weights
+    q[1, 1] = q[1, 0] + 1e-3 * rng.normal(size=4)
+    q[1, 1] /= np.linalg.norm(q[1, 1])
+    sk = Skinner(Mesh(V, F), W, max_influences=None, device=device)
+    got = sk.face_rotations(q)
+    H = face_weights(F, W)
+    for l in range(2):
+        M = np.einsum("fk,ki,kj->fij", H, q[l], q[l])
+        vals, vecs = np.linalg.eigh(M)
+        rayleigh = np.einsum("fi,fij,fj->f", got[l], M, got[l])
+        print(f"frame {l}: max |lambda_max - q^T M q| = {np.abs(rayleigh - vals[:, -1]).max():.2e}")
+        np.testing.assert_allclose(rayleigh, vals[:, -1], atol=2e-6)
+        gap = vals[:, -1] - vals[:, -2]
+        well = gap > 1e-2
+        np.testing.assert_allclose(np.abs(np.sum(got[l][well] * vecs[well, :, -1], -1)), 1, atol=1e-4)
+    flipped = q * np.where(rng.uniform(size=(2, K, 1)) < 0.5, -1, 1)
+    again = sk.face_rotations(flipped)
+    np.testing.assert_allclose(np.abs(np.sum(again * got, -1)), 1, atol=1e-5)
+
+
+def test_face_rotations_exact_ties(device):
+    V = np.eye(3)
+    q = np.array([[[0, 0, 0, 1.0], [1.0, 0, 0, 0]]])  # 180 degrees apart: a 2-D top eigenspace
+    W = np.full((3, 2), 0.5)
+    got = Skinner(Mesh(V, [[0, 1, 2]]), W, device=device).face_rotations(q)
+    M = 0.5 * np.outer(q[0, 0], q[0, 0]) + 0.5 * np.outer(q[0, 1], q[0, 1])
+    np.testing.assert_allclose(got[0, 0] @ M @ got[0, 0], 0.5, atol=1e-6)
+
+
+def dense_stitch(mesh, face_q, anchors, anchor_pos):
+    igl = pytest.importorskip("igl")
+    V0, F = mesh.vertices, mesh.faces
+    n, m = len(V0), len(F)
+    G = igl.grad(V0, F).toarray()
+    A = 0.5 * np.linalg.norm(np.cross(V0[F[:, 1]] - V0[F[:, 0]], V0[F[:, 2]] - V0[F[:, 0]]), axis=1)
+    GV0 = G @ V0  # (3m, 3): rows f + d m
+    T = np.zeros((3 * m, 3))
+    R = Rotation.from_quat(face_q).as_matrix()
+    for f in range(m):
+        rows = [f, f + m, f + 2 * m]
+        T[rows] = GV0[rows] @ R[f].T
+    sqrtA = np.sqrt(np.tile(A, 3))[:, None]
+    free = np.setdiff1d(np.arange(n), anchors)
+    lhs = sqrtA * G[:, free]
+    rhs = sqrtA * (T - G[:, anchors] @ anchor_pos)
+    X = np.zeros((n, 3))
+    X[anchors] = anchor_pos
+    X[free] = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    return X
+
+
+def test_stitch_matches_dense_least_squares(device, rng):
+    from warpskin.stitching import PoissonStitcher
+
+    c = demo_character(segments=8, rings=8)
+    face_q = random_quaternions(rng, (1, c.mesh.num_faces)) * 0.1 + np.array([0, 0, 0, 1.0])
+    face_q /= np.linalg.norm(face_q, axis=-1, keepdims=True)
+    anchors = np.array([0, 5, 40])
+    pos = rng.normal(size=(1, 3, 3)) * 0.1 + c.mesh.vertices[anchors]
+    got = PoissonStitcher(c.mesh, anchors, device=device).stitch(face_q, pos)[0]
+    ref = dense_stitch(c.mesh, face_q[0], anchors, pos[0])
+    np.testing.assert_allclose(got, ref, atol=1e-5 * c.mesh.size)
+
+
+def test_faces_rigid_motion_and_identity(device, rng):
+    c = demo_character(segments=12, rings=16)
+    W = harmonic_weights(c.mesh, c.handles, num_bones=3)
+    sk = Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
+    q = np.repeat(random_quaternions(rng, (1, 1)), 3, axis=1)
+    t = np.repeat(rng.normal(size=(1, 1, 3)), 3, axis=1)
+    rigid = Rotation.from_quat(q[0, 0]).apply(c.mesh.vertices) + t[0, 0]
+    np.testing.assert_allclose(sk.faces(q, t)[0], rigid, atol=1e-6 * c.mesh.size * 10)
+    err = np.abs(sk.faces(q, t)[0] - rigid).max() / c.mesh.size
+    print(f"per-face rigid motion error: {err:.2e} of the mesh size")
+    assert err < 1e-6
+
+
+def test_cylinder_fold_faces_connected_fewest_flips(device):
+    """Per-face blending + stitching at the 170-degree fold: less edge distortion
+    than LBS, and fewer faces flipped than LBS or DQS, all in the joint band.
+    (With both roots' handles anchored, the inner side of so tight a fold
+    cannot avoid some flips: measured 44 of 19994 faces, LBS 67, DQS 225.)"""
+    from warpskin.mesh import face_normals_and_areas
+
+    c, sk, R, t = _cylinder_fold(device)
+    V0, F = c.mesh.vertices, c.mesh.faces
+    expected = Rotation.from_quat(sk.face_rotations(R)[0]).apply(face_normals_and_areas(V0, F)[0])
+
+    def flips(V):
+        return np.sum(face_normals_and_areas(V, F)[0] * expected, axis=1) < 0
+
+    posed = sk.faces(R, t)[0]
+    face_flips = flips(posed)
+    counts = {"face": face_flips.sum(), "lbs": flips(sk.lbs(R, t)[0]).sum(), "dqs": flips(sk.dqs(R, t)[0]).sum()}
+    print("cylinder fold flipped faces:", counts)
+    assert counts["face"] < counts["lbs"] and counts["face"] < counts["dqs"]
+    assert face_flips.mean() < 0.005
+    band = c.handles[F[face_flips]] < 0
+    assert np.all(band.any(axis=1)), "flips touch only the free joint band"
+    assert edge_distortion(V0, posed, F) < edge_distortion(V0, sk.lbs(R, t)[0], F)
+
+
+def test_skinner_errors(rng):
+    V, W, q, t = random_rig(rng, n=10, K=3)
+    with pytest.raises(ValueError, match=r"expected \(10, K\)"):
+        Skinner(mesh_of(V), W[:5])
+    sk = Skinner(mesh_of(V), W)
+    with pytest.raises(ValueError, match="have 2 bones, the weights 3"):
+        sk.lbs(q[:, :2], t[:, :2])
+    bad = q.copy()
+    bad[0, 1] = 0
+    with pytest.raises(ValueError, match=r"bone rotation \(0, 1\) has zero length"):
+        sk.dqs(bad, t)
+    with pytest.raises(ValueError, match="needs the skeleton"):
+        sk.faces(q, t)

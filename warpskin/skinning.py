@@ -1,0 +1,251 @@
+"""Skinning: linear blend (LBS), dual quaternion (DQS), and per-face rotation
+blending with Poisson stitching (../shared/MATH.md, sections 4-6).
+
+A :class:`Skinner` uploads the mesh and pruned weights to its device once and
+skins many frames per launch. Inputs are the global bone transforms from
+:func:`warpskin.forward_kinematics`: rotations (L, K, 4) xyzw and translations
+(L, K, 3). Outputs are (L, n, 3) float64 positions (kernels run in float32).
+"""
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from . import device as dev
+from .mesh import Mesh, vertex_normals
+from .operators import face_pieces
+from .weights import face_weights, prune_influences
+from warpskin.kernels import faces as kf
+from warpskin.kernels import skinning as ks
+
+
+class BonePose:
+    """Per-frame bone transforms on a device, in every form the kernels use.
+
+    quats (L, K) wp.quat, matrices (L, K) wp.mat33, translations (L, K) wp.vec3,
+    dual_real / dual_dual (L, K) wp.quat; host copies ``rotations`` (L, K, 4)
+    and ``host_translations`` (L, K, 3) float64.
+    """
+
+    def __init__(self, rotations, translations, *, device):
+        q = np.asarray(rotations, dtype=np.float64)
+        t = np.asarray(translations, dtype=np.float64)
+        if q.ndim == 2:
+            q, t = q[None], t[None]
+        if q.ndim != 3 or q.shape[2] != 4 or t.shape != q.shape[:2] + (3,):
+            raise ValueError(f"bone transforms: expected rotations (L, K, 4) and translations (L, K, 3), found {q.shape} and {t.shape}")
+        norm = np.linalg.norm(q, axis=-1)
+        if not np.all(np.isfinite(q)) or not np.all(np.isfinite(t)):
+            raise ValueError("bone transforms contain NaN or infinite values")
+        if np.any(norm < 1e-12):
+            raise ValueError(f"bone rotation {tuple(int(i) for i in np.argwhere(norm < 1e-12)[0])} has zero length")
+        self.rotations = q / norm[..., None]
+        self.host_translations = t
+        self.num_frames, self.num_bones = q.shape[:2]
+        L, K = q.shape[:2]
+        self.quats = dev.to_warp(self.rotations, wp.quat, device=device).reshape((L, K))
+        self.translations = dev.to_warp(t, wp.vec3, device=device).reshape((L, K))
+        self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
+        self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
+        self.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
+        wp.launch(
+            ks.convert_bone_transforms,
+            dim=L * K,
+            inputs=[self.quats.flatten(), self.translations.flatten()],
+            outputs=[self.matrices.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
+            device=device,
+        )
+
+
+class Skinner:
+    """Skin one mesh with fixed weights, many frames at a time.
+
+    mesh : Mesh (n vertices, m faces)
+    weights : (n, K) float64 skinning weights (rows sum to 1)
+    skeleton : Skeleton, needed only for per-face skinning (its roots' handle
+        vertices anchor the Poisson solve)
+    max_influences : k, top-k influences per vertex and per face (None: all K)
+    device : Warp device (None: Warp's default)
+    threads : CPU threads for chunked launches (None: every core)
+    """
+
+    def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None):
+        W = np.asarray(weights, dtype=np.float64)
+        if W.ndim != 2 or W.shape[0] != mesh.num_vertices:
+            raise ValueError(f"weights: expected ({mesh.num_vertices}, K) for a {mesh.num_vertices}-vertex mesh, found {W.shape}")
+        if not np.all(np.isfinite(W)):
+            raise ValueError("weights contain NaN or infinite values")
+        if skeleton is not None and W.shape[1] != skeleton.num_bones:
+            raise ValueError(f"weights have {W.shape[1]} bones, the skeleton {skeleton.num_bones}")
+        self.mesh, self.weights, self.skeleton = mesh, W, skeleton
+        self.num_bones = W.shape[1]
+        self.device = dev.get_device(device)
+        self.threads = threads
+        k = W.shape[1] if max_influences is None else max_influences
+        ids, w = prune_influences(W, k)
+        d = self.device
+        self.influences = ids.shape[1]
+        self._rest = dev.to_warp(mesh.vertices, wp.vec3, device=d)
+        self._ids = dev.to_warp(ids, wp.int32, device=d)
+        self._w = dev.to_warp(w, wp.float32, device=d)
+        self._normals = None
+        self._face = None  # (ids, weights) of the faces, built on first use
+        self._stitcher = None
+
+    # ------------------------------------------------------------ helpers
+    def pose(self, rotations, translations) -> BonePose:
+        """Upload global bone transforms (L, K, 4) and (L, K, 3) to the device once."""
+        pose = rotations if isinstance(rotations, BonePose) else BonePose(rotations, translations, device=self.device)
+        if pose.num_bones != self.num_bones:
+            raise ValueError(f"bone transforms have {pose.num_bones} bones, the weights {self.num_bones}")
+        return pose
+
+    def _frames(self, pose: BonePose, n: int):
+        return wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device)
+
+    def _host(self, array: "wp.array", L: int) -> np.ndarray:
+        return array.numpy().astype(np.float64).reshape(L, -1, 3)
+
+    # ------------------------------------------------------------ LBS
+    def lbs_device(self, pose: BonePose, out=None) -> "wp.array":
+        """LBS into a (L*n,) vec3 device array (no host copy)."""
+        n = self.mesh.num_vertices
+        out = self._frames(pose, n) if out is None else out
+        dev.launch(
+            ks.skin_lbs,
+            pose.num_frames * n,
+            [self._rest, self._ids, self._w, pose.matrices, pose.translations],
+            [out],
+            device=self.device,
+            threads=self.threads,
+        )
+        return out
+
+    def lbs(self, rotations, translations=None, *, normals: bool = False):
+        """Linear blend skinning: (L, n, 3) positions; with normals=True also
+        (L, n, 3) unit normals (rest normals through the blended linear part)."""
+        pose = self.pose(rotations, translations)
+        if not normals:
+            return self._host(self.lbs_device(pose), pose.num_frames)
+        if self._normals is None:
+            self._normals = dev.to_warp(vertex_normals(self.mesh.vertices, self.mesh.faces), wp.vec3, device=self.device)
+        n = self.mesh.num_vertices
+        pos, nrm = self._frames(pose, n), self._frames(pose, n)
+        dev.launch(
+            ks.skin_lbs_with_normals,
+            pose.num_frames * n,
+            [self._rest, self._normals, self._ids, self._w, pose.matrices, pose.translations],
+            [pos, nrm],
+            device=self.device,
+            threads=self.threads,
+        )
+        return self._host(pos, pose.num_frames), self._host(nrm, pose.num_frames)
+
+    # ------------------------------------------------------------ DQS
+    def dqs_device(self, pose: BonePose, out=None, *, hemisphere_check: bool = True) -> "wp.array":
+        """DQS into a (L*n,) vec3 device array (no host copy)."""
+        n = self.mesh.num_vertices
+        out = self._frames(pose, n) if out is None else out
+        dev.launch(
+            ks.skin_dqs,
+            pose.num_frames * n,
+            [self._rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
+            [out],
+            device=self.device,
+            threads=self.threads,
+        )
+        return out
+
+    def dqs(self, rotations, translations=None, *, hemisphere_check: bool = True) -> np.ndarray:
+        """Dual quaternion skinning: (L, n, 3). hemisphere_check=False blends the
+        quaternions as given (only to show why the check matters)."""
+        pose = self.pose(rotations, translations)
+        return self._host(self.dqs_device(pose, hemisphere_check=hemisphere_check), pose.num_frames)
+
+    # ------------------------------------------------------------ per face
+    def _face_influences(self):
+        if self._face is None:
+            ids, w = prune_influences(face_weights(self.mesh.faces, self.weights), self.influences)
+            self._face = (dev.to_warp(ids, wp.int32, device=self.device), dev.to_warp(w, wp.float32, device=self.device))
+        return self._face
+
+    def face_rotations_device(self, pose: BonePose, out=None) -> "wp.array":
+        """Per-face average rotations into a (L*m,) quat device array."""
+        m = self.mesh.num_faces
+        ids, w = self._face_influences()
+        out = wp.empty(pose.num_frames * m, dtype=wp.quat, device=self.device) if out is None else out
+        dev.launch(kf.average_face_rotations, pose.num_frames * m, [ids, w, pose.quats], [out], device=self.device, threads=self.threads)
+        return out
+
+    def face_rotations(self, rotations, translations=None) -> np.ndarray:
+        """(L, m, 4) unit xyzw: the top eigenvector of sum_k h_k(f) q_k q_k^T per face."""
+        pose = self.pose(rotations, translations if translations is not None else np.zeros(np.shape(rotations)[:-1] + (3,)))
+        q = self.face_rotations_device(pose).numpy().astype(np.float64).reshape(pose.num_frames, -1, 4)
+        return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+    @property
+    def stitcher(self):
+        """The prefactored PoissonStitcher (built on first use)."""
+        if self._stitcher is None:
+            from .stitching import PoissonStitcher
+
+            self._anchors, self._anchor_bones = self._anchor_vertices()
+            self._stitcher = PoissonStitcher(self.mesh, self._anchors, device=self.device)
+        return self._stitcher
+
+    def _anchor_vertices(self):
+        """Vertices the stitching fixes, and the bone that places each.
+
+        The handle vertices of root bones (weight 1 to a root); in a piece that
+        has none, the vertices fully owned by its shallowest bone, else its
+        single heaviest vertex. Each is placed by its bone's rigid transform.
+        """
+        if self.skeleton is None:
+            raise ValueError("per-face skinning needs the skeleton (Skinner(..., skeleton=...)) to anchor the stitching")
+        W = self.weights
+        dominant = W.argmax(axis=1)
+        full = W[np.arange(W.shape[0]), dominant] >= 1.0 - 1e-9
+        depth = self.skeleton.depths()
+        pieces = face_pieces(self.mesh.num_vertices, self.mesh.faces, self.mesh.vertices)
+        anchors = []
+        for p in np.unique(pieces):
+            members = np.flatnonzero(pieces == p)
+            owned = members[full[members]]
+            if owned.size:
+                shallow = depth[dominant[owned]].min()
+                anchors.append(owned[depth[dominant[owned]] == shallow])
+            else:
+                anchors.append(members[[np.argmax(W[members].max(axis=1))]])
+        anchors = np.sort(np.concatenate(anchors))
+        return anchors, dominant[anchors]
+
+    def anchor_positions(self, pose: BonePose) -> np.ndarray:
+        """(L, c, 3) positions of the stitching's fixed vertices: R_b v0 + t_b."""
+        self.stitcher  # noqa: B018  (builds the anchors)
+        from .rotations import quaternion_to_matrix
+
+        R = quaternion_to_matrix(pose.rotations[:, self._anchor_bones])  # (L, c, 3, 3)
+        v0 = self.mesh.vertices[self._anchors]
+        return np.einsum("lcij,cj->lci", R, v0) + pose.host_translations[:, self._anchor_bones]
+
+    def faces(self, rotations, translations=None) -> np.ndarray:
+        """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""
+        pose = self.pose(rotations, translations)
+        stitcher = self.stitcher
+        face_q = self.face_rotations_device(pose)
+        return stitcher.stitch(face_q, self.anchor_positions(pose), threads=self.threads)
+
+
+def skin_lbs(mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:
+    """One-off LBS: (L, n, 3) (see :class:`Skinner`)."""
+    return Skinner(mesh, weights, max_influences=max_influences, device=device).lbs(rotations, translations)
+
+
+def skin_dqs(mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:
+    """One-off DQS with the hemisphere check: (L, n, 3)."""
+    return Skinner(mesh, weights, max_influences=max_influences, device=device).dqs(rotations, translations)
+
+
+def skin_faces(mesh: Mesh, weights, skeleton, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:
+    """One-off per-face blending with Poisson stitching: (L, n, 3)."""
+    return Skinner(mesh, weights, skeleton=skeleton, max_influences=max_influences, device=device).faces(rotations, translations)
