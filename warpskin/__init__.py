@@ -17,6 +17,7 @@ _EXPORTS = {
     "Character": "character",
     "Example": "character",
     "load_character": "character",
+    "save_character": "character",
     "read_dmat": "io",
     "write_dmat": "io",
     "read_skel": "io",

@@ -167,3 +167,20 @@ def load_character(folder, *, duration: float | None = None, fps: float = DEFAUL
 def _example_number(path: Path) -> int:
     match = re.match(r"eg(\d+)$", path.stem)
     return int(match.group(1)) if match else 10**9
+
+
+def save_character(character: Character, folder) -> Path:
+    """Write a character folder that :func:`load_character` reads back."""
+    from .io import write_dmat, write_obj, write_skel
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_obj(folder / "rest.obj", character.mesh.vertices, character.mesh.faces)
+    write_skel(folder / "rest.skel", character.skeleton)
+    write_dmat(folder / "handles.dmat", character.handles.astype(np.float64))
+    write_dmat(folder / "pose.dmat", character.animation.rotations.reshape(-1, 4))
+    write_dmat(folder / "rootpos.dmat", character.animation.root_positions)
+    for j, example in enumerate(character.examples):
+        write_obj(folder / f"eg{j}.obj", example.mesh.vertices, example.mesh.faces)
+        write_dmat(folder / f"eg{j}.dmat", example.rotations)
+    return folder

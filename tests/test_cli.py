@@ -1,0 +1,113 @@
+"""The warpskin command as a subprocess, on good and on bad input."""
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from conftest import shared_folder
+
+
+def run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def demo_folder(tmp_path_factory):
+    from warpskin import demo_character, save_character
+
+    c = demo_character(segments=12, rings=16, frames=5)
+    return save_character(c, tmp_path_factory.mktemp("arm") / "arm")
+
+
+@pytest.fixture(scope="module")
+def multi_piece_folder(tmp_path_factory):
+    """The arm plus a detached sphere without any handle vertex."""
+    from test_weights import multi_piece_character
+    from warpskin import Character, demo_character, save_character
+    from warpskin.demo import demo_animation
+
+    mesh, skeleton, handles, _ = multi_piece_character()
+    c = Character(mesh, skeleton, handles, demo_animation(4))
+    return save_character(c, tmp_path_factory.mktemp("pieces") / "pieces")
+
+
+def test_info(demo_folder):
+    r = run("info", str(demo_folder))
+    assert r.returncode == 0, r.stderr
+    assert "vertices       194" in r.stdout and "bones          3" in r.stdout and "frames         5" in r.stdout
+
+
+def test_weights_command(demo_folder, tmp_path):
+    from warpskin import harmonic_weights, load_character, load_weights
+
+    r = run("weights", str(demo_folder), "--out", str(tmp_path / "w.npz"))
+    assert r.returncode == 0, r.stderr
+    c = load_character(demo_folder)
+    np.testing.assert_allclose(load_weights(tmp_path / "w.npz"), harmonic_weights(c.mesh, c.handles, num_bones=3), atol=1e-12)
+
+
+def test_render_compare(demo_folder, tmp_path):
+    from test_render import _read_video
+
+    out = tmp_path / "arm.mp4"
+    r = run("render", str(demo_folder), "--method", "dqs", "--compare", "lbs", "face", "--duration", "1", "--fps", "6", "--size", "96x64", "--no-progress", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    frames = _read_video(out)
+    assert len(frames) == 7 and frames[0].shape[:2] == (64, 3 * 96)
+
+
+def test_multi_piece_render(multi_piece_folder, tmp_path):
+    out = tmp_path / "pieces.gif"
+    r = run("render", str(multi_piece_folder), "--method", "face", "--fps", "2", "--duration", "1", "--size", "64x64", "--no-progress", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    warn_lines = [l for l in r.stderr.splitlines() if "no handle vertex" in l]
+    assert len(warn_lines) == 1 and warn_lines[0].startswith("warpskin: warning:") and "-> bone 2" in warn_lines[0]
+    assert out.is_file()
+    r = run("weights", str(multi_piece_folder), "--out", str(tmp_path / "w.dmat"))
+    assert r.returncode == 0 and "attached rigidly" in r.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["info", "/no/such/folder"], "no such directory"),
+        (["render", "/no/such/folder", "--out", "x.mp4"], "no such directory"),
+        (["render", "{demo}", "--out", "x.avi", "--no-progress"], ".mp4 or .gif"),
+        (["render", "{demo}", "--weights", "{demo}/rest.obj", "--out", "x.mp4"], "suffix"),
+    ],
+)
+def test_bad_input_is_one_line(demo_folder, tmp_path, args, message):
+    args = [a.replace("{demo}", str(demo_folder)) for a in args]
+    r = subprocess.run([sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert r.returncode == 2
+    errors = [l for l in r.stderr.splitlines() if l.startswith("warpskin: error:")]
+    assert len(errors) == 1 and message in errors[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_malformed_file_named(demo_folder, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(demo_folder, bad)
+    (bad / "rest.skel").write_text("b 0 0 0 1 0 0\np 0 4\n")
+    r = run("info", str(bad))
+    assert r.returncode == 2 and "rest.skel:2: child bone 4 does not exist" in r.stderr
+
+
+def test_hand_render_fps():
+    folder = shared_folder("hand")
+    r = run("render", str(folder), "--method", "lbs", "--fps", "10", "--size", "160x120", "--no-progress", "--out", "/tmp/warpskin-test-hand.gif")
+    assert r.returncode == 0, r.stderr
+    assert "21 frames" in r.stdout
+
+
+def test_help_lists_every_command():
+    r = run("--help")
+    for command in ("demo", "info", "weights", "render", "bench"):
+        assert command in r.stdout
+    r = run("render", "--help")
+    for option in ("--method", "--compare", "--duration", "--fps", "--out", "--device", "--size"):
+        assert option in r.stdout

@@ -1,0 +1,263 @@
+"""Offscreen rendering with pyvista: videos (MP4/GIF), stills (PNG), weight views.
+
+pyvista and imageio load only when a function here runs. Normals are
+recomputed every frame (VTK >= 9.4 keeps stale normals otherwise); the camera
+frames the bounds over all frames and stays fixed; files are written under a
+temporary name and renamed at the end, so an interrupted render never leaves
+a truncated video under the final name.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .mesh import vertex_normals
+
+BACKGROUND = "white"
+MESH_COLOR = "#d9c2a6"
+SKELETON_COLOR = "#2060c0"
+
+
+@dataclass
+class Panel:
+    """One subplot: frames (L, n, 3) of a mesh with faces (m, 3), optionally a
+    skeleton (heads, tails: (L, K, 3) each), a title, UVs and a texture image."""
+
+    frames: np.ndarray
+    faces: np.ndarray
+    title: str = ""
+    heads: np.ndarray | None = None
+    tails: np.ndarray | None = None
+    uvs: np.ndarray | None = None
+    face_uvs: np.ndarray | None = None
+    texture: str | None = None
+    mesh_opacity: float = 1.0
+    scalars: np.ndarray | None = field(default=None)
+
+
+def _pv():
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    return pv
+
+
+class _PanelActor:
+    """The pyvista objects of one panel, updated in place each frame."""
+
+    def __init__(self, pv, plotter, panel: Panel):
+        self.panel = panel
+        F = np.asarray(panel.faces, dtype=np.int64)
+        self.corner_vertex = None
+        tcoords = None
+        if panel.texture is not None and panel.uvs is not None and panel.face_uvs is not None:
+            # split vertices at UV seams: one render vertex per distinct (vertex, uv) pair
+            pairs = np.stack([F.reshape(-1), np.asarray(panel.face_uvs).reshape(-1)], 1)
+            unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
+            self.corner_vertex = unique[:, 0]
+            tcoords = np.asarray(panel.uvs)[unique[:, 1]]
+            F = inverse.reshape(-1, 3)
+        self.render_faces = F
+        points = self._points(0)
+        cells = np.hstack([np.full((F.shape[0], 1), 3), F]).ravel()
+        self.poly = pv.PolyData(points, cells)
+        self.poly.point_data["Normals"] = vertex_normals(points, F)
+        self.poly.point_data.active_normals_name = "Normals"
+        kwargs = dict(color=MESH_COLOR, opacity=panel.mesh_opacity, smooth_shading=False, show_scalar_bar=False)
+        if tcoords is not None:
+            self.poly.active_texture_coordinates = tcoords
+            kwargs = dict(texture=pv.read_texture(str(panel.texture)), opacity=panel.mesh_opacity)
+        if panel.scalars is not None:
+            self.poly.point_data["value"] = panel.scalars
+            kwargs.pop("color", None)
+        plotter.add_mesh(self.poly, **kwargs)
+        self.bones = None
+        if panel.heads is not None:
+            self.radius = 0.012 * _diagonal(panel.frames)
+            self.bones = pv.PolyData()
+            self.joints = pv.PolyData()
+            self._update_skeleton(pv, 0)
+            plotter.add_mesh(self.bones, color=SKELETON_COLOR, smooth_shading=True)
+            plotter.add_mesh(self.joints, color="#c03030", smooth_shading=True)
+        if panel.title:
+            plotter.add_text(panel.title, font_size=10, color="black")
+
+    def _points(self, l):
+        V = np.asarray(self.panel.frames[l], dtype=np.float64)
+        return V[self.corner_vertex] if self.corner_vertex is not None else V
+
+    def _update_skeleton(self, pv, l):
+        H, T = self.panel.heads[l], self.panel.tails[l]
+        K = H.shape[0]
+        lines = pv.PolyData(np.vstack([H, T]), lines=np.hstack([np.full((K, 1), 2), np.arange(K)[:, None], K + np.arange(K)[:, None]]).ravel())
+        self.bones.copy_from(lines.tube(radius=self.radius, n_sides=10))
+        self.joints.copy_from(pv.PolyData(np.vstack([H, T])).glyph(geom=pv.Sphere(radius=1.6 * self.radius, theta_resolution=10, phi_resolution=10), scale=False, orient=False))
+
+    def update(self, pv, l):
+        points = self._points(l)
+        self.poly.points = points
+        self.poly.point_data["Normals"] = vertex_normals(points, self.render_faces)
+        self.poly.point_data.active_normals_name = "Normals"
+        if self.bones is not None:
+            self._update_skeleton(pv, l)
+
+
+def _diagonal(frames) -> float:
+    F = np.asarray(frames)
+    return float(np.linalg.norm(F.reshape(-1, 3).max(0) - F.reshape(-1, 3).min(0)))
+
+
+def _bounds(panels) -> tuple[np.ndarray, np.ndarray]:
+    pts = [np.asarray(p.frames).reshape(-1, 3) for p in panels]
+    pts += [np.asarray(a).reshape(-1, 3) for p in panels for a in (p.heads, p.tails) if a is not None]
+    allp = np.vstack(pts)
+    return allp.min(0), allp.max(0)
+
+
+def _setup(panels, size, ground: bool, view_up=(0, 1, 0)):
+    pv = _pv()
+    plotter = pv.Plotter(off_screen=True, shape=(1, len(panels)), window_size=[size[0] * len(panels), size[1]], border=False)
+    plotter.set_background(BACKGROUND)
+    lo, hi = _bounds(panels)
+    center, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo)) or 1.0
+    up = np.asarray(view_up, dtype=float)
+    actors = []
+    for i, panel in enumerate(panels):
+        plotter.subplot(0, i)
+        actors.append(_PanelActor(pv, plotter, panel))
+        if ground:
+            axis = int(np.argmax(np.abs(up)))
+            plane_center = center.copy()
+            plane_center[axis] = lo[axis]
+            plotter.add_mesh(pv.Plane(center=plane_center, direction=up, i_size=1.5 * diag, j_size=1.5 * diag), color="#e8e8e8")
+        direction = np.array([0.35, 0.25, 1.0])
+        direction -= up * 0.0
+        plotter.camera_position = [tuple(center + direction / np.linalg.norm(direction) * 1.9 * diag), tuple(center), tuple(up)]
+        plotter.add_light(pv.Light(position=tuple(center + np.array([1.0, 2.0, 3.0]) * diag), light_type="scene light", intensity=0.5))
+    if len(panels) > 1:
+        plotter.link_views()
+    return pv, plotter, actors
+
+
+def _temporary(path: Path) -> Path:
+    return path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+
+
+def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0), progress: bool = True) -> Path:
+    """Render panels (a Panel or a list; all with the same frame count) to an
+    MP4 or GIF at ``out``. Returns the path written."""
+    import imageio.v2 as imageio
+
+    panels = [panels] if isinstance(panels, Panel) else list(panels)
+    out = Path(out)
+    if out.suffix.lower() not in (".mp4", ".gif"):
+        raise ValueError(f"{out}: videos are written as .mp4 or .gif, found {out.suffix!r}")
+    L = {len(p.frames) for p in panels}
+    if len(L) != 1:
+        raise ValueError(f"panels have different frame counts: {sorted(L)}")
+    L = L.pop()
+    if fps <= 0:
+        raise ValueError(f"fps must be positive, found {fps}")
+    pv, plotter, actors = _setup(panels, size, ground, view_up)
+    tmp = _temporary(out)
+    kwargs = dict(fps=fps, macro_block_size=1, quality=7) if out.suffix.lower() == ".mp4" else dict(duration=1000.0 / fps, loop=0)
+    bar = _progress(L, progress, f"rendering {out.name}")
+    try:
+        with imageio.get_writer(str(tmp), **kwargs) as writer:
+            for l in range(L):
+                for actor in actors:
+                    actor.update(pv, l)
+                plotter.render()  # screenshot alone returns the cached image
+                writer.append_data(plotter.screenshot(return_img=True))
+                bar.update(1)
+        os.replace(tmp, out)
+    finally:
+        bar.close()
+        plotter.close()
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
+def render_image(panels, out=None, *, frame: int = 0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0)) -> np.ndarray:
+    """Render one frame of panels; write a PNG when ``out`` is given. Returns the
+    (H, W, 3) uint8 image."""
+    panels = [panels] if isinstance(panels, Panel) else list(panels)
+    pv, plotter, actors = _setup(panels, size, ground, view_up)
+    try:
+        for actor in actors:
+            actor.update(pv, frame)
+        plotter.render()
+        image = plotter.screenshot(return_img=True)
+    finally:
+        plotter.close()
+    if out is not None:
+        import imageio.v2 as imageio
+
+        out = Path(out)
+        tmp = _temporary(out)
+        imageio.imwrite(str(tmp), image, format="png")
+        os.replace(tmp, out)
+    return image
+
+
+def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, size=(320, 320), view_up=(0, 1, 0)) -> np.ndarray:
+    """Color the rest mesh by handle bone id (categorical, when ``handles`` is
+    given) or by the weights of ``bones`` (one subplot each, with a scalar bar).
+    Returns the image; writes a PNG when ``out`` is given."""
+    pv = _pv()
+    views = []
+    if handles is not None:
+        views.append(("handles", np.asarray(handles, dtype=float), "tab20", [-1, max(1, int(np.max(handles)))]))
+    for b in bones if bones is not None else []:
+        views.append((f"bone {b}", np.asarray(weights)[:, b], "viridis", [0, 1]))
+    if not views:
+        raise ValueError("render_weights: give handles, or weights with a list of bones")
+    plotter = pv.Plotter(off_screen=True, shape=(1, len(views)), window_size=[size[0] * len(views), size[1]], border=False)
+    plotter.set_background(BACKGROUND)
+    V, F = mesh.vertices, mesh.faces
+    lo, hi = V.min(0), V.max(0)
+    center, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    for i, (title, values, cmap, clim) in enumerate(views):
+        plotter.subplot(0, i)
+        poly = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
+        poly.point_data["value"] = values
+        categorical = title == "handles"
+        plotter.add_mesh(poly, scalars="value", cmap=cmap, clim=clim, categories=categorical, show_scalar_bar=not categorical,
+                         scalar_bar_args=dict(title=title, color="black", n_labels=3) if not categorical else None)
+        plotter.add_text(title, font_size=10, color="black")
+        direction = np.array([0.35, 0.25, 1.0])
+        plotter.camera_position = [tuple(center + direction / np.linalg.norm(direction) * 1.9 * diag), tuple(center), tuple(view_up)]
+    try:
+        image = plotter.screenshot(return_img=True)
+    finally:
+        plotter.close()
+    if out is not None:
+        import imageio.v2 as imageio
+
+        out = Path(out)
+        tmp = _temporary(out)
+        imageio.imwrite(str(tmp), image, format="png")
+        os.replace(tmp, out)
+    return image
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    if not enabled:
+        return _NoBar()
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return _NoBar()
+    return tqdm(total=total, desc=desc, unit="frame", leave=False)
