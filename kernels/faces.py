@@ -4,9 +4,10 @@ import warp as wp
 from .quaternion import align_hemisphere, rotate_point
 
 # Squarings of the normalized 4x4 matrix: the second eigen-direction shrinks by
-# (lambda2/lambda1)^(2^s); 2^12 = 4096 powers resolve gaps down to ~1% exactly
-# and leave any closer near-tie inside the top eigenspace in the Rayleigh sense.
-SQUARINGS = wp.constant(12)
+# (lambda2/lambda1)^(2^s); 2^8 = 256 powers from the hemisphere-aligned blend
+# resolve gaps down to ~5% to float32 precision, and leave any closer near-tie
+# inside the top eigenspace in the Rayleigh sense (tests/test_skinning.py).
+SQUARINGS = wp.constant(8)
 
 
 @wp.func
@@ -52,11 +53,7 @@ def average_face_rotations(
     frame = index // m
     f = index - frame * m
     k = bone_ids.shape[1]
-    pivot = int(0)
-    for j in range(1, k):
-        if weights[f, j] > weights[f, pivot]:
-            pivot = j
-    pivot_q = bone_rotations[frame, bone_ids[f, pivot]]
+    pivot_q = bone_rotations[frame, bone_ids[f, 0]]  # heaviest first
     mat = wp.mat44(0.0)
     guess = wp.quat(0.0, 0.0, 0.0, 0.0)
     for j in range(k):

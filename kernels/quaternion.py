@@ -50,9 +50,11 @@ def dual_quat_normalize(r: wp.quat, d: wp.quat):
 
 @wp.func
 def dual_quat_translation(r: wp.quat, d: wp.quat):
-    """Translation of a unit dual quaternion: t = 2 vec(d conj(r))."""
-    p = d * wp.quat_inverse(r)
-    return wp.vec3(2.0 * p[0], 2.0 * p[1], 2.0 * p[2])
+    """Translation of a unit dual quaternion: t = 2 vec(d conj(r))
+    = 2 (w_r d_v - w_d r_v + r_v x d_v), written out (no quaternion inverse)."""
+    rv = wp.vec3(r[0], r[1], r[2])
+    dv = wp.vec3(d[0], d[1], d[2])
+    return 2.0 * (r[3] * dv - d[3] * rv + wp.cross(rv, dv))
 
 
 @wp.func

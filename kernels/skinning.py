@@ -1,7 +1,9 @@
 """Per-vertex skinning kernels: linear blend and dual quaternion.
 
 Launch layout: 1-D over ``frames * n`` (frame-major), plus a ``start`` offset
-for chunked CPU launches. Influences are ``(n, k)`` bone ids and weights.
+for chunked CPU launches. Influences are ``(n, k)`` bone ids and weights,
+heaviest first (as :func:`warpskin.prune_influences` returns them), so the
+DQS pivot -- the influence of largest weight -- is column 0.
 
 Bytes per vertex and frame (k influences, float32): rest point 12, ids 4k,
 weights 4k, output 12; the per-bone transforms are small and stay in cache.
@@ -101,16 +103,11 @@ def skin_dqs(
     n = rest.shape[0]
     frame = index // n
     i = index - frame * n
-    k = bone_ids.shape[1]
-    # pivot: the influence of largest weight
-    pivot = int(0)
-    for j in range(1, k):
-        if weights[i, j] > weights[i, pivot]:
-            pivot = j
-    pivot_real = dual_real[frame, bone_ids[i, pivot]]
+    # pivot: column 0, the heaviest influence
+    pivot_real = dual_real[frame, bone_ids[i, 0]]
     real = wp.quat(0.0, 0.0, 0.0, 0.0)
     dual = wp.quat(0.0, 0.0, 0.0, 0.0)
-    for j in range(k):
+    for j in range(bone_ids.shape[1]):
         b = bone_ids[i, j]
         w = weights[i, j]
         r = dual_real[frame, b]

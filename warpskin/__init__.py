@@ -6,8 +6,34 @@ pyvista loads only when something renders. Public names load on first use.
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import os
+import sys
 
 __version__ = "0.1.0"
+
+
+def _source_tree_kernels():
+    """Installed, kernels/ ships as warpskin/kernels. Run from a source checkout
+    (python -m warpskin.cli, scripts in the repo root), it sits beside warpskin/:
+    register it as warpskin.kernels so both layouts import the same way."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    if "warpskin.kernels" in sys.modules or os.path.isdir(os.path.join(here, "kernels")):
+        return
+    try:
+        if importlib.util.find_spec("warpskin.kernels") is not None:
+            return  # an installer's path hook (e.g. an editable install) maps it
+    except (ImportError, ValueError):
+        pass
+    init = os.path.join(os.path.dirname(here), "kernels", "__init__.py")
+    if os.path.isfile(init):
+        spec = importlib.util.spec_from_file_location("warpskin.kernels", init, submodule_search_locations=[os.path.dirname(init)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["warpskin.kernels"] = module
+        spec.loader.exec_module(module)
+
+
+_source_tree_kernels()
 
 # public name -> module that defines it
 _EXPORTS = {

@@ -69,7 +69,14 @@ class Skinner:
     threads : CPU threads for chunked launches (None: every core)
     """
 
-    def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None):
+    def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None, influences=None):
+        """influences: instead of dense ``weights`` (pass None), pre-pruned
+        (bone ids (n, k) int, weights (n, k), heaviest first, K) for meshes whose
+        dense (n, K) matrix would not fit; per-face skinning then needs weights."""
+        if influences is not None:
+            ids, w, num_bones = influences
+            self._setup(mesh, None, skeleton, int(num_bones), device, threads, np.asarray(ids, np.int32), np.asarray(w, np.float32))
+            return
         W = np.asarray(weights, dtype=np.float64)
         if W.ndim != 2 or W.shape[0] != mesh.num_vertices:
             raise ValueError(f"weights: expected ({mesh.num_vertices}, K) for a {mesh.num_vertices}-vertex mesh, found {W.shape}")
@@ -77,12 +84,19 @@ class Skinner:
             raise ValueError("weights contain NaN or infinite values")
         if skeleton is not None and W.shape[1] != skeleton.num_bones:
             raise ValueError(f"weights have {W.shape[1]} bones, the skeleton {skeleton.num_bones}")
-        self.mesh, self.weights, self.skeleton = mesh, W, skeleton
-        self.num_bones = W.shape[1]
-        self.device = dev.get_device(device)
-        self.threads = threads
         k = W.shape[1] if max_influences is None else max_influences
         ids, w = prune_influences(W, k)
+        self._setup(mesh, W, skeleton, W.shape[1], device, threads, ids, w)
+
+    def _setup(self, mesh, W, skeleton, num_bones, device, threads, ids, w):
+        if ids.shape != w.shape or ids.shape[0] != mesh.num_vertices or ids.ndim != 2:
+            raise ValueError(f"influences: expected ids and weights ({mesh.num_vertices}, k), found {ids.shape} and {w.shape}")
+        if ids.size and (ids.min() < 0 or ids.max() >= num_bones):
+            raise ValueError(f"influences: bone ids must lie in 0..{num_bones - 1}")
+        self.mesh, self.weights, self.skeleton = mesh, W, skeleton
+        self.num_bones = num_bones
+        self.device = dev.get_device(device)
+        self.threads = threads
         d = self.device
         self.influences = ids.shape[1]
         self._rest = dev.to_warp(mesh.vertices, wp.vec3, device=d)
@@ -164,6 +178,8 @@ class Skinner:
 
     # ------------------------------------------------------------ per face
     def _face_influences(self):
+        if self.weights is None:
+            raise ValueError("per-face skinning needs the dense weights (this Skinner was built from influences)")
         if self._face is None:
             ids, w = prune_influences(face_weights(self.mesh.faces, self.weights), self.influences)
             self._face = (dev.to_warp(ids, wp.int32, device=self.device), dev.to_warp(w, wp.float32, device=self.device))

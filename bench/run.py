@@ -1,0 +1,367 @@
+"""warpskin benchmark: CPU and GPU skinning, weights and stitching against peers.
+
+    python bench/run.py [--quick] [--devices cpu,cuda:0] [--out bench/results/NAME]
+
+Every timing: warm-up first (Warp compiles on first launch), synchronize before
+reading the clock, median of repeats. Ratios compare against peers measured in
+the same run: NumPy dense LBS, PyTorch dense LBS in the smplx style (when torch
+is installed), igl.harmonic, and one scipy back-substitution of the prefactored
+Poisson system. Bytes count inputs read once and outputs written once, float32:
+LBS/DQS per vertex and frame 12 (rest) + 8k (ids, weights) + 12 (out).
+Writes NAME.md (a table) and NAME.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import warp as wp  # noqa: E402
+
+import warpskin as ws  # noqa: E402
+from warpskin import device as dev  # noqa: E402
+
+SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA", Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
+ROWS: list[dict] = []
+
+
+def timeit(fn, *, device, repeats=7, warmup=2, inner=1):
+    """Median seconds of one call of fn (synchronized), over repeats of ``inner`` calls."""
+    for _ in range(warmup):
+        fn()
+    wp.synchronize_device(device)
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        wp.synchronize_device(device)
+        samples.append((time.perf_counter() - start) / inner)
+    return statistics.median(samples)
+
+
+def host_time(fn, repeats=5, warmup=1):
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples)
+
+
+def record(**row):
+    ROWS.append(row)
+    keys = ("device", "case", "method", "vertices", "bones", "frames", "ms_per_frame", "mvert_per_s", "gb_per_s", "pct_copy", "ratio", "note")
+    print(" | ".join(f"{row.get(k, '')}" if not isinstance(row.get(k), float) else f"{row[k]:.4g}" for k in keys), flush=True)
+
+
+# ---------------------------------------------------------------- inputs
+def synthetic_rig(n, K, L, k=4, seed=0):
+    """Points (n, 3), influences (ids, weights (n, k) heaviest first), the dense
+    weights (n, K) when they fit (else None), and transforms (L, K)."""
+    rng = np.random.default_rng(seed)
+    V = rng.normal(size=(n, 3)).astype(np.float32).astype(np.float64)
+    # k distinct bones per vertex: a random start and stride modulo K
+    ids = (rng.integers(0, K, n)[:, None] + np.arange(k)[None] * max(1, K // k)) % K
+    w = -np.sort(-rng.dirichlet(np.ones(k), size=n).astype(np.float32), axis=1)
+    W = None
+    if n * K <= 2e8:
+        W = np.zeros((n, K), dtype=np.float64)
+        np.put_along_axis(W, ids, w.astype(np.float64), axis=1)
+    q = rng.normal(size=(L, K, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    t = rng.normal(size=(L, K, 3))
+    return V, (ids.astype(np.int32), w, K), W, q, t
+
+
+def lbs_bytes(n, k, L, K):
+    return n * (12 + 8 * k) + L * n * 12 + L * K * (36 + 12)
+
+
+def numpy_dense_lbs(V, W, A):
+    """smplx-style dense LBS in NumPy: T = W @ A (n, 12), then a 3x4 per vertex."""
+    T = (W @ A.reshape(A.shape[0], 12)).reshape(-1, 3, 4)
+    return np.einsum("nij,nj->ni", T[:, :, :3], V) + T[:, :, 3]
+
+
+def bone_matrices(q, t):
+    R = ws.quaternion_to_matrix(q)
+    return np.concatenate([R, t[..., None]], axis=-1)  # (L, K, 3, 4)
+
+
+def torch_lbs(torch, device):
+    def run(V, W, A):
+        T = (W @ A.reshape(A.shape[0], 12)).reshape(-1, 3, 4)
+        return torch.einsum("nij,nj->ni", T[:, :, :3], V) + T[:, :, 3]
+
+    return run
+
+
+# ---------------------------------------------------------------- cases
+def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=7):
+    V, influences, W, q, t = synthetic_rig(n, K, L)
+    mesh = ws.Mesh(V, np.zeros((0, 3), dtype=np.int64))
+    sk = ws.Skinner(mesh, None, influences=influences, device=device, threads=threads)
+    pose = sk.pose(q, t)
+    out = wp.empty(L * n, dtype=wp.vec3, device=device)
+    k = sk.influences
+    nbytes = lbs_bytes(n, k, L, K)
+    results = {}
+    for method, fn in (("lbs", lambda: sk.lbs_device(pose, out)), ("dqs", lambda: sk.dqs_device(pose, out))):
+        sec = timeit(fn, device=device, repeats=repeats)
+        results[method] = sec
+        row = dict(device=str(device), case=label, method=method, vertices=n, bones=K, frames=L, ms_per_frame=1e3 * sec / L,
+                   mvert_per_s=n * L / sec / 1e6, gb_per_s=nbytes / sec / 1e9)
+        if COPY_BW.get(str(device)):
+            row["pct_copy"] = 100 * row["gb_per_s"] / COPY_BW[str(device)]
+        if method == "dqs":
+            row["ratio"] = sec / results["lbs"]
+            row["note"] = "ratio = DQS / LBS time"
+        record(**row)
+    if peers and L == 1:
+        A = bone_matrices(q, t)[0]
+        if str(device) == "cpu" and W is not None:
+            sec = host_time(lambda: numpy_dense_lbs(V, W, A), repeats=3)
+            record(device="cpu", case=label, method="numpy-dense-lbs", vertices=n, bones=K, frames=1, ms_per_frame=1e3 * sec,
+                   mvert_per_s=n / sec / 1e6, ratio=sec / results["lbs"], note="ratio = peer / warpskin LBS")
+        torch = _torch()
+        if torch is not None and W is not None:
+            tdev = "cpu" if str(device) == "cpu" else "cuda"
+            Vt = torch.tensor(V, dtype=torch.float32, device=tdev)
+            Wt = torch.tensor(W, dtype=torch.float32, device=tdev)
+            At = torch.tensor(A, dtype=torch.float32, device=tdev)
+            run = torch_lbs(torch, tdev)
+
+            def call():
+                run(Vt, Wt, At)
+                if tdev == "cuda":
+                    torch.cuda.synchronize()
+
+            sec = host_time(call, repeats=7, warmup=2)
+            record(device=str(device), case=label, method="torch-dense-lbs", vertices=n, bones=K, frames=1, ms_per_frame=1e3 * sec,
+                   mvert_per_s=n / sec / 1e6, ratio=sec / results["lbs"], note="ratio = peer / warpskin LBS")
+    return results
+
+
+_TORCH = "unset"
+
+
+def _torch():
+    global _TORCH
+    if _TORCH == "unset":
+        try:
+            import torch
+
+            _TORCH = torch
+        except ImportError:
+            _TORCH = None
+    return _TORCH
+
+
+COPY_BW: dict = {}
+
+
+def bench_copy(device):
+    """Device-to-device copy bandwidth (bytes read + written) for the %-of-copy column."""
+    n = 256 * 1024 * 1024 // 4
+    a = wp.zeros(n, dtype=wp.float32, device=device)
+    b = wp.empty(n, dtype=wp.float32, device=device)
+    sec = timeit(lambda: wp.copy(b, a), device=device, repeats=11, inner=5)
+    bw = 2 * n * 4 / sec / 1e9
+    COPY_BW[str(device)] = bw
+    record(device=str(device), case="copy 256 MiB", method="wp.copy", gb_per_s=bw, note="device-to-device, read + write")
+
+
+def bench_threads(device_cpu, n, K):
+    """One single-threaded Warp CPU launch vs the chunked thread-pool launch."""
+    V, influences, _, q, t = synthetic_rig(n, K, 1)
+    mesh = ws.Mesh(V, np.zeros((0, 3), dtype=np.int64))
+    out = wp.empty(n, dtype=wp.vec3, device="cpu")
+    res = {}
+    for threads in (1, None):
+        sk = ws.Skinner(mesh, None, influences=influences, device="cpu", threads=threads)
+        pose = sk.pose(q, t)
+        res[threads] = timeit(lambda: sk.lbs_device(pose, out), device="cpu", repeats=7)
+    record(device="cpu", case=f"threads ({dev.cpu_threads()} cores)", method="lbs chunked vs single launch", vertices=n, bones=K, frames=1,
+           ms_per_frame=1e3 * res[None], ratio=res[1] / res[None], note=f"ratio = single-launch / chunked time ({1e3 * res[1]:.3g} ms single)")
+
+
+def bench_small_batched(device, character):
+    """A 5k-vertex character's 200-frame animation: one batched launch, and a CUDA graph."""
+    c = character
+    W = _weights(c)
+    anim = c.animation.resample(duration=200 / 30 - 1 / 30, fps=30)
+    R, t = ws.forward_kinematics(c.skeleton, anim.rotations, anim.root_positions, device=device)
+    L = R.shape[0]
+    sk = ws.Skinner(c.mesh, W, device=device)
+    pose = sk.pose(R, t)
+    out = wp.empty(L * c.mesh.num_vertices, dtype=wp.vec3, device=device)
+    for method, fn in (("lbs", lambda: sk.lbs_device(pose, out)), ("dqs", lambda: sk.dqs_device(pose, out))):
+        sec = timeit(fn, device=device, repeats=21, inner=10)
+        note = "whole animation, one launch"
+        if not wp.get_device(device).is_cpu:
+            with wp.ScopedCapture(device=device) as capture:
+                for _ in range(10):
+                    fn()
+            graph = capture.graph
+            g = timeit(lambda: wp.capture_launch(graph), device=device, repeats=21) / 10
+            note += f"; CUDA graph replay {1e3 * g:.3g} ms"
+        record(device=str(device), case=f"{c.name} x {L} frames", method=method, vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones, frames=L,
+               ms_per_frame=1e3 * sec / L, mvert_per_s=c.mesh.num_vertices * L / sec / 1e6, note=note + f"; {1e3 * sec:.3g} ms total")
+
+
+_WEIGHTS = {}
+
+
+def _weights(c):
+    if c.name not in _WEIGHTS:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _WEIGHTS[c.name] = ws.harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest")
+    return _WEIGHTS[c.name]
+
+
+def bench_character(device, c):
+    """LBS/DQS/per-face on a real character, one frame per launch and all frames."""
+    W = _weights(c)
+    R, t = ws.forward_kinematics(c.skeleton, c.animation.rotations, c.animation.root_positions, device=device)
+    n = c.mesh.num_vertices
+    sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
+    pose1 = sk.pose(R[:1], t[:1])
+    out = wp.empty(n, dtype=wp.vec3, device=device)
+    lbs = timeit(lambda: sk.lbs_device(pose1, out), device=device)
+    dqs = timeit(lambda: sk.dqs_device(pose1, out), device=device)
+    record(device=str(device), case=c.name, method="lbs", vertices=n, bones=c.skeleton.num_bones, frames=1, ms_per_frame=1e3 * lbs, mvert_per_s=n / lbs / 1e6)
+    record(device=str(device), case=c.name, method="dqs", vertices=n, bones=c.skeleton.num_bones, frames=1, ms_per_frame=1e3 * dqs, mvert_per_s=n / dqs / 1e6,
+           ratio=dqs / lbs, note="ratio = DQS / LBS time")
+    bench_faces(device, c.name, sk, pose1)
+
+
+def bench_faces(device, label, sk, pose):
+    """Per-face: rotation kernel, rhs kernel, and the solve, against one back-substitution."""
+    st = sk.stitcher
+    m, n = sk.mesh.num_faces, sk.mesh.num_vertices
+    face_q = wp.empty(m, dtype=wp.quat, device=sk.device)
+    rot = timeit(lambda: sk.face_rotations_device(pose, face_q), device=sk.device)
+    rhs = timeit(lambda: st.right_hand_side(face_q, 1), device=sk.device)
+    fixed = sk.anchor_positions(pose)
+    rhs_host = st.right_hand_side(face_q, 1).numpy().reshape(1, n, 3).astype(np.float64)
+    solve = host_time(lambda: st.solve(rhs_host, fixed))
+    B = np.random.default_rng(0).normal(size=(st.free.size, 3))
+    backsub = host_time(lambda: st._factor.solve(B))
+    whole = host_time(lambda: sk.faces(pose))
+    record(device=str(device), case=label, method="face: rotations kernel", vertices=n, frames=1, ms_per_frame=1e3 * rot, note=f"{m} faces")
+    record(device=str(device), case=label, method="face: rhs kernel", vertices=n, frames=1, ms_per_frame=1e3 * rhs)
+    record(device=str(device), case=label, method="face: solve", vertices=n, frames=1, ms_per_frame=1e3 * solve, ratio=solve / backsub,
+           note=f"ratio = solve / one back-substitution ({1e3 * backsub:.3g} ms)")
+    record(device=str(device), case=label, method="face: whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole, ratio=whole / backsub,
+           note="kernels + transfers + solve, ratio vs one back-substitution")
+
+
+def bench_weights(character, target):
+    """Harmonic weights on an upsampled character: warpskin vs igl.harmonic, same input."""
+    import igl
+
+    c = character
+    V, F = ws.mesh.upsample(c.mesh.vertices, c.mesh.faces, target)
+    # carry the handles to the new vertices: a midpoint keeps a handle when both ends share it
+    h = np.full(len(V), -1, dtype=np.int64)
+    h[: c.mesh.num_vertices] = c.handles
+    mesh = ws.Mesh(V, F)
+    h = ws.select_handles(mesh, c.skeleton)
+    b = np.flatnonzero(h >= 0)
+    bc = np.zeros((b.size, c.skeleton.num_bones))
+    bc[np.arange(b.size), h[b]] = 1
+    ours = host_time(lambda: ws.harmonic_weights(mesh, h, num_bones=c.skeleton.num_bones), repeats=1, warmup=0)
+    ref = host_time(lambda: igl.harmonic(V, F, b, bc, 1), repeats=1, warmup=0)
+    record(device="cpu", case=f"{c.name} upsampled", method="harmonic weights", vertices=len(V), bones=c.skeleton.num_bones,
+           ms_per_frame=1e3 * ours, ratio=ref / ours, note=f"ratio = igl.harmonic ({ref:.3g} s) / warpskin time; one factorization, {c.skeleton.num_bones} rhs")
+    return mesh
+
+
+def load(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ws.load_character(SHARED / name)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)")
+    parser.add_argument("--quick", action="store_true", help="small sizes only (a minute on a laptop)")
+    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/<date>-<device>)")
+    parser.add_argument("--gpu-sizes", default="1000000,4000000,16000000")
+    parser.add_argument("--cpu-sizes", default="1000000")
+    parser.add_argument("--bones", default="20,50,100")
+    parser.add_argument("--weights-vertices", type=int, default=300000)
+    args = parser.parse_args()
+    dev.init()
+    devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+    bones = [int(b) for b in args.bones.split(",")]
+    have_shared = SHARED.is_dir()
+    chars = [load(n) for n in ("hand", "cylinder", "context-aware")] if have_shared else []
+    chars.append(ws.demo_character())
+    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    for device in devices:
+        is_cpu = wp.get_device(device).is_cpu
+        if not is_cpu:
+            bench_copy(device)
+        for c in chars if not args.quick else chars[-1:]:
+            bench_character(device, c)
+        bench_small_batched(device, chars[0])
+        sizes = [20000] if args.quick else [int(s) for s in (args.cpu_sizes if is_cpu else args.gpu_sizes).split(",")]
+        for n in sizes:
+            for K in (bones if not args.quick else bones[:1]):
+                for L in (1, 8):
+                    if is_cpu and L > 1 and n * L > 8e6:
+                        continue
+                    bench_skinning(device, n, K, L, label="synthetic", peers=(K == 50 or len(bones) == 1 or args.quick) and L == 1)
+        if is_cpu:
+            bench_threads("cpu", sizes[-1], bones[0])
+    try:
+        import igl  # noqa: F401
+    except ImportError:
+        igl = None
+    if have_shared and not args.quick and igl is not None:
+        big = bench_weights(chars[0], args.weights_vertices)
+        for device in devices:
+            W = ws.harmonic_weights(big, ws.select_handles(big, chars[0].skeleton), num_bones=chars[0].skeleton.num_bones)
+            sk = ws.Skinner(big, W, skeleton=chars[0].skeleton, device=device)
+            R, t = ws.forward_kinematics(chars[0].skeleton, chars[0].animation.rotations[1:], device=device)
+            bench_faces(device, "hand upsampled", sk, sk.pose(R, t))
+    write(args, devices)
+
+
+def write(args, devices):
+    names = []
+    for d in devices:
+        dd = wp.get_device(d)
+        names.append(dd.name if not dd.is_cpu else platform.processor() or "cpu")
+    stamp = time.strftime("%Y-%m-%d")
+    label = "gpu" if any(not wp.get_device(d).is_cpu for d in devices) else "cpu"
+    out = Path(args.out) if args.out else Path(__file__).resolve().parent / "results" / f"{stamp}-{label}"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = dict(date=stamp, devices=devices, device_names=names, warp=wp.config.version, numpy=np.__version__,
+                torch=getattr(_torch(), "__version__", None), cpu_threads=dev.cpu_threads(), command=" ".join(sys.argv), python=platform.python_version())
+    out.with_suffix(".json").write_text(json.dumps(dict(meta=meta, rows=ROWS), indent=1))
+    cols = ("device", "case", "method", "vertices", "bones", "frames", "ms_per_frame", "mvert_per_s", "gb_per_s", "pct_copy", "ratio", "note")
+    lines = [f"# warpskin benchmark, {stamp}", "", "| " + " | ".join(f"{k}: {v}" for k, v in meta.items()) + " |", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in ROWS:
+        lines.append("| " + " | ".join(f"{r[c]:.4g}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols) + " |")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.json')}")
+
+
+if __name__ == "__main__":
+    main()
