@@ -146,6 +146,16 @@ def _temporary(path: Path) -> Path:
     return path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
 
 
+def _write_png(image: np.ndarray, out) -> None:
+    """Write an (H, W, 3) image as PNG under a temporary name, then rename."""
+    import imageio.v2 as imageio
+
+    out = Path(out)
+    tmp = _temporary(out)
+    imageio.imwrite(str(tmp), image, format="png")
+    os.replace(tmp, out)
+
+
 def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0), progress: bool = True) -> Path:
     """Render panels (a Panel or a list; all with the same frame count) to an
     MP4 or GIF at ``out``. Returns the path written."""
@@ -195,12 +205,7 @@ def render_image(panels, out=None, *, frame: int = 0, size=(640, 480), ground: b
     finally:
         plotter.close()
     if out is not None:
-        import imageio.v2 as imageio
-
-        out = Path(out)
-        tmp = _temporary(out)
-        imageio.imwrite(str(tmp), image, format="png")
-        os.replace(tmp, out)
+        _write_png(image, out)
     return image
 
 
@@ -236,12 +241,7 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
     finally:
         plotter.close()
     if out is not None:
-        import imageio.v2 as imageio
-
-        out = Path(out)
-        tmp = _temporary(out)
-        imageio.imwrite(str(tmp), image, format="png")
-        os.replace(tmp, out)
+        _write_png(image, out)
     return image
 
 
