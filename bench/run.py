@@ -275,10 +275,7 @@ def bench_weights(character, target):
 
     c = character
     V, F = ws.mesh.upsample(c.mesh.vertices, c.mesh.faces, target)
-    # carry the handles to the new vertices: a midpoint keeps a handle when both ends share it
-    h = np.full(len(V), -1, dtype=np.int64)
-    h[: c.mesh.num_vertices] = c.handles
-    mesh = ws.Mesh(V, F)
+    mesh = ws.Mesh(V, F)  # handles for the new vertices: geometric selection
     h = ws.select_handles(mesh, c.skeleton)
     b = np.flatnonzero(h >= 0)
     bc = np.zeros((b.size, c.skeleton.num_bones))

@@ -133,9 +133,7 @@ def _setup(panels, size, ground: bool, view_up=(0, 1, 0)):
             plane_center = center.copy()
             plane_center[axis] = lo[axis]
             plotter.add_mesh(pv.Plane(center=plane_center, direction=up, i_size=1.5 * diag, j_size=1.5 * diag), color="#e8e8e8")
-        direction = np.array([0.35, 0.25, 1.0])
-        direction -= up * 0.0
-        plotter.camera_position = [tuple(center + direction / np.linalg.norm(direction) * 1.9 * diag), tuple(center), tuple(up)]
+        _fixed_camera(plotter, center, diag, up)
         plotter.add_light(pv.Light(position=tuple(center + np.array([1.0, 2.0, 3.0]) * diag), light_type="scene light", intensity=0.5))
     if len(panels) > 1:
         plotter.link_views()
@@ -144,6 +142,25 @@ def _setup(panels, size, ground: bool, view_up=(0, 1, 0)):
 
 def _temporary(path: Path) -> Path:
     return path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+
+
+def _fixed_camera(plotter, center, diag, up) -> None:
+    """Look at ``center`` from a fixed oblique direction, 1.9 diagonals away."""
+    direction = np.array([0.35, 0.25, 1.0])
+    eye = center + direction / np.linalg.norm(direction) * 1.9 * diag
+    plotter.camera_position = [tuple(eye), tuple(center), tuple(up)]
+
+
+def _snapshot(plotter, out=None) -> np.ndarray:
+    """Render, grab the (H, W, 3) image, close the plotter; write a PNG when ``out`` is given."""
+    try:
+        plotter.render()  # screenshot alone returns the cached image
+        image = plotter.screenshot(return_img=True)
+    finally:
+        plotter.close()
+    if out is not None:
+        _write_png(image, out)
+    return image
 
 
 def _write_png(image: np.ndarray, out) -> None:
@@ -197,16 +214,9 @@ def render_image(panels, out=None, *, frame: int = 0, size=(640, 480), ground: b
     (H, W, 3) uint8 image."""
     panels = [panels] if isinstance(panels, Panel) else list(panels)
     pv, plotter, actors = _setup(panels, size, ground, view_up)
-    try:
-        for actor in actors:
-            actor.update(pv, frame)
-        plotter.render()
-        image = plotter.screenshot(return_img=True)
-    finally:
-        plotter.close()
-    if out is not None:
-        _write_png(image, out)
-    return image
+    for actor in actors:
+        actor.update(pv, frame)
+    return _snapshot(plotter, out)
 
 
 def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, size=(320, 320), view_up=(0, 1, 0)) -> np.ndarray:
@@ -234,15 +244,8 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
         plotter.add_mesh(poly, scalars="value", cmap=cmap, clim=clim, categories=categorical, show_scalar_bar=not categorical,
                          scalar_bar_args=dict(title=title, color="black", n_labels=3) if not categorical else None)
         plotter.add_text(title, font_size=10, color="black")
-        direction = np.array([0.35, 0.25, 1.0])
-        plotter.camera_position = [tuple(center + direction / np.linalg.norm(direction) * 1.9 * diag), tuple(center), tuple(view_up)]
-    try:
-        image = plotter.screenshot(return_img=True)
-    finally:
-        plotter.close()
-    if out is not None:
-        _write_png(image, out)
-    return image
+        _fixed_camera(plotter, center, diag, view_up)
+    return _snapshot(plotter, out)
 
 
 class _NoBar:

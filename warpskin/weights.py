@@ -43,7 +43,7 @@ class HarmonicSolver:
 
     Attributes: ``constrained`` (c,) vertex ids with fixed values (handle
     vertices and vertices of attached pieces), ``free`` the rest, and
-    ``attachments`` {piece vertex ids tuple-free: list of (vertex ids, bone)}.
+    ``attachments`` a list of (vertex ids, bone) for the pieces attached rigidly.
     """
 
     def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "error", skeleton=None):
