@@ -3,11 +3,24 @@ import warp as wp
 
 from .quaternion import align_hemisphere, rotate_point
 
-# Squarings of the normalized 4x4 matrix: the second eigen-direction shrinks by
-# (lambda2/lambda1)^(2^s); 2^8 = 256 powers from the hemisphere-aligned blend
-# resolve gaps down to ~5% to float32 precision, and leave any closer near-tie
-# inside the top eigenspace in the Rayleigh sense (tests/test_skinning.py).
-SQUARINGS = wp.constant(8)
+# Repeated squaring of the trace-normalized 4x4 matrix: after s squarings the
+# second eigen-direction has shrunk by (lambda2/lambda1)^(2^s). We stop as soon
+# as the normalized matrix is rank one to RANK_ONE_TOLERANCE (1 - |a|_F^2, which
+# is about 2 (lambda2/lambda1)^(2^s)), so a face with one dominant bone costs no
+# squaring and a near-tie gets up to MAX_SQUARINGS (2^24 powers). The Rayleigh
+# quotient then lies within ~1e-7 * lambda_max of the top eigenvalue in float32
+# even for near-ties (tests/test_skinning.py measures it against numpy eigh).
+MAX_SQUARINGS = wp.constant(24)
+RANK_ONE_TOLERANCE = wp.constant(1.0e-6)
+
+
+@wp.func
+def frobenius_squared(a: wp.mat44):
+    total = float(0.0)
+    for r in range(4):
+        for c in range(4):
+            total = total + a[r, c] * a[r, c]
+    return total
 
 
 @wp.func
@@ -15,14 +28,20 @@ def top_eigenvector(m: wp.mat44, start: wp.vec4):
     """Unit eigenvector of the largest eigenvalue of a symmetric PSD 4x4 matrix.
 
     Repeated squaring (a power iteration on m^(2^s), renormalized by the trace
-    each time), applied to ``start``, then one Rayleigh step with m itself.
+    each time) until the matrix is rank one, applied to ``start``, then one
+    Rayleigh step with m itself.
     """
     a = m
-    for s in range(SQUARINGS):
+    tr = a[0, 0] + a[1, 1] + a[2, 2] + a[3, 3]
+    if tr > 0.0:
+        a = a * (1.0 / tr)
+    s = int(0)
+    while s < MAX_SQUARINGS and 1.0 - frobenius_squared(a) > RANK_ONE_TOLERANCE:
         a = wp.mul(a, a)
         tr = a[0, 0] + a[1, 1] + a[2, 2] + a[3, 3]
         if tr > 0.0:
             a = a * (1.0 / tr)
+        s = s + 1
     v = wp.mul(a, start)
     if wp.length(v) < 1.0e-12:
         # start orthogonal to the top eigenspace: take the largest column of a

@@ -172,6 +172,29 @@ def test_face_rotations_against_eigh(device, rng):
     np.testing.assert_allclose(np.abs(np.sum(again * got, -1)), 1, atol=1e-5)
 
 
+def test_face_rotations_gap_sweep(device, rng):
+    """Two orthogonal quaternions weighted (1+g)/2 and (1-g)/2 plus a light third bone:
+    eigenvalue gaps from 0.3 down to 1e-7, where a fixed number of power steps fails."""
+    gaps = np.logspace(-0.5, -7, 200)
+    m = len(gaps)
+    V = rng.normal(size=(3 * m, 3))
+    F = np.arange(3 * m).reshape(m, 3)
+    a, b, c = random_quaternions(rng, (3,))
+    b = b - (b @ a) * a
+    b /= np.linalg.norm(b)
+    q = np.stack([a, b, c])[None]
+    light = 1e-3
+    face_h = np.stack([(1 + gaps) / 2, (1 - gaps) / 2, np.full(m, light)], 1)
+    face_h[:, :2] *= 1 - light
+    W = np.repeat(face_h, 3, axis=0)  # every corner carries its face's weights
+    got = Skinner(Mesh(V, F), W, max_influences=None, device=device).face_rotations(q)[0]
+    M = np.einsum("fk,ki,kj->fij", face_h, q[0], q[0])
+    top = np.linalg.eigvalsh(M)[:, -1]
+    rayleigh = np.einsum("fi,fij,fj->f", got, M, got)
+    print(f"gap sweep: max |lambda_max - q^T M q| = {np.abs(rayleigh - top).max():.2e}")
+    np.testing.assert_allclose(rayleigh, top, atol=1e-6)
+
+
 def test_face_rotations_exact_ties(device):
     V = np.eye(3)
     q = np.array([[[0, 0, 0, 1.0], [1.0, 0, 0, 0]]])  # 180 degrees apart: a 2-D top eigenspace
