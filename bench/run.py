@@ -330,12 +330,16 @@ def main():
         import igl  # noqa: F401
     except ImportError:
         igl = None
-    if have_shared and not args.quick and igl is not None:
-        big = bench_weights(chars[0], args.weights_vertices)
+    if have_shared and not args.quick:
+        hand = chars[0]
+        if igl is not None:
+            big = bench_weights(hand, args.weights_vertices)
+        else:  # no libigl (the GPU machine): the same mesh, without the weights race
+            big = ws.Mesh(*ws.mesh.upsample(hand.mesh.vertices, hand.mesh.faces, args.weights_vertices))
+        W = ws.harmonic_weights(big, ws.select_handles(big, hand.skeleton), num_bones=hand.skeleton.num_bones)
         for device in devices:
-            W = ws.harmonic_weights(big, ws.select_handles(big, chars[0].skeleton), num_bones=chars[0].skeleton.num_bones)
-            sk = ws.Skinner(big, W, skeleton=chars[0].skeleton, device=device)
-            R, t = ws.forward_kinematics(chars[0].skeleton, chars[0].animation.rotations[1:], device=device)
+            sk = ws.Skinner(big, W, skeleton=hand.skeleton, device=device)
+            R, t = ws.forward_kinematics(hand.skeleton, hand.animation.rotations[1:2], device=device)
             bench_faces(device, "hand upsampled", sk, sk.pose(R, t))
     write(args, devices)
 

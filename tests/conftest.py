@@ -1,10 +1,12 @@
 """Shared fixtures: devices to run on, and the real characters in ../shared/data."""
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-SHARED_DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+# ../shared/data beside the checkout; WARPSKIN_SHARED_DATA points elsewhere (the GPU machine)
+SHARED_DATA = Path(os.environ.get("WARPSKIN_SHARED_DATA", Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
 CHARACTERS = ["hand", "cylinder", "sphere", "context-aware"]
 
 
