@@ -106,3 +106,24 @@ def gather_poisson_rhs(
         q = face_rotations[frame * num_faces + corner_faces[c]]
         acc = acc + rotate_point(q, corner_vectors[c])
     rhs[index] = acc
+
+
+@wp.kernel
+def gather_poisson_rhs_matrices(
+    offsets: wp.array(dtype=wp.int32),  # (n+1,) CSR rows: the corners of vertex i
+    corner_faces: wp.array(dtype=wp.int32),  # (3m,) face of each corner
+    corner_vectors: wp.array(dtype=wp.vec3),  # (3m,) as in gather_poisson_rhs
+    face_matrices: wp.array(dtype=wp.mat33),  # (L*m,) per-face linear maps M_f
+    num_faces: int,
+    start: int,
+    rhs: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """rhs_i = sum over faces f at i of M_f c_(f,i): the target gradients G_f V0 M_f^T."""
+    index = wp.tid() + start
+    n = offsets.shape[0] - 1
+    frame = index // n
+    i = index - frame * n
+    acc = wp.vec3(0.0)
+    for c in range(offsets[i], offsets[i + 1]):
+        acc = acc + face_matrices[frame * num_faces + corner_faces[c]] * corner_vectors[c]
+    rhs[index] = acc

@@ -73,6 +73,10 @@ _EXPORTS = {
     "skin_dqs": "skinning",
     "skin_faces": "skinning",
     "PoissonStitcher": "stitching",
+    "ContextDeformer": "context",
+    "PoseSpaceWeights": "context",
+    "pose_distance": "context",
+    "context_deform": "context",
     "demo_character": "demo",
 }
 

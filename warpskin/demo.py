@@ -53,11 +53,35 @@ def demo_animation(frames: int = 61, duration: float = 2.0) -> Animation:
     return Animation(q, np.zeros((frames, 3)), duration=duration, name="demo animation")
 
 
-def demo_character(*, segments: int = 32, rings: int = 60, frames: int = 61) -> Character:
-    """The built-in arm: mesh, skeleton, geometric handles, 2-second animation."""
+def demo_character(*, segments: int = 32, rings: int = 60, frames: int = 61, examples: bool = False) -> Character:
+    """The built-in arm: mesh, skeleton, geometric handles, 2-second animation;
+    with examples=True also example poses for context-aware deformation."""
     from .handles import select_handles
 
     mesh = tube_mesh(segments=segments, rings=rings)
     skeleton = demo_skeleton()
     handles = select_handles(mesh, skeleton)
-    return Character(mesh, skeleton, handles, demo_animation(frames), name="demo arm")
+    character = Character(mesh, skeleton, handles, demo_animation(frames), name="demo arm")
+    if examples:
+        character.examples = demo_examples(character)
+    return character
+
+
+def demo_examples(character: Character) -> list:
+    """Three examples: the rest pose (so that corrections fade out there), and the
+    arm posed by dual quaternion skinning, which keeps the elbow's volume and
+    does not collapse under the twist, halfway and at the animation's peak."""
+    from .character import Example
+    from .kinematics import forward_kinematics
+    from .skinning import Skinner
+    from .weights import harmonic_weights
+
+    W = harmonic_weights(character.mesh, character.handles, skeleton=character.skeleton)
+    anim = character.animation
+    peak = int(np.argmax(np.abs(anim.rotations[:, 1, 2])))  # largest bend
+    half = int(np.argmin(np.abs(np.arange(peak) - peak / 2)))
+    poses = anim.rotations[[half, peak]]
+    R, t = forward_kinematics(character.skeleton, poses)
+    shapes = Skinner(character.mesh, W).dqs(R, t)
+    rest = Example(character.mesh, np.tile([0.0, 0.0, 0.0, 1.0], (character.skeleton.num_bones, 1)), name="eg0")
+    return [rest] + [Example(Mesh(V, character.mesh.faces), q, name=f"eg{j + 1}") for j, (V, q) in enumerate(zip(shapes, poses))]

@@ -67,14 +67,18 @@ class PoissonStitcher:
         self._corner_faces = dev.to_warp(order // 3, wp.int32, device=d)
         self._corner_vectors = dev.to_warp(corner_vectors.reshape(-1, 3)[order], wp.vec3, device=d)
 
-    def right_hand_side(self, face_rotations: "wp.array", num_frames: int, *, threads=None) -> "wp.array":
-        """(L*n,) vec3 device array G^T A T for face rotations (L*m,) quats on the device."""
+    def right_hand_side(self, face_transforms: "wp.array", num_frames: int, *, threads=None) -> "wp.array":
+        """(L*n,) vec3 device array G^T A T for per-face rotations ((L*m,) wp.quat)
+        or general per-face linear maps ((L*m,) wp.mat33), on the device."""
         n, m = self.mesh.num_vertices, self.mesh.num_faces
+        if face_transforms.shape != (num_frames * m,):
+            raise ValueError(f"stitch: expected {num_frames} x {m} face transforms, found shape {face_transforms.shape}")
+        kernel = kf.gather_poisson_rhs_matrices if face_transforms.dtype == wp.mat33 else kf.gather_poisson_rhs
         rhs = wp.empty(num_frames * n, dtype=wp.vec3, device=self.device)
         dev.launch(
-            kf.gather_poisson_rhs,
+            kernel,
             num_frames * n,
-            [self._offsets, self._corner_faces, self._corner_vectors, face_rotations, m],
+            [self._offsets, self._corner_faces, self._corner_vectors, face_transforms, m],
             [rhs],
             device=self.device,
             threads=threads,
@@ -98,14 +102,18 @@ class PoissonStitcher:
             out[:, self.free] = X.reshape(self.free.size, L, 3).transpose(1, 0, 2)
         return out
 
-    def stitch(self, face_rotations, fixed_positions, *, threads=None) -> np.ndarray:
-        """Positions (L, n, 3) from face rotations (L, m, 4) xyzw (host) or (L*m,) (device)."""
+    def stitch(self, face_transforms, fixed_positions, *, threads=None) -> np.ndarray:
+        """Positions (L, n, 3) from per-face rotations (L, m, 4) xyzw or linear
+        maps (L, m, 3, 3) on the host, or their flat device arrays (L*m,)."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
-        L = fixed.shape[0]
-        if not isinstance(face_rotations, wp.array):
-            q = np.asarray(face_rotations, dtype=np.float64)
-            if q.shape != (L, self.mesh.num_faces, 4):
-                raise ValueError(f"face_rotations: expected ({L}, {self.mesh.num_faces}, 4), found {q.shape}")
-            face_rotations = dev.to_warp(q.reshape(-1, 4), wp.quat, device=self.device, name="face_rotations")
-        rhs = self.right_hand_side(face_rotations, L, threads=threads).numpy().reshape(L, -1, 3)
+        L, m = fixed.shape[0], self.mesh.num_faces
+        if not isinstance(face_transforms, wp.array):
+            a = np.asarray(face_transforms, dtype=np.float64)
+            if a.shape == (L, m, 4):
+                face_transforms = dev.to_warp(a.reshape(-1, 4), wp.quat, device=self.device, name="face_rotations")
+            elif a.shape == (L, m, 3, 3):
+                face_transforms = dev.to_warp(a.reshape(-1, 3, 3), wp.mat33, device=self.device, name="face_matrices")
+            else:
+                raise ValueError(f"face transforms: expected ({L}, {m}, 4) quaternions or ({L}, {m}, 3, 3) matrices, found {a.shape}")
+        rhs = self.right_hand_side(face_transforms, L, threads=threads).numpy().reshape(L, -1, 3)
         return self.solve(rhs, fixed)

@@ -1,0 +1,371 @@
+"""Context-aware deformation from example poses (Weber, Sorkine, Lipman,
+Gotsman 2007; ../shared/MATH.md, section 7), per vertex and per face.
+
+Examples S_j (meshes with the rest triangulation) come with their poses P_j
+(relative bone rotations, like one frame of an animation). They sit where the
+rest mesh sits: their poses are posed without root motion.
+
+- :func:`pose_distance` and :class:`PoseSpaceWeights` give a_j(P): radial basis
+  functions of the distance between poses, interpolating a_j(P_i) = [i = j],
+  then normalized to sum to 1.
+- :class:`ContextDeformer` unposes the examples once (per vertex: through the
+  inverse LBS transform; per face: through the inverse per-face rotation and a
+  Poisson stitch, then deformation gradients and their polar factors) and
+  deforms batches of frames with Warp kernels.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import warp as wp
+from scipy.spatial.transform import Rotation
+
+from . import device as dev
+from .character import Example
+from .kinematics import forward_kinematics
+from .mesh import Mesh
+from .rotations import quaternion_to_matrix, validate_quaternions
+from .skinning import Skinner
+from warpskin.kernels import context as kc
+
+POSE_KERNELS = {
+    # phi(r) for r = pose distance / scale
+    "gaussian": lambda r: np.exp(-(r**2)),
+    "inverse_multiquadric": lambda r: 1.0 / np.sqrt(1.0 + r**2),
+}
+# |det| of a blended LBS matrix below this makes the unposing ill-posed
+SINGULAR_DETERMINANT = 1e-6
+
+
+def pose_distance(a, b) -> np.ndarray:
+    """Distance between poses, broadcasting over leading axes: a, b (..., K, 4) xyzw.
+
+    sqrt(sum_k theta_k^2) with theta_k the angle (radians) of the rotation that
+    takes bone k of one pose to the other. It depends on each quaternion only up
+    to sign (q and -q are one rotation): theta = 4 atan2(|a - b'|, |a + b'|)
+    with b' = +-b in a's hemisphere, accurate for small and large angles.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    sign = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    b = sign * b
+    theta = 4.0 * np.arctan2(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
+    return np.sqrt(np.sum(theta**2, axis=-1))
+
+
+class PoseSpaceWeights:
+    """a_j(P) = sum_t c_jt phi(|P - P_t| / scale), with a_j(P_i) = [i = j], normalized.
+
+    example_poses : (J, K, 4) xyzw relative bone rotations
+    kernel : "inverse_multiquadric" (1 / sqrt(1 + r^2), default) or "gaussian" (exp(-r^2))
+    scale : distance scale of phi, radians (default: half the mean distance from
+        each example pose to its nearest other one; 1 for a single example)
+
+    Why these defaults: along the animations of the shared context-aware
+    character and of the demo arm, they keep every a_j >= -0.12 (the Gaussian
+    at the same scale dips to -0.23, and both overshoot more at larger scales);
+    much smaller scales make a_j jump from one example to the next.
+
+    The J x J system is solved once. Frames where sum_j a_j cancels to
+    rounding noise (or every phi underflows, far from all examples with the
+    Gaussian) cannot be normalized: they get a = 0 (no correction) and a warning.
+    """
+
+    def __init__(self, example_poses, *, kernel: str = "inverse_multiquadric", scale: float | None = None, names=None):
+        P = validate_quaternions(np.asarray(example_poses, dtype=np.float64), name="example poses")
+        if P.ndim != 3 or P.shape[0] == 0:
+            raise ValueError(f"example poses: expected (J, K, 4) with J >= 1, found {P.shape}")
+        if kernel not in POSE_KERNELS:
+            raise ValueError(f"pose-space kernel must be one of {sorted(POSE_KERNELS)}, found {kernel!r}")
+        J = P.shape[0]
+        names = list(names) if names is not None else [f"example {j}" for j in range(J)]
+        D = pose_distance(P[:, None], P[None])
+        for i in range(J):
+            for j in range(i + 1, J):
+                if D[i, j] < 1e-9:
+                    raise ValueError(f"{names[i]} and {names[j]} have the same pose: the pose-space weights would be undefined")
+        if scale is None:
+            scale = 0.5 * float(np.mean(np.min(D + np.diag(np.full(J, np.inf)), axis=1))) if J > 1 else 1.0
+        if not np.isfinite(scale) or scale <= 0:
+            raise ValueError(f"pose-space scale must be a positive number of radians, found {scale}")
+        self.poses, self.kernel, self.scale, self.names = P, kernel, float(scale), names
+        phi = POSE_KERNELS[kernel](D / self.scale)
+        cond = np.linalg.cond(phi)
+        if not np.isfinite(cond) or cond > 1e12:
+            raise ValueError(f"pose-space system is singular (condition {cond:.3g}) with kernel {kernel!r} and scale {self.scale:.3g}; try another scale")
+        self.coefficients = np.linalg.solve(phi, np.eye(J))  # (J, J): a(P) = phi(P) @ C
+
+    @property
+    def num_examples(self) -> int:
+        return self.poses.shape[0]
+
+    def __call__(self, poses) -> np.ndarray:
+        """(L, J) float64 weights for poses (L, K, 4) (or one pose (K, 4) -> (1, J))."""
+        P = validate_quaternions(np.asarray(poses, dtype=np.float64), name="poses")
+        if P.ndim == 2:
+            P = P[None]
+        if P.shape[1:] != self.poses.shape[1:]:
+            raise ValueError(f"poses: expected (L, {self.poses.shape[1]}, 4) to match the examples, found {P.shape}")
+        phi = POSE_KERNELS[self.kernel](pose_distance(P[:, None], self.poses[None]) / self.scale)  # (L, J)
+        raw = phi @ self.coefficients
+        total = raw.sum(axis=1, keepdims=True)
+        # sum_j a_j cancels (or phi underflows): the normalization would be noise
+        magnitude = np.abs(phi) @ np.abs(self.coefficients).sum(axis=1)
+        degenerate = ~(np.abs(total[:, 0]) > 1e-8 * magnitude)
+        if degenerate.any():
+            warnings.warn(
+                f"{int(degenerate.sum())} frames (first: {int(np.flatnonzero(degenerate)[0])}) are too far from every example pose "
+                f"to normalize the pose-space weights (scale {self.scale:.3g} rad); they get no example correction",
+                stacklevel=2,
+            )
+        return np.where(degenerate[:, None], 0.0, raw / np.where(degenerate[:, None], 1.0, total))
+
+
+def deformation_gradients(rest_vertices, vertices, faces) -> np.ndarray:
+    """Per-face 3x3 linear maps taking the rest triangles to the given ones.
+
+    rest_vertices (n, 3), vertices (..., n, 3), faces (m, 3) -> (..., m, 3, 3).
+    Each maps the rest edges e1, e2 and unit normal to the deformed edges and
+    unit normal (so it has no stretch across the surface). Degenerate rest
+    triangles (zero area) get the identity.
+    """
+    F = np.asarray(faces)
+
+    def frames(V):
+        e1 = V[..., F[:, 1], :] - V[..., F[:, 0], :]
+        e2 = V[..., F[:, 2], :] - V[..., F[:, 0], :]
+        normal = np.cross(e1, e2)
+        length = np.linalg.norm(normal, axis=-1, keepdims=True)
+        return np.stack([e1, e2, normal / np.where(length > 0, length, 1.0)], axis=-1), length[..., 0]
+
+    rest, area2 = frames(np.asarray(rest_vertices, dtype=np.float64))
+    scale = np.max(np.abs(rest_vertices)) if np.size(rest_vertices) else 1.0
+    good = area2 > 1e-12 * max(scale, 1e-300) ** 2
+    inverse = np.tile(np.eye(3), (F.shape[0], 1, 1))
+    inverse[good] = np.linalg.inv(rest[good])
+    deformed, _ = frames(np.asarray(vertices, dtype=np.float64))
+    out = deformed @ inverse
+    out[..., ~good, :, :] = np.eye(3)
+    return out
+
+
+def polar_decomposition(matrices):
+    """T = Q S with Q a rotation (det +1) and S symmetric, for (..., 3, 3) T.
+
+    From the SVD T = U Sigma V^T: Q = U D V^T and S = V D Sigma V^T with
+    D = diag(1, 1, det(U V^T)), so a reflection (a flipped triangle) stays in S.
+    """
+    T = np.asarray(matrices, dtype=np.float64)
+    U, sigma, Vt = np.linalg.svd(T)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    D = np.ones(T.shape[:-2] + (3,))
+    D[..., 2] = d
+    Q = (U * D[..., None, :]) @ Vt
+    S = np.swapaxes(Vt, -1, -2) @ ((D * sigma)[..., :, None] * Vt)
+    return Q, S
+
+
+class ContextDeformer:
+    """Context-aware deformation of one mesh from example poses.
+
+    mesh : Mesh (n vertices, m faces)
+    weights : (n, K) skinning weights
+    skeleton : Skeleton (K bones)
+    examples : list of :class:`warpskin.Example` (J of them; may be empty)
+    max_influences : top-k influences for the blended transforms (None: all K)
+    kernel, scale : of the pose-space weights (see :class:`PoseSpaceWeights`)
+    include_rest : also use the rest pose as an example with no correction, so
+        that corrections fade out towards the rest pose
+    device, threads : as for :class:`warpskin.Skinner`
+
+    Attributes: ``displacements`` (J, n, 3) float64, the unposed per-vertex
+    corrections d_j; ``unposed_examples`` (J, n, 3), the per-face unposed
+    examples Sbar_j (built on first per-face use).
+    """
+
+    def __init__(self, mesh: Mesh, weights, skeleton, examples, *, max_influences: int | None = 4, kernel: str = "inverse_multiquadric",
+                 scale: float | None = None, include_rest: bool = False, device=None, threads=None):
+        self.skinner = Skinner(mesh, weights, skeleton=skeleton, max_influences=max_influences, device=device, threads=threads)
+        self.mesh, self.skeleton, self.device = mesh, skeleton, self.skinner.device
+        K = skeleton.num_bones
+        examples = [self._checked(e, j) for j, e in enumerate(examples)]
+        if include_rest and examples:
+            identity = np.tile([0.0, 0.0, 0.0, 1.0], (K, 1))
+            examples = [Example(mesh, identity, name="rest")] + examples
+        self.examples = examples
+        J = len(examples)
+        self.pose_weights = PoseSpaceWeights([e.rotations for e in examples], kernel=kernel, scale=scale,
+                                             names=[e.name for e in examples]) if J else None
+        self._face = None
+        if not J:
+            self.displacements = np.zeros((0, mesh.num_vertices, 3))
+            return
+        R, t = forward_kinematics(skeleton, np.stack([e.rotations for e in examples]), device=self.device)
+        self._example_pose = self.skinner.pose(R, t)
+        self.displacements = self._unpose_vertices()
+        self._displacements = dev.to_warp(self.displacements, wp.vec3, device=self.device, name="displacements")
+
+    def _checked(self, example, j):
+        name = getattr(example, "name", f"example {j}")
+        n, K = self.mesh.num_vertices, self.skeleton.num_bones
+        V = np.asarray(example.mesh.vertices, dtype=np.float64)
+        if V.shape != (n, 3) or not np.array_equal(example.mesh.faces, self.mesh.faces):
+            raise ValueError(f"{name}: an example must share the rest mesh's {n} vertices and {self.mesh.num_faces} faces, "
+                             f"found {V.shape[0]} vertices and {example.mesh.num_faces} faces")
+        if not np.all(np.isfinite(V)):
+            raise ValueError(f"{name}: vertices contain NaN or infinite values")
+        q = np.asarray(example.rotations, dtype=np.float64)
+        if q.shape != (K, 4):
+            raise ValueError(f"{name}: expected a pose of ({K}, 4) rotations, found {q.shape}")
+        return Example(example.mesh, validate_quaternions(q, name=f"{name} pose"), name=name)
+
+    @property
+    def num_examples(self) -> int:
+        return len(self.examples)
+
+    # ------------------------------------------------------------ per vertex
+    def _unpose_vertices(self) -> np.ndarray:
+        """d_ji = T(P_j, w(i))^-1 v_ji - v0_i in a kernel; (J, n, 3) float64."""
+        sk, pose = self.skinner, self._example_pose
+        J, n = self.num_examples, self.mesh.num_vertices
+        points = dev.to_warp(np.stack([e.mesh.vertices for e in self.examples]), wp.vec3, device=self.device, name="example vertices")
+        disp = wp.empty((J, n), dtype=wp.vec3, device=self.device)
+        det = wp.empty((J, n), dtype=wp.float32, device=self.device)
+        dev.launch(kc.unpose_vertices, J * n, [sk._rest, points, sk._ids, sk._w, pose.matrices, pose.translations],
+                   [disp, det], device=self.device, threads=sk.threads)
+        det = det.numpy()
+        bad = np.argwhere(np.abs(det) < SINGULAR_DETERMINANT)
+        if bad.size:
+            j, i = bad[0]
+            raise ValueError(
+                f"{self.examples[j].name}: the blended LBS transform is singular at {int((np.abs(det[j]) < SINGULAR_DETERMINANT).sum())} "
+                f"vertices (first: vertex {i}, det {det[j, i]:.3g}); the example cannot be unposed there"
+            )
+        return disp.numpy().astype(np.float64)
+
+    def weights_for(self, rotations) -> np.ndarray:
+        """Pose-space weights (L, J) of poses (L, K, 4) relative rotations."""
+        if self.pose_weights is None:
+            return np.zeros((np.shape(rotations)[0] if np.ndim(rotations) == 3 else 1, 0))
+        return self.pose_weights(rotations)
+
+    def deform(self, rotations, root_positions=None, *, method: str = "vertex", face_blend: str = "polar",
+               root_motion: str = "auto") -> np.ndarray:
+        """Deform frames: (L, n, 3) float64.
+
+        rotations : (L, K, 4) or (K, 4) relative bone rotations (an animation's
+            frames); root_positions, root_motion : as for forward_kinematics.
+        method : "vertex" (Eq. 7) or "face" (per-face rotations, blended example
+            gradients, Poisson stitching).
+        face_blend : "polar" (Eq. 10, rotations blended in log space) or
+            "linear" (Eq. 9); only for method="face".
+        """
+        if method not in ("vertex", "face"):
+            raise ValueError(f"method must be 'vertex' or 'face', found {method!r}")
+        if face_blend not in ("polar", "linear"):
+            raise ValueError(f"face_blend must be 'polar' or 'linear', found {face_blend!r}")
+        q = np.asarray(rotations, dtype=np.float64)
+        q = q[None] if q.ndim == 2 else q
+        R, t = forward_kinematics(self.skeleton, q, root_positions, root_motion=root_motion, device=self.device)
+        pose = self.skinner.pose(R, t)
+        a = self.weights_for(q)
+        if method == "vertex":
+            return self._deform_vertices(pose, a)
+        return self._deform_faces(pose, a, face_blend)
+
+    def _deform_vertices(self, pose, a) -> np.ndarray:
+        sk = self.skinner
+        if not self.num_examples:
+            return sk.lbs(pose)
+        n = self.mesh.num_vertices
+        out = wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device)
+        dev.launch(kc.deform_vertices, pose.num_frames * n,
+                   [sk._rest, sk._ids, sk._w, pose.matrices, pose.translations, self._displacements,
+                    dev.to_warp(a, wp.float32, device=self.device, name="pose weights")],
+                   [out], device=self.device, threads=sk.threads)
+        return out.numpy().astype(np.float64).reshape(pose.num_frames, n, 3)
+
+    # ------------------------------------------------------------ per face
+    @property
+    def unposed_examples(self) -> np.ndarray:
+        return self._face_data()["unposed"]
+
+    def _face_data(self) -> dict:
+        """Unpose the examples per face and precompute their gradients (once)."""
+        if self._face is None:
+            sk, pose, J = self.skinner, self._example_pose, self.num_examples
+            m = self.mesh.num_faces
+            V0, F = self.mesh.vertices, self.mesh.faces
+            stitcher = sk.stitcher
+            face_q = sk.face_rotations_device(pose).numpy().astype(np.float64).reshape(J, m, 4)
+            R_f = quaternion_to_matrix(face_q / np.linalg.norm(face_q, axis=-1, keepdims=True))
+            to_example = deformation_gradients(V0, np.stack([e.mesh.vertices for e in self.examples]), F)
+            unposing = np.swapaxes(R_f, -1, -2) @ to_example  # R_f^-1 D_jf
+            anchors = sk._anchors
+            unposed = stitcher.stitch(unposing, V0[anchors][None] + self.displacements[:, anchors], threads=sk.threads)
+            T = deformation_gradients(V0, unposed, F)
+            Q, S = polar_decomposition(T)
+            rotvec = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(J, m, 3)
+            d = self.device
+            self._face = dict(
+                unposed=unposed, gradients=T, rotations=Q, stretches=S,
+                gradients_device=dev.to_warp(T, wp.mat33, device=d, name="face gradients"),
+                rotvec_device=dev.to_warp(rotvec, wp.vec3, device=d, name="face rotation vectors"),
+                stretches_device=dev.to_warp(S, wp.mat33, device=d, name="face stretches"),
+            )
+        return self._face
+
+    def face_matrices_device(self, face_rotations, pose_weights, *, face_blend: str = "polar", gradients=None) -> "wp.array":
+        """Per-face maps R'_f (L*m,) mat33 from face rotations (L*m,) quats on the
+        device and weights (L, J). gradients: (J, m, 3, 3) instead of the
+        examples' own (for tests of Eq. 9 against Eq. 10)."""
+        m = self.mesh.num_faces
+        a = np.asarray(pose_weights, dtype=np.float64)
+        L = a.shape[0]
+        d = self.device
+        if gradients is None:
+            data = self._face_data()
+            T_dev, rv_dev, S_dev = data["gradients_device"], data["rotvec_device"], data["stretches_device"]
+        else:
+            T = np.asarray(gradients, dtype=np.float64)
+            Q, S = polar_decomposition(T)
+            rv = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(T.shape[:2] + (3,))
+            T_dev, rv_dev, S_dev = (dev.to_warp(T, wp.mat33, device=d), dev.to_warp(rv, wp.vec3, device=d), dev.to_warp(S, wp.mat33, device=d))
+        a_dev = dev.to_warp(a, wp.float32, device=d, name="pose weights")
+        out = wp.empty(L * m, dtype=wp.mat33, device=d)
+        if face_blend == "linear":
+            dev.launch(kc.blend_face_gradients, L * m, [face_rotations, a_dev, T_dev], [out], device=d, threads=self.skinner.threads)
+        else:
+            dev.launch(kc.blend_face_polar, L * m, [face_rotations, a_dev, rv_dev, S_dev], [out], device=d, threads=self.skinner.threads)
+        return out
+
+    def _anchor_positions(self, pose, a) -> np.ndarray:
+        """(L, c, 3): the stitching's fixed vertices at their per-vertex context
+        positions R_b (v0 + sum_j a_j d_j) + t_b (each fully owned by bone b)."""
+        sk = self.skinner
+        anchors, bones = sk._anchors, sk._anchor_bones
+        corrected = self.mesh.vertices[anchors][None] + np.einsum("lj,jcd->lcd", a, self.displacements[:, anchors])
+        R = quaternion_to_matrix(pose.rotations[:, bones])
+        return np.einsum("lcij,lcj->lci", R, corrected) + pose.host_translations[:, bones]
+
+    def _deform_faces(self, pose, a, face_blend) -> np.ndarray:
+        sk = self.skinner
+        if not self.num_examples:
+            return sk.faces(pose)
+        stitcher = sk.stitcher
+        face_q = sk.face_rotations_device(pose)
+        matrices = self.face_matrices_device(face_q, a, face_blend=face_blend)
+        return stitcher.stitch(matrices, self._anchor_positions(pose, a), threads=sk.threads)
+
+
+def context_deform(character, weights, rotations=None, root_positions=None, *, method: str = "vertex", device=None, **options) -> np.ndarray:
+    """One-off context-aware deformation of a character's animation (or the given
+    frames): (L, n, 3). options go to :class:`ContextDeformer`."""
+    deformer = ContextDeformer(character.mesh, weights, character.skeleton, character.examples, device=device, **options)
+    if rotations is None:
+        rotations, root_positions = character.animation.rotations, character.animation.root_positions
+    return deformer.deform(rotations, root_positions, method=method)
