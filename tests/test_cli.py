@@ -22,6 +22,15 @@ def demo_folder(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def context_folder(tmp_path_factory):
+    """The arm with three example poses (rest, and DQS shapes halfway and at the peak)."""
+    from warpskin import demo_character, save_character
+
+    c = demo_character(segments=12, rings=16, frames=9, examples=True)
+    return save_character(c, tmp_path_factory.mktemp("ctx") / "arm")
+
+
+@pytest.fixture(scope="module")
 def multi_piece_folder(tmp_path_factory):
     """The arm plus a detached sphere without any handle vertex."""
     from test_weights import multi_piece_character
@@ -58,6 +67,20 @@ def test_render_compare(demo_folder, tmp_path):
     assert len(frames) == 7 and frames[0].shape[:2] == (64, 3 * 96)
 
 
+def test_render_context_against_lbs(context_folder, tmp_path):
+    from test_render import _read_video
+
+    out = tmp_path / "ctx.mp4"
+    r = run("render", str(context_folder), "--method", "context", "--compare", "lbs", "context-face", "--duration", "1", "--fps", "4",
+            "--size", "96x64", "--no-progress", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "context (per vertex) | LBS | context (per face)" in r.stdout
+    frames = _read_video(out)
+    assert len(frames) == 5 and frames[0].shape[:2] == (64, 3 * 96)
+    r = run("info", str(context_folder))
+    assert "examples       3" in r.stdout
+
+
 def test_multi_piece_render(multi_piece_folder, tmp_path):
     out = tmp_path / "pieces.gif"
     r = run("render", str(multi_piece_folder), "--method", "face", "--fps", "2", "--duration", "1", "--size", "64x64", "--no-progress", "--out", str(out))
@@ -76,6 +99,7 @@ def test_multi_piece_render(multi_piece_folder, tmp_path):
         (["render", "/no/such/folder", "--out", "x.mp4"], "no such directory"),
         (["render", "{demo}", "--out", "x.avi", "--no-progress"], ".mp4 or .gif"),
         (["render", "{demo}", "--weights", "{demo}/rest.obj", "--out", "x.mp4"], "suffix"),
+        (["render", "{demo}", "--method", "context", "--out", "x.mp4", "--no-progress"], "needs example poses"),
     ],
 )
 def test_bad_input_is_one_line(demo_folder, tmp_path, args, message):

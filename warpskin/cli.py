@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("skeleton", "lbs", "dqs", "face")
+METHODS = ("skeleton", "lbs", "dqs", "face", "context", "context-face")
 MIN_DEFAULT_DURATION = 2.0
-TITLES = {"skeleton": "skeleton", "lbs": "LBS", "dqs": "DQS", "face": "per-face"}
+TITLES = {"skeleton": "skeleton", "lbs": "LBS", "dqs": "DQS", "face": "per-face",
+          "context": "context (per vertex)", "context-face": "context (per face)"}
 
 
 class CommandError(ValueError):
@@ -48,7 +49,11 @@ def _weights_for(character, weights_file=None, *, progress=True):
     return harmonic_weights(character.mesh, character.handles, skeleton=character.skeleton, unhandled="nearest")
 
 
-def _frames_for(character, method, rotations, translations, skinner):
+def _frames_for(character, method, rotations, translations, skinner, anim=None, deformer=None, face_blend="polar"):
+    if method == "context":
+        return deformer.deform(anim.rotations, anim.root_positions)
+    if method == "context-face":
+        return deformer.deform(anim.rotations, anim.root_positions, method="face", face_blend=face_blend)
     if method == "skeleton":
         return np.repeat(character.mesh.vertices[None], rotations.shape[0], axis=0)
     if method == "lbs":
@@ -58,7 +63,8 @@ def _frames_for(character, method, rotations, translations, skinner):
     return skinner.faces(rotations, translations)
 
 
-def render_character(character, methods, out, *, duration=None, fps=30.0, size=(640, 480), device=None, weights_file=None, progress=True):
+def render_character(character, methods, out, *, duration=None, fps=30.0, size=(640, 480), device=None, weights_file=None, progress=True,
+                     face_blend="polar"):
     """Animate ``character`` with each method (side by side) into ``out``."""
     from .kinematics import forward_kinematics, posed_bones
     from .render import Panel, render_video
@@ -70,13 +76,19 @@ def render_character(character, methods, out, *, duration=None, fps=30.0, size=(
     anim = character.animation.resample(duration=duration, fps=fps, device=device)
     R, t = forward_kinematics(character.skeleton, anim.rotations, anim.root_positions, device=device)
     heads, tails = posed_bones(character.skeleton, R, t)
-    skinner = None
+    skinner = deformer = None
+    if any(m.startswith("context") for m in methods) and not character.examples:
+        raise CommandError(f"{character.name}: --method context needs example poses (egN.obj with egN.dmat) in the character folder")
     if any(m != "skeleton" for m in methods):
         W = _weights_for(character, weights_file, progress=progress)
         skinner = Skinner(character.mesh, W, skeleton=character.skeleton, device=device)
+        if any(m.startswith("context") for m in methods):
+            from .context import ContextDeformer
+
+            deformer = ContextDeformer(character.mesh, W, character.skeleton, character.examples, device=device)
     panels = []
     for m in methods:
-        frames = _frames_for(character, m, R, t, skinner)
+        frames = _frames_for(character, m, R, t, skinner, anim, deformer, face_blend)
         tex = character.texture if character.mesh.uvs is not None else None
         panels.append(
             Panel(frames, character.mesh.faces, TITLES[m] if len(methods) > 1 else "", heads, tails,
@@ -139,7 +151,8 @@ def cmd_render(args):
     methods = [args.method] + [m for m in (args.compare or []) if m != args.method]
     c = load_character(args.folder)
     path, frames, seconds = render_character(c, methods, args.out, duration=args.duration, fps=args.fps, size=args.size,
-                                             device=args.device, weights_file=args.weights, progress=not args.no_progress)
+                                             device=args.device, weights_file=args.weights, progress=not args.no_progress,
+                                             face_blend=args.face_blend)
     print(f"wrote {path.resolve()} ({frames} frames, {' | '.join(TITLES[m] for m in methods)}, {frames / seconds:.1f} frames/s)")
 
 
@@ -183,9 +196,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="render a character's animation to a video")
     p.add_argument("folder", help="character folder")
-    p.add_argument("--method", choices=METHODS, default="lbs", help="deformation to show (default lbs)")
+    p.add_argument("--method", choices=METHODS, default="lbs",
+                   help="deformation to show (default lbs); context and context-face learn from the folder's example poses")
     p.add_argument("--compare", nargs="+", choices=METHODS, help="more methods, side by side with --method")
     p.add_argument("--weights", help="weights file (.npz/.dmat) instead of solving them")
+    p.add_argument("--face-blend", choices=("polar", "linear"), default="polar",
+                   help="context-face: blend the examples' gradients as polar factors (Eq. 10, default) or linearly (Eq. 9)")
     video_options(p)
     p.set_defaults(func=cmd_render)
 
