@@ -269,6 +269,50 @@ def bench_faces(device, label, sk, pose):
            note="kernels + transfers + solve, ratio vs one back-substitution")
 
 
+def bench_context(device, c):
+    """Context-aware deformation of a character with examples: per vertex (one
+    frame and the whole animation per launch, against LBS) and per face."""
+    W = _weights(c)
+    cd = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples, device=device)
+    n, J = c.mesh.num_vertices, cd.num_examples
+    rot, rootpos = c.animation.rotations, c.animation.root_positions
+    R, t = ws.forward_kinematics(c.skeleton, rot, rootpos, device=device)
+    a = cd.weights_for(rot)
+    for frames in (1, len(rot)):
+        pose = cd.skinner.pose(R[:frames], t[:frames])
+        a_dev = wp.array(a[:frames].astype(np.float32), dtype=wp.float32, device=device)
+        out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+        ctx = timeit(lambda: cd.vertices_device(pose, a_dev, out), device=device)
+        lbs = timeit(lambda: cd.skinner.lbs_device(pose, out), device=device)
+        nbytes = n * (12 + 8 * cd.skinner.influences + 12 * J) + frames * n * 12
+        row = dict(device=str(device), case=c.name, method="context per vertex", vertices=n, bones=c.skeleton.num_bones, frames=frames,
+                   ms_per_frame=1e3 * ctx / frames, mvert_per_s=n * frames / ctx / 1e6, gb_per_s=nbytes / ctx / 1e9, ratio=ctx / lbs,
+                   note=f"ratio = context / LBS kernel time; {J} examples")
+        if COPY_BW.get(str(device)):
+            row["pct_copy"] = 100 * row["gb_per_s"] / COPY_BW[str(device)]
+        record(**row)
+    host_weights = host_time(lambda: cd.weights_for(rot))
+    record(device="cpu", case=c.name, method="context pose-space weights", frames=len(rot), ms_per_frame=1e3 * host_weights / len(rot),
+           note=f"host numpy, {J} examples")
+    def unpose_faces():
+        cd._face = None  # drop the cached per-face data so that it is built again
+        cd._face_data()
+
+    build = host_time(unpose_faces, repeats=1, warmup=0)
+    record(device=str(device), case=c.name, method="context per face: unpose examples", ms_per_frame=1e3 * build,
+           note="once per character: face rotations, J Poisson stitches, gradients, polar factors")
+    pose = cd.skinner.pose(R[:1], t[:1])
+    face_q = cd.skinner.face_rotations_device(pose)
+    a1 = a[:1]
+    for blend in ("polar", "linear"):
+        blend_t = timeit(lambda: cd.face_matrices_device(face_q, a1, face_blend=blend), device=device)
+        whole = host_time(lambda: cd.deform(rot[:1], rootpos[:1], method="face", face_blend=blend))
+        record(device=str(device), case=c.name, method=f"context per face ({blend}): blend kernel", vertices=n, frames=1, ms_per_frame=1e3 * blend_t,
+               note=f"{c.mesh.num_faces} faces")
+        record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole,
+               note="FK + weights + kernels + transfers + solve")
+
+
 def bench_weights(character, target):
     """Harmonic weights on an upsampled character: warpskin vs igl.harmonic, same input."""
     import igl
@@ -308,7 +352,7 @@ def main():
     bones = [int(b) for b in args.bones.split(",")]
     have_shared = SHARED.is_dir()
     chars = [load(n) for n in ("hand", "cylinder", "context-aware")] if have_shared else []
-    chars.append(ws.demo_character())
+    chars.append(ws.demo_character(examples=True))
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for device in devices:
         is_cpu = wp.get_device(device).is_cpu
@@ -316,6 +360,8 @@ def main():
             bench_copy(device)
         for c in chars if not args.quick else chars[-1:]:
             bench_character(device, c)
+            if c.examples:
+                bench_context(device, c)
         bench_small_batched(device, chars[0])
         sizes = [20000] if args.quick else [int(s) for s in (args.cpu_sizes if is_cpu else args.gpu_sizes).split(",")]
         for n in sizes:

@@ -278,16 +278,20 @@ class ContextDeformer:
         return self._deform_faces(pose, a, face_blend)
 
     def _deform_vertices(self, pose, a) -> np.ndarray:
-        sk = self.skinner
         if not self.num_examples:
-            return sk.lbs(pose)
-        n = self.mesh.num_vertices
-        out = wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device)
+            return self.skinner.lbs(pose)
+        out = self.vertices_device(pose, dev.to_warp(a, wp.float32, device=self.device, name="pose weights"))
+        return out.numpy().astype(np.float64).reshape(pose.num_frames, -1, 3)
+
+    def vertices_device(self, pose, pose_weights: "wp.array", out=None) -> "wp.array":
+        """Eq. 7 into a (L*n,) vec3 device array: pose a BonePose of global
+        transforms (L frames), pose_weights (L, J) float32 on the device."""
+        sk, n = self.skinner, self.mesh.num_vertices
+        out = wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device) if out is None else out
         dev.launch(kc.deform_vertices, pose.num_frames * n,
-                   [sk._rest, sk._ids, sk._w, pose.matrices, pose.translations, self._displacements,
-                    dev.to_warp(a, wp.float32, device=self.device, name="pose weights")],
+                   [sk._rest, sk._ids, sk._w, pose.matrices, pose.translations, self._displacements, pose_weights],
                    [out], device=self.device, threads=sk.threads)
-        return out.numpy().astype(np.float64).reshape(pose.num_frames, n, 3)
+        return out
 
     # ------------------------------------------------------------ per face
     @property
