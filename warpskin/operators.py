@@ -13,18 +13,29 @@ import scipy.sparse as sp
 DEGENERATE_AREA = 1e-12
 
 
+def _double_areas(V, F):
+    """(m,) doubled triangle areas and the (m,) mask of non-degenerate faces."""
+    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+    scale = double_area.mean() if double_area.size else 0.0
+    return double_area, double_area > DEGENERATE_AREA * scale
+
+
 def _corner_cotangents(V, F):
     """(m, 3) cotangent of the angle at each corner, 0 for degenerate faces, and
     the (m,) doubled areas."""
-    P = V[F]  # (m, 3 corners, 3)
-    double_area = np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
-    scale = double_area.mean() if double_area.size else 0.0
-    good = double_area > DEGENERATE_AREA * scale
-    cot = np.zeros(F.shape, dtype=np.float64)
+    P = V[F]  # (m, 3 corners, 3): one gather
+    cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+    good = double_area > DEGENERATE_AREA * (double_area.mean() if double_area.size else 0.0)
+    inverse = np.zeros_like(double_area)
+    np.divide(1.0, double_area, out=inverse, where=good)
+    cot = np.empty(F.shape, dtype=np.float64)
     for c in range(3):
+        # cot of the angle at corner c: (a . b) / |a x b| with a, b its two edges
         a = P[:, (c + 1) % 3] - P[:, c]
         b = P[:, (c + 2) % 3] - P[:, c]
-        cot[good, c] = np.sum(a[good] * b[good], axis=1) / double_area[good]
+        cot[:, c] = np.einsum("ij,ij->i", a, b) * inverse
     return cot, double_area, good
 
 
@@ -39,15 +50,18 @@ def cotangent_laplacian(vertices, faces) -> sp.csr_matrix:
     i = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
     j = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
     w = 0.5 * np.concatenate([cot[:, 0], cot[:, 1], cot[:, 2]])
-    off = sp.coo_matrix((np.concatenate([w, w]), (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n)).tocsr()
-    return (off - sp.diags(np.asarray(off.sum(axis=1)).ravel())).tocsr()
+    diagonal = -(np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n))
+    everything = np.arange(n)
+    rows = np.concatenate([i, j, everything])
+    cols = np.concatenate([j, i, everything])
+    return sp.coo_matrix((np.concatenate([w, w, diagonal]), (rows, cols)), shape=(n, n)).tocsr()
 
 
 def barycentric_mass(vertices, faces) -> sp.dia_matrix:
     """(n, n) lumped mass: a third of the incident triangle areas per vertex."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    _, double_area, _ = _corner_cotangents(V, F)
+    double_area, _ = _double_areas(V, F)
     mass = np.zeros(V.shape[0])
     for c in range(3):
         np.add.at(mass, F[:, c], double_area / 6.0)
@@ -65,7 +79,7 @@ def hat_gradients(vertices, faces):
     P = V[F]
     cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
     double_area = np.linalg.norm(cross, axis=1)
-    _, _, good = _corner_cotangents(V, F)
+    _, good = _double_areas(V, F)
     grads = np.zeros((F.shape[0], 3, 3))
     unit_n = np.zeros_like(cross)
     unit_n[good] = cross[good] / double_area[good, None]
@@ -82,6 +96,6 @@ def face_pieces(num_vertices: int, faces, vertices=None) -> np.ndarray:
 
     F = np.asarray(faces, dtype=np.int64)
     if vertices is not None:
-        _, _, good = _corner_cotangents(np.asarray(vertices, dtype=np.float64), F)
+        _, good = _double_areas(np.asarray(vertices, dtype=np.float64), F)
         F = F[good]
     return connected_pieces(num_vertices, F)
