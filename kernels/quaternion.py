@@ -64,6 +64,25 @@ def dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
 
 
 @wp.func
+def blended_dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
+    """Normalize the blended dual quaternion (r, d) and apply it to v, in one step.
+
+    With n2 = |r|^2: the rotation is (r v conj(r)) / n2 and the translation
+    2 vec(d conj(r)) / n2 -- the part of d along r drops out of vec(d conj(r)),
+    so no orthogonalization and no square root are needed:
+    v' = ((w^2 - |u|^2) v + 2 (u . v) u + 2 w u x v + 2 (w d_v - d_w u + u x d_v)) / n2,
+    u the vector part of r and w its scalar part.
+    """
+    u = wp.vec3(r[0], r[1], r[2])
+    dv = wp.vec3(d[0], d[1], d[2])
+    w = r[3]
+    n2 = wp.dot(u, u) + w * w
+    rotated = (w * w - wp.dot(u, u)) * v + (2.0 * wp.dot(u, v)) * u + (2.0 * w) * wp.cross(u, v)
+    moved = 2.0 * (w * dv - d[3] * u + wp.cross(u, dv))
+    return (rotated + moved) * (1.0 / n2)
+
+
+@wp.func
 def slerp_shortest(q0: wp.quat, q1: wp.quat, s: float):
     """SLERP from q0 to q1 along the short arc (q1 flipped when q0 . q1 < 0).
 

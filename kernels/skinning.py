@@ -10,12 +10,7 @@ weights 4k, output 12; the per-bone transforms are small and stay in cache.
 """
 import warp as wp
 
-from .quaternion import (
-    align_hemisphere,
-    dual_from_rotation_translation,
-    dual_quat_normalize,
-    dual_quat_transform_point,
-)
+from .quaternion import blended_dual_quat_transform_point, dual_from_rotation_translation
 
 
 @wp.kernel
@@ -103,17 +98,18 @@ def skin_dqs(
     n = rest.shape[0]
     frame = index // n
     i = index - frame * n
-    # pivot: column 0, the heaviest influence
-    pivot_real = dual_real[frame, bone_ids[i, 0]]
-    real = wp.quat(0.0, 0.0, 0.0, 0.0)
-    dual = wp.quat(0.0, 0.0, 0.0, 0.0)
-    for j in range(bone_ids.shape[1]):
+    # pivot: column 0, the heaviest influence; it starts the blend unflipped
+    pivot = bone_ids[i, 0]
+    w0 = weights[i, 0]
+    pivot_real = dual_real[frame, pivot]
+    real = w0 * pivot_real
+    dual = w0 * dual_dual[frame, pivot]
+    for j in range(1, bone_ids.shape[1]):
         b = bone_ids[i, j]
         w = weights[i, j]
         r = dual_real[frame, b]
-        if hemisphere_check != 0 and wp.dot(r, pivot_real) < 0.0:
-            w = -w
+        if hemisphere_check != 0:
+            w = w * wp.sign(wp.dot(r, pivot_real))  # -w across the hemisphere, without a data branch
         real = real + w * r
         dual = dual + w * dual_dual[frame, b]
-    real, dual = dual_quat_normalize(real, dual)
-    posed[index] = dual_quat_transform_point(real, dual, rest[i])
+    posed[index] = blended_dual_quat_transform_point(real, dual, rest[i])

@@ -64,6 +64,7 @@ def _helpers_kernel(
     composed: wp.array(dtype=wp.vec3),
     normalized: wp.array(dtype=wp.vec3),
     slerped: wp.array(dtype=wp.quat),
+    blended: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
     product[i] = kq.quat_product(a[i], b[i])
@@ -79,6 +80,8 @@ def _helpers_kernel(
     # a scaled and perturbed dual quaternion normalizes back to the rigid motion
     rn, dn = kq.dual_quat_normalize(a[i] * 2.5, d * 2.5 + a[i] * 0.3)
     normalized[i] = kq.dual_quat_transform_point(rn, dn, v[i])
+    # the skinning kernel's fused normalize-and-apply, on the same input
+    blended[i] = kq.blended_dual_quat_transform_point(a[i] * 2.5, d * 2.5 + a[i] * 0.3, v[i])
     slerped[i] = kq.slerp_shortest(a[i], b[i], s[i])
 
 
@@ -88,9 +91,9 @@ def test_kernel_helpers_against_scipy(device, rng):
     v, t = rng.normal(size=(N, 3)), rng.normal(size=(N, 3))
     s = rng.uniform(size=N)
     arrays = [wp.array(x.astype(np.float32), dtype=dt, device=device) for x, dt in ((a, wp.quat), (b, wp.quat), (v, wp.vec3), (t, wp.vec3), (s, float))]
-    outs = [wp.empty(N, dtype=dt, device=device) for dt in (wp.quat, wp.vec3, wp.quat, wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.quat)]
+    outs = [wp.empty(N, dtype=dt, device=device) for dt in (wp.quat, wp.vec3, wp.quat, wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.quat, wp.vec3)]
     wp.launch(_helpers_kernel, N, inputs=arrays, outputs=outs, device=device)
-    product, rotated, aligned, dq_point, dq_t, composed, normalized, slerped = (o.numpy().astype(np.float64) for o in outs)
+    product, rotated, aligned, dq_point, dq_t, composed, normalized, slerped, blended = (o.numpy().astype(np.float64) for o in outs)
     Ra, Rb = Rotation.from_quat(a), Rotation.from_quat(b)
     ref_product = (Ra * Rb).as_quat()
     np.testing.assert_allclose(np.abs(np.sum(product * ref_product, -1)), 1, atol=1e-5)
@@ -100,6 +103,7 @@ def test_kernel_helpers_against_scipy(device, rng):
     np.testing.assert_allclose(dq_t, t, atol=1e-5)
     np.testing.assert_allclose(composed, Ra.apply(Rb.apply(v) - t) + t, atol=1e-4)
     np.testing.assert_allclose(normalized, Ra.apply(v) + t, atol=1e-4)
+    np.testing.assert_allclose(blended, Ra.apply(v) + t, atol=1e-4)
     # SLERP: scipy's Slerp between a and the hemisphere-aligned b
     b_short = np.where(np.sum(a * b, -1, keepdims=True) < 0, -b, b)
     ref = np.array([(Rotation.from_quat(a[i]) * Rotation.from_rotvec(s[i] * (Rotation.from_quat(a[i]).inv() * Rotation.from_quat(b_short[i])).as_rotvec())).as_quat() for i in range(N)])
