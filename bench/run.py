@@ -49,6 +49,29 @@ def timeit(fn, *, device, repeats=7, warmup=2, inner=1):
     return statistics.median(samples)
 
 
+def paired(fn_a, fn_b, *, device, repeats=11, warmup=2, inner=1):
+    """Median seconds of fn_a and fn_b, and the median of their paired ratios
+    b / a. The two are timed alternately, so a machine whose speed drifts (a
+    shared or throttled CPU) affects both sides of each ratio alike."""
+    for _ in range(warmup):
+        fn_a()
+        fn_b()
+    wp.synchronize_device(device)
+
+    def once(fn):
+        start = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        wp.synchronize_device(device)
+        return (time.perf_counter() - start) / inner
+
+    a, b = [], []
+    for _ in range(repeats):
+        a.append(once(fn_a))
+        b.append(once(fn_b))
+    return statistics.median(a), statistics.median(b), statistics.median([y / x for x, y in zip(a, b)])
+
+
 def host_time(fn, repeats=5, warmup=1):
     for _ in range(warmup):
         fn()
@@ -117,17 +140,16 @@ def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=
     out = wp.empty(L * n, dtype=wp.vec3, device=device)
     k = sk.influences
     nbytes = lbs_bytes(n, k, L, K)
-    results = {}
-    for method, fn in (("lbs", lambda: sk.lbs_device(pose, out)), ("dqs", lambda: sk.dqs_device(pose, out))):
-        sec = timeit(fn, device=device, repeats=repeats)
-        results[method] = sec
+    lbs, dqs, ratio = paired(lambda: sk.lbs_device(pose, out), lambda: sk.dqs_device(pose, out), device=device, repeats=repeats)
+    results = {"lbs": lbs, "dqs": dqs}
+    for method, sec in results.items():
         row = dict(device=str(device), case=label, method=method, vertices=n, bones=K, frames=L, ms_per_frame=1e3 * sec / L,
                    mvert_per_s=n * L / sec / 1e6, gb_per_s=nbytes / sec / 1e9)
         if COPY_BW.get(str(device)):
             row["pct_copy"] = 100 * row["gb_per_s"] / COPY_BW[str(device)]
         if method == "dqs":
-            row["ratio"] = sec / results["lbs"]
-            row["note"] = "ratio = DQS / LBS time"
+            row["ratio"] = ratio
+            row["note"] = "ratio = DQS / LBS time (median of paired runs)"
         record(**row)
     if peers and L == 1:
         A = bone_matrices(q, t)[0]
@@ -188,13 +210,15 @@ def bench_threads(device_cpu, n, K):
     V, influences, _, q, t = synthetic_rig(n, K, 1)
     mesh = ws.Mesh(V, np.zeros((0, 3), dtype=np.int64))
     out = wp.empty(n, dtype=wp.vec3, device="cpu")
-    res = {}
+    runs = {}
     for threads in (1, None):
         sk = ws.Skinner(mesh, None, influences=influences, device="cpu", threads=threads)
         pose = sk.pose(q, t)
-        res[threads] = timeit(lambda: sk.lbs_device(pose, out), device="cpu", repeats=7)
+        runs[threads] = (lambda sk=sk, pose=pose: sk.lbs_device(pose, out))
+    chunked, single, speedup = paired(runs[None], runs[1], device="cpu", repeats=15)  # ratio = single / chunked
+    res = {1: single, None: chunked}
     record(device="cpu", case=f"threads ({dev.cpu_threads()} cores)", method="lbs chunked vs single launch", vertices=n, bones=K, frames=1,
-           ms_per_frame=1e3 * res[None], ratio=res[1] / res[None], note=f"ratio = single-launch / chunked time ({1e3 * res[1]:.3g} ms single)")
+           ms_per_frame=1e3 * res[None], ratio=speedup, note=f"ratio = single-launch / chunked time, median of paired runs ({1e3 * res[1]:.3g} ms single)")
 
 
 def bench_small_batched(device, character):
@@ -240,11 +264,10 @@ def bench_character(device, c):
     sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
     pose1 = sk.pose(R[:1], t[:1])
     out = wp.empty(n, dtype=wp.vec3, device=device)
-    lbs = timeit(lambda: sk.lbs_device(pose1, out), device=device)
-    dqs = timeit(lambda: sk.dqs_device(pose1, out), device=device)
+    lbs, dqs, ratio = paired(lambda: sk.lbs_device(pose1, out), lambda: sk.dqs_device(pose1, out), device=device)
     record(device=str(device), case=c.name, method="lbs", vertices=n, bones=c.skeleton.num_bones, frames=1, ms_per_frame=1e3 * lbs, mvert_per_s=n / lbs / 1e6)
     record(device=str(device), case=c.name, method="dqs", vertices=n, bones=c.skeleton.num_bones, frames=1, ms_per_frame=1e3 * dqs, mvert_per_s=n / dqs / 1e6,
-           ratio=dqs / lbs, note="ratio = DQS / LBS time")
+           ratio=ratio, note="ratio = DQS / LBS time (median of paired runs)")
     bench_faces(device, c.name, sk, pose1)
 
 
@@ -282,11 +305,10 @@ def bench_context(device, c):
         pose = cd.skinner.pose(R[:frames], t[:frames])
         a_dev = wp.array(a[:frames].astype(np.float32), dtype=wp.float32, device=device)
         out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-        ctx = timeit(lambda: cd.vertices_device(pose, a_dev, out), device=device)
-        lbs = timeit(lambda: cd.skinner.lbs_device(pose, out), device=device)
+        lbs, ctx, ratio = paired(lambda: cd.skinner.lbs_device(pose, out), lambda: cd.vertices_device(pose, a_dev, out), device=device)
         nbytes = n * (12 + 8 * cd.skinner.influences + 12 * J) + frames * n * 12
         row = dict(device=str(device), case=c.name, method="context per vertex", vertices=n, bones=c.skeleton.num_bones, frames=frames,
-                   ms_per_frame=1e3 * ctx / frames, mvert_per_s=n * frames / ctx / 1e6, gb_per_s=nbytes / ctx / 1e9, ratio=ctx / lbs,
+                   ms_per_frame=1e3 * ctx / frames, mvert_per_s=n * frames / ctx / 1e6, gb_per_s=nbytes / ctx / 1e9, ratio=ratio,
                    note=f"ratio = context / LBS kernel time; {J} examples")
         if COPY_BW.get(str(device)):
             row["pct_copy"] = 100 * row["gb_per_s"] / COPY_BW[str(device)]
