@@ -71,15 +71,15 @@ def blended_dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
     2 vec(d conj(r)) / n2 -- the part of d along r drops out of vec(d conj(r)),
     so no orthogonalization and no square root are needed:
     v' = ((w^2 - |u|^2) v + 2 (u . v) u + 2 w u x v + 2 (w d_v - d_w u + u x d_v)) / n2,
-    u the vector part of r and w its scalar part.
+    u the vector part of r and w its scalar part (about 40 flops, one division).
     """
     u = wp.vec3(r[0], r[1], r[2])
     dv = wp.vec3(d[0], d[1], d[2])
     w = r[3]
     n2 = wp.dot(u, u) + w * w
-    rotated = (w * w - wp.dot(u, u)) * v + (2.0 * wp.dot(u, v)) * u + (2.0 * w) * wp.cross(u, v)
-    moved = 2.0 * (w * dv - d[3] * u + wp.cross(u, dv))
-    return (rotated + moved) * (1.0 / n2)
+    # w (u x v) + u x d_v = u x (w v + d_v): one cross product instead of two
+    twice = (wp.dot(u, v) - d[3]) * u + w * dv + wp.cross(u, w * v + dv)
+    return ((w * w - wp.dot(u, u)) * v + 2.0 * twice) * (1.0 / n2)
 
 
 @wp.func
