@@ -11,19 +11,7 @@ float32): rest 12, ids and weights 8k, displacements 12 J, output 12.
 """
 import warp as wp
 
-
-@wp.func
-def blend_affine(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                 matrices: wp.array2d(dtype=wp.mat33), translations: wp.array2d(dtype=wp.vec3)):
-    """T(P, w(i)) = sum_j w_j [R_j | t_j] as (linear part, offset)."""
-    blended = wp.mat33(0.0)
-    offset = wp.vec3(0.0)
-    for j in range(bone_ids.shape[1]):
-        b = bone_ids[i, j]
-        w = weights[i, j]
-        blended = blended + w * matrices[frame, b]
-        offset = offset + w * translations[frame, b]
-    return blended, offset
+from .skinning import blend_affine
 
 
 @wp.kernel

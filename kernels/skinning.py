@@ -29,6 +29,20 @@ def convert_bone_transforms(
     dual_dual[i] = dual_from_rotation_translation(q, translations[i])
 
 
+@wp.func
+def blend_affine(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                 matrices: wp.array2d(dtype=wp.mat33), translations: wp.array2d(dtype=wp.vec3)):
+    """T(P, w(i)) = sum_j w_j [R_j | t_j] of vertex i in ``frame``, as (linear part, offset)."""
+    blended = wp.mat33(0.0)
+    offset = wp.vec3(0.0)
+    for j in range(bone_ids.shape[1]):
+        b = bone_ids[i, j]
+        w = weights[i, j]
+        blended = blended + w * matrices[frame, b]
+        offset = offset + w * translations[frame, b]
+    return blended, offset
+
+
 @wp.kernel
 def skin_lbs(
     rest: wp.array(dtype=wp.vec3),  # (n,)
@@ -44,13 +58,7 @@ def skin_lbs(
     n = rest.shape[0]
     frame = index // n
     i = index - frame * n
-    blended = wp.mat33(0.0)
-    offset = wp.vec3(0.0)
-    for j in range(bone_ids.shape[1]):
-        b = bone_ids[i, j]
-        w = weights[i, j]
-        blended = blended + w * matrices[frame, b]
-        offset = offset + w * translations[frame, b]
+    blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
     posed[index] = blended * rest[i] + offset
 
 
@@ -71,13 +79,7 @@ def skin_lbs_with_normals(
     n = rest.shape[0]
     frame = index // n
     i = index - frame * n
-    blended = wp.mat33(0.0)
-    offset = wp.vec3(0.0)
-    for j in range(bone_ids.shape[1]):
-        b = bone_ids[i, j]
-        w = weights[i, j]
-        blended = blended + w * matrices[frame, b]
-        offset = offset + w * translations[frame, b]
+    blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
     posed[index] = blended * rest[i] + offset
     normals[index] = wp.normalize(blended * rest_normals[i])
 
