@@ -412,11 +412,22 @@ def main():
     write(args, devices)
 
 
+def _cpu_name() -> str:
+    """The processor's model name (platform.processor() is often empty on Linux)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
 def write(args, devices):
     names = []
     for d in devices:
         dd = wp.get_device(d)
-        names.append(dd.name if not dd.is_cpu else platform.processor() or "cpu")
+        names.append(dd.name if not dd.is_cpu else _cpu_name())
     stamp = time.strftime("%Y-%m-%d")
     label = "gpu" if any(not wp.get_device(d).is_cpu for d in devices) else "cpu"
     out = Path(args.out) if args.out else Path(__file__).resolve().parent / "results" / f"{stamp}-{label}"
