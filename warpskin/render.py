@@ -42,13 +42,19 @@ def _pv():
     import pyvista as pv
 
     pv.OFF_SCREEN = True
+    try:  # offscreen VTK logs "bad X server connection" at WARN level; keep stderr for real errors
+        from vtkmodules.vtkCommonCore import vtkLogger
+
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
+    except (ImportError, AttributeError):
+        pass
     return pv
 
 
 class _PanelActor:
     """The pyvista objects of one panel, updated in place each frame."""
 
-    def __init__(self, pv, plotter, panel: Panel):
+    def __init__(self, pv, plotter, panel: Panel, height: int):
         self.panel = panel
         F = np.asarray(panel.faces, dtype=np.int64)
         self.corner_vertex = None
@@ -83,7 +89,8 @@ class _PanelActor:
             plotter.add_mesh(self.bones, color=SKELETON_COLOR, smooth_shading=True)
             plotter.add_mesh(self.joints, color="#c03030", smooth_shading=True)
         if panel.title:
-            plotter.add_text(panel.title, font_size=10, color="black")
+            # a fixed position (not a corner annotation, which rescales short titles) keeps every title one size
+            plotter.add_text(panel.title, position=(6, height - 20), font_size=10, color="black")
 
     def _points(self, l):
         V = np.asarray(self.panel.frames[l], dtype=np.float64)
@@ -127,7 +134,7 @@ def _setup(panels, size, ground: bool, view_up=(0, 1, 0)):
     actors = []
     for i, panel in enumerate(panels):
         plotter.subplot(0, i)
-        actors.append(_PanelActor(pv, plotter, panel))
+        actors.append(_PanelActor(pv, plotter, panel, size[1]))
         if ground:
             axis = int(np.argmax(np.abs(up)))
             plane_center = center.copy()
