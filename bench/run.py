@@ -13,6 +13,7 @@ Writes NAME.md (a table) and NAME.json.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -90,22 +91,37 @@ def record(**row):
 
 
 # ---------------------------------------------------------------- inputs
-def synthetic_rig(n, K, L, k=4, seed=0):
-    """Points (n, 3), influences (ids, weights (n, k) heaviest first), the dense
-    weights (n, K) when they fit (else None), and transforms (L, K)."""
+@functools.lru_cache(maxsize=1)
+def _synthetic_points(n, K, k, seed):
     rng = np.random.default_rng(seed)
-    V = rng.normal(size=(n, 3)).astype(np.float32).astype(np.float64)
+    V = rng.standard_normal(size=(n, 3), dtype=np.float32).astype(np.float64)
     # k distinct bones per vertex: a random start and stride modulo K
-    ids = (rng.integers(0, K, n)[:, None] + np.arange(k)[None] * max(1, K // k)) % K
-    w = -np.sort(-rng.dirichlet(np.ones(k), size=n).astype(np.float32), axis=1)
-    W = None
-    if n * K <= 2e8:
-        W = np.zeros((n, K), dtype=np.float64)
-        np.put_along_axis(W, ids, w.astype(np.float64), axis=1)
+    ids = ((rng.integers(0, K, n)[:, None] + np.arange(k)[None] * max(1, K // k)) % K).astype(np.int32)
+    # Dirichlet(1, ..., 1) weights: normalized exponentials, heaviest first
+    e = rng.standard_exponential(size=(n, k), dtype=np.float32)
+    w = -np.sort(-(e / e.sum(axis=1, keepdims=True)), axis=1)
+    return V, ids, w
+
+
+def synthetic_rig(n, K, L, k=4, seed=0):
+    """Points (n, 3), influences (ids, weights (n, k) heaviest first, K) and
+    transforms (L, K); the points and influences are reused across L."""
+    V, ids, w = _synthetic_points(n, K, k, seed)
+    rng = np.random.default_rng(seed + L)
     q = rng.normal(size=(L, K, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     t = rng.normal(size=(L, K, 3))
-    return V, (ids.astype(np.int32), w, K), W, q, t
+    return V, (ids, w, K), q, t
+
+
+def dense_weights(n, K, influences):
+    """(n, K) float64 dense weights of pruned influences, for the dense peers (None past 2e8 entries)."""
+    ids, w, _ = influences
+    if n * K > 2e8:
+        return None
+    W = np.zeros((n, K), dtype=np.float64)
+    np.put_along_axis(W, ids.astype(np.int64), w.astype(np.float64), axis=1)
+    return W
 
 
 def lbs_bytes(n, k, L, K):
@@ -133,7 +149,7 @@ def torch_lbs(torch, device):
 
 # ---------------------------------------------------------------- cases
 def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=7):
-    V, influences, W, q, t = synthetic_rig(n, K, L)
+    V, influences, q, t = synthetic_rig(n, K, L)
     mesh = ws.Mesh(V, np.zeros((0, 3), dtype=np.int64))
     sk = ws.Skinner(mesh, None, influences=influences, device=device, threads=threads)
     pose = sk.pose(q, t)
@@ -153,6 +169,7 @@ def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=
         record(**row)
     if peers and L == 1:
         A = bone_matrices(q, t)[0]
+        W = dense_weights(n, K, influences)
         if str(device) == "cpu" and W is not None:
             sec = host_time(lambda: numpy_dense_lbs(V, W, A), repeats=3)
             record(device="cpu", case=label, method="numpy-dense-lbs", vertices=n, bones=K, frames=1, ms_per_frame=1e3 * sec,
@@ -207,7 +224,7 @@ def bench_copy(device):
 
 def bench_threads(device_cpu, n, K):
     """One single-threaded Warp CPU launch vs the chunked thread-pool launch."""
-    V, influences, _, q, t = synthetic_rig(n, K, 1)
+    V, influences, q, t = synthetic_rig(n, K, 1)
     mesh = ws.Mesh(V, np.zeros((0, 3), dtype=np.int64))
     out = wp.empty(n, dtype=wp.vec3, device="cpu")
     runs = {}
@@ -380,10 +397,7 @@ def main():
         is_cpu = wp.get_device(device).is_cpu
         if not is_cpu:
             bench_copy(device)
-        for c in chars if not args.quick else chars[-1:]:
-            bench_character(device, c)
-            if c.examples:
-                bench_context(device, c)
+        # the headline cases first; tables are rewritten after each part
         bench_small_batched(device, chars[0])
         sizes = [20000] if args.quick else [int(s) for s in (args.cpu_sizes if is_cpu else args.gpu_sizes).split(",")]
         for n in sizes:
@@ -392,8 +406,15 @@ def main():
                     if is_cpu and L > 1 and n * L > 8e6:
                         continue
                     bench_skinning(device, n, K, L, label="synthetic", peers=(K == 50 or len(bones) == 1 or args.quick) and L == 1)
+            write(args, devices)
+        for c in chars if not args.quick else chars[-1:]:
+            bench_character(device, c)
+            if c.examples:
+                bench_context(device, c)
+        write(args, devices)
         if is_cpu:
             bench_threads("cpu", sizes[-1], bones[0])
+        write(args, devices)  # after each device: a run stopped later still leaves its tables
     try:
         import igl  # noqa: F401
     except ImportError:
