@@ -25,6 +25,7 @@ from . import device as dev
 from .character import Example
 from .kinematics import forward_kinematics
 from .mesh import Mesh
+from .operators import _double_areas
 from .rotations import quaternion_to_matrix, validate_quaternions
 from .skinning import Skinner
 from warpskin.kernels import context as kc
@@ -130,7 +131,7 @@ def deformation_gradients(rest_vertices, vertices, faces) -> np.ndarray:
     rest_vertices (n, 3), vertices (..., n, 3), faces (m, 3) -> (..., m, 3, 3).
     Each maps the rest edges e1, e2 and unit normal to the deformed edges and
     unit normal (so it has no stretch across the surface). Degenerate rest
-    triangles (zero area) get the identity.
+    triangles (zero area, as warpskin.operators judges it) get the identity.
     """
     F = np.asarray(faces)
 
@@ -141,9 +142,9 @@ def deformation_gradients(rest_vertices, vertices, faces) -> np.ndarray:
         length = np.linalg.norm(normal, axis=-1, keepdims=True)
         return np.stack([e1, e2, normal / np.where(length > 0, length, 1.0)], axis=-1), length[..., 0]
 
-    rest, area2 = frames(np.asarray(rest_vertices, dtype=np.float64))
-    scale = np.max(np.abs(rest_vertices)) if np.size(rest_vertices) else 1.0
-    good = area2 > 1e-12 * max(scale, 1e-300) ** 2
+    V0 = np.asarray(rest_vertices, dtype=np.float64)
+    rest, _ = frames(V0)
+    _, good = _double_areas(V0, F)  # degenerate exactly where the stitching's operators say so
     inverse = np.tile(np.eye(3), (F.shape[0], 1, 1))
     inverse[good] = np.linalg.inv(rest[good])
     deformed, _ = frames(np.asarray(vertices, dtype=np.float64))
