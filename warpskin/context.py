@@ -25,7 +25,7 @@ from . import device as dev
 from .character import Example
 from .kinematics import forward_kinematics
 from .mesh import Mesh
-from .operators import _double_areas
+from .operators import double_areas
 from .rotations import quaternion_to_matrix, validate_quaternions
 from .skinning import Skinner
 from warpskin.kernels import context as kc
@@ -144,7 +144,7 @@ def deformation_gradients(rest_vertices, vertices, faces) -> np.ndarray:
 
     V0 = np.asarray(rest_vertices, dtype=np.float64)
     rest, _ = frames(V0)
-    _, good = _double_areas(V0, F)  # degenerate exactly where the stitching's operators say so
+    _, good = double_areas(V0, F)  # degenerate exactly where the stitching's operators say so
     inverse = np.tile(np.eye(3), (F.shape[0], 1, 1))
     inverse[good] = np.linalg.inv(rest[good])
     deformed, _ = frames(np.asarray(vertices, dtype=np.float64))

@@ -13,7 +13,7 @@ import scipy.sparse as sp
 DEGENERATE_AREA = 1e-12
 
 
-def _double_areas(V, F):
+def double_areas(V, F):
     """(m,) doubled triangle areas and the (m,) mask of non-degenerate faces."""
     cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
@@ -61,7 +61,7 @@ def barycentric_mass(vertices, faces) -> sp.dia_matrix:
     """(n, n) lumped mass: a third of the incident triangle areas per vertex."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    double_area, _ = _double_areas(V, F)
+    double_area, _ = double_areas(V, F)
     mass = np.zeros(V.shape[0])
     for c in range(3):
         np.add.at(mass, F[:, c], double_area / 6.0)
@@ -79,7 +79,7 @@ def hat_gradients(vertices, faces):
     P = V[F]
     cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
     double_area = np.linalg.norm(cross, axis=1)
-    _, good = _double_areas(V, F)
+    _, good = double_areas(V, F)
     grads = np.zeros((F.shape[0], 3, 3))
     unit_n = np.zeros_like(cross)
     unit_n[good] = cross[good] / double_area[good, None]
@@ -96,6 +96,6 @@ def face_pieces(num_vertices: int, faces, vertices=None) -> np.ndarray:
 
     F = np.asarray(faces, dtype=np.int64)
     if vertices is not None:
-        _, good = _double_areas(np.asarray(vertices, dtype=np.float64), F)
+        _, good = double_areas(np.asarray(vertices, dtype=np.float64), F)
         F = F[good]
     return connected_pieces(num_vertices, F)
