@@ -215,6 +215,13 @@ def test_context_bad_input(rng):
     spoiled.vertices[5] = np.nan  # arrays stay writable after the Mesh checked them
     with pytest.raises(ValueError, match="nan-shape: vertices contain NaN"):
         ContextDeformer(c.mesh, W, c.skeleton, [Example(spoiled, examples[0].rotations, name="nan-shape")])
+    # bone 1 folded by 180 degrees: where bones 0 and 1 share a vertex half and half, 1/2 (R0 + R1) is singular
+    folded = np.tile([0, 0, 0, 1.0], (3, 1))
+    folded[1] = [0, 0, 1.0, 0]
+    half = W.copy()
+    half[7] = [0.5, 0.5, 0.0]
+    with pytest.raises(ValueError, match=r"folded: the blended LBS transform is singular at 1 vertices \(first: vertex 7"):
+        ContextDeformer(c.mesh, half, c.skeleton, [Example(c.mesh, folded, name="folded")], max_influences=None)
     cd = ContextDeformer(c.mesh, W, c.skeleton, examples)
     with pytest.raises(ValueError, match="method must be"):
         cd.deform(examples[0].rotations, method="edge")
