@@ -1,4 +1,6 @@
 """Per-face kernels: rotation averaging (Markley) and the Poisson right-hand side."""
+from typing import Any
+
 import warp as wp
 
 from .quaternion import align_hemisphere, rotate_point
@@ -86,44 +88,41 @@ def average_face_rotations(
     face_rotations[index] = align_hemisphere(out, pivot_q)
 
 
+@wp.func
+def transform_corner(q: wp.quat, v: wp.vec3):
+    """A face's rotation applied to a corner vector."""
+    return rotate_point(q, v)
+
+
+@wp.func
+def transform_corner(m: wp.mat33, v: wp.vec3):  # noqa: F811  (Warp overloads by argument type)
+    """A face's general linear map applied to a corner vector."""
+    return m * v
+
+
 @wp.kernel
 def gather_poisson_rhs(
     offsets: wp.array(dtype=wp.int32),  # (n+1,) CSR rows: the corners of vertex i
     corner_faces: wp.array(dtype=wp.int32),  # (3m,) face of each corner
     corner_vectors: wp.array(dtype=wp.vec3),  # (3m,) A_f sum_j (grad phi_i . grad phi_j) v0_j
-    face_rotations: wp.array(dtype=wp.quat),  # (L*m,)
+    face_transforms: wp.array(dtype=Any),  # (L*m,) wp.quat rotations R_f or wp.mat33 maps M_f
     num_faces: int,
     start: int,
     rhs: wp.array(dtype=wp.vec3),  # out (L*n,) G^T A T for every frame
 ):
-    """rhs_i = sum over faces f at i of R_f c_(f,i): a gather, so no atomics."""
+    """rhs_i = sum over faces f at i of M_f c_(f,i), i.e. the target gradients
+    G_f V0 M_f^T (M_f = R_f for plain per-face skinning): a gather, so no atomics."""
     index = wp.tid() + start
     n = offsets.shape[0] - 1
     frame = index // n
     i = index - frame * n
     acc = wp.vec3(0.0)
     for c in range(offsets[i], offsets[i + 1]):
-        q = face_rotations[frame * num_faces + corner_faces[c]]
-        acc = acc + rotate_point(q, corner_vectors[c])
+        acc = acc + transform_corner(face_transforms[frame * num_faces + corner_faces[c]], corner_vectors[c])
     rhs[index] = acc
 
 
-@wp.kernel
-def gather_poisson_rhs_matrices(
-    offsets: wp.array(dtype=wp.int32),  # (n+1,) CSR rows: the corners of vertex i
-    corner_faces: wp.array(dtype=wp.int32),  # (3m,) face of each corner
-    corner_vectors: wp.array(dtype=wp.vec3),  # (3m,) as in gather_poisson_rhs
-    face_matrices: wp.array(dtype=wp.mat33),  # (L*m,) per-face linear maps M_f
-    num_faces: int,
-    start: int,
-    rhs: wp.array(dtype=wp.vec3),  # out (L*n,)
-):
-    """rhs_i = sum over faces f at i of M_f c_(f,i): the target gradients G_f V0 M_f^T."""
-    index = wp.tid() + start
-    n = offsets.shape[0] - 1
-    frame = index // n
-    i = index - frame * n
-    acc = wp.vec3(0.0)
-    for c in range(offsets[i], offsets[i + 1]):
-        acc = acc + face_matrices[frame * num_faces + corner_faces[c]] * corner_vectors[c]
-    rhs[index] = acc
+# both instances exist before any launch, so chunked CPU launches from several
+# threads never race to build one
+wp.overload(gather_poisson_rhs, {"face_transforms": wp.array(dtype=wp.quat)})
+wp.overload(gather_poisson_rhs, {"face_transforms": wp.array(dtype=wp.mat33)})

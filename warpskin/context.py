@@ -310,7 +310,7 @@ class ContextDeformer:
             R_f = quaternion_to_matrix(face_q / np.linalg.norm(face_q, axis=-1, keepdims=True))
             to_example = deformation_gradients(V0, np.stack([e.mesh.vertices for e in self.examples]), F)
             unposing = np.swapaxes(R_f, -1, -2) @ to_example  # R_f^-1 D_jf
-            anchors = sk._anchors
+            anchors = sk.anchors
             unposed = stitcher.stitch(unposing, V0[anchors][None] + self.displacements[:, anchors], threads=sk.threads)
             T = deformation_gradients(V0, unposed, F)
             Q, S = polar_decomposition(T)
@@ -348,15 +348,6 @@ class ContextDeformer:
             dev.launch(kc.blend_face_polar, L * m, [face_rotations, a_dev, rv_dev, S_dev], [out], device=d, threads=self.skinner.threads)
         return out
 
-    def _anchor_positions(self, pose, a) -> np.ndarray:
-        """(L, c, 3): the stitching's fixed vertices at their per-vertex context
-        positions R_b (v0 + sum_j a_j d_j) + t_b (each fully owned by bone b)."""
-        sk = self.skinner
-        anchors, bones = sk._anchors, sk._anchor_bones
-        corrected = self.mesh.vertices[anchors][None] + np.einsum("lj,jcd->lcd", a, self.displacements[:, anchors])
-        R = quaternion_to_matrix(pose.rotations[:, bones])
-        return np.einsum("lcij,lcj->lci", R, corrected) + pose.host_translations[:, bones]
-
     def _deform_faces(self, pose, a, face_blend) -> np.ndarray:
         sk = self.skinner
         if not self.num_examples:
@@ -364,7 +355,9 @@ class ContextDeformer:
         stitcher = sk.stitcher
         face_q = sk.face_rotations_device(pose)
         matrices = self.face_matrices_device(face_q, a, face_blend=face_blend)
-        return stitcher.stitch(matrices, self._anchor_positions(pose, a), threads=sk.threads)
+        # the anchors move with their own per-vertex correction, so examples stay reproduced there
+        corrections = np.einsum("lj,jcd->lcd", a, self.displacements[:, sk.anchors])
+        return stitcher.stitch(matrices, sk.anchor_positions(pose, corrections), threads=sk.threads)
 
 
 def context_deform(character, weights, rotations=None, root_positions=None, *, method: str = "vertex", device=None, **options) -> np.ndarray:

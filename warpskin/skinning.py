@@ -235,14 +235,23 @@ class Skinner:
         anchors = np.sort(np.concatenate(anchors))
         return anchors, dominant[anchors]
 
-    def anchor_positions(self, pose: BonePose) -> np.ndarray:
-        """(L, c, 3) positions of the stitching's fixed vertices: R_b v0 + t_b."""
+    @property
+    def anchors(self) -> np.ndarray:
+        """(c,) vertex ids the stitching fixes (see :meth:`_anchor_vertices`)."""
         self.stitcher  # noqa: B018  (builds the anchors)
+        return self._anchors
+
+    def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
+        """(L, c, 3) positions of the stitching's fixed vertices, R_b (v0 + o) + t_b
+        with b each anchor's bone; rest_offsets o (L, c, 3) default to zero
+        (context-aware deformation moves the anchors by their corrections)."""
         from .rotations import quaternion_to_matrix
 
+        v0 = self.mesh.vertices[self.anchors][None]
         R = quaternion_to_matrix(pose.rotations[:, self._anchor_bones])  # (L, c, 3, 3)
-        v0 = self.mesh.vertices[self._anchors]
-        return np.einsum("lcij,cj->lci", R, v0) + pose.host_translations[:, self._anchor_bones]
+        points = v0 if rest_offsets is None else v0 + np.asarray(rest_offsets, dtype=np.float64)
+        points = np.broadcast_to(points, R.shape[:2] + (3,))
+        return np.einsum("lcij,lcj->lci", R, points) + pose.host_translations[:, self._anchor_bones]
 
     def faces(self, rotations, translations=None) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""

@@ -73,10 +73,9 @@ class PoissonStitcher:
         n, m = self.mesh.num_vertices, self.mesh.num_faces
         if face_transforms.shape != (num_frames * m,):
             raise ValueError(f"stitch: expected {num_frames} x {m} face transforms, found shape {face_transforms.shape}")
-        kernel = kf.gather_poisson_rhs_matrices if face_transforms.dtype == wp.mat33 else kf.gather_poisson_rhs
         rhs = wp.empty(num_frames * n, dtype=wp.vec3, device=self.device)
         dev.launch(
-            kernel,
+            kf.gather_poisson_rhs,
             num_frames * n,
             [self._offsets, self._corner_faces, self._corner_vectors, face_transforms, m],
             [rhs],
