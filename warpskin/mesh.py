@@ -58,9 +58,10 @@ class Mesh:
 def connected_pieces(num_vertices: int, faces: np.ndarray) -> np.ndarray:
     """(n,) int64 piece id per vertex; a vertex in no face is a piece of its own."""
     F = np.asarray(faces, dtype=np.int64)
-    rows = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
-    cols = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
-    adjacency = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(num_vertices, num_vertices))
+    # two edges of each face already join its three corners
+    rows = np.concatenate([F[:, 0], F[:, 1]])
+    cols = np.concatenate([F[:, 1], F[:, 2]])
+    adjacency = sp.csr_matrix((np.ones(rows.size, dtype=bool), (rows, cols)), shape=(num_vertices, num_vertices))
     _, labels = connected_components(adjacency, directed=False)
     return labels.astype(np.int64)
 

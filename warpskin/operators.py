@@ -6,6 +6,8 @@ to rounding (tests/test_weights.py checks it).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -13,48 +15,119 @@ import scipy.sparse as sp
 DEGENERATE_AREA = 1e-12
 
 
+def _corner_edges(V, F):
+    """Edge vectors d_c = p_(c+1) - p_c as (3 xyz, 3 corners, m) and the
+    (3 xyz, m) face normals d_0 x d_1 (length: doubled area).
+
+    Gathered one coordinate at a time into contiguous rows: about 2.4x faster
+    than working on V[F] (m, 3, 3) on a 600k-face mesh.
+    """
+    Vt = np.ascontiguousarray(V.T)
+    Ft = np.ascontiguousarray(F.T)
+    P = np.stack([Vt[k][Ft] for k in range(3)])  # (3 xyz, 3 corners, m)
+    d = P[:, [1, 2, 0]] - P
+    (ax, ay, az), (bx, by, bz) = d[:, 0], d[:, 1]
+    cross = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+    return d, cross
+
+
+def _nondegenerate(double_area):
+    scale = double_area.mean() if double_area.size else 0.0
+    return double_area > DEGENERATE_AREA * scale
+
+
 def double_areas(V, F):
     """(m,) doubled triangle areas and the (m,) mask of non-degenerate faces."""
-    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
-    scale = double_area.mean() if double_area.size else 0.0
-    return double_area, double_area > DEGENERATE_AREA * scale
+    _, cross = _corner_edges(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64))
+    double_area = np.sqrt((cross * cross).sum(axis=0))
+    return double_area, _nondegenerate(double_area)
 
 
 def _corner_cotangents(V, F):
-    """(m, 3) cotangent of the angle at each corner, 0 for degenerate faces, and
-    the (m,) doubled areas."""
-    P = V[F]  # (m, 3 corners, 3): one gather
-    cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
-    double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
-    good = double_area > DEGENERATE_AREA * (double_area.mean() if double_area.size else 0.0)
-    inverse = np.zeros_like(double_area)
-    np.divide(1.0, double_area, out=inverse, where=good)
-    cot = np.empty(F.shape, dtype=np.float64)
+    """(3, m) cotangent of the angle at each corner (row c: corner c), 0 for
+    degenerate faces, the (m,) doubled areas and the (m,) non-degenerate mask."""
+    d, cross = _corner_edges(V, F)
+    double_area = np.sqrt((cross * cross).sum(axis=0))
+    good = _nondegenerate(double_area)
+    minus_inverse = np.zeros_like(double_area)
+    np.divide(-1.0, double_area, out=minus_inverse, where=good)
+    cot = np.empty((3, F.shape[0]))
     for c in range(3):
-        # cot of the angle at corner c: (a . b) / |a x b| with a, b its two edges
-        a = P[:, (c + 1) % 3] - P[:, c]
-        b = P[:, (c + 2) % 3] - P[:, c]
-        cot[:, c] = np.einsum("ij,ij->i", a, b) * inverse
+        # the corner's edges are d_c and -d_(c+2): cot = (d_c . -d_(c+2)) / |cross|
+        a, b = d[:, c], d[:, (c + 2) % 3]
+        cot[c] = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) * minus_inverse
     return cot, double_area, good
 
 
-def cotangent_laplacian(vertices, faces) -> sp.csr_matrix:
-    """(n, n) cotangent Laplacian L, negative semi-definite (libigl's sign):
-    L_ij = 1/2 (cot alpha_ij + cot beta_ij), L_ii = -sum_j L_ij."""
+class CotangentEdges(NamedTuple):
+    """Off-diagonal entries of the cotangent Laplacian, one per face edge:
+    L_ij sums ``weights`` over both orientations of (rows, cols) = (i, j).
+    rows, cols, weights: (3m,); nondegenerate: (m,) bool, the faces of nonzero area."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    weights: np.ndarray
+    nondegenerate: np.ndarray
+
+
+def cotangent_edges(vertices, faces) -> CotangentEdges:
+    """The (3m,) edge entries of the cotangent Laplacian, 1/2 cot of the corner
+    opposite each face edge (0 for degenerate faces); see :class:`CotangentEdges`."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    n = V.shape[0]
-    cot, _, _ = _corner_cotangents(V, F)
+    cot, _, good = _corner_cotangents(V, F)
     # the corner c is opposite the edge (c+1, c+2)
     i = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
     j = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
-    w = 0.5 * np.concatenate([cot[:, 0], cot[:, 1], cot[:, 2]])
+    return CotangentEdges(i, j, 0.5 * cot.reshape(-1), good)
+
+
+def cotangent_laplacian(vertices, faces, *, edges: CotangentEdges | None = None) -> sp.csr_matrix:
+    """(n, n) cotangent Laplacian L, negative semi-definite (libigl's sign):
+    L_ij = 1/2 (cot alpha_ij + cot beta_ij), L_ii = -sum_j L_ij.
+    ``edges``: :func:`cotangent_edges` of the same mesh, if already at hand."""
+    n = len(vertices)
+    i, j, w, _ = cotangent_edges(vertices, faces) if edges is None else edges
     diagonal = -(np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n))
     everything = np.arange(n)
     rows = np.concatenate([i, j, everything])
     cols = np.concatenate([j, i, everything])
-    return sp.coo_matrix((np.concatenate([w, w, diagonal]), (rows, cols)), shape=(n, n)).tocsr()
+    return sp.csr_matrix((np.concatenate([w, w, diagonal]), (rows, cols)), shape=(n, n))
+
+
+def cotangent_laplacian_blocks(vertices, faces, free, *, edges: CotangentEdges | None = None) -> tuple[sp.csc_matrix, sp.csr_matrix]:
+    """The free rows of the cotangent Laplacian, split by column:
+    L[free][:, free] (f, f) as CSC and L[free][:, ~free] (f, c) as CSR.
+
+    free : (n,) bool. Rows and columns follow np.flatnonzero order of free and
+    of ~free. Equal to slicing :func:`cotangent_laplacian`, without assembling
+    the constrained rows (on the 306k-vertex hand, 64% of them).
+    """
+    free = np.asarray(free, dtype=bool)
+    n = free.size
+    i, j, w, _ = cotangent_edges(vertices, faces) if edges is None else edges
+    # both orientations of each edge, keeping those that start at a free vertex
+    from_i, from_j = free[i], free[j]
+    rows = np.concatenate([i[from_i], j[from_j]])
+    cols = np.concatenate([j[from_i], i[from_j]])
+    vals = np.concatenate([w[from_i], w[from_j]])
+    free_ids, fixed_ids = np.flatnonzero(free), np.flatnonzero(~free)
+    position = np.empty(n, dtype=np.int64)  # index within the free or the constrained list
+    position[free_ids] = np.arange(free_ids.size)
+    position[fixed_ids] = np.arange(fixed_ids.size)
+    diagonal = -np.bincount(rows, weights=vals, minlength=n)[free_ids]
+    to_free = free[cols]
+    rows, cols = position[rows], position[cols]
+    nf, nc = free_ids.size, fixed_ids.size
+    everything = np.arange(nf)
+    L_ff = sp.csc_matrix(
+        (np.concatenate([vals[to_free], diagonal]),
+         (np.concatenate([rows[to_free], everything]), np.concatenate([cols[to_free], everything]))),
+        shape=(nf, nf),
+    )
+    to_fixed = ~to_free
+    L_fc = sp.csr_matrix((vals[to_fixed], (rows[to_fixed], cols[to_fixed])), shape=(nf, nc))
+    return L_ff, L_fc
 
 
 def barycentric_mass(vertices, faces) -> sp.dia_matrix:

@@ -15,8 +15,8 @@ import warp as wp
 
 from . import device as dev
 from .mesh import Mesh
-from .operators import cotangent_laplacian, face_pieces, hat_gradients
-from .weights import _factorize_spd
+from .operators import cotangent_laplacian_blocks, face_pieces, hat_gradients
+from .sparse_solve import superlu_spd
 from warpskin.kernels import faces as kf
 
 
@@ -50,9 +50,10 @@ class PoissonStitcher:
         is_free = np.ones(n, dtype=bool)
         is_free[c] = False
         self.free = np.flatnonzero(is_free)
-        K = (-cotangent_laplacian(mesh.vertices, mesh.faces)).tocsr()
-        self._K_fc = K[self.free][:, c].tocsr()
-        self._factor = _factorize_spd(K[self.free][:, self.free]) if self.free.size else None
+        L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, is_free)
+        self._K_fc = -L_fc
+        # factored once, back-substituted every frame: SuperLU's is the fastest (sparse_solve.py)
+        self._factor = superlu_spd(-L_ff) if self.free.size else None
 
         # corner vectors c_(f,i) = A_f sum_j (grad phi_i . grad phi_j) v0_j, in CSR by vertex
         grads, areas = hat_gradients(mesh.vertices, mesh.faces)

@@ -11,29 +11,17 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from .character import validate_handles
-from .mesh import Mesh
-from .operators import barycentric_mass, cotangent_laplacian, face_pieces
+from .mesh import Mesh, connected_pieces
+from .operators import barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks
+from .sparse_solve import cholesky
 
 UNHANDLED_CHOICES = ("error", "nearest")
 
 
 class UnhandledPiecesError(ValueError):
     """Raised when connected pieces of the mesh hold no handle vertex."""
-
-
-def _factorize_spd(A: sp.spmatrix, *, ordering: str = "MMD_AT_PLUS_A"):
-    """LU of a symmetric positive definite matrix, pivoting on the diagonal.
-
-    ordering: SuperLU's column ordering. "MMD_AT_PLUS_A" (minimum degree on
-    A + A^T) gives the least fill, hence the fastest back-substitutions, for
-    systems solved every frame (Poisson stitching). "COLAMD" orders in a
-    fraction of the time for more fill: measured on the hand upsampled to 306k
-    vertices (bench/run.py), factor + 20 solves 0.65 s against 1.1 s.
-    """
-    return spla.splu(A.tocsc(), permc_spec=ordering, diag_pivot_thresh=0.0, relax=1, panel_size=10, options={"SymmetricMode": True})
 
 
 class HarmonicSolver:
@@ -70,7 +58,9 @@ class HarmonicSolver:
 
         # boundary values: bone id per constrained vertex (attached pieces included)
         bone_of = self.handles.copy()
-        pieces = face_pieces(n, mesh.faces, mesh.vertices)
+        # the cotangents also tell which faces are degenerate: pieces join through the others
+        edges = cotangent_edges(mesh.vertices, mesh.faces)
+        pieces = connected_pieces(n, mesh.faces[edges.nondegenerate])
         handled = np.zeros(pieces.max() + 1, dtype=bool)
         handled[pieces[bone_of >= 0]] = True
         orphans = np.flatnonzero(~handled)
@@ -110,18 +100,20 @@ class HarmonicSolver:
         self.free = np.flatnonzero(bone_of < 0)
         self._bone_of = bone_of
 
-        L = cotangent_laplacian(mesh.vertices, mesh.faces)
         if order == 1:
-            Q = -L
+            # only the free rows are needed: assemble them alone
+            L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, bone_of < 0, edges=edges)
+            Q_ff, Q_fc = -L_ff, -L_fc
         else:
+            L = cotangent_laplacian(mesh.vertices, mesh.faces, edges=edges)
             mass = barycentric_mass(mesh.vertices, mesh.faces).diagonal()
             # a vertex whose faces all have zero area has no mass; give it a tiny one
             floor = 1e-12 * (mass.mean() if mass.size else 1.0)
             Q = (L @ sp.diags(1.0 / np.maximum(mass, floor)) @ L).tocsr()
-        Q = Q.tocsr()
-        self._Q_fc = Q[self.free][:, self.constrained].tocsr()
-        # weights are solved once per mesh: the ordering's own cost matters most
-        self._factor = _factorize_spd(Q[self.free][:, self.free], ordering="COLAMD") if self.free.size else None
+            Q_ff, Q_fc = Q[self.free][:, self.free], Q[self.free][:, self.constrained]
+        self._Q_fc = Q_fc.tocsr()
+        # factored once, solved once: sparse Cholesky beats SuperLU here (sparse_solve.py)
+        self._factor = cholesky(Q_ff) if self.free.size else None
 
     def boundary_values(self) -> np.ndarray:
         """(c, K) float64 one-hot values at the constrained vertices."""
