@@ -4,11 +4,13 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from conftest import load_shared
 from warpskin import Mesh, demo_character, face_weights, harmonic_weights, load_weights, prune_influences, save_weights, select_handles
 from warpskin.handles import jaccard_per_bone
-from warpskin.operators import barycentric_mass, cotangent_laplacian
+from warpskin.operators import barycentric_mass, cotangent_laplacian, cotangent_laplacian_blocks
+from warpskin.sparse_solve import cholesky, superlu_spd
 from warpskin.weights import HarmonicSolver, UnhandledPiecesError
 
 
@@ -62,6 +64,57 @@ def test_cotangent_laplacian_matches_igl():
     c = demo_character(segments=12, rings=10)
     diff = cotangent_laplacian(c.mesh.vertices, c.mesh.faces) - igl.cotmatrix(c.mesh.vertices, c.mesh.faces)
     assert abs(diff).max() < 1e-10
+
+
+def test_laplacian_blocks_equal_slices_of_the_whole(rng):
+    """The free-rows assembly against slicing the full Laplacian, with a zero-area face."""
+    c = demo_character(segments=9, rings=8)
+    V, F = c.mesh.vertices, c.mesh.faces
+    a, b = F[0, 0], F[0, 1]
+    V2 = np.vstack([V, 0.5 * (V[a] + V[b])])
+    F2 = np.vstack([F, [[a, b, len(V)]], [[a, len(V), F[0, 2]]]])
+    free = rng.random(len(V2)) < 0.6
+    L = cotangent_laplacian(V2, F2).toarray()
+    L_ff, L_fc = cotangent_laplacian_blocks(V2, F2, free)
+    f, k = np.flatnonzero(free), np.flatnonzero(~free)
+    np.testing.assert_allclose(L_ff.toarray(), L[np.ix_(f, f)], atol=1e-12)
+    np.testing.assert_allclose(L_fc.toarray(), L[np.ix_(f, k)], atol=1e-12)
+
+
+def _random_spd(rng, n):
+    """A sparse SPD matrix: a random graph Laplacian plus a positive diagonal."""
+    i, j = rng.integers(0, n, 6 * n), rng.integers(0, n, 6 * n)
+    w = rng.random(6 * n)
+    Adj = sp.coo_matrix((w, (i, j)), shape=(n, n)).tocsr()
+    Adj = Adj + Adj.T
+    return (sp.diags(np.asarray(Adj.sum(axis=1)).ravel() + rng.random(n)) - Adj).tocsc()
+
+
+@pytest.mark.parametrize("engine", ["cholesky", "superlu"])
+def test_sparse_engines_against_dense_solve(rng, engine):
+    A = _random_spd(rng, 300)
+    B = rng.normal(size=(300, 5))
+    factor = cholesky(A) if engine == "cholesky" else superlu_spd(A)
+    reference = np.linalg.solve(A.toarray(), B)
+    np.testing.assert_allclose(factor.solve(B), reference, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(factor.solve(B[:, 0]), reference[:, 0], rtol=1e-9, atol=1e-9)
+
+
+def test_cholesky_rejects_indefinite():
+    pytest.importorskip("igl")
+    with pytest.raises(ValueError, match="not positive definite"):
+        cholesky(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])))
+
+
+def test_weights_without_libigl_cholesky(monkeypatch):
+    """Where libigl is missing, the weights fall back to SuperLU, with the same result."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "igl", None)  # import igl now raises ImportError
+    c = demo_character(segments=10, rings=12)
+    solver = HarmonicSolver(c.mesh, c.handles, num_bones=3)
+    assert type(solver._factor).__name__ == "SuperLU"
+    np.testing.assert_allclose(solver.solve(), dense_reference(c.mesh, c.handles, 3), atol=1e-9)
 
 
 def test_zero_area_triangles_stay_finite():
