@@ -30,6 +30,8 @@ import warp as wp  # noqa: E402
 
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
+from warpskin import sparse_solve  # noqa: E402
+from warpskin import weights as weights_module  # noqa: E402
 
 SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA", Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
 ROWS: list[dict] = []
@@ -363,10 +365,20 @@ def bench_weights(character, target):
     b = np.flatnonzero(h >= 0)
     bc = np.zeros((b.size, c.skeleton.num_bones))
     bc[np.arange(b.size), h[b]] = 1
-    ours = host_time(lambda: ws.harmonic_weights(mesh, h, num_bones=c.skeleton.num_bones), repeats=1, warmup=0)
-    ref = host_time(lambda: igl.harmonic(V, F, b, bc, 1), repeats=1, warmup=0)
-    record(device="cpu", case=f"{c.name} upsampled", method="harmonic weights", vertices=len(V), bones=c.skeleton.num_bones,
-           ms_per_frame=1e3 * ours, ratio=ref / ours, note=f"ratio = igl.harmonic ({ref:.3g} s) / warpskin time; one factorization, {c.skeleton.num_bones} rhs")
+    K = c.skeleton.num_bones
+    free = int((h < 0).sum())
+    # alternate ours and igl's, three times each: this VM's speed drifts
+    ours, ref, ratio = paired(lambda: ws.harmonic_weights(mesh, h, num_bones=K), lambda: igl.harmonic(V, F, b, bc, 1), device="cpu", repeats=3, warmup=0)
+    record(device="cpu", case=f"{c.name} upsampled", method="harmonic weights", vertices=len(V), bones=K, ms_per_frame=1e3 * ours, ratio=ratio,
+           note=f"ratio = igl.harmonic ({ref:.3g} s) / warpskin time, median of paired runs; {free} free vertices, sparse Cholesky (libigl/Eigen), {K} rhs")
+    real = weights_module.cholesky
+    weights_module.cholesky = sparse_solve.superlu_spd  # the fallback where libigl lacks the Cholesky API
+    try:
+        ours_lu, ref_lu, ratio_lu = paired(lambda: ws.harmonic_weights(mesh, h, num_bones=K), lambda: igl.harmonic(V, F, b, bc, 1), device="cpu", repeats=3, warmup=0)
+    finally:
+        weights_module.cholesky = real
+    record(device="cpu", case=f"{c.name} upsampled", method="harmonic weights (SuperLU fallback)", vertices=len(V), bones=K, ms_per_frame=1e3 * ours_lu,
+           ratio=ratio_lu, note=f"ratio = igl.harmonic ({ref_lu:.3g} s) / warpskin time, median of paired runs")
     return mesh
 
 
