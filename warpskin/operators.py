@@ -15,40 +15,35 @@ import scipy.sparse as sp
 DEGENERATE_AREA = 1e-12
 
 
-def _corner_edges(V, F):
-    """Edge vectors d_c = p_(c+1) - p_c as (3 xyz, 3 corners, m) and the
-    (3 xyz, m) face normals d_0 x d_1 (length: doubled area).
+def _face_geometry(V, F):
+    """Per face: edge vectors d_c = p_(c+1) - p_c as (3 xyz, 3 corners, m), the
+    normals d_0 x d_1 (3 xyz, m) of length the doubled area, the (m,) doubled
+    areas and the (m,) mask of non-degenerate faces (the one degeneracy test).
 
     Gathered one coordinate at a time into contiguous rows: about 2.4x faster
     than working on V[F] (m, 3, 3) on a 600k-face mesh.
     """
-    Vt = np.ascontiguousarray(V.T)
-    Ft = np.ascontiguousarray(F.T)
+    Vt = np.ascontiguousarray(np.asarray(V, dtype=np.float64).T)
+    Ft = np.ascontiguousarray(np.asarray(F, dtype=np.int64).T)
     P = np.stack([Vt[k][Ft] for k in range(3)])  # (3 xyz, 3 corners, m)
     d = P[:, [1, 2, 0]] - P
     (ax, ay, az), (bx, by, bz) = d[:, 0], d[:, 1]
     cross = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
-    return d, cross
-
-
-def _nondegenerate(double_area):
+    double_area = np.sqrt((cross * cross).sum(axis=0))
     scale = double_area.mean() if double_area.size else 0.0
-    return double_area > DEGENERATE_AREA * scale
+    return d, cross, double_area, double_area > DEGENERATE_AREA * scale
 
 
 def double_areas(V, F):
     """(m,) doubled triangle areas and the (m,) mask of non-degenerate faces."""
-    _, cross = _corner_edges(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64))
-    double_area = np.sqrt((cross * cross).sum(axis=0))
-    return double_area, _nondegenerate(double_area)
+    _, _, double_area, good = _face_geometry(V, F)
+    return double_area, good
 
 
 def _corner_cotangents(V, F):
     """(3, m) cotangent of the angle at each corner (row c: corner c), 0 for
-    degenerate faces, the (m,) doubled areas and the (m,) non-degenerate mask."""
-    d, cross = _corner_edges(V, F)
-    double_area = np.sqrt((cross * cross).sum(axis=0))
-    good = _nondegenerate(double_area)
+    degenerate faces, and the (m,) non-degenerate mask."""
+    d, _, double_area, good = _face_geometry(V, F)
     minus_inverse = np.zeros_like(double_area)
     np.divide(-1.0, double_area, out=minus_inverse, where=good)
     cot = np.empty((3, F.shape[0]))
@@ -56,7 +51,7 @@ def _corner_cotangents(V, F):
         # the corner's edges are d_c and -d_(c+2): cot = (d_c . -d_(c+2)) / |cross|
         a, b = d[:, c], d[:, (c + 2) % 3]
         cot[c] = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) * minus_inverse
-    return cot, double_area, good
+    return cot, good
 
 
 class CotangentEdges(NamedTuple):
@@ -75,7 +70,7 @@ def cotangent_edges(vertices, faces) -> CotangentEdges:
     opposite each face edge (0 for degenerate faces); see :class:`CotangentEdges`."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    cot, _, good = _corner_cotangents(V, F)
+    cot, good = _corner_cotangents(V, F)
     # the corner c is opposite the edge (c+1, c+2)
     i = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
     j = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
@@ -150,9 +145,8 @@ def hat_gradients(vertices, faces):
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     P = V[F]
-    cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
-    double_area = np.linalg.norm(cross, axis=1)
-    _, good = double_areas(V, F)
+    _, normal, double_area, good = _face_geometry(V, F)
+    cross = np.ascontiguousarray(normal.T)  # (m, 3)
     grads = np.zeros((F.shape[0], 3, 3))
     unit_n = np.zeros_like(cross)
     unit_n[good] = cross[good] / double_area[good, None]
@@ -162,13 +156,16 @@ def hat_gradients(vertices, faces):
     return grads, 0.5 * double_area * good
 
 
-def face_pieces(num_vertices: int, faces, vertices=None) -> np.ndarray:
+def face_pieces(num_vertices: int, faces, vertices=None, *, edges: CotangentEdges | None = None) -> np.ndarray:
     """(n,) piece id per vertex, joining vertices through faces (of nonzero area
-    when ``vertices`` is given); a vertex in no such face is a piece of its own."""
+    when ``vertices`` or ``edges``, a :func:`cotangent_edges` of the same mesh,
+    is given); a vertex in no such face is a piece of its own."""
     from .mesh import connected_pieces
 
     F = np.asarray(faces, dtype=np.int64)
-    if vertices is not None:
+    if edges is not None:
+        F = F[edges.nondegenerate]
+    elif vertices is not None:
         _, good = double_areas(np.asarray(vertices, dtype=np.float64), F)
         F = F[good]
     return connected_pieces(num_vertices, F)

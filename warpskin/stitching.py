@@ -15,7 +15,7 @@ import warp as wp
 
 from . import device as dev
 from .mesh import Mesh
-from .operators import cotangent_laplacian_blocks, face_pieces, hat_gradients
+from .operators import cotangent_edges, cotangent_laplacian_blocks, face_pieces, hat_gradients
 from .sparse_solve import superlu_spd
 from warpskin.kernels import faces as kf
 
@@ -38,7 +38,8 @@ class PoissonStitcher:
             raise ValueError("Poisson stitching needs at least one constrained vertex (translation is free otherwise)")
         if c.min() < 0 or c.max() >= n:
             raise ValueError(f"constrained vertex ids must lie in 0..{n - 1}, found {c.min()}..{c.max()}")
-        pieces = face_pieces(n, mesh.faces, mesh.vertices)
+        edges = cotangent_edges(mesh.vertices, mesh.faces)  # one pass for the pieces and the Laplacian
+        pieces = face_pieces(n, mesh.faces, edges=edges)
         loose = np.setdiff1d(np.unique(pieces), pieces[c])
         if loose.size:
             example = int(np.flatnonzero(pieces == loose[0])[0])
@@ -50,7 +51,7 @@ class PoissonStitcher:
         is_free = np.ones(n, dtype=bool)
         is_free[c] = False
         self.free = np.flatnonzero(is_free)
-        L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, is_free)
+        L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, is_free, edges=edges)
         self._K_fc = -L_fc
         # factored once, back-substituted every frame: SuperLU's is the fastest (sparse_solve.py)
         self._factor = superlu_spd(-L_ff) if self.free.size else None

@@ -13,8 +13,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .character import validate_handles
-from .mesh import Mesh, connected_pieces
-from .operators import barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks
+from .mesh import Mesh
+from .operators import barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks, face_pieces
 from .sparse_solve import cholesky
 
 UNHANDLED_CHOICES = ("error", "nearest")
@@ -58,9 +58,9 @@ class HarmonicSolver:
 
         # boundary values: bone id per constrained vertex (attached pieces included)
         bone_of = self.handles.copy()
-        # the cotangents also tell which faces are degenerate: pieces join through the others
+        # one cotangent pass: it also tells the pieces which faces are degenerate
         edges = cotangent_edges(mesh.vertices, mesh.faces)
-        pieces = connected_pieces(n, mesh.faces[edges.nondegenerate])
+        pieces = face_pieces(n, mesh.faces, edges=edges)
         handled = np.zeros(pieces.max() + 1, dtype=bool)
         handled[pieces[bone_of >= 0]] = True
         orphans = np.flatnonzero(~handled)
