@@ -367,14 +367,15 @@ def bench_weights(character, target):
     bc[np.arange(b.size), h[b]] = 1
     K = c.skeleton.num_bones
     free = int((h < 0).sum())
+    ours_fn, igl_fn = (lambda: ws.harmonic_weights(mesh, h, num_bones=K)), (lambda: igl.harmonic(V, F, b, bc, 1))
     # alternate ours and igl's, three times each: this VM's speed drifts
-    ours, ref, ratio = paired(lambda: ws.harmonic_weights(mesh, h, num_bones=K), lambda: igl.harmonic(V, F, b, bc, 1), device="cpu", repeats=3, warmup=0)
+    ours, ref, ratio = paired(ours_fn, igl_fn, device="cpu", repeats=3, warmup=0)
     record(device="cpu", case=f"{c.name} upsampled", method="harmonic weights", vertices=len(V), bones=K, ms_per_frame=1e3 * ours, ratio=ratio,
            note=f"ratio = igl.harmonic ({ref:.3g} s) / warpskin time, median of paired runs; {free} free vertices, sparse Cholesky (libigl/Eigen), {K} rhs")
     real = weights_module.cholesky
     weights_module.cholesky = sparse_solve.superlu_spd  # the fallback where libigl lacks the Cholesky API
     try:
-        ours_lu, ref_lu, ratio_lu = paired(lambda: ws.harmonic_weights(mesh, h, num_bones=K), lambda: igl.harmonic(V, F, b, bc, 1), device="cpu", repeats=3, warmup=0)
+        ours_lu, ref_lu, ratio_lu = paired(ours_fn, igl_fn, device="cpu", repeats=3, warmup=0)
     finally:
         weights_module.cholesky = real
     record(device="cpu", case=f"{c.name} upsampled", method="harmonic weights (SuperLU fallback)", vertices=len(V), bones=K, ms_per_frame=1e3 * ours_lu,

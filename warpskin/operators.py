@@ -144,14 +144,13 @@ def hat_gradients(vertices, faces):
     """
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    P = V[F]
-    _, normal, double_area, good = _face_geometry(V, F)
+    d, normal, double_area, good = _face_geometry(V, F)
     cross = np.ascontiguousarray(normal.T)  # (m, 3)
     grads = np.zeros((F.shape[0], 3, 3))
     unit_n = np.zeros_like(cross)
     unit_n[good] = cross[good] / double_area[good, None]
     for c in range(3):
-        edge = P[:, (c + 2) % 3] - P[:, (c + 1) % 3]
+        edge = d[:, (c + 1) % 3].T  # p_(c+2) - p_(c+1), the edge opposite corner c
         grads[good, c] = np.cross(unit_n[good], edge[good]) / double_area[good, None]
     return grads, 0.5 * double_area * good
 
