@@ -43,3 +43,29 @@ def test_kernel_module_compiles_for_cuda(module, tmp_path):
     cubins = list(tmp_path.glob(f"*.sm{CUDA_ARCH}.cubin")) + list(tmp_path.glob(f"*.sm{CUDA_ARCH}.ptx"))
     assert cubins, f"no CUDA binary for {module.__name__} in {sorted(p.name for p in tmp_path.iterdir())}"
     assert cubins[0].stat().st_size > 0
+
+
+def test_source_checkout_imports_kernels_as_a_submodule():
+    """Run from a checkout with nothing installed (the benchmark machine), kernels/
+    beside warpskin/ must still import as ``warpskin.kernels`` and be bound on the package."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    script = (
+        "import sys\n"
+        # hide an editable install's finder, so the checkout is found as a plain source tree
+        "sys.meta_path[:] = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]\n"
+        f"sys.path.insert(0, {str(root)!r})\n"
+        "import warpskin.kernels, warpskin.kernels.skinning\n"
+        "print(warpskin.__file__)\n"
+        "print(warpskin.kernels.__path__[0])\n"
+        "print(warpskin.kernels.skinning.skin_lbs.key)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    package, kernels, key = r.stdout.split()
+    assert Path(package).resolve() == root / "warpskin" / "__init__.py"
+    assert Path(kernels).resolve() == root / "kernels"
+    assert key == "skin_lbs"

@@ -31,6 +31,9 @@ def _source_tree_kernels():
         module = importlib.util.module_from_spec(spec)
         sys.modules["warpskin.kernels"] = module
         spec.loader.exec_module(module)
+        # the import system binds a submodule on its parent; do the same, so that
+        # `import warpskin.kernels` followed by `warpskin.kernels.X` works here too
+        sys.modules[__name__].kernels = module
 
 
 _source_tree_kernels()
