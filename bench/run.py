@@ -3,7 +3,9 @@
     python bench/run.py [--quick] [--devices cpu,cuda:0] [--out bench/results/NAME]
 
 Every timing: warm-up first (Warp compiles on first launch), synchronize before
-reading the clock, median of repeats. Ratios compare against peers measured in
+reading the clock, median of repeats. GPU skinning rows time 20 launches back
+to back (host launch cost overlaps the kernels, as for the copy baseline) and
+note one synchronized call's latency beside. Ratios compare against peers measured in
 the same run: NumPy dense LBS, PyTorch dense LBS in the smplx style (when torch
 is installed), igl.harmonic, and one scipy back-substitution of the prefactored
 Poisson system. Bytes count inputs read once and outputs written once, float32:
@@ -35,6 +37,8 @@ from warpskin import weights as weights_module  # noqa: E402
 
 SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA", Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
 ROWS: list[dict] = []
+#: GPU skinning rows time this many launches back to back, then synchronize
+STREAMED_LAUNCHES = 20
 
 
 def timeit(fn, *, device, repeats=7, warmup=2, inner=1):
@@ -158,16 +162,27 @@ def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=
     out = wp.empty(L * n, dtype=wp.vec3, device=device)
     k = sk.influences
     nbytes = lbs_bytes(n, k, L, K)
-    lbs, dqs, ratio = paired(lambda: sk.lbs_device(pose, out), lambda: sk.dqs_device(pose, out), device=device, repeats=repeats)
+    calls = {"lbs": lambda: sk.lbs_device(pose, out), "dqs": lambda: sk.dqs_device(pose, out)}
+    gpu = not wp.get_device(device).is_cpu
+    # On the GPU, launches stream back to back (as frames of an animation do, and as
+    # the copy baseline is timed), so the host's launch cost overlaps the kernels;
+    # one synchronized call, which pays it in full, goes in the note.
+    inner = STREAMED_LAUNCHES if gpu else 1
+    lbs, dqs, ratio = paired(calls["lbs"], calls["dqs"], device=device, repeats=repeats, inner=inner)
     results = {"lbs": lbs, "dqs": dqs}
     for method, sec in results.items():
         row = dict(device=str(device), case=label, method=method, vertices=n, bones=K, frames=L, ms_per_frame=1e3 * sec / L,
                    mvert_per_s=n * L / sec / 1e6, gb_per_s=nbytes / sec / 1e9)
         if COPY_BW.get(str(device)):
             row["pct_copy"] = 100 * row["gb_per_s"] / COPY_BW[str(device)]
+        notes = []
         if method == "dqs":
             row["ratio"] = ratio
-            row["note"] = "ratio = DQS / LBS time (median of paired runs)"
+            notes.append("ratio = DQS / LBS time (median of paired runs)")
+        if gpu:
+            single = timeit(calls[method], device=device, repeats=repeats)
+            notes.append(f"{inner} launches back to back; one synchronized call {1e3 * single:.3g} ms")
+        row["note"] = "; ".join(notes)
         record(**row)
     if peers and L == 1:
         A = bone_matrices(q, t)[0]
