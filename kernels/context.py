@@ -11,7 +11,7 @@ float32): rest 12, ids and weights 8k, displacements 12 J, output 12.
 """
 import warp as wp
 
-from .skinning import blend_affine, mat34
+from .skinning import blend_affine
 
 
 @wp.kernel
@@ -20,7 +20,8 @@ def unpose_vertices(
     example_points: wp.array2d(dtype=wp.vec3),  # (J, n) v_j
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
     weights: wp.array2d(dtype=wp.float32),  # (n, k)
-    affine: wp.array2d(dtype=mat34),  # (J, K) global [R | t] of the example poses
+    matrices: wp.array2d(dtype=wp.mat33),  # (J, K) global rotations of the example poses
+    translations: wp.array2d(dtype=wp.vec3),  # (J, K)
     start: int,
     displacements: wp.array2d(dtype=wp.vec3),  # out (J, n) d_j = T(P_j)^-1 v_j - v0
     determinants: wp.array2d(dtype=wp.float32),  # out (J, n) det of the blended linear part
@@ -30,7 +31,7 @@ def unpose_vertices(
     n = rest.shape[0]
     j = index // n
     i = index - j * n
-    blended, offset = blend_affine(i, j, bone_ids, weights, affine)
+    blended, offset = blend_affine(i, j, bone_ids, weights, matrices, translations)
     det = wp.determinant(blended)
     determinants[j, i] = det
     d = wp.vec3(0.0)
@@ -44,7 +45,8 @@ def deform_vertices(
     rest: wp.array(dtype=wp.vec3),  # (n,)
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
     weights: wp.array2d(dtype=wp.float32),  # (n, k)
-    affine: wp.array2d(dtype=mat34),  # (L, K) [R | t]
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
     displacements: wp.array2d(dtype=wp.vec3),  # (J, n)
     pose_weights: wp.array2d(dtype=wp.float32),  # (L, J) a_j(P) per frame
     start: int,
@@ -55,7 +57,7 @@ def deform_vertices(
     n = rest.shape[0]
     frame = index // n
     i = index - frame * n
-    blended, offset = blend_affine(i, frame, bone_ids, weights, affine)
+    blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
     corrected = rest[i]
     for j in range(displacements.shape[0]):
         corrected = corrected + pose_weights[frame, j] * displacements[j, i]

@@ -22,8 +22,8 @@ from warpskin.kernels import skinning as ks
 class BonePose:
     """Per-frame bone transforms on a device, in every form the kernels use.
 
-    quats (L, K) wp.quat, translations (L, K) wp.vec3, affine (L, K) 3x4
-    [R | t] (LBS), dual_real / dual_dual (L, K) wp.quat; host copies ``rotations`` (L, K, 4)
+    quats (L, K) wp.quat, matrices (L, K) wp.mat33, translations (L, K) wp.vec3,
+    dual_real / dual_dual (L, K) wp.quat; host copies ``rotations`` (L, K, 4)
     and ``host_translations`` (L, K, 3) float64.
     """
 
@@ -45,14 +45,14 @@ class BonePose:
         L, K = q.shape[:2]
         self.quats = dev.to_warp(self.rotations, wp.quat, device=device).reshape((L, K))
         self.translations = dev.to_warp(t, wp.vec3, device=device).reshape((L, K))
-        self.affine = wp.empty((L, K), dtype=ks.mat34, device=device)
+        self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
         self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
         self.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
         wp.launch(
             ks.convert_bone_transforms,
             dim=L * K,
             inputs=[self.quats.flatten(), self.translations.flatten()],
-            outputs=[self.affine.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
+            outputs=[self.matrices.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
             device=device,
         )
 
@@ -128,7 +128,7 @@ class Skinner:
         dev.launch(
             ks.skin_lbs,
             pose.num_frames * n,
-            [self._rest, self._ids, self._w, pose.affine],
+            [self._rest, self._ids, self._w, pose.matrices, pose.translations],
             [out],
             device=self.device,
             threads=self.threads,
@@ -148,7 +148,7 @@ class Skinner:
         dev.launch(
             ks.skin_lbs_with_normals,
             pose.num_frames * n,
-            [self._rest, self._normals, self._ids, self._w, pose.affine],
+            [self._rest, self._normals, self._ids, self._w, pose.matrices, pose.translations],
             [pos, nrm],
             device=self.device,
             threads=self.threads,
