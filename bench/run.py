@@ -109,10 +109,18 @@ def _synthetic_points(n, K, k, seed):
     return V, ids, w
 
 
-def synthetic_rig(n, K, L, k=4, seed=0):
+def synthetic_rig(n, K, L, k=4, seed=0, coherent=False):
     """Points (n, 3), influences (ids, weights (n, k) heaviest first, K) and
-    transforms (L, K); the points and influences are reused across L."""
+    transforms (L, K); the points and influences are reused across L.
+
+    Each vertex's bones are drawn at random: neighbouring vertices share none,
+    the worst case for the GPU's gathers of bone transforms. coherent=True sorts
+    the rows by their first bone, so that neighbouring vertices share bones, as
+    they do on a real mesh; the bytes and the arithmetic are the same."""
     V, ids, w = _synthetic_points(n, K, k, seed)
+    if coherent:
+        order = np.argsort(ids[:, 0], kind="stable")
+        ids, w = ids[order], w[order]
     rng = np.random.default_rng(seed + L)
     q = rng.normal(size=(L, K, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
@@ -154,8 +162,8 @@ def torch_lbs(torch, device):
 
 
 # ---------------------------------------------------------------- cases
-def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=7):
-    V, influences, q, t = synthetic_rig(n, K, L)
+def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=7, coherent=False):
+    V, influences, q, t = synthetic_rig(n, K, L, coherent=coherent)
     mesh = ws.Mesh(V, np.zeros((0, 3), dtype=np.int64))
     sk = ws.Skinner(mesh, None, influences=influences, device=device, threads=threads)
     pose = sk.pose(q, t)
@@ -434,6 +442,8 @@ def main():
                     if is_cpu and L > 1 and n * L > 8e6:
                         continue
                     bench_skinning(device, n, K, L, label="synthetic", peers=(K == 50 or len(bones) == 1 or args.quick) and L == 1)
+                if not is_cpu and n >= 4_000_000:
+                    bench_skinning(device, n, K, 1, label="synthetic, coherent bones", peers=False, coherent=True)
             write(args, devices)
         for c in chars if not args.quick else chars[-1:]:
             bench_character(device, c)
