@@ -79,8 +79,9 @@ def test_lbs_normals(device, rng):
 
 
 @pytest.mark.parametrize("check", [True, False])
-def test_dqs_against_dense(device, rng, check):
-    V, W, q, t = random_rig(rng)
+@pytest.mark.parametrize("num_bones", [4, 6])  # 4: the unrolled 4-influence kernel; 6: the general loop
+def test_dqs_against_dense(device, rng, check, num_bones):
+    V, W, q, t = random_rig(rng, K=num_bones)
     out = Skinner(mesh_of(V), W, max_influences=None, device=device).dqs(q, t, hemisphere_check=check)
     np.testing.assert_allclose(out, dense_dqs(V, W, q, t, check), atol=2e-5 * (1 + np.abs(V).max()))
 

@@ -160,8 +160,9 @@ class Skinner:
         """DQS into a (L*n,) vec3 device array (no host copy)."""
         n = self.mesh.num_vertices
         out = self._frames(pose, n) if out is None else out
+        # 4 influences (the default) take the unrolled kernel
         dev.launch(
-            ks.skin_dqs,
+            ks.skin_dqs4 if self.influences == 4 else ks.skin_dqs,
             pose.num_frames * n,
             [self._rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
             [out],
