@@ -133,9 +133,10 @@ def skin_dqs4(
     start: int,
     posed: wp.array(dtype=wp.vec3),  # out (L*n,)
 ):
-    """skin_dqs for exactly 4 influences (the default). The constant trip count lets
-    Warp unroll the loop, so the gathers of the 3 other bones issue together instead
-    of one per iteration: 1.13x to 1.27x faster on an H100 with random bones per vertex."""
+    """skin_dqs for exactly 4 influences, the GPU's default. The constant trip count
+    lets Warp unroll the loop, so the gathers of the 3 other bones issue together
+    instead of one per iteration: 1.13x to 1.27x faster on an H100 with random bones
+    per vertex. On the CPU the general loop is as fast or faster, so it stays there."""
     index = wp.tid() + start
     n = rest.shape[0]
     frame = index // n

@@ -79,11 +79,32 @@ def test_lbs_normals(device, rng):
 
 
 @pytest.mark.parametrize("check", [True, False])
-@pytest.mark.parametrize("num_bones", [4, 6])  # 4: the unrolled 4-influence kernel; 6: the general loop
+@pytest.mark.parametrize("num_bones", [4, 6])  # 4: the unrolled kernel on a GPU; 6: the general loop
 def test_dqs_against_dense(device, rng, check, num_bones):
     V, W, q, t = random_rig(rng, K=num_bones)
     out = Skinner(mesh_of(V), W, max_influences=None, device=device).dqs(q, t, hemisphere_check=check)
     np.testing.assert_allclose(out, dense_dqs(V, W, q, t, check), atol=2e-5 * (1 + np.abs(V).max()))
+
+
+@pytest.mark.parametrize("check", [1, 0])
+def test_unrolled_dqs_kernel_matches_the_loop(device, rng, check):
+    """The 4-influence DQS kernel (the GPU's default) against the general loop, launched
+    directly on every device, so the CPU-only CI runs it too."""
+    import warp as wp
+
+    from warpskin.kernels import skinning as ks
+
+    V, W, q, t = random_rig(rng, K=7)
+    sk = Skinner(mesh_of(V), W, max_influences=4, device=device)
+    pose = sk.pose(q, t)
+    outs = []
+    for kernel in (ks.skin_dqs, ks.skin_dqs4):
+        out = wp.empty(pose.num_frames * len(V), dtype=wp.vec3, device=device)
+        wp.launch(kernel, out.shape[0], [sk._rest, sk._ids, sk._w, pose.dual_real, pose.dual_dual, check, 0, out], device=device)
+        outs.append(out.numpy())
+    np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + np.abs(V).max()))
+    # and the Skinner's own choice matches the loop too
+    np.testing.assert_allclose(sk.dqs(q, t, hemisphere_check=bool(check)).reshape(-1, 3), outs[0], atol=1e-5 * (1 + np.abs(V).max()))
 
 
 def test_dqs_sign_invariance_and_special_cases(device, rng):

@@ -160,9 +160,11 @@ class Skinner:
         """DQS into a (L*n,) vec3 device array (no host copy)."""
         n = self.mesh.num_vertices
         out = self._frames(pose, n) if out is None else out
-        # 4 influences (the default) take the unrolled kernel
+        # on a GPU, 4 influences (the default) take the unrolled kernel, 1.13x to 1.27x
+        # faster there; on the CPU the loop is as fast or faster
+        unrolled = self.influences == 4 and not self.device.is_cpu
         dev.launch(
-            ks.skin_dqs4 if self.influences == 4 else ks.skin_dqs,
+            ks.skin_dqs4 if unrolled else ks.skin_dqs,
             pose.num_frames * n,
             [self._rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
             [out],
