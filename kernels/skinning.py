@@ -85,13 +85,28 @@ def skin_lbs_with_normals(
 
 
 @wp.func
-def dqs_add(real: wp.quat, dual: wp.quat, pivot_real: wp.quat, r: wp.quat, d: wp.quat, w: float, hemisphere_check: int):
-    """One influence of the DQS blend: (real, dual) + w (r, d), with w negated when r
-    lies across the pivot's hemisphere (hemisphere_check != 0), without a data branch."""
-    s = w
+def dqs_pivot(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+              dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat)):
+    """The DQS blend's start: column 0, the heaviest influence, unflipped, as
+    (pivot real part, w0 * real, w0 * dual)."""
+    pivot = bone_ids[i, 0]
+    w0 = weights[i, 0]
+    pivot_real = dual_real[frame, pivot]
+    return pivot_real, w0 * pivot_real, w0 * dual_dual[frame, pivot]
+
+
+@wp.func
+def dqs_add(real: wp.quat, dual: wp.quat, pivot_real: wp.quat, i: int, j: int, frame: int,
+            bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+            dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int):
+    """Influence j of vertex i added to the blend: (real, dual) + w (r, d), with w negated
+    when r lies across the pivot's hemisphere (hemisphere_check != 0), without a data branch."""
+    b = bone_ids[i, j]
+    r = dual_real[frame, b]
+    s = weights[i, j]
     if hemisphere_check != 0:
-        s = w * wp.sign(wp.dot(r, pivot_real))
-    return real + s * r, dual + s * d
+        s = s * wp.sign(wp.dot(r, pivot_real))
+    return real + s * r, dual + s * dual_dual[frame, b]
 
 
 @wp.kernel
@@ -110,15 +125,9 @@ def skin_dqs(
     n = rest.shape[0]
     frame = index // n
     i = index - frame * n
-    # pivot: column 0, the heaviest influence; it starts the blend unflipped
-    pivot = bone_ids[i, 0]
-    w0 = weights[i, 0]
-    pivot_real = dual_real[frame, pivot]
-    real = w0 * pivot_real
-    dual = w0 * dual_dual[frame, pivot]
+    pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, bone_ids.shape[1]):
-        b = bone_ids[i, j]
-        real, dual = dqs_add(real, dual, pivot_real, dual_real[frame, b], dual_dual[frame, b], weights[i, j], hemisphere_check)
+        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
     posed[index] = blended_dual_quat_transform_point(real, dual, rest[i])
 
 
@@ -141,12 +150,7 @@ def skin_dqs4(
     n = rest.shape[0]
     frame = index // n
     i = index - frame * n
-    pivot = bone_ids[i, 0]
-    w0 = weights[i, 0]
-    pivot_real = dual_real[frame, pivot]
-    real = w0 * pivot_real
-    dual = w0 * dual_dual[frame, pivot]
+    pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, 4):
-        b = bone_ids[i, j]
-        real, dual = dqs_add(real, dual, pivot_real, dual_real[frame, b], dual_dual[frame, b], weights[i, j], hemisphere_check)
+        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
     posed[index] = blended_dual_quat_transform_point(real, dual, rest[i])
