@@ -126,3 +126,24 @@ def gather_poisson_rhs(
 # threads never race to build one
 wp.overload(gather_poisson_rhs, {"face_transforms": wp.array(dtype=wp.quat)})
 wp.overload(gather_poisson_rhs, {"face_transforms": wp.array(dtype=wp.mat33)})
+
+
+@wp.kernel
+def scale_face_rotations(
+    face_rotations: wp.array(dtype=wp.quat),  # (L*m,) averaged rotations R_f
+    bone_ids: wp.array2d(dtype=wp.int32),  # (m, k) face influences
+    weights: wp.array2d(dtype=wp.float32),  # (m, k) face weights h_k(f)
+    scale_linear: wp.array2d(dtype=wp.mat33),  # (L, K) scale/shear part S_k of each bone
+    start: int,
+    face_maps: wp.array(dtype=wp.mat33),  # out (L*m,) R_f (sum_k h_k(f) S_k)
+):
+    """Per-face linear maps for bones that scale: the averaged rotation after the
+    linearly blended scale parts (as DQS blends them)."""
+    index = wp.tid() + start
+    m = bone_ids.shape[0]
+    frame = index // m
+    f = index - frame * m
+    blended = wp.mat33(0.0)
+    for j in range(bone_ids.shape[1]):
+        blended = blended + weights[f, j] * scale_linear[frame, bone_ids[f, j]]
+    face_maps[index] = wp.quat_to_matrix(face_rotations[index]) * blended

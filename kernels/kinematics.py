@@ -52,3 +52,42 @@ def sample_animation(
     rotations[i, k] = slerp_shortest(key_rotations[seg, k], key_rotations[nxt, k], s)
     if k == 0:
         positions[i] = key_positions[seg] * (1.0 - s) + key_positions[nxt] * s
+
+
+@wp.kernel
+def compose_skinning_matrices(
+    local_translations: wp.array2d(dtype=wp.vec3),  # (L, N) each node's local transform x -> T + R (S * x) ...
+    local_rotations: wp.array2d(dtype=wp.quat),  # (L, N) ... its rotation R (xyzw) ...
+    local_scales: wp.array2d(dtype=wp.vec3),  # (L, N) ... and its scale S
+    parents: wp.array(dtype=wp.int32),  # (N,) parent node, -1 for roots
+    order: wp.array(dtype=wp.int32),  # (N,) nodes parents first
+    bone_nodes: wp.array(dtype=wp.int32),  # (B,) the node that moves each skinning bone
+    inverse_bind_linear: wp.array(dtype=wp.mat33),  # (B,) inverse bind matrix, linear part
+    inverse_bind_offset: wp.array(dtype=wp.vec3),  # (B,) and translation
+    world_linear: wp.array2d(dtype=wp.mat33),  # out (L, N) global transform of each node
+    world_offset: wp.array2d(dtype=wp.vec3),  # out (L, N)
+    skin_linear: wp.array2d(dtype=wp.mat33),  # out (L, B) skinning matrix world(node_b) * IBM_b
+    skin_offset: wp.array2d(dtype=wp.vec3),  # out (L, B)
+):
+    """One thread per frame walks the nodes parents-first: world_k = world_p(k) local_k,
+    then skin_b = world_(node b) IBM_b as a 3x4 affine map (../shared/GUIDE.md,
+    "Rigs from other tools"); course skeletons and glTF rigs alike."""
+    frame = wp.tid()
+    for j in range(order.shape[0]):
+        k = order[j]
+        s = local_scales[frame, k]
+        r = wp.quat_to_matrix(wp.normalize(local_rotations[frame, k]))
+        linear = r * wp.diag(s)
+        offset = local_translations[frame, k]
+        p = parents[k]
+        if p >= 0:
+            parent_linear = world_linear[frame, p]
+            offset = parent_linear * offset + world_offset[frame, p]
+            linear = parent_linear * linear
+        world_linear[frame, k] = linear
+        world_offset[frame, k] = offset
+    for b in range(bone_nodes.shape[0]):
+        node = bone_nodes[b]
+        linear = world_linear[frame, node]
+        skin_linear[frame, b] = linear * inverse_bind_linear[b]
+        skin_offset[frame, b] = linear * inverse_bind_offset[b] + world_offset[frame, node]

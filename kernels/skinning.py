@@ -1,7 +1,8 @@
 """Per-vertex skinning kernels: linear blend and dual quaternion.
 
 Launch layout: 1-D over ``frames * n`` (frame-major), plus a ``start`` offset
-for chunked CPU launches. Influences are ``(n, k)`` bone ids and weights,
+for chunked CPU launches. ``rest`` holds n points shared by every frame, or
+L*n (one rest shape per frame: morph targets applied before skinning). Influences are ``(n, k)`` bone ids and weights,
 heaviest first (as :func:`warpskin.prune_influences` returns them), so the
 DQS pivot -- the influence of largest weight -- is column 0.
 
@@ -11,6 +12,18 @@ weights 4k, output 12; the per-bone transforms are small and stay in cache.
 import warp as wp
 
 from .quaternion import blended_dual_quat_transform_point, dual_from_rotation_translation
+
+#: Scaled Newton steps of the polar decomposition (converges quadratically; a
+#: rigid matrix is done after the first, a scale of 1000 within about 8).
+POLAR_ITERATIONS = wp.constant(12)
+
+
+@wp.func
+def rest_point(rest: wp.array(dtype=wp.vec3), n: int, i: int, index: int):
+    """Vertex i's rest position for flat index ``index``: shared, or one per frame."""
+    if rest.shape[0] == n:
+        return rest[i]
+    return rest[index]
 
 
 @wp.kernel
@@ -45,7 +58,7 @@ def blend_affine(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weigh
 
 @wp.kernel
 def skin_lbs(
-    rest: wp.array(dtype=wp.vec3),  # (n,)
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
     weights: wp.array2d(dtype=wp.float32),  # (n, k)
     matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
@@ -55,16 +68,16 @@ def skin_lbs(
 ):
     """v = (sum_j w_j R_j) v0 + sum_j w_j t_j."""
     index = wp.tid() + start
-    n = rest.shape[0]
+    n = bone_ids.shape[0]
     frame = index // n
     i = index - frame * n
     blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
-    posed[index] = blended * rest[i] + offset
+    posed[index] = blended * rest_point(rest, n, i, index) + offset
 
 
 @wp.kernel
 def skin_lbs_with_normals(
-    rest: wp.array(dtype=wp.vec3),  # (n,)
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
     rest_normals: wp.array(dtype=wp.vec3),  # (n,)
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
     weights: wp.array2d(dtype=wp.float32),  # (n, k)
@@ -76,11 +89,11 @@ def skin_lbs_with_normals(
 ):
     """LBS, and the rest normal rotated by the blended linear part, renormalized."""
     index = wp.tid() + start
-    n = rest.shape[0]
+    n = bone_ids.shape[0]
     frame = index // n
     i = index - frame * n
     blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
-    posed[index] = blended * rest[i] + offset
+    posed[index] = blended * rest_point(rest, n, i, index) + offset
     normals[index] = wp.normalize(blended * rest_normals[i])
 
 
@@ -111,7 +124,7 @@ def dqs_add(real: wp.quat, dual: wp.quat, pivot_real: wp.quat, i: int, j: int, f
 
 @wp.kernel
 def skin_dqs(
-    rest: wp.array(dtype=wp.vec3),  # (n,)
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
     weights: wp.array2d(dtype=wp.float32),  # (n, k)
     dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
@@ -122,18 +135,18 @@ def skin_dqs(
 ):
     """Blend unit dual quaternions (sign-aligned to the heaviest influence), normalize, apply."""
     index = wp.tid() + start
-    n = rest.shape[0]
+    n = bone_ids.shape[0]
     frame = index // n
     i = index - frame * n
     pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, bone_ids.shape[1]):
         real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
-    posed[index] = blended_dual_quat_transform_point(real, dual, rest[i])
+    posed[index] = blended_dual_quat_transform_point(real, dual, rest_point(rest, n, i, index))
 
 
 @wp.kernel
 def skin_dqs4(
-    rest: wp.array(dtype=wp.vec3),  # (n,)
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
     weights: wp.array2d(dtype=wp.float32),  # (n, 4)
     dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
@@ -147,10 +160,84 @@ def skin_dqs4(
     instead of one per iteration: 1.13x to 1.27x faster on an H100 with random bones
     per vertex. On the CPU the general loop is as fast or faster, so it stays there."""
     index = wp.tid() + start
-    n = rest.shape[0]
+    n = bone_ids.shape[0]
     frame = index // n
     i = index - frame * n
     pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, 4):
         real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
-    posed[index] = blended_dual_quat_transform_point(real, dual, rest[i])
+    posed[index] = blended_dual_quat_transform_point(real, dual, rest_point(rest, n, i, index))
+
+
+@wp.func
+def polar_rotation(a: wp.mat33):
+    """The rotation Q of the polar decomposition a = Q S (S symmetric), by scaled
+    Newton steps X <- (g X + X^-T / g) / 2 (Higham 1986). A reflection (det a < 0)
+    gives -Q, a rotation, and S negative definite; a singular a gives the identity
+    (any Q keeps Q S = a exact; Q only steers how DQS blends)."""
+    x = a
+    det = wp.determinant(a)
+    scale = wp.ddot(a, a)
+    if wp.abs(det) <= 1.0e-12 * scale * wp.sqrt(scale) + 1.0e-30:
+        return wp.identity(n=3, dtype=float)
+    for _ in range(POLAR_ITERATIONS):
+        inv_t = wp.transpose(wp.inverse(x))
+        g = wp.sqrt(wp.sqrt(wp.ddot(inv_t, inv_t) / wp.ddot(x, x)))
+        x = 0.5 * (g * x + inv_t * (1.0 / g))
+    if det < 0.0:
+        x = x * -1.0
+    return x
+
+
+@wp.kernel
+def split_bone_transforms(
+    linear: wp.array(dtype=wp.mat33),  # (L*K,) affine bone transforms x -> A x + t ...
+    offsets: wp.array(dtype=wp.vec3),  # (L*K,) ... their t
+    pivots: wp.array(dtype=wp.vec3),  # (K,) each bone's joint in bind space (scale acts about it)
+    rotations: wp.array(dtype=wp.quat),  # out (L*K,) rotation Q of A = Q S
+    dual_real: wp.array(dtype=wp.quat),  # out (L*K,) unit dual quaternion of the rigid part
+    dual_dual: wp.array(dtype=wp.quat),  # out (L*K,)
+    scale_linear: wp.array(dtype=wp.mat33),  # out (L*K,) S
+    scale_offset: wp.array(dtype=wp.vec3),  # out (L*K,) h - S h
+):
+    """A x + t = Q (S (x - h) + h) + (t + A h - Q h): a scale/shear about the joint h,
+    then a rigid motion (Kavan et al. 2008, scale before the dual quaternions)."""
+    i = wp.tid()
+    a = linear[i]
+    h = pivots[i % pivots.shape[0]]
+    q_mat = polar_rotation(a)
+    q = wp.normalize(wp.quat_from_matrix(q_mat))
+    s = wp.transpose(q_mat) * a
+    rotations[i] = q
+    dual_real[i] = q
+    dual_dual[i] = dual_from_rotation_translation(q, offsets[i] + a * h - q_mat * h)
+    scale_linear[i] = s
+    scale_offset[i] = h - s * h
+
+
+@wp.kernel
+def skin_dqs_scaled(
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    scale_linear: wp.array2d(dtype=wp.mat33),  # (L, K) S of each bone
+    scale_offset: wp.array2d(dtype=wp.vec3),  # (L, K) h - S h
+    dual_real: wp.array2d(dtype=wp.quat),  # (L, K) rigid parts
+    dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
+    hemisphere_check: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """DQS for bones that scale: blend the scale/shear parts linearly and apply them,
+    then blend the rigid parts as dual quaternions. With one influence this is the
+    bone's affine map exactly; with rigid bones (S = I) it is plain DQS."""
+    index = wp.tid() + start
+    n = bone_ids.shape[0]
+    frame = index // n
+    i = index - frame * n
+    blended, offset = blend_affine(i, frame, bone_ids, weights, scale_linear, scale_offset)
+    scaled = blended * rest_point(rest, n, i, index) + offset
+    pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
+    for j in range(1, bone_ids.shape[1]):
+        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+    posed[index] = blended_dual_quat_transform_point(real, dual, scaled)

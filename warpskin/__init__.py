@@ -81,6 +81,14 @@ _EXPORTS = {
     "pose_distance": "context",
     "context_deform": "context",
     "demo_character": "demo",
+    "animate": "playback",
+    "frame_times": "playback",
+    "BonePose": "skinning",
+    "Rig": "rig",
+    "LocalPose": "rig",
+    "KeyframeClip": "clips",
+    "read_gltf": "gltf",
+    "GltfError": "gltf",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

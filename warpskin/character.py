@@ -35,10 +35,17 @@ class Character:
     mesh : Mesh, n vertices, m faces
     skeleton : Skeleton, K bones
     handles : (n,) int64 bone id per vertex, -1 for a free vertex
-    animation : Animation, L frames
+    animation : Animation, L frames (a folder), or the first KeyframeClip (glTF; None without any)
     examples : list of Example (possibly empty)
     quaternion_deviation : largest |(|q| - 1)| seen in the files' quaternions
     texture : path of a texture image beside the mesh, or None
+    rig : Rig, the joint hierarchy FK runs on (built from the skeleton for a folder)
+    animations : dict name -> Animation (a folder: {"pose": animation}) or
+        KeyframeClip (glTF); ``animation`` is the first
+    weights : (n, K) float64 the file's skinning weights (glTF), or None
+    primitives : list of warpskin.gltf.Primitive (glTF), where each vertex came from
+    morph_targets : (M, n, 3) float64 position deltas, M >= 0
+    morph_default_weights : (M,) float64
     """
 
     mesh: Mesh
@@ -49,13 +56,46 @@ class Character:
     name: str = "character"
     quaternion_deviation: float = 0.0
     texture: Path | None = None
+    rig: object = None
+    animations: dict = field(default_factory=dict)
+    weights: np.ndarray | None = None
+    primitives: list = field(default_factory=list)
+    morph_targets: np.ndarray | None = None
+    morph_default_weights: np.ndarray | None = None
 
     def __post_init__(self):
+        from .rig import Rig
+
         self.handles = validate_handles(self.handles, self.mesh.num_vertices, self.skeleton.num_bones, source=f"{self.name} handles")
-        if self.animation.num_bones != self.skeleton.num_bones:
+        if isinstance(self.animation, Animation) and self.animation.num_bones != self.skeleton.num_bones:
             raise ValueError(
                 f"{self.name}: the animation has {self.animation.num_bones} bones, the skeleton {self.skeleton.num_bones}"
             )
+        if self.rig is None:
+            self.rig = Rig.from_skeleton(self.skeleton)
+        if not self.animations and self.animation is not None:
+            self.animations = {"pose": self.animation}
+        if self.animation is None and self.animations:
+            self.animation = next(iter(self.animations.values()))
+        if self.morph_targets is None:
+            self.morph_targets = np.zeros((0, self.mesh.num_vertices, 3))
+            self.morph_default_weights = np.zeros(0)
+
+    def clip(self, animation=None):
+        """The animation named ``animation`` (a key of ``animations``), at that index
+        (int), or the first (None)."""
+        if not self.animations:
+            raise ValueError(f"{self.name}: has no animation")
+        names = list(self.animations)
+        if animation is None:
+            return self.animations[names[0]]
+        if isinstance(animation, (int, np.integer)) and not isinstance(animation, bool):
+            if not -len(names) <= animation < len(names):
+                raise ValueError(f"{self.name}: animation index {animation} is out of range; it has {len(names)}: {names}")
+            return self.animations[names[animation]]
+        if animation not in self.animations:
+            raise ValueError(f"{self.name}: no animation {animation!r}; it has {names}")
+        return self.animations[animation]
 
 
 def validate_handles(handles, num_vertices: int, num_bones: int, *, source: str = "handles") -> np.ndarray:
@@ -101,14 +141,17 @@ def _unit(q, name):
 
 
 def load_character(folder, *, duration: float | None = None, fps: float = DEFAULT_FPS) -> Character:
-    """Read a character folder: rest.obj, rest.skel, handles.dmat, pose.dmat,
-    rootpos.dmat, and any egN.obj + egN.dmat example pairs.
+    """Read a character folder (rest.obj, rest.skel, handles.dmat, pose.dmat,
+    rootpos.dmat, and any egN.obj + egN.dmat example pairs) or a glTF 2.0 file
+    (.gltf / .glb: mesh, rig, the file's weights and every animation).
 
     handles.dmat and rootpos.dmat may be absent (no handles; no root motion).
-    duration/fps: how long the animation's reference frames play (default:
+    duration/fps: how long a folder's reference frames play (default:
     (L - 1) / fps seconds). Raises ValueError naming the file for bad input.
     """
     folder = Path(folder)
+    if folder.suffix.lower() in (".gltf", ".glb") and not folder.is_dir():
+        return load_gltf_character(folder)
     if not folder.is_dir():
         raise ValueError(f"{folder}: not a character folder (no such directory)")
     for required in ("rest.obj", "rest.skel", "pose.dmat"):
@@ -162,6 +205,36 @@ def load_character(folder, *, duration: float | None = None, fps: float = DEFAUL
         examples.append(Example(ex_mesh, ex_q, name=obj.stem))
     texture = next((folder / t for t in ("texture.png", "texture.jpg") if (folder / t).is_file()), None)
     return Character(mesh, skeleton, handles, animation, examples, name=folder.name, quaternion_deviation=deviation, texture=texture)
+
+
+def load_gltf_character(path) -> Character:
+    """A Character from a .gltf/.glb (see warpskin.gltf): handles are all free (-1),
+    ``weights`` are the file's, ``skeleton`` has a bone per skinning joint (heads at
+    the joints' bind positions, tails at the mean of their children's heads or, for
+    a leaf, half its parent's length along the joint's own y axis, Blender's bone axis)."""
+    from .gltf import read_gltf
+
+    path = Path(path)
+    g = read_gltf(path)
+    heads = g.rig.bind_positions
+    B = heads.shape[0]
+    tails = heads.copy()
+    bind_axes = np.linalg.inv(g.rig.inverse_bind[:, :, :3])[:, :, 1]  # each joint's y axis at bind time
+    size = g.mesh.size or 1.0
+    for b in range(B):
+        children = np.flatnonzero(g.bone_parents == b)
+        if children.size and np.linalg.norm(heads[children].mean(0) - heads[b]) > 1e-6 * size:
+            tails[b] = heads[children].mean(0)
+            continue
+        p = g.bone_parents[b]
+        length = 0.5 * np.linalg.norm(heads[b] - heads[p]) if p >= 0 else 0.0
+        length = length if length > 1e-6 * size else 0.05 * size
+        axis = bind_axes[b] / (np.linalg.norm(bind_axes[b]) or 1.0)
+        tails[b] = heads[b] + length * axis
+    skeleton = Skeleton(heads, tails, g.bone_parents, source=str(path))
+    return Character(g.mesh, skeleton, np.full(g.mesh.num_vertices, -1, dtype=np.int64), None, name=path.stem,
+                     rig=g.rig, animations=dict(g.clips), weights=g.weights, primitives=g.primitives,
+                     morph_targets=g.morph_targets, morph_default_weights=g.morph_default_weights)
 
 
 def _example_number(path: Path) -> int:

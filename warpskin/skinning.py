@@ -14,17 +14,24 @@ import warp as wp
 from . import device as dev
 from .mesh import Mesh, vertex_normals
 from .operators import face_pieces
+from .rig import SkinningTransforms
 from .weights import face_weights, prune_influences
 from warpskin.kernels import faces as kf
 from warpskin.kernels import skinning as ks
+
+#: Largest |S - I| (S the scale/shear part of a bone's matrix) still treated as rigid.
+RIGID_TOLERANCE = 1e-5
 
 
 class BonePose:
     """Per-frame bone transforms on a device, in every form the kernels use.
 
     quats (L, K) wp.quat, matrices (L, K) wp.mat33, translations (L, K) wp.vec3,
-    dual_real / dual_dual (L, K) wp.quat; host copies ``rotations`` (L, K, 4)
-    and ``host_translations`` (L, K, 3) float64.
+    dual_real / dual_dual (L, K) wp.quat; host copies ``rotations`` (L, K, 4),
+    ``host_linear`` (L, K, 3, 3) and ``host_translations`` (L, K, 3) float64.
+    Bones that scale (:meth:`from_matrices`) also carry ``scale_linear`` (L, K)
+    wp.mat33 and ``scale_offset`` (L, K) wp.vec3, and ``scaled`` is True; then
+    quats and the dual quaternions are the rigid parts.
     """
 
     def __init__(self, rotations, translations, *, device):
@@ -41,20 +48,84 @@ class BonePose:
             raise ValueError(f"bone rotation {tuple(int(i) for i in np.argwhere(norm < 1e-12)[0])} has zero length")
         self.rotations = q / norm[..., None]
         self.host_translations = t
+        self._host_linear = None
         self.num_frames, self.num_bones = q.shape[:2]
+        self.scaled = False
+        self.scale_linear = self.scale_offset = None
         L, K = q.shape[:2]
         self.quats = dev.to_warp(self.rotations, wp.quat, device=device).reshape((L, K))
         self.translations = dev.to_warp(t, wp.vec3, device=device).reshape((L, K))
         self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
         self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
         self.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
-        wp.launch(
-            ks.convert_bone_transforms,
-            dim=L * K,
-            inputs=[self.quats.flatten(), self.translations.flatten()],
-            outputs=[self.matrices.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
-            device=device,
-        )
+        if L * K:
+            wp.launch(
+                ks.convert_bone_transforms,
+                dim=L * K,
+                inputs=[self.quats.flatten(), self.translations.flatten()],
+                outputs=[self.matrices.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
+                device=device,
+            )
+
+    @classmethod
+    def from_matrices(cls, transforms, pivots, *, device, rigid_tolerance: float = RIGID_TOLERANCE) -> "BonePose":
+        """Bone transforms from 3x4 affine skinning matrices (glTF joints may scale).
+
+        transforms : a :class:`warpskin.rig.SkinningTransforms` (device arrays, used
+            as they are) or (L, K, 3, 4) float64 host matrices
+        pivots : (K, 3) float64 each bone's joint in bind space; a bone's scale and
+            shear act about it when DQS splits A = Q S (kernels/skinning.py)
+        ``scaled`` is False when every S is the identity within ``rigid_tolerance``;
+        then DQS is plain DQS of the rigid parts.
+        """
+        device = dev.get_device(device)
+        if isinstance(transforms, SkinningTransforms):
+            linear, offsets = transforms.linear, transforms.offsets
+        else:
+            M = np.asarray(transforms, dtype=np.float64)
+            if M.ndim != 4 or M.shape[2:] != (3, 4):
+                raise ValueError(f"bone matrices: expected (L, K, 3, 4), found {M.shape}")
+            linear = dev.to_warp(M[..., :3], wp.mat33, device=device, name="bone matrices").reshape(M.shape[:2])
+            offsets = dev.to_warp(M[..., 3], wp.vec3, device=device, name="bone matrices").reshape(M.shape[:2])
+        L, K = linear.shape
+        h = np.asarray(pivots, dtype=np.float64)
+        if h.shape != (K, 3):
+            raise ValueError(f"pivots: expected ({K}, 3) for {K} bones, found {h.shape}")
+        pose = cls.__new__(cls)
+        pose.num_frames, pose.num_bones = L, K
+        pose.matrices, pose.translations = linear, offsets
+        pose.quats = wp.empty((L, K), dtype=wp.quat, device=device)
+        pose.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
+        pose.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
+        scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
+        scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
+        if L * K:
+            wp.launch(
+                ks.split_bone_transforms,
+                dim=L * K,
+                inputs=[linear.flatten(), offsets.flatten(), dev.to_warp(h, wp.vec3, device=device, name="pivots")],
+                outputs=[pose.quats.flatten(), pose.dual_real.flatten(), pose.dual_dual.flatten(), scale_linear.flatten(), scale_offset.flatten()],
+                device=device,
+            )
+        host_linear = linear.numpy().astype(np.float64)
+        if not np.all(np.isfinite(host_linear)):
+            raise ValueError("bone matrices contain NaN or infinite values")
+        pose._host_linear = host_linear
+        pose.host_translations = offsets.numpy().astype(np.float64)
+        pose.rotations = pose.quats.numpy().astype(np.float64)
+        S = scale_linear.numpy()
+        pose.scaled = bool(S.size) and float(np.abs(S - np.eye(3)).max()) > rigid_tolerance
+        pose.scale_linear, pose.scale_offset = (scale_linear, scale_offset) if pose.scaled else (None, None)
+        return pose
+
+    @property
+    def host_linear(self) -> np.ndarray:
+        """(L, K, 3, 3) float64 linear part of each bone transform."""
+        if self._host_linear is None:
+            from .rotations import quaternion_to_matrix
+
+            self._host_linear = quaternion_to_matrix(self.rotations)
+        return self._host_linear
 
 
 class Skinner:
@@ -120,27 +191,41 @@ class Skinner:
     def _host(self, array: "wp.array", L: int) -> np.ndarray:
         return array.numpy().astype(np.float64).reshape(L, -1, 3)
 
+    def _rest_points(self, pose: BonePose, rest_frames) -> "wp.array":
+        """The rest points the kernels read: the mesh's (n,), or rest_frames (L, n, 3)
+        (one rest shape per frame, e.g. morph targets applied) as (L*n,)."""
+        if rest_frames is None:
+            return self._rest
+        r = np.asarray(rest_frames, dtype=np.float64)
+        expected = (pose.num_frames, self.mesh.num_vertices, 3)
+        if r.shape != expected:
+            raise ValueError(f"rest_frames: expected {expected} (one rest shape per frame), found {r.shape}")
+        return dev.to_warp(r.reshape(-1, 3), wp.vec3, device=self.device, name="rest_frames")
+
     # ------------------------------------------------------------ LBS
-    def lbs_device(self, pose: BonePose, out=None) -> "wp.array":
-        """LBS into a (L*n,) vec3 device array (no host copy)."""
+    def lbs_device(self, pose: BonePose, out=None, *, rest=None) -> "wp.array":
+        """LBS into a (L*n,) vec3 device array (no host copy); ``rest`` (L*n,) vec3
+        replaces the mesh's rest points with one rest shape per frame."""
         n = self.mesh.num_vertices
         out = self._frames(pose, n) if out is None else out
         dev.launch(
             ks.skin_lbs,
             pose.num_frames * n,
-            [self._rest, self._ids, self._w, pose.matrices, pose.translations],
+            [self._rest if rest is None else rest, self._ids, self._w, pose.matrices, pose.translations],
             [out],
             device=self.device,
             threads=self.threads,
         )
         return out
 
-    def lbs(self, rotations, translations=None, *, normals: bool = False):
+    def lbs(self, rotations, translations=None, *, normals: bool = False, rest_frames=None):
         """Linear blend skinning: (L, n, 3) positions; with normals=True also
-        (L, n, 3) unit normals (rest normals through the blended linear part)."""
+        (L, n, 3) unit normals (rest normals through the blended linear part).
+        rest_frames (L, n, 3): one rest shape per frame instead of the mesh's."""
         pose = self.pose(rotations, translations)
+        rest = self._rest_points(pose, rest_frames)
         if not normals:
-            return self._host(self.lbs_device(pose), pose.num_frames)
+            return self._host(self.lbs_device(pose, rest=rest), pose.num_frames)
         if self._normals is None:
             self._normals = dev.to_warp(vertex_normals(self.mesh.vertices, self.mesh.faces), wp.vec3, device=self.device)
         n = self.mesh.num_vertices
@@ -148,7 +233,7 @@ class Skinner:
         dev.launch(
             ks.skin_lbs_with_normals,
             pose.num_frames * n,
-            [self._rest, self._normals, self._ids, self._w, pose.matrices, pose.translations],
+            [rest, self._normals, self._ids, self._w, pose.matrices, pose.translations],
             [pos, nrm],
             device=self.device,
             threads=self.threads,
@@ -156,28 +241,41 @@ class Skinner:
         return self._host(pos, pose.num_frames), self._host(nrm, pose.num_frames)
 
     # ------------------------------------------------------------ DQS
-    def dqs_device(self, pose: BonePose, out=None, *, hemisphere_check: bool = True) -> "wp.array":
-        """DQS into a (L*n,) vec3 device array (no host copy)."""
+    def dqs_device(self, pose: BonePose, out=None, *, hemisphere_check: bool = True, rest=None) -> "wp.array":
+        """DQS into a (L*n,) vec3 device array (no host copy); ``rest`` as for lbs_device.
+        Bones that scale (pose.scaled) blend their scale parts linearly first."""
         n = self.mesh.num_vertices
         out = self._frames(pose, n) if out is None else out
+        rest = self._rest if rest is None else rest
+        if pose.scaled:
+            dev.launch(
+                ks.skin_dqs_scaled,
+                pose.num_frames * n,
+                [rest, self._ids, self._w, pose.scale_linear, pose.scale_offset, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
+                [out],
+                device=self.device,
+                threads=self.threads,
+            )
+            return out
         # on a GPU, 4 influences (the default) take the unrolled kernel, 1.13x to 1.27x
         # faster there; on the CPU the loop is as fast or faster
         unrolled = self.influences == 4 and not self.device.is_cpu
         dev.launch(
             ks.skin_dqs4 if unrolled else ks.skin_dqs,
             pose.num_frames * n,
-            [self._rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
+            [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
             [out],
             device=self.device,
             threads=self.threads,
         )
         return out
 
-    def dqs(self, rotations, translations=None, *, hemisphere_check: bool = True) -> np.ndarray:
+    def dqs(self, rotations, translations=None, *, hemisphere_check: bool = True, rest_frames=None) -> np.ndarray:
         """Dual quaternion skinning: (L, n, 3). hemisphere_check=False blends the
-        quaternions as given (only to show why the check matters)."""
+        quaternions as given (only to show why the check matters); rest_frames as for lbs."""
         pose = self.pose(rotations, translations)
-        return self._host(self.dqs_device(pose, hemisphere_check=hemisphere_check), pose.num_frames)
+        rest = self._rest_points(pose, rest_frames)
+        return self._host(self.dqs_device(pose, hemisphere_check=hemisphere_check, rest=rest), pose.num_frames)
 
     # ------------------------------------------------------------ per face
     def _face_influences(self):
@@ -195,6 +293,17 @@ class Skinner:
         out = wp.empty(pose.num_frames * m, dtype=wp.quat, device=self.device) if out is None else out
         dev.launch(kf.average_face_rotations, pose.num_frames * m, [ids, w, pose.quats], [out], device=self.device, threads=self.threads)
         return out
+
+    def face_transforms_device(self, pose: BonePose) -> "wp.array":
+        """What the stitching rotates each face by: (L*m,) quats, or, for bones that
+        scale, (L*m,) mat33 R_f (sum_k h_k(f) S_k)."""
+        face_q = self.face_rotations_device(pose)
+        if not pose.scaled:
+            return face_q
+        ids, w = self._face_influences()
+        maps = wp.empty(face_q.shape[0], dtype=wp.mat33, device=self.device)
+        dev.launch(kf.scale_face_rotations, face_q.shape[0], [face_q, ids, w, pose.scale_linear], [maps], device=self.device, threads=self.threads)
+        return maps
 
     def face_rotations(self, rotations, translations=None) -> np.ndarray:
         """(L, m, 4) unit xyzw: the top eigenvector of sum_k h_k(f) q_k q_k^T per face."""
@@ -245,13 +354,11 @@ class Skinner:
         return self._anchors
 
     def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
-        """(L, c, 3) positions of the stitching's fixed vertices, R_b (v0 + o) + t_b
+        """(L, c, 3) positions of the stitching's fixed vertices, A_b (v0 + o) + t_b
         with b each anchor's bone; rest_offsets o (L, c, 3) default to zero
         (context-aware deformation moves the anchors by their corrections)."""
-        from .rotations import quaternion_to_matrix
-
         v0 = self.mesh.vertices[self.anchors][None]
-        R = quaternion_to_matrix(pose.rotations[:, self._anchor_bones])  # (L, c, 3, 3)
+        R = pose.host_linear[:, self._anchor_bones]  # (L, c, 3, 3)
         points = v0 if rest_offsets is None else v0 + np.asarray(rest_offsets, dtype=np.float64)
         points = np.broadcast_to(points, R.shape[:2] + (3,))
         return np.einsum("lcij,lcj->lci", R, points) + pose.host_translations[:, self._anchor_bones]
@@ -260,8 +367,7 @@ class Skinner:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""
         pose = self.pose(rotations, translations)
         stitcher = self.stitcher
-        face_q = self.face_rotations_device(pose)
-        return stitcher.stitch(face_q, self.anchor_positions(pose), threads=self.threads)
+        return stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), threads=self.threads)
 
 
 def skin_lbs(mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:

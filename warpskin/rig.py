@@ -1,0 +1,176 @@
+"""Rigs: one joint-hierarchy model for course skeletons and glTF skins
+(../shared/GUIDE.md, "Rigs from other tools").
+
+N nodes form a forest; each has a local transform x -> T + R (S * x) (translation,
+rotation, per-axis scale), at rest and per frame. B skinning bones each name the
+node that moves them and an inverse bind matrix IBM_b (bind space -> node space).
+Forward kinematics gives world_k = world_parent(k) * local_k, and the skinning
+matrix of bone b is world_(node b) * IBM_b, a 3x4 affine map of bind-space points.
+
+A course skeleton is the special case: node k = bone k, rest translation
+head_k - head_parent(k) (head_k for a root), identity rotation and scale,
+IBM_k a translation by -head_k, and a frame's rotation of k its pose rotation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from . import device as dev
+from .skeleton import Skeleton, _topological_order
+from warpskin.kernels import kinematics as kin
+
+
+@dataclass(frozen=True)
+class LocalPose:
+    """Every node's local transform in L frames: x -> T + R (S * x).
+
+    translations : (L, N, 3) float64
+    rotations : (L, N, 4) float64 xyzw (normalized in the kernel)
+    scales : (L, N, 3) float64
+    """
+
+    translations: np.ndarray
+    rotations: np.ndarray
+    scales: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.translations.shape[0])
+
+
+@dataclass(frozen=True)
+class SkinningTransforms:
+    """Per-frame 3x4 skinning matrices of B bones on a device.
+
+    linear : (L, B) wp.mat33, offsets : (L, B) wp.vec3   (x -> linear x + offset)
+    """
+
+    linear: "wp.array"
+    offsets: "wp.array"
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.linear.shape[0])
+
+    def numpy(self) -> np.ndarray:
+        """(L, B, 3, 4) float64 [linear | offset]."""
+        A = self.linear.numpy().astype(np.float64)
+        t = self.offsets.numpy().astype(np.float64)
+        return np.concatenate([A, t[..., None]], axis=-1)
+
+
+class Rig:
+    """A node forest with rest transforms and B skinning bones.
+
+    parents : (N,) int64 parent node, -1 for a root
+    rest_translations, rest_rotations (xyzw), rest_scales : (N, 3), (N, 4), (N, 3) float64
+    bone_nodes : (B,) int64 node that moves each bone
+    inverse_bind : (B, 3, 4) float64 inverse bind matrices (their last row is 0 0 0 1)
+    node_names : N names (for messages)
+    """
+
+    def __init__(self, parents, rest_translations, rest_rotations, rest_scales, bone_nodes, inverse_bind, *, node_names=None, source: str = "rig"):
+        self.parents = np.asarray(parents, dtype=np.int64)
+        N = self.parents.shape[0]
+        self.rest_translations = np.asarray(rest_translations, dtype=np.float64).reshape(N, 3)
+        self.rest_rotations = np.asarray(rest_rotations, dtype=np.float64).reshape(N, 4)
+        self.rest_scales = np.asarray(rest_scales, dtype=np.float64).reshape(N, 3)
+        self.bone_nodes = np.asarray(bone_nodes, dtype=np.int64)
+        self.inverse_bind = np.asarray(inverse_bind, dtype=np.float64).reshape(-1, 3, 4)
+        self.source = source
+        if self.inverse_bind.shape[0] != self.bone_nodes.shape[0]:
+            raise ValueError(f"{source}: {self.bone_nodes.shape[0]} bones but {self.inverse_bind.shape[0]} inverse bind matrices")
+        if self.bone_nodes.size and (self.bone_nodes.min() < 0 or self.bone_nodes.max() >= N):
+            raise ValueError(f"{source}: bone nodes must lie in 0..{N - 1}")
+        self.node_names = list(node_names) if node_names is not None else [f"node {k}" for k in range(N)]
+        self.order = _topological_order(self.parents, source)
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.parents.shape[0])
+
+    @property
+    def num_bones(self) -> int:
+        return int(self.bone_nodes.shape[0])
+
+    @property
+    def bind_positions(self) -> np.ndarray:
+        """(B, 3) float64 each bone's joint in bind space: IBM_b^-1 applied to the origin."""
+        A, t = self.inverse_bind[:, :, :3], self.inverse_bind[:, :, 3]
+        return -np.linalg.solve(A, t[..., None])[..., 0]
+
+    @classmethod
+    def from_skeleton(cls, skeleton: Skeleton) -> "Rig":
+        """The rig of a course skeleton (module docstring): nodes are its bones."""
+        heads, parents = skeleton.heads, skeleton.parents
+        local = heads - np.where(parents[:, None] >= 0, heads[np.maximum(parents, 0)], 0.0)
+        K = skeleton.num_bones
+        ibm = np.zeros((K, 3, 4))
+        ibm[:, :, :3] = np.eye(3)
+        ibm[:, :, 3] = -heads
+        return cls(parents, local, np.tile([0.0, 0.0, 0.0, 1.0], (K, 1)), np.ones((K, 3)), np.arange(K), ibm, source=skeleton.source)
+
+    def rest_pose(self, num_frames: int = 1) -> LocalPose:
+        """The rest transforms repeated over ``num_frames`` frames (copies, safe to edit)."""
+        def rep(a):
+            return np.repeat(a[None], num_frames, axis=0)
+
+        return LocalPose(rep(self.rest_translations), rep(self.rest_rotations), rep(self.rest_scales))
+
+    def relative_pose(self, rotations, root_offsets=None) -> LocalPose:
+        """A course animation as local transforms: rotations (L, N, 4) replace the rest
+        rotations; root_offsets (L, 3) move every root (see warpskin.kinematics.root_offsets)."""
+        q = np.asarray(rotations, dtype=np.float64)
+        if q.ndim != 3 or q.shape[1:] != (self.num_nodes, 4):
+            raise ValueError(f"rotations: expected (L, {self.num_nodes}, 4), found {q.shape}")
+        pose = self.rest_pose(q.shape[0])
+        pose.rotations[:] = q
+        if root_offsets is not None:
+            pose.translations[:, self.parents < 0] += np.asarray(root_offsets, dtype=np.float64)[:, None]
+        return pose
+
+    def skinning_transforms(self, pose: LocalPose, *, device=None) -> SkinningTransforms:
+        """Skinning matrices (L, B) for a LocalPose, one Warp thread per frame (float32)."""
+        L, N, B = pose.num_frames, self.num_nodes, self.num_bones
+        for name, a, c in (("translations", pose.translations, 3), ("rotations", pose.rotations, 4), ("scales", pose.scales, 3)):
+            if np.shape(a) != (L, N, c):
+                raise ValueError(f"{self.source}: local {name} must be ({L}, {N}, {c}), found {np.shape(a)}")
+        device = dev.get_device(device)
+        world_linear = wp.empty((L, N), dtype=wp.mat33, device=device)
+        world_offset = wp.empty((L, N), dtype=wp.vec3, device=device)
+        linear = wp.empty((L, B), dtype=wp.mat33, device=device)
+        offsets = wp.empty((L, B), dtype=wp.vec3, device=device)
+        if L:
+            wp.launch(
+                kin.compose_skinning_matrices,
+                dim=L,
+                inputs=[
+                    dev.to_warp(pose.translations, wp.vec3, device=device, name="local translations").reshape((L, N)),
+                    dev.to_warp(pose.rotations, wp.quat, device=device, name="local rotations").reshape((L, N)),
+                    dev.to_warp(pose.scales, wp.vec3, device=device, name="local scales").reshape((L, N)),
+                    dev.to_warp(self.parents, wp.int32, device=device),
+                    dev.to_warp(self.order, wp.int32, device=device),
+                    dev.to_warp(self.bone_nodes, wp.int32, device=device),
+                    dev.to_warp(self.inverse_bind[:, :, :3], wp.mat33, device=device),
+                    dev.to_warp(self.inverse_bind[:, :, 3], wp.vec3, device=device),
+                ],
+                outputs=[world_linear, world_offset, linear, offsets],
+                device=device,
+            )
+        return SkinningTransforms(linear, offsets)
+
+
+def trs_matrices(translations, rotations, scales) -> np.ndarray:
+    """(..., 4, 4) float64 matrices T R S from (..., 3), (..., 4) xyzw, (..., 3)."""
+    from .rotations import quaternion_to_matrix
+
+    t = np.asarray(translations, dtype=np.float64)
+    R = quaternion_to_matrix(np.asarray(rotations, dtype=np.float64))
+    M = np.zeros(t.shape[:-1] + (4, 4))
+    M[..., :3, :3] = R * np.asarray(scales, dtype=np.float64)[..., None, :]
+    M[..., :3, 3] = t
+    M[..., 3, 3] = 1.0
+    return M
