@@ -1,8 +1,7 @@
 """glTF 2.0 skinned characters (.gltf with embedded or external buffers, .glb).
 
-pygltflib parses the container's JSON into objects; this module checks the GLB
-header and chunks, resolves buffers, and decodes accessors with NumPy as the
-spec's "Accessors" section says (byteOffset, byteStride, every componentType,
+This module splits the GLB container, resolves buffers, and decodes accessors
+with NumPy as the spec's "Accessors" section says (byteOffset, byteStride, every componentType,
 normalized integers, column padding of small matrices, sparse substitution).
 From the default scene it builds:
 
@@ -18,6 +17,10 @@ From the default scene it builds:
 
 Every error is a :class:`GltfError` (a ValueError) naming the file and the
 accessor, mesh, node or animation at fault.
+
+The JSON is read with the standard library and reached through light attribute
+views (:class:`JsonObject`). pygltflib's dataclass decoding took 0.59 s of a
+0.62 s load of Soldier.glb (49 joints, 4 clips), twice the whole load budget.
 """
 from __future__ import annotations
 
@@ -94,12 +97,45 @@ def _name(obj, kind: str, index: int) -> str:
     return f"{kind} {index}" + (f" ({label!r})" if label else "")
 
 
+class JsonObject:
+    """Attribute access to a glTF JSON object: ``node.mesh`` is the "mesh" property,
+    None when absent; nested objects and lists of objects come wrapped too."""
+
+    __slots__ = ("_fields", "_views")
+
+    def __init__(self, fields: dict):
+        self._fields = fields
+        self._views = {}  # wrapped once: the accessor list is reached thousands of times
+
+    def __getattr__(self, key):
+        if key.startswith("__"):
+            raise AttributeError(key)
+        if key not in self._views:
+            self._views[key] = _wrap(self._fields.get(key))
+        return self._views[key]
+
+    def get(self, key, default=None):
+        value = getattr(self, key)
+        return default if value is None else value
+
+    __getitem__ = get
+
+    def as_dict(self) -> dict:
+        return self._fields
+
+
+def _wrap(value):
+    if isinstance(value, dict):
+        return JsonObject(value)
+    if isinstance(value, list):
+        return [_wrap(v) for v in value]
+    return value
+
+
 class _Document:
-    """The parsed file: JSON objects (pygltflib) and the bytes of every buffer."""
+    """The parsed file: its JSON (as JsonObject views) and the bytes of every buffer."""
 
     def __init__(self, path: Path):
-        from pygltflib import GLTF2
-
         self.path = path
         self.source = str(path)
         try:
@@ -127,11 +163,7 @@ class _Document:
             if ext in UNSUPPORTED_EXTENSIONS and UNSUPPORTED_EXTENSIONS[ext] is not None:
                 raise GltfError(f"{path}: requires {ext} ({UNSUPPORTED_EXTENSIONS[ext]}), which warpskin cannot decode; "
                                 "export without it (e.g. Blender: uncheck Compression)")
-        self.raw = raw  # pygltflib's Node drops "weights"; those are read from here
-        try:
-            self.gltf = GLTF2.from_json(text)
-        except Exception as err:  # pygltflib raises whatever its schema decoding hits
-            raise GltfError(f"{path}: not a valid glTF document: {err}") from None
+        self.gltf = JsonObject(raw)
         self.buffers = [self._buffer(i, b, binary) for i, b in enumerate(self.gltf.buffers or [])]
 
     def _split_glb(self, data: bytes):
@@ -274,7 +306,11 @@ class _Document:
 
 def read_gltf(path) -> GltfRig:
     """Read a .gltf/.glb into a :class:`GltfRig` (see the module docstring)."""
-    return _Builder(_Document(Path(path))).build()
+    try:
+        return _Builder(_Document(Path(path))).build()
+    except (TypeError, KeyError, AttributeError, IndexError) as err:
+        # a property of the wrong JSON type (a string where an index belongs, ...)
+        raise GltfError(f"{path}: malformed glTF: {type(err).__name__}: {err}") from None
 
 
 class _Builder:
@@ -461,8 +497,7 @@ class _Builder:
             existing = next((ids for node, ids in node_targets if node == k), None)
             if existing is None:
                 mesh = self.gltf.meshes[pc["mesh_index"]]
-                node_weights = self.doc.raw["nodes"][k].get("weights")
-                default = node_weights if node_weights is not None else mesh.weights
+                default = self.nodes[k].weights if self.nodes[k].weights is not None else mesh.weights
                 T = len(pc["deltas"])
                 default = np.zeros(T) if default is None else np.asarray(default, dtype=np.float64)
                 if default.shape != (T,):
@@ -497,7 +532,7 @@ class _Builder:
         mode = 4 if prim.mode is None else prim.mode
         if mode not in (4, 5, 6):
             self.fail(f"{where}: mode {mode} ({MODE_NAMES.get(mode, 'unknown')}) is not triangles; warpskin deforms triangle meshes")
-        attrs = vars(prim.attributes) if prim.attributes is not None else {}
+        attrs = prim.attributes.as_dict() if prim.attributes is not None else {}
         if attrs.get("POSITION") is None:
             self.fail(f"{where}: has no POSITION attribute")
         V = self.doc.accessor(attrs["POSITION"], f"{where} POSITION")
