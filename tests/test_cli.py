@@ -135,3 +135,30 @@ def test_help_lists_every_command():
     r = run("render", "--help")
     for option in ("--method", "--compare", "--duration", "--fps", "--out", "--device", "--size"):
         assert option in r.stdout
+
+
+def gltf_file(name):
+    from conftest import SHARED_DATA
+
+    path = SHARED_DATA / "gltf" / name
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    return path
+
+
+def test_info_and_render_gltf(tmp_path):
+    soldier = gltf_file("Soldier.glb")
+    r = run("info", str(soldier))
+    assert r.returncode == 0, r.stderr
+    assert "vertices       7434" in r.stdout and "joints         49" in r.stdout
+    assert "Idle (1.96 s), Run (0.667 s), TPose (0 s), Walk (1 s)" in r.stdout
+    assert "vanguard_visor (1 primitive, 109 vertices)" in r.stdout
+    out = tmp_path / "run.gif"
+    r = run("render", str(gltf_file("SimpleSkin.gltf")), "--animation", "0", "--method", "dqs", "--compare", "lbs", "face",
+            "--out", str(out), "--duration", "0.5", "--fps", "8", "--size", "64x48", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert out.is_file() and "5 frames, DQS | LBS | per-face" in r.stdout
+    r = run("render", str(soldier), "--animation", "Dance", "--out", str(tmp_path / "x.gif"))
+    assert r.returncode == 2 and "no animation 'Dance'" in r.stderr and r.stderr.count("\n") == 1
+    r = run("weights", str(soldier), "--out", str(tmp_path / "w.npz"))
+    assert r.returncode == 2 and "--select" in r.stderr

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .animation import Animation
+
 METHODS = ("skeleton", "lbs", "dqs", "face", "context", "context-face")
 MIN_DEFAULT_DURATION = 2.0
 TITLES = {"skeleton": "skeleton", "lbs": "LBS", "dqs": "DQS", "face": "per-face",
@@ -40,65 +42,68 @@ def _one_line_warnings():
 
 
 def _weights_for(character, weights_file=None, *, progress=True):
-    from .weights import harmonic_weights, load_weights
+    """(n, K) weights: a file's, the glTF file's own, or harmonic weights from the handles."""
+    from .playback import default_weights
+    from .weights import load_weights
 
     if weights_file:
         return load_weights(weights_file, num_vertices=character.mesh.num_vertices, num_bones=character.skeleton.num_bones)
-    if progress:
+    if progress and character.weights is None:
         print(f"solving harmonic weights for {character.mesh.num_vertices} vertices, {character.skeleton.num_bones} bones...", file=sys.stderr)
-    return harmonic_weights(character.mesh, character.handles, skeleton=character.skeleton, unhandled="nearest")
+    return default_weights(character)
 
 
-def _frames_for(character, method, rotations, translations, skinner, anim=None, deformer=None, face_blend="polar"):
-    if method == "context":
-        return deformer.deform(anim.rotations, anim.root_positions)
-    if method == "context-face":
-        return deformer.deform(anim.rotations, anim.root_positions, method="face", face_blend=face_blend)
-    if method == "skeleton":
-        return np.repeat(character.mesh.vertices[None], rotations.shape[0], axis=0)
-    if method == "lbs":
-        return skinner.lbs(rotations, translations)
-    if method == "dqs":
-        return skinner.dqs(rotations, translations)
-    return skinner.faces(rotations, translations)
-
-
-def render_character(character, methods, out, *, duration=None, fps=30.0, size=(640, 480), device=None, weights_file=None, progress=True,
-                     face_blend="polar"):
+def render_character(character, methods, out, *, animation=None, duration=None, fps=30.0, size=(640, 480), device=None, weights_file=None,
+                     progress=True, face_blend="polar"):
     """Animate ``character`` with each method (side by side) into ``out``."""
-    from .kinematics import forward_kinematics, posed_bones
+    from .playback import bone_pose, deform, frame_times, influence_count, posed_joints
     from .render import Panel, render_video
     from .skinning import Skinner
 
+    if isinstance(animation, str) and animation not in character.animations and animation.lstrip("-").isdigit():
+        animation = int(animation)  # an index given on the command line
+    clip = character.clip(animation)
     if duration is None:
         # characters with a few reference frames (2 for hand and cylinder) still play for 2 s
-        duration = max(character.animation.duration, MIN_DEFAULT_DURATION)
-    anim = character.animation.resample(duration=duration, fps=fps, device=device)
-    R, t = forward_kinematics(character.skeleton, anim.rotations, anim.root_positions, device=device)
-    heads, tails = posed_bones(character.skeleton, R, t)
-    skinner = deformer = None
-    if any(m.startswith("context") for m in methods) and not character.examples:
+        duration = max(clip.duration, MIN_DEFAULT_DURATION)
+    times = frame_times(clip, fps=fps, duration=duration)
+    pose = bone_pose(character, clip, times, device=device)
+    heads, tails = posed_joints(character.skeleton, pose)
+    context = any(m.startswith("context") for m in methods)
+    if context and not character.examples:
         raise CommandError(f"{character.name}: --method context needs example poses (egN.obj with egN.dmat) in the character folder")
+    skinner = deformer = anim = None
     if any(m != "skeleton" for m in methods):
         W = _weights_for(character, weights_file, progress=progress)
-        skinner = Skinner(character.mesh, W, skeleton=character.skeleton, device=device)
-        if any(m.startswith("context") for m in methods):
+        own = weights_file is None and character.weights is not None
+        skinner = Skinner(character.mesh, W, skeleton=character.skeleton, device=device,
+                          max_influences=influence_count(W) if own else 4)
+        if context:
             from .context import ContextDeformer
 
+            anim = clip.resample(duration=duration, fps=fps, device=device)
             deformer = ContextDeformer(character.mesh, W, character.skeleton, character.examples, device=device)
     panels = []
     for m in methods:
-        frames = _frames_for(character, m, R, t, skinner, anim, deformer, face_blend)
+        if m == "context":
+            frames = deformer.deform(anim.rotations, anim.root_positions)
+        elif m == "context-face":
+            frames = deformer.deform(anim.rotations, anim.root_positions, method="face", face_blend=face_blend)
+        elif m == "skeleton":
+            frames = np.repeat(character.mesh.vertices[None], times.size, axis=0)
+        else:
+            frames = deform(skinner, character, clip, times, m, pose)
         tex = character.texture if character.mesh.uvs is not None else None
         panels.append(
             Panel(frames, character.mesh.faces, TITLES[m] if len(methods) > 1 else "", heads, tails,
                   uvs=character.mesh.uvs, face_uvs=character.mesh.face_uvs, texture=tex,
                   mesh_opacity=0.35 if m == "skeleton" else 1.0)
         )
-    ground = bool(np.any(np.abs(anim.root_positions - anim.root_positions[0]) > 1e-9))
+    roots = character.skeleton.roots
+    ground = bool(np.any(np.abs(heads[:, roots] - heads[:1, roots]) > 1e-9 * max(character.mesh.size, 1e-12)))
     start = time.perf_counter()
     path = render_video(panels, out, fps=fps, size=size, ground=ground, progress=progress)
-    return path, anim.num_frames, time.perf_counter() - start
+    return path, times.size, time.perf_counter() - start
 
 
 def cmd_demo(args):
@@ -116,31 +121,51 @@ def cmd_info(args):
 
     c = load_character(args.folder)
     pieces = connected_pieces(c.mesh.num_vertices, c.mesh.faces)
-    counts = np.bincount(c.handles[c.handles >= 0], minlength=c.skeleton.num_bones)
     print(f"character      {c.name}")
     print(f"vertices       {c.mesh.num_vertices}")
     print(f"faces          {c.mesh.num_faces}")
     print(f"pieces         {pieces.max() + 1}")
+    if c.primitives:
+        meshes = {}
+        for p in c.primitives:
+            meshes.setdefault(p.mesh, []).append(p)
+        listed = ", ".join(f"{name} ({len(ps)} primitive{'s' if len(ps) > 1 else ''}, {sum(p.stop - p.start for p in ps)} vertices"
+                           f"{'' if ps[0].skinned else ', rigid'})" for name, ps in meshes.items())
+        print(f"meshes         {listed}")
     print(f"uvs            {'yes' if c.mesh.uvs is not None else 'no'}{', texture ' + c.texture.name if c.texture else ''}")
-    print(f"bones          {c.skeleton.num_bones}")
+    if c.weights is not None:
+        print(f"joints         {c.skeleton.num_bones} (weights from the file, up to {int((c.weights > 0).sum(1).max())} per vertex)")
+    else:
+        print(f"bones          {c.skeleton.num_bones}")
     print(f"roots          {c.skeleton.roots.tolist()}")
-    print(f"frames         {c.animation.num_frames}")
-    print(f"root motion    {'yes' if np.any(c.animation.root_positions) else 'none (all zero)'}")
-    print(f"handles        {int((c.handles >= 0).sum())} vertices; bones without any: {np.flatnonzero(counts == 0).tolist()}")
-    print(f"quaternions    up to {100 * c.quaternion_deviation:.3g}% from unit length (normalized on load)")
-    print(f"examples       {len(c.examples)}")
+    if c.morph_targets.shape[0]:
+        print(f"morph targets  {c.morph_targets.shape[0]}")
+    if isinstance(c.animation, Animation):
+        counts = np.bincount(c.handles[c.handles >= 0], minlength=c.skeleton.num_bones)
+        print(f"frames         {c.animation.num_frames}")
+        print(f"root motion    {'yes' if np.any(c.animation.root_positions) else 'none (all zero)'}")
+        print(f"handles        {int((c.handles >= 0).sum())} vertices; bones without any: {np.flatnonzero(counts == 0).tolist()}")
+        print(f"quaternions    up to {100 * c.quaternion_deviation:.3g}% from unit length (normalized on load)")
+        print(f"examples       {len(c.examples)}")
+    else:
+        listed = ", ".join(f"{name} ({clip.duration:.3g} s)" for name, clip in c.animations.items()) or "none"
+        print(f"animations     {listed}")
 
 
 def cmd_weights(args):
     from .character import load_character
     from .handles import select_handles
-    from .weights import save_weights
+    from .weights import harmonic_weights, save_weights
 
     c = load_character(args.folder)
+    if c.weights is not None and not args.select:
+        raise CommandError(f"{args.folder}: a glTF rig has no handle file; pass --select to select handles geometrically "
+                           "(its own weights need no solve: warpskin render uses them)")
     handles = select_handles(c.mesh, c.skeleton) if args.select else c.handles
-    c.handles = handles
     start = time.perf_counter()
-    W = _weights_for(c, progress=not args.no_progress)
+    if not args.no_progress:
+        print(f"solving harmonic weights for {c.mesh.num_vertices} vertices, {c.skeleton.num_bones} bones...", file=sys.stderr)
+    W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest")
     save_weights(args.out, W)
     print(f"wrote {Path(args.out).resolve()} ({W.shape[0]} x {W.shape[1]} weights, solved in {time.perf_counter() - start:.2f} s)")
 
@@ -150,7 +175,7 @@ def cmd_render(args):
 
     methods = [args.method] + [m for m in (args.compare or []) if m != args.method]
     c = load_character(args.folder)
-    path, frames, seconds = render_character(c, methods, args.out, duration=args.duration, fps=args.fps, size=args.size,
+    path, frames, seconds = render_character(c, methods, args.out, animation=args.animation, duration=args.duration, fps=args.fps, size=args.size,
                                              device=args.device, weights_file=args.weights, progress=not args.no_progress,
                                              face_blend=args.face_blend)
     print(f"wrote {path.resolve()} ({frames} frames, {' | '.join(TITLES[m] for m in methods)}, {frames / seconds:.1f} frames/s)")
@@ -183,19 +208,20 @@ def build_parser() -> argparse.ArgumentParser:
     video_options(p, out_default="demo.mp4")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("info", help="describe a character folder")
-    p.add_argument("folder", help="folder with rest.obj, rest.skel, handles.dmat, pose.dmat, rootpos.dmat")
+    p = sub.add_parser("info", help="describe a character folder or a glTF file")
+    p.add_argument("folder", help="folder with rest.obj, rest.skel, handles.dmat, pose.dmat, rootpos.dmat, or a .gltf/.glb file")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("weights", help="solve harmonic weights and save them (.npz or .dmat)")
-    p.add_argument("folder", help="character folder")
+    p.add_argument("folder", help="character folder, or a .gltf/.glb file with --select")
     p.add_argument("--out", required=True, help="output file, .npz or .dmat")
     p.add_argument("--select", action="store_true", help="select handles geometrically instead of reading handles.dmat")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_weights)
 
     p = sub.add_parser("render", help="render a character's animation to a video")
-    p.add_argument("folder", help="character folder")
+    p.add_argument("folder", help="character folder or .gltf/.glb file")
+    p.add_argument("--animation", help="which animation of a glTF file, by name or index (default: the first)")
     p.add_argument("--method", choices=METHODS, default="lbs",
                    help="deformation to show (default lbs); context and context-face learn from the folder's example poses")
     p.add_argument("--compare", nargs="+", choices=METHODS, help="more methods, side by side with --method")

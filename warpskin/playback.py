@@ -110,9 +110,10 @@ def animate(character, *, method: str = "lbs", animation=None, times=None, fps: 
     return deform(skinner, character, clip, t, method)
 
 
-def deform(skinner: Skinner, character, clip, times, method: str) -> np.ndarray:
-    """(L, n, 3) frames of ``method`` with a ready Skinner (see :func:`animate`)."""
-    pose = bone_pose(character, clip, times, device=skinner.device)
+def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None) -> np.ndarray:
+    """(L, n, 3) frames of ``method`` with a ready Skinner (see :func:`animate`);
+    ``pose``: the bone_pose of these times, when the caller has it already."""
+    pose = bone_pose(character, clip, times, device=skinner.device) if pose is None else pose
     rest = rest_shapes(character, clip, times)
     if method == "lbs":
         return skinner.lbs(pose, rest_frames=rest)
