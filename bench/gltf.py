@@ -26,6 +26,7 @@ import warp as wp  # noqa: E402
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
 from warpskin.playback import bone_pose, influence_count  # noqa: E402
+from warpskin.rig import FK_CHUNK_MIN_FRAMES  # noqa: E402
 
 FRAMES = 1000
 
@@ -106,12 +107,12 @@ def bench_fk(device, num_nodes=65, frames=FRAMES):
     args = [dev.to_warp(pose.translations, wp.vec3, device=device).reshape((L, N)), dev.to_warp(pose.rotations, wp.quat, device=device).reshape((L, N)),
             dev.to_warp(pose.scales, wp.vec3, device=device).reshape((L, N)), dev.to_warp(rig.parents, wp.int32, device=device),
             dev.to_warp(rig.order, wp.int32, device=device), dev.to_warp(rig.bone_nodes, wp.int32, device=device),
-            dev.to_warp(rig.inverse_bind[:, :, :3], wp.mat33, device=device), dev.to_warp(rig.inverse_bind[:, :, 3], wp.vec3, device=device)]
-    outs = [wp.empty((L, N), dtype=wp.mat33, device=device), wp.empty((L, N), dtype=wp.vec3, device=device),
+            dev.to_warp(rig.inverse_bind[:, :, :3], wp.mat33, device=device), dev.to_warp(rig.inverse_bind[:, :, 3], wp.vec3, device=device),
             wp.empty((L, N), dtype=wp.mat33, device=device), wp.empty((L, N), dtype=wp.vec3, device=device)]
-    launch = harness.timeit(lambda: wp.launch(kin.compose_skinning_matrices, dim=L, inputs=args, outputs=outs, device=device), device=device)
+    outs = [wp.empty((L, N), dtype=wp.mat33, device=device), wp.empty((L, N), dtype=wp.vec3, device=device)]
+    launch = harness.timeit(lambda: dev.launch(kin.compose_skinning_matrices, L, args, outs, device=device, min_items=FK_CHUNK_MIN_FRAMES), device=device)
     harness.record(device=device, case=f"random rig, {num_nodes} joints", method="FK (compose_skinning_matrices)", bones=num_nodes, frames=frames,
-                   ms_per_frame=1e3 * launch / frames, note=f"all {frames} frames in one launch: {1e3 * launch:.3g} ms (target <= 2 ms on the CPU); "
+                   ms_per_frame=1e3 * launch / frames, note=f"all {frames} frames in one launch ({dev.cpu_threads() if wp.get_device(device).is_cpu else 1} chunks): {1e3 * launch:.3g} ms (target <= 2 ms on the CPU); "
                    f"with the host upload of the local transforms {1e3 * whole:.3g} ms")
 
 

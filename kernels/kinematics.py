@@ -66,18 +66,23 @@ def compose_skinning_matrices(
     inverse_bind_offset: wp.array(dtype=wp.vec3),  # (B,) and translation
     world_linear: wp.array2d(dtype=wp.mat33),  # out (L, N) global transform of each node
     world_offset: wp.array2d(dtype=wp.vec3),  # out (L, N)
+    start: int,
     skin_linear: wp.array2d(dtype=wp.mat33),  # out (L, B) skinning matrix world(node_b) * IBM_b
     skin_offset: wp.array2d(dtype=wp.vec3),  # out (L, B)
 ):
     """One thread per frame walks the nodes parents-first: world_k = world_p(k) local_k,
     then skin_b = world_(node b) IBM_b as a 3x4 affine map (../shared/GUIDE.md,
-    "Rigs from other tools"); course skeletons and glTF rigs alike."""
-    frame = wp.tid()
+    "Rigs from other tools"); course skeletons and glTF rigs alike. world_* are
+    outputs too, written before the skinning matrices that read them."""
+    frame = wp.tid() + start
     for j in range(order.shape[0]):
         k = order[j]
         s = local_scales[frame, k]
         r = wp.quat_to_matrix(wp.normalize(local_rotations[frame, k]))
-        linear = r * wp.diag(s)
+        # R diag(s): scale the columns
+        linear = wp.mat33(r[0, 0] * s[0], r[0, 1] * s[1], r[0, 2] * s[2],
+                          r[1, 0] * s[0], r[1, 1] * s[1], r[1, 2] * s[2],
+                          r[2, 0] * s[0], r[2, 1] * s[1], r[2, 2] * s[2])
         offset = local_translations[frame, k]
         p = parents[k]
         if p >= 0:

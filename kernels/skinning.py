@@ -13,7 +13,7 @@ import warp as wp
 
 from .quaternion import blended_dual_quat_transform_point, dual_from_rotation_translation
 
-#: Scaled Newton steps of the polar decomposition (converges quadratically; a
+#: Most scaled Newton steps of the polar decomposition (converges quadratically; a
 #: rigid matrix is done after the first, a scale of 1000 within about 8).
 POLAR_ITERATIONS = wp.constant(12)
 
@@ -172,18 +172,25 @@ def skin_dqs4(
 @wp.func
 def polar_rotation(a: wp.mat33):
     """The rotation Q of the polar decomposition a = Q S (S symmetric), by scaled
-    Newton steps X <- (g X + X^-T / g) / 2 (Higham 1986). A reflection (det a < 0)
-    gives -Q, a rotation, and S negative definite; a singular a gives the identity
-    (any Q keeps Q S = a exact; Q only steers how DQS blends)."""
+    Newton steps X <- (g X + X^-T / g) / 2 (Higham 1986), until a step moves X by
+    less than 1e-6 (relative; a rigid matrix stops after one). A reflection
+    (det a < 0) gives -Q, a rotation, and S negative definite; a singular a gives the
+    identity (any Q keeps Q S = a exact; Q only steers how DQS blends)."""
     x = a
     det = wp.determinant(a)
     scale = wp.ddot(a, a)
     if wp.abs(det) <= 1.0e-12 * scale * wp.sqrt(scale) + 1.0e-30:
         return wp.identity(n=3, dtype=float)
-    for _ in range(POLAR_ITERATIONS):
+    step = int(0)
+    change = float(1.0)
+    while step < POLAR_ITERATIONS and change > 1.0e-12:
         inv_t = wp.transpose(wp.inverse(x))
         g = wp.sqrt(wp.sqrt(wp.ddot(inv_t, inv_t) / wp.ddot(x, x)))
-        x = 0.5 * (g * x + inv_t * (1.0 / g))
+        nxt = 0.5 * (g * x + inv_t * (1.0 / g))
+        diff = nxt - x
+        change = wp.ddot(diff, diff) / wp.ddot(nxt, nxt)
+        x = nxt
+        step = step + 1
     if det < 0.0:
         x = x * -1.0
     return x

@@ -64,18 +64,20 @@ def _thread_pool() -> ThreadPoolExecutor:
         return _pool
 
 
-def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: int | None = None) -> None:
+def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: int | None = None,
+           min_items: int = CPU_CHUNK_MIN_ITEMS) -> None:
     """Launch a 1-D ``kernel`` over ``count`` items, chunked over CPU threads.
 
     ``inputs`` excludes the trailing ``start`` argument, which this adds.
     ``threads`` (default :func:`cpu_threads`) only matters on the CPU; 1 means a
-    single launch. On CUDA it is always one launch.
+    single launch. On CUDA it is always one launch. ``min_items``: smaller launches
+    run as one chunk (lower it for kernels whose items are heavy, e.g. FK frames).
     """
     if count <= 0:
         return
     device = get_device(device)
     threads = cpu_threads() if threads is None else max(1, int(threads))
-    if not device.is_cpu or threads == 1 or count < CPU_CHUNK_MIN_ITEMS:
+    if not device.is_cpu or threads == 1 or count < min_items:
         wp.launch(kernel, dim=count, inputs=[*inputs, 0], outputs=outputs, device=device)
         return
     # compile/load before the threads race to do it

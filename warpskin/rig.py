@@ -22,6 +22,9 @@ from . import device as dev
 from .skeleton import Skeleton, _topological_order
 from warpskin.kernels import kinematics as kin
 
+#: FK launches of at least this many frames split over CPU threads.
+FK_CHUNK_MIN_FRAMES = 64
+
 
 @dataclass(frozen=True)
 class LocalPose:
@@ -132,8 +135,9 @@ class Rig:
             pose.translations[:, self.parents < 0] += np.asarray(root_offsets, dtype=np.float64)[:, None]
         return pose
 
-    def skinning_transforms(self, pose: LocalPose, *, device=None) -> SkinningTransforms:
-        """Skinning matrices (L, B) for a LocalPose, one Warp thread per frame (float32)."""
+    def skinning_transforms(self, pose: LocalPose, *, device=None, threads=None) -> SkinningTransforms:
+        """Skinning matrices (L, B) for a LocalPose, one Warp thread per frame (float32);
+        ``threads``: CPU threads for the launch (None: every core)."""
         L, N, B = pose.num_frames, self.num_nodes, self.num_bones
         for name, a, c in (("translations", pose.translations, 3), ("rotations", pose.rotations, 4), ("scales", pose.scales, 3)):
             if np.shape(a) != (L, N, c):
@@ -143,23 +147,20 @@ class Rig:
         world_offset = wp.empty((L, N), dtype=wp.vec3, device=device)
         linear = wp.empty((L, B), dtype=wp.mat33, device=device)
         offsets = wp.empty((L, B), dtype=wp.vec3, device=device)
-        if L:
-            wp.launch(
-                kin.compose_skinning_matrices,
-                dim=L,
-                inputs=[
-                    dev.to_warp(pose.translations, wp.vec3, device=device, name="local translations").reshape((L, N)),
-                    dev.to_warp(pose.rotations, wp.quat, device=device, name="local rotations").reshape((L, N)),
-                    dev.to_warp(pose.scales, wp.vec3, device=device, name="local scales").reshape((L, N)),
-                    dev.to_warp(self.parents, wp.int32, device=device),
-                    dev.to_warp(self.order, wp.int32, device=device),
-                    dev.to_warp(self.bone_nodes, wp.int32, device=device),
-                    dev.to_warp(self.inverse_bind[:, :, :3], wp.mat33, device=device),
-                    dev.to_warp(self.inverse_bind[:, :, 3], wp.vec3, device=device),
-                ],
-                outputs=[world_linear, world_offset, linear, offsets],
-                device=device,
-            )
+        inputs = [
+            dev.to_warp(pose.translations, wp.vec3, device=device, name="local translations").reshape((L, N)),
+            dev.to_warp(pose.rotations, wp.quat, device=device, name="local rotations").reshape((L, N)),
+            dev.to_warp(pose.scales, wp.vec3, device=device, name="local scales").reshape((L, N)),
+            dev.to_warp(self.parents, wp.int32, device=device),
+            dev.to_warp(self.order, wp.int32, device=device),
+            dev.to_warp(self.bone_nodes, wp.int32, device=device),
+            dev.to_warp(self.inverse_bind[:, :, :3], wp.mat33, device=device),
+            dev.to_warp(self.inverse_bind[:, :, 3], wp.vec3, device=device),
+            world_linear,  # scratch the kernel writes and reads back
+            world_offset,
+        ]
+        # a frame walks every node: heavy enough items to split over CPU threads from 64 frames
+        dev.launch(kin.compose_skinning_matrices, L, inputs, [linear, offsets], device=device, threads=threads, min_items=FK_CHUNK_MIN_FRAMES)
         return SkinningTransforms(linear, offsets)
 
 
