@@ -89,6 +89,9 @@ _EXPORTS = {
     "KeyframeClip": "clips",
     "read_gltf": "gltf",
     "GltfError": "gltf",
+    "save_gltf": "gltf_export",
+    "save_usd": "usd_export",
+    "iter_frames": "playback",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

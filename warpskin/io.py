@@ -83,7 +83,7 @@ def write_dmat(path, array, *, binary: bool = False) -> None:
     if A.ndim != 2:
         raise ValueError(f"write_dmat: expected a 1-D or 2-D array, found shape {A.shape}")
     rows, cols = A.shape
-    with _atomic_open(path, "wb") as fh:
+    with atomic_open(path, "wb") as fh:
         if binary:
             fh.write(b"0 0\n")
             fh.write(f"{cols} {rows}\n".encode())
@@ -94,7 +94,7 @@ def write_dmat(path, array, *, binary: bool = False) -> None:
             fh.write(b"\n")
 
 
-class _atomic_open:
+class atomic_open:
     """Write to a temporary name beside ``path`` and rename at the end."""
 
     def __init__(self, path, mode):
@@ -165,7 +165,7 @@ def read_skel(path) -> Skeleton:
 
 def write_skel(path, skeleton: Skeleton) -> None:
     """Write a SKEL file (bones in order, then one ``p`` line per child)."""
-    with _atomic_open(path, "w") as fh:
+    with atomic_open(path, "w") as fh:
         fh.write("# warpskin skeleton: b head tail / p parent child\n")
         for h, t in zip(skeleton.heads, skeleton.tails):
             fh.write("b " + " ".join(repr(float(x)) for x in (*h, *t)) + "\n")
@@ -262,6 +262,6 @@ def write_obj(path, vertices, faces) -> None:
     """Write vertices (n, 3) and triangles (m, 3) as OBJ (1-based)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    with _atomic_open(path, "w") as fh:
+    with atomic_open(path, "w") as fh:
         fh.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in V.tolist())
         fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F.tolist())

@@ -98,6 +98,20 @@ def animate(character, *, method: str = "lbs", animation=None, times=None, fps: 
     max_influences : per vertex (None: every nonzero weight of file weights, 4 for
         harmonic weights)
     """
+    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device)
+    return deform(skinner, character, clip, t, method)
+
+
+def iter_frames(character, *, method: str = "lbs", animation=None, times=None, fps: float = DEFAULT_FPS, duration: float | None = None,
+                weights=None, max_influences: int | None = None, device=None, chunk: int = 16):
+    """The frames of :func:`animate` as (l, n, 3) chunks of at most ``chunk`` frames,
+    so that long animations of big meshes stream (to a file, say) in bounded memory."""
+    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device)
+    for start in range(0, t.size, max(1, int(chunk))):
+        yield deform(skinner, character, clip, t[start:start + chunk], method)
+
+
+def _prepare(character, method, animation, times, fps, duration, weights, max_influences, device):
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, found {method!r}")
     clip = character.clip(animation)
@@ -107,7 +121,7 @@ def animate(character, *, method: str = "lbs", animation=None, times=None, fps: 
     if max_influences is None:
         max_influences = influence_count(W) if (own and character.weights is not None) else 4
     skinner = Skinner(character.mesh, W, skeleton=character.skeleton, max_influences=max_influences, device=device)
-    return deform(skinner, character, clip, t, method)
+    return skinner, clip, t
 
 
 def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None) -> np.ndarray:

@@ -181,7 +181,7 @@ def prune_influences(weights, k: int = 4):
 
 def save_weights(path, weights) -> None:
     """Save (n, K) weights as .npz (key "weights", no pickle) or .dmat."""
-    from .io import _atomic_open, write_dmat
+    from .io import atomic_open, write_dmat
 
     path = Path(path)
     W = np.asarray(weights, dtype=np.float64)
@@ -190,7 +190,7 @@ def save_weights(path, weights) -> None:
     if path.suffix == ".dmat":
         write_dmat(path, W)
     elif path.suffix == ".npz":
-        with _atomic_open(path, "wb") as fh:
+        with atomic_open(path, "wb") as fh:
             np.savez(fh, weights=W)
     else:
         raise ValueError(f"{path}: weights are saved as .npz or .dmat, found suffix {path.suffix!r}")
