@@ -162,3 +162,22 @@ def test_info_and_render_gltf(tmp_path):
     assert r.returncode == 2 and "no animation 'Dance'" in r.stderr and r.stderr.count("\n") == 1
     r = run("weights", str(soldier), "--out", str(tmp_path / "w.npz"))
     assert r.returncode == 2 and "--select" in r.stderr
+
+
+def test_export_command(demo_folder, context_folder, tmp_path):
+    from warpskin import load_character
+
+    r = run("export", str(demo_folder), "--out", str(tmp_path / "arm.glb"))
+    assert r.returncode == 0, r.stderr
+    back = load_character(tmp_path / "arm.glb")
+    assert back.skeleton.num_bones == 3 and "pose" in back.animations
+    r = run("export", str(demo_folder), "--out", str(tmp_path / "arm.fbx"))
+    assert r.returncode == 2 and "must end in" in r.stderr and r.stderr.count("\n") == 1
+    r = run("export", str(demo_folder), "--out", str(tmp_path / "no" / "arm.glb"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    pytest.importorskip("pxr")
+    for method in ("dqs", "context-face"):
+        r = run("export", str(context_folder), "--method", method, "--out", str(tmp_path / f"{method}.usdc"), "--fps", "10")
+        assert r.returncode == 0, r.stderr
+        assert (tmp_path / f"{method}.usdc").is_file() and "frames of" in r.stdout
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]

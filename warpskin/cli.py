@@ -181,6 +181,70 @@ def cmd_render(args):
     print(f"wrote {path.resolve()} ({frames} frames, {' | '.join(TITLES[m] for m in methods)}, {frames / seconds:.1f} frames/s)")
 
 
+def cmd_export(args):
+    from .character import load_character
+
+    out = Path(args.out)
+    suffix = out.suffix.lower()
+    if suffix not in (".glb", ".gltf", ".usd", ".usdc", ".usda"):
+        raise CommandError(f"{out}: the output must end in .glb or .gltf (the rig) or .usd, .usdc, .usda (baked frames)")
+    if not out.parent.is_dir():
+        raise CommandError(f"{out}: the folder {out.parent} does not exist")
+    if suffix in (".glb", ".gltf"):
+        if args.method:
+            raise CommandError(f"{out}: --method bakes frames, which a USD file holds; a glTF export carries the rig and its animations")
+        from .gltf_export import save_gltf
+
+        c = load_character(args.source)
+        W = _weights_for(c, args.weights, progress=not args.no_progress)
+        start = time.perf_counter()
+        save_gltf(out, c, weights=W, max_influences=args.max_influences)
+        print(f"wrote {out.resolve()} ({c.mesh.num_vertices} vertices, {c.skeleton.num_bones} joints, "
+              f"{len(c.animations)} animation{'s' if len(c.animations) != 1 else ''}, in {time.perf_counter() - start:.2f} s)")
+        return
+    from .usd_export import check_usd_path, save_usd
+
+    check_usd_path(out)  # before any work: usd-core present
+    method = args.method or "dqs"
+    c = load_character(args.source)
+    frames, count = _baked_frames(c, method, args)
+    start = time.perf_counter()
+    save_usd(out, frames, c.mesh, fps=args.fps, normals=args.normals, name=c.name)
+    print(f"wrote {out.resolve()} ({count} frames of {TITLES[method]}, {c.mesh.num_vertices} vertices, in {time.perf_counter() - start:.1f} s)")
+
+
+def _baked_frames(character, method, args, chunk=16):
+    """(generator of (l, n, 3) chunks, frame count) for a bake."""
+    from .playback import frame_times, iter_frames
+
+    animation = args.animation
+    if isinstance(animation, str) and animation not in character.animations and animation.lstrip("-").isdigit():
+        animation = int(animation)
+    clip = character.clip(animation)
+    duration = args.duration
+    times = frame_times(clip, fps=args.fps, duration=duration)
+    W = _weights_for(character, args.weights, progress=not args.no_progress)
+    if method in ("lbs", "dqs", "face"):
+        own = args.weights is None and character.weights is not None
+        return iter_frames(character, method=method, animation=animation, times=times, weights=W, device=args.device, chunk=chunk,
+                           max_influences=None if own else 4), times.size
+    if method not in ("context", "context-face"):
+        raise CommandError(f"--method must be one of lbs, dqs, face, context, context-face for a bake, found {method!r}")
+    if not character.examples:
+        raise CommandError(f"{character.name}: --method {method} needs example poses (egN.obj with egN.dmat) in the character folder")
+    from .context import ContextDeformer
+
+    anim = clip.resample(duration=clip.duration if duration is None else duration, fps=args.fps, device=args.device)
+    deformer = ContextDeformer(character.mesh, W, character.skeleton, character.examples, device=args.device)
+    kind = "face" if method == "context-face" else "vertex"
+
+    def chunks():
+        for i in range(0, anim.num_frames, chunk):
+            yield deformer.deform(anim.rotations[i:i + chunk], anim.root_positions[i:i + chunk], method=kind)
+
+    return chunks(), anim.num_frames
+
+
 def cmd_bench(args):
     import runpy
 
@@ -230,6 +294,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="context-face: blend the examples' gradients as polar factors (Eq. 10, default) or linearly (Eq. 9)")
     video_options(p)
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("export", help="write the rig as glTF (.glb/.gltf), or bake a method's frames to USD (.usd/.usdc/.usda)")
+    p.add_argument("source", help="character folder or .gltf/.glb file")
+    p.add_argument("--out", required=True, help="x.glb / x.gltf: rig, skin and animations; x.usd / x.usdc / x.usda: baked frames")
+    p.add_argument("--method", choices=METHODS[1:], help="bake this deformation to USD (default dqs)")
+    p.add_argument("--weights", help="weights file (.npz/.dmat) instead of the character's own")
+    p.add_argument("--max-influences", type=int, default=4, help="glTF: influences kept per vertex, 1..8 (default 4)")
+    p.add_argument("--animation", help="USD: which animation, by name or index (default: the first)")
+    p.add_argument("--fps", type=float, default=30.0, help="USD: frames per second (default 30)")
+    p.add_argument("--duration", type=float, help="USD: play the animation over this many seconds (default: its own length)")
+    p.add_argument("--normals", action="store_true", help="USD: write per-vertex normals every frame")
+    p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
+    p.add_argument("--no-progress", action="store_true", help="no progress messages")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="run bench/run.py (options after --, e.g. warpskin bench -- --quick)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to bench/run.py")
