@@ -1,0 +1,104 @@
+"""Do other tools play warpskin's glTF exports as warpskin does? Exports the shared
+course characters (hand; context-aware with its three roots) and re-exports the
+shared glTF files, imports each into Blender (bpy, run in its own interpreter:
+$WARPSKIN_BPY_PYTHON), plays it with Blender's armature modifier at several
+times, and reports the largest distance to warpskin's LBS as a share of the size.
+
+    WARPSKIN_BPY_PYTHON=/path/to/python-with-bpy python bench/blender_check.py [--out bench/results/NAME]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import run as harness  # noqa: E402
+
+import warpskin as ws  # noqa: E402
+
+BLENDER = r"""
+import json, sys
+import numpy as np
+import bpy
+path, times = sys.argv[-2], json.loads(sys.argv[-1])
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=path)
+scene = bpy.context.scene
+fps = scene.render.fps / scene.render.fps_base
+mesh = next(o for o in scene.objects if o.type == "MESH")
+out = []
+for t in times:
+    f = t * fps
+    scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = mesh.evaluated_get(dg)
+    m = ev.to_mesh()
+    co = np.empty(len(m.vertices) * 3)
+    m.vertices.foreach_get("co", co)
+    M = np.array(ev.matrix_world)
+    co = co.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+    ev.to_mesh_clear()
+    out.append(co[:, [0, 2, 1]] * [1, 1, -1])  # Blender's Z up back to glTF's Y up
+print("RESULT" + json.dumps(np.array(out).tolist()))
+"""
+
+
+def blender_frames(path: Path, times):
+    python = os.environ.get("WARPSKIN_BPY_PYTHON", sys.executable)
+    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
+        f.write(BLENDER)
+    try:
+        r = subprocess.run([python, f.name, str(path), json.dumps([float(t) for t in times])], capture_output=True, text=True, timeout=900)
+    finally:
+        os.unlink(f.name)
+    line = next((ln for ln in r.stdout.splitlines() if ln.startswith("RESULT")), None)
+    if line is None:
+        raise RuntimeError(f"Blender did not run: {(r.stderr.strip().splitlines() or ['no output'])[-1]}")
+    return np.array(json.loads(line[6:]))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    if args.out is None:
+        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-blender-check")
+    cases = []
+    for name in ("hand", "context-aware"):
+        c = harness.load(name)
+        W = ws.harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest")
+        cases.append((f"{name} (course folder)", c, W))
+    for name in ("Fox.glb", "Soldier.glb"):
+        cases.append((f"{name} (re-exported)", ws.load_character(harness.SHARED / "gltf" / name), None))
+    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, c, W in cases:
+            path = ws.save_gltf(Path(tmp) / "export.glb", c, weights=W)
+            back = ws.load_character(path)
+            clip = back.clip()
+            # at keyframes: between keys Blender lerps quaternion components where glTF asks for SLERP
+            keys = clip.tracks[0].times
+            times = keys[np.unique(np.linspace(0, keys.size - 1, 5).round().astype(int))]
+            ours = ws.animate(back, method="lbs", times=times, device="cpu")
+            theirs = blender_frames(path, times)
+            if theirs.shape != ours.shape:
+                harness.record(device="cpu", case=label, method="Blender armature vs warpskin LBS", vertices=back.mesh.num_vertices,
+                               note=f"Blender's mesh has {theirs.shape[1]} vertices, ours {ours.shape[1]}: not comparable vertex by vertex")
+                continue
+            err = np.linalg.norm(theirs - ours, axis=-1) / back.mesh.size
+            harness.record(device="cpu", case=label, method="Blender armature vs warpskin LBS", vertices=back.mesh.num_vertices,
+                           bones=back.skeleton.num_bones, frames=len(times), ratio=float(err.max()),
+                           note=f"ratio = largest vertex distance / size over {len(times)} keyframe times of {clip.name!r}; mean {err.mean():.2g}")
+    harness.write(args, ["cpu"])
+
+
+if __name__ == "__main__":
+    main()
