@@ -130,3 +130,29 @@ def test_usd_errors_leave_no_file(tmp_path):
     with pytest.raises(ValueError, match="expected"):
         ws.save_usd(tmp_path / "x.usdc", np.zeros((2, 5, 3)), c.mesh)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_more_than_four_influences_use_joints_1(tmp_path, rng):
+    """Six influences kept: JOINTS_1/WEIGHTS_1 carry the rest, and LBS survives the trip."""
+    c = load_shared("hand")
+    W = rng.dirichlet(np.ones(c.skeleton.num_bones), size=c.mesh.num_vertices)
+    path = ws.save_gltf(tmp_path / "six.gltf", c, weights=W, max_influences=6)
+    ref = check_valid(path, c.skeleton.num_bones)
+    assert "JOINTS_1" in ref.doc["meshes"][0]["primitives"][0]["attributes"]
+    back = ws.load_character(path)
+    times = c.animation.times
+    a = ws.animate(c, times=times, weights=W, max_influences=6, device="cpu")
+    np.testing.assert_allclose(ws.animate(back, times=times, device="cpu"), a, atol=1e-5 * c.mesh.size)
+
+
+def test_texture_is_embedded(tmp_path):
+    c = load_shared("sphere")
+    if c.texture is None:
+        pytest.skip("the sphere has no texture here")
+    path = ws.save_gltf(tmp_path / "sphere.glb", c)
+    ref = SpecGltf(path)
+    image = ref.doc["images"][0]
+    view = ref.doc["bufferViews"][image["bufferView"]]
+    data = ref.buffers[0][view["byteOffset"]:view["byteOffset"] + view["byteLength"]]
+    assert data == c.texture.read_bytes()
+    assert ref.doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["index"] == 0
