@@ -248,3 +248,72 @@ def skin_dqs_scaled(
     for j in range(1, bone_ids.shape[1]):
         real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
     posed[index] = blended_dual_quat_transform_point(real, dual, scaled)
+
+
+@wp.kernel
+def skin_lbs_tiled(
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    frames_per_thread: int,  # T: each thread skins one vertex in T consecutive frames
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """LBS over (frame tiles x vertices): a thread reads its vertex's rest point, ids
+    and weights once and writes T frames, so batched frames stream the per-vertex
+    inputs once per tile instead of once per frame. Threads of a tile cover
+    consecutive vertices, so each frame's writes stay coalesced."""
+    index = wp.tid() + start
+    n = bone_ids.shape[0]
+    tile = index // n
+    i = index - tile * n
+    num_frames = matrices.shape[0]
+    k = bone_ids.shape[1]
+    first = tile * frames_per_thread
+    last = wp.min(first + frames_per_thread, num_frames)
+    shared_rest = rest.shape[0] == n
+    v = rest[i]
+    for frame in range(first, last):
+        if not shared_rest:
+            v = rest[frame * n + i]
+        blended = wp.mat33(0.0)
+        offset = wp.vec3(0.0)
+        for j in range(k):
+            b = bone_ids[i, j]
+            w = weights[i, j]
+            blended = blended + w * matrices[frame, b]
+            offset = offset + w * translations[frame, b]
+        posed[frame * n + i] = blended * v + offset
+
+
+@wp.kernel
+def skin_dqs_tiled(
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
+    dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
+    hemisphere_check: int,
+    frames_per_thread: int,  # T, as for skin_lbs_tiled
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """DQS over (frame tiles x vertices), as skin_lbs_tiled for LBS."""
+    index = wp.tid() + start
+    n = bone_ids.shape[0]
+    tile = index // n
+    i = index - tile * n
+    num_frames = dual_real.shape[0]
+    first = tile * frames_per_thread
+    last = wp.min(first + frames_per_thread, num_frames)
+    shared_rest = rest.shape[0] == n
+    v = rest[i]
+    for frame in range(first, last):
+        if not shared_rest:
+            v = rest[frame * n + i]
+        pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
+        for j in range(1, bone_ids.shape[1]):
+            real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+        posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)

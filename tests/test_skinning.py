@@ -312,3 +312,28 @@ def test_skinner_errors(rng):
         sk.dqs(bad, t)
     with pytest.raises(ValueError, match="needs the skeleton"):
         sk.faces(q, t)
+
+
+@pytest.mark.parametrize("per_frame_rest", [False, True])
+def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
+    """The frame-tiled LBS/DQS kernels (each thread several frames of one vertex)
+    against the one-thread-per-(frame, vertex) kernels, launched directly, with a
+    frame count that is not a multiple of the tile and with one rest shape per frame."""
+    import warp as wp
+
+    from warpskin import device as dev
+    from warpskin.kernels import skinning as ks
+
+    V, W, q, t = random_rig(rng, n=257, K=7, L=11)
+    sk = Skinner(mesh_of(V), W, max_influences=4, device=device)
+    pose = sk.pose(q, t)
+    L, n = pose.num_frames, len(V)
+    rest = dev.to_warp((V[None] + rng.normal(size=(L, n, 3)) * 0.1).reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else sk._rest
+    for T in (1, 3, 8, 16):
+        for plain, tiled, extra in ((ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
+                                    (ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
+            a = wp.empty(L * n, dtype=wp.vec3, device=device)
+            b = wp.empty(L * n, dtype=wp.vec3, device=device)
+            dev.launch(plain, L * n, [rest, sk._ids, sk._w, *extra], [a], device=device)
+            dev.launch(tiled, -(-L // T) * n, [rest, sk._ids, sk._w, *extra, T], [b], device=device)
+            np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))

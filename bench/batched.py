@@ -1,0 +1,80 @@
+"""Batched frames: LBS and DQS over L frames, one thread per (frame, vertex) against
+the frame-tiled kernels (each thread T consecutive frames of one vertex), as a share
+of the copy bandwidth counting minimal bytes: per-vertex inputs once, outputs every
+frame, bone transforms once per frame.
+
+    python bench/batched.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
+
+Uses the timing harness and table writer of bench/run.py (GPU rows: 20 launches
+back to back, as there).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import run as harness  # noqa: E402
+import warp as wp  # noqa: E402
+
+import warpskin as ws  # noqa: E402
+from warpskin import device as dev  # noqa: E402
+from warpskin.kernels import skinning as ks  # noqa: E402
+
+TILES = (1, 2, 4, 8, 16)
+
+
+def bench(device, n, L, K=50, k=4):
+    V, influences, q, t = harness.synthetic_rig(n, K, L, k=k, coherent=True)
+    sk = ws.Skinner(ws.Mesh(V, np.zeros((0, 3), dtype=np.int64)), None, influences=influences, device=device)
+    pose = sk.pose(q, t)
+    rest, ids, w = sk.device_arrays()
+    out = wp.empty(L * n, dtype=wp.vec3, device=device)
+    nbytes = harness.lbs_bytes(n, k, L, K)
+    inner = 1 if wp.get_device(device).is_cpu else harness.STREAMED_LAUNCHES
+    copy = harness.COPY_BW.get(str(device))
+    for method, plain, tiled, extra in (("lbs", ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
+                                        ("dqs", ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
+        for T in TILES:
+            if T == 1:
+                fn = lambda: dev.launch(plain, L * n, [rest, ids, w, *extra], [out], device=device)  # noqa: E731
+                label = "one thread per (frame, vertex)"
+            else:
+                fn = lambda T=T: dev.launch(tiled, -(-L // T) * n, [rest, ids, w, *extra, T], [out], device=device)  # noqa: E731
+                label = f"tiled, {T} frames per thread"
+            sec = harness.timeit(fn, device=device, inner=inner)
+            gbs = nbytes / sec / 1e9
+            harness.record(device=str(device), case="synthetic, coherent bones", method=f"{method} {label}", vertices=n, bones=K, frames=L,
+                           ms_per_frame=1e3 * sec / L, mvert_per_s=n * L / sec / 1e6, gb_per_s=gbs,
+                           pct_copy=100 * gbs / copy if copy else None, note=f"{1e3 * sec:.3g} ms for all {L} frames")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--devices", default=None)
+    parser.add_argument("--sizes", default="1000000,4000000")
+    parser.add_argument("--frames", default="8,64")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    dev.init()
+    devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+    if args.out is None:
+        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-batched")
+    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    for device in devices:
+        if not wp.get_device(device).is_cpu:
+            harness.bench_copy(device)
+        for n in (int(s) for s in args.sizes.split(",")):
+            for L in (int(f) for f in args.frames.split(",")):
+                if wp.get_device(device).is_cpu and n * L > 16e6:
+                    continue
+                bench(device, n, L)
+            harness.write(args, devices)
+
+
+if __name__ == "__main__":
+    main()
