@@ -324,14 +324,28 @@ def bench_faces(device, label, sk, pose):
     rhs_host = st.right_hand_side(face_q, 1).numpy().reshape(1, n, 3).astype(np.float64)
     solve = host_time(lambda: st.solve(rhs_host, fixed))
     B = np.random.default_rng(0).normal(size=(st.free.size, 3))
-    backsub = host_time(lambda: st._factor.solve(B))
+    superlu = sparse_solve.superlu_spd(st.free_system)
+    backsub = host_time(lambda: superlu.solve(B))
     whole = host_time(lambda: sk.faces(pose))
     record(device=str(device), case=label, method="face: rotations kernel", vertices=n, frames=1, ms_per_frame=1e3 * rot, note=f"{m} faces")
     record(device=str(device), case=label, method="face: rhs kernel", vertices=n, frames=1, ms_per_frame=1e3 * rhs)
     record(device=str(device), case=label, method="face: solve", vertices=n, frames=1, ms_per_frame=1e3 * solve, ratio=solve / backsub,
            note=f"ratio = solve / one back-substitution ({1e3 * backsub:.3g} ms)")
     record(device=str(device), case=label, method="face: whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole, ratio=whole / backsub,
-           note="kernels + transfers + solve, ratio vs one back-substitution")
+           note=f"kernels + transfers + solve ({st.engine}), ratio vs one SuperLU back-substitution")
+    # the same frame with the host SuperLU engine (the stitch before cholespy)
+    lu_stitcher = ws.PoissonStitcher(sk.mesh, st.constrained, device=sk.device, engine="superlu")
+    whole_lu = host_time(lambda: lu_stitcher.stitch(sk.face_transforms_device(pose), fixed))
+    record(device=str(device), case=label, method="face: whole frame, SuperLU engine", vertices=n, frames=1, ms_per_frame=1e3 * whole_lu,
+           ratio=whole / whole_lu, note=f"ratio = {st.engine} whole frame / SuperLU whole frame")
+    if pose.num_frames == 1 and st.engine == "cholespy":
+        batch = 32
+        R = np.repeat(pose.rotations, batch, axis=0)
+        t = np.repeat(pose.host_translations, batch, axis=0)
+        pose32 = sk.pose(R, t)
+        whole32 = host_time(lambda: sk.faces(pose32), repeats=3)
+        record(device=str(device), case=label, method="face: 32 frames in one call", vertices=n, frames=batch, ms_per_frame=1e3 * whole32 / batch,
+               note=f"{1e3 * whole32:.4g} ms for all {batch} frames ({st.engine})")
 
 
 def bench_context(device, c):

@@ -147,3 +147,71 @@ def scale_face_rotations(
     for j in range(bone_ids.shape[1]):
         blended = blended + weights[f, j] * scale_linear[frame, bone_ids[f, j]]
     face_maps[index] = wp.quat_to_matrix(face_rotations[index]) * blended
+
+
+@wp.kernel
+def pack_free_rhs(
+    rhs: wp.array(dtype=wp.vec3),  # (L*n,) G^T A T of every frame
+    fixed: wp.array(dtype=wp.vec3),  # (L*c,) positions of the constrained vertices
+    free: wp.array(dtype=wp.int32),  # (f,) free vertex ids
+    coupling_offsets: wp.array(dtype=wp.int32),  # (f+1,) CSR rows of K_fc (free x constrained)
+    coupling_columns: wp.array(dtype=wp.int32),  # (nnz,) constrained column of each entry
+    coupling_values: wp.array(dtype=wp.float64),  # (nnz,)
+    num_vertices: int,  # n
+    num_constrained: int,  # c
+    first_frame: int,  # frame of column block 0
+    start: int,
+    packed: wp.array2d(dtype=wp.float64),  # out (f, 3 Lc): frame ll's x, y, z in columns 3 ll .. 3 ll + 2
+):
+    """Right-hand side of the free rows, rhs_free - K_fc fixed, frames and coordinates
+    side by side as the columns of one matrix (what the Cholesky solve takes)."""
+    index = wp.tid() + start
+    f = free.shape[0]
+    ll = index // f
+    r = index - ll * f
+    frame = first_frame + ll
+    b = rhs[frame * num_vertices + free[r]]
+    x = wp.float64(b[0])
+    y = wp.float64(b[1])
+    z = wp.float64(b[2])
+    for e in range(coupling_offsets[r], coupling_offsets[r + 1]):
+        p = fixed[frame * num_constrained + coupling_columns[e]]
+        v = coupling_values[e]
+        x = x - v * wp.float64(p[0])
+        y = y - v * wp.float64(p[1])
+        z = z - v * wp.float64(p[2])
+    packed[r, 3 * ll] = x
+    packed[r, 3 * ll + 1] = y
+    packed[r, 3 * ll + 2] = z
+
+
+@wp.kernel
+def unpack_free_solution(
+    solution: wp.array2d(dtype=wp.float64),  # (f, 3 Lc) as packed by pack_free_rhs
+    free: wp.array(dtype=wp.int32),  # (f,)
+    num_vertices: int,
+    first_frame: int,
+    start: int,
+    positions: wp.array(dtype=wp.vec3),  # out (L*n,) the free rows of frames first_frame ...
+):
+    index = wp.tid() + start
+    f = free.shape[0]
+    ll = index // f
+    r = index - ll * f
+    positions[(first_frame + ll) * num_vertices + free[r]] = wp.vec3(
+        float(solution[r, 3 * ll]), float(solution[r, 3 * ll + 1]), float(solution[r, 3 * ll + 2]))
+
+
+@wp.kernel
+def place_constrained(
+    fixed: wp.array(dtype=wp.vec3),  # (L*c,)
+    constrained: wp.array(dtype=wp.int32),  # (c,)
+    num_vertices: int,
+    start: int,
+    positions: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    index = wp.tid() + start
+    c = constrained.shape[0]
+    frame = index // c
+    j = index - frame * c
+    positions[frame * num_vertices + constrained[j]] = fixed[index]

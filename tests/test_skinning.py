@@ -1,5 +1,6 @@
 """LBS, DQS, per-face rotations and Poisson stitching against dense references
 written here (numpy, scipy Rotation, numpy.linalg.eigh, libigl's grad)."""
+import importlib.util
 import warnings
 
 import numpy as np
@@ -248,7 +249,11 @@ def dense_stitch(mesh, face_q, anchors, anchor_pos):
     return X
 
 
-def test_stitch_matches_dense_least_squares(device, rng):
+ENGINES = ["superlu"] + (["cholespy"] if importlib.util.find_spec("cholespy") else [])
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_stitch_matches_dense_least_squares(device, rng, engine):
     from warpskin.stitching import PoissonStitcher
 
     c = demo_character(segments=8, rings=8)
@@ -256,9 +261,28 @@ def test_stitch_matches_dense_least_squares(device, rng):
     face_q /= np.linalg.norm(face_q, axis=-1, keepdims=True)
     anchors = np.array([0, 5, 40])
     pos = rng.normal(size=(1, 3, 3)) * 0.1 + c.mesh.vertices[anchors]
-    got = PoissonStitcher(c.mesh, anchors, device=device).stitch(face_q, pos)[0]
+    stitcher = PoissonStitcher(c.mesh, anchors, device=device, engine=engine)
+    assert stitcher.engine == engine
+    got = stitcher.stitch(face_q, pos)[0]
     ref = dense_stitch(c.mesh, face_q[0], anchors, pos[0])
     np.testing.assert_allclose(got, ref, atol=1e-5 * c.mesh.size)
+
+
+@pytest.mark.skipif("cholespy" not in ENGINES, reason="cholespy is not installed")
+def test_device_stitch_engines_agree_on_batches(device, rng):
+    """CHOLMOD on the device against SuperLU on the host: 50 frames (past one solve
+    call's column limit) on the hand, per-face transforms as matrices."""
+    from warpskin.stitching import PoissonStitcher
+
+    c = load_shared("hand")
+    L = 50
+    anchors = np.flatnonzero(c.handles == c.skeleton.roots[0])
+    maps = Rotation.from_quat(random_quaternions(rng, (L * c.mesh.num_faces,)) * 0.05 + [0, 0, 0, 1]).as_matrix().reshape(L, -1, 3, 3)
+    pos = c.mesh.vertices[anchors][None] + rng.normal(size=(L, 1, 3)) * 0.1
+    a = PoissonStitcher(c.mesh, anchors, device=device, engine="cholespy").stitch(maps, pos)
+    b = PoissonStitcher(c.mesh, anchors, device=device, engine="superlu").stitch(maps, pos)
+    np.testing.assert_allclose(a, b, atol=1e-5 * c.mesh.size)
+    np.testing.assert_allclose(a[:, anchors], pos, atol=1e-6 * c.mesh.size)
 
 
 def test_faces_rigid_motion_and_identity(device, rng):

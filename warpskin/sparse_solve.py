@@ -12,7 +12,15 @@ upsampled to 306k (bench/run.py, 20 right-hand sides):
   factor once and solve once, so :func:`cholesky` serves them; it falls back to
   SuperLU where libigl lacks that API.
 
-Both return an object with ``solve(rhs)`` for rhs (f,) or (f, k) float64.
+- CHOLMOD (supernodal Cholesky) through cholespy, for Poisson stitching: on the
+  2-core CPU and the 306k-vertex hand (10% of the vertices fixed), 2.7x faster
+  back-substitution than SuperLU for one frame (3 columns, 37 vs 98 ms) and 3.1x
+  for 32 frames; it solves where its arrays live (CPU, or CUDA with the factor on
+  the GPU) and takes Warp arrays through DLPack, so frames never leave the device.
+  :func:`device_cholesky`; SuperLU where cholespy is not installed.
+
+superlu_spd and cholesky return an object with ``solve(rhs)`` for rhs (f,) or
+(f, k) float64.
 """
 from __future__ import annotations
 
@@ -68,3 +76,30 @@ def cholesky(A: sp.spmatrix):
         return _LibiglCholesky(igl, A)
     except TypeError:  # a libigl whose bindings take other arguments
         return superlu_spd(A)
+
+
+#: cholespy solves at most this many right-hand-side columns per call.
+CHOLESPY_MAX_COLUMNS = 126
+
+
+def device_cholesky(A: sp.spmatrix, *, device):
+    """CHOLMOD factor of a symmetric positive definite (f, f) matrix held on the Warp
+    ``device``, for ``solve(B, X)`` on (f, k <= CHOLESPY_MAX_COLUMNS) float64 Warp
+    arrays there; None when cholespy is not installed (then use superlu_spd)."""
+    try:
+        from cholespy import CholeskySolverD, MatrixType
+    except ImportError:
+        return None
+    import warp as wp
+
+    coo = sp.coo_matrix(A)
+    try:
+        return CholeskySolverD(
+            A.shape[0],
+            wp.array(coo.row.astype(np.int32), dtype=wp.int32, device=device),
+            wp.array(coo.col.astype(np.int32), dtype=wp.int32, device=device),
+            wp.array(coo.data.astype(np.float64), dtype=wp.float64, device=device),
+            MatrixType.COO,
+        )
+    except (RuntimeError, ValueError) as error:
+        raise ValueError(f"sparse Cholesky failed on a {A.shape[0]}x{A.shape[0]} system: it is not positive definite ({error})") from None

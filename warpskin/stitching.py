@@ -6,6 +6,11 @@ K V = G^T A T with K = G^T A G = -L (the cotangent Laplacian). K restricted to
 the free vertices is factorized once; each frame builds its right-hand side in
 a Warp kernel (a gather over each vertex's corners, no atomics) and
 back-substitutes, frames batched as columns of one matrix right-hand side.
+
+With cholespy installed (a dependency) the factor is CHOLMOD's and lives on the
+stitcher's device: the right-hand side, the solve and the positions stay device
+arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. Without it,
+SuperLU back-substitutes on the host.
 """
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ import warp as wp
 from . import device as dev
 from .mesh import Mesh
 from .operators import cotangent_edges, cotangent_laplacian_blocks, face_pieces, hat_gradients
-from .sparse_solve import superlu_spd
+from .sparse_solve import CHOLESPY_MAX_COLUMNS, device_cholesky, superlu_spd
 from warpskin.kernels import faces as kf
 
 
@@ -26,10 +31,16 @@ class PoissonStitcher:
     mesh : Mesh (n vertices, m faces)
     constrained : (c,) int vertex ids whose positions each frame prescribes;
         every connected piece must hold at least one (else ValueError).
-    device : Warp device for the right-hand-side kernel.
+    device : Warp device for the right-hand-side kernel (and the solve, engine "cholespy").
+    engine : "auto" (cholespy where installed, else SuperLU), "cholespy" or "superlu".
+
+    Attributes: ``constrained`` (c,), ``free`` (f,) vertex ids, ``free_system`` the
+    (f, f) scipy matrix factored (K restricted to the free vertices), ``engine``.
     """
 
-    def __init__(self, mesh: Mesh, constrained, *, device=None):
+    def __init__(self, mesh: Mesh, constrained, *, device=None, engine: str = "auto"):
+        if engine not in ("auto", "cholespy", "superlu"):
+            raise ValueError(f"engine must be 'auto', 'cholespy' or 'superlu', found {engine!r}")
         self.mesh = mesh
         self.device = dev.get_device(device)
         n, m = mesh.num_vertices, mesh.num_faces
@@ -52,9 +63,20 @@ class PoissonStitcher:
         is_free[c] = False
         self.free = np.flatnonzero(is_free)
         L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, is_free, edges=edges)
-        self._K_fc = -L_fc
-        # factored once, back-substituted every frame: SuperLU's is the fastest (sparse_solve.py)
-        self._factor = superlu_spd(-L_ff) if self.free.size else None
+        self._K_fc = sp.csr_matrix(-L_fc)
+        d = self.device
+        # factored once, back-substituted every frame (sparse_solve.py): CHOLMOD on the
+        # device where cholespy is installed, else SuperLU on the host
+        self.free_system = sp.csr_matrix(-L_ff)
+        self._device_factor = device_cholesky(self.free_system, device=d) if (self.free.size and engine != "superlu") else None
+        if engine == "cholespy" and self._device_factor is None:
+            raise ValueError("engine='cholespy' needs cholespy (pip install cholespy)")
+        self._factor = superlu_spd(self.free_system) if (self.free.size and self._device_factor is None) else None
+        self.engine = "cholespy" if self._device_factor is not None else "superlu"
+        self._free_ids = dev.to_warp(self.free, wp.int32, device=d)
+        self._constrained_ids = dev.to_warp(c, wp.int32, device=d)
+        self._coupling = (dev.to_warp(self._K_fc.indptr, wp.int32, device=d), dev.to_warp(self._K_fc.indices, wp.int32, device=d),
+                          wp.array(self._K_fc.data.astype(np.float64), dtype=wp.float64, device=d))
 
         # corner vectors c_(f,i) = A_f sum_j (grad phi_i . grad phi_j) v0_j, in CSR by vertex
         grads, areas = hat_gradients(mesh.vertices, mesh.faces)
@@ -64,7 +86,6 @@ class PoissonStitcher:
         order = np.argsort(vertex_of_corner, kind="stable")
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(np.bincount(vertex_of_corner, minlength=n), out=offsets[1:])
-        d = self.device
         self._offsets = dev.to_warp(offsets, wp.int32, device=d)
         self._corner_faces = dev.to_warp(order // 3, wp.int32, device=d)
         self._corner_vectors = dev.to_warp(corner_vectors.reshape(-1, 3)[order], wp.vec3, device=d)
@@ -93,6 +114,8 @@ class PoissonStitcher:
         L, n = rhs.shape[0], self.mesh.num_vertices
         if rhs.shape != (L, n, 3) or fixed.shape != (L, self.constrained.size, 3):
             raise ValueError(f"stitch: expected rhs ({L}, {n}, 3) and fixed ({L}, {self.constrained.size}, 3), found {rhs.shape}, {fixed.shape}")
+        if self.engine == "cholespy":
+            return self.solve_device(dev.to_warp(rhs.reshape(-1, 3), wp.vec3, device=self.device, name="rhs"), fixed).numpy().astype(np.float64).reshape(L, n, 3)
         out = np.empty((L, n, 3))
         out[:, self.constrained] = fixed
         if self._factor is not None:
@@ -103,11 +126,51 @@ class PoissonStitcher:
             out[:, self.free] = X.reshape(self.free.size, L, 3).transpose(1, 0, 2)
         return out
 
+    def solve_device(self, rhs: "wp.array", fixed_positions, *, threads=None) -> "wp.array":
+        """Back-substitute on the device (engine "cholespy"): rhs (L*n,) vec3 device array
+        and fixed positions (L, c, 3) -> positions (L*n,) vec3 device array."""
+        if self.engine != "cholespy":
+            raise ValueError("solve_device needs cholespy (pip install cholespy); this stitcher solves with SuperLU on the host")
+        fixed = np.asarray(fixed_positions, dtype=np.float64)
+        n, c, f = self.mesh.num_vertices, self.constrained.size, self.free.size
+        L = fixed.shape[0]
+        if fixed.shape != (L, c, 3) or rhs.shape != (L * n,):
+            raise ValueError(f"stitch: expected rhs ({L * n},) and fixed ({L}, {c}, 3), found {rhs.shape}, {fixed.shape}")
+        d = self.device
+        fixed_dev = dev.to_warp(fixed.reshape(-1, 3), wp.vec3, device=d, name="fixed positions")
+        out = wp.empty(L * n, dtype=wp.vec3, device=d)
+        dev.launch(kf.place_constrained, L * c, [fixed_dev, self._constrained_ids, n], [out], device=d, threads=threads)
+        block = CHOLESPY_MAX_COLUMNS // 3  # frames per solve call
+        for first in range(0, L, block):
+            frames = min(block, L - first)
+            packed = wp.empty((f, 3 * frames), dtype=wp.float64, device=d)
+            solution = wp.zeros((f, 3 * frames), dtype=wp.float64, device=d)
+            dev.launch(kf.pack_free_rhs, f * frames, [rhs, fixed_dev, self._free_ids, *self._coupling, n, c, first], [packed], device=d, threads=threads)
+            self._device_factor.solve(packed, solution)
+            dev.launch(kf.unpack_free_solution, f * frames, [solution, self._free_ids, n, first], [out], device=d, threads=threads)
+        return out
+
+    def stitch_device(self, face_transforms, fixed_positions, *, threads=None) -> "wp.array":
+        """Positions (L*n,) vec3 on the device from per-face transforms (see :meth:`stitch`)."""
+        fixed = np.asarray(fixed_positions, dtype=np.float64)
+        face_transforms = self._face_transforms(face_transforms, fixed.shape[0])
+        rhs = self.right_hand_side(face_transforms, fixed.shape[0], threads=threads)
+        return self.solve_device(rhs, fixed, threads=threads)
+
     def stitch(self, face_transforms, fixed_positions, *, threads=None) -> np.ndarray:
-        """Positions (L, n, 3) from per-face rotations (L, m, 4) xyzw or linear
+        """Positions (L, n, 3) float64 from per-face rotations (L, m, 4) xyzw or linear
         maps (L, m, 3, 3) on the host, or their flat device arrays (L*m,)."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
-        L, m = fixed.shape[0], self.mesh.num_faces
+        L = fixed.shape[0]
+        if self.engine == "cholespy":
+            return self.stitch_device(face_transforms, fixed, threads=threads).numpy().astype(np.float64).reshape(L, -1, 3)
+        face_transforms = self._face_transforms(face_transforms, L)
+        rhs = self.right_hand_side(face_transforms, L, threads=threads).numpy().reshape(L, -1, 3)
+        return self.solve(rhs, fixed)
+
+    def _face_transforms(self, face_transforms, L: int) -> "wp.array":
+        """Host (L, m, 4) / (L, m, 3, 3) face transforms as a flat device array; device arrays pass."""
+        m = self.mesh.num_faces
         if not isinstance(face_transforms, wp.array):
             a = np.asarray(face_transforms, dtype=np.float64)
             if a.shape == (L, m, 4):
@@ -116,5 +179,4 @@ class PoissonStitcher:
                 face_transforms = dev.to_warp(a.reshape(-1, 3, 3), wp.mat33, device=self.device, name="face_matrices")
             else:
                 raise ValueError(f"face transforms: expected ({L}, {m}, 4) quaternions or ({L}, {m}, 3, 3) matrices, found {a.shape}")
-        rhs = self.right_hand_side(face_transforms, L, threads=threads).numpy().reshape(L, -1, 3)
-        return self.solve(rhs, fixed)
+        return face_transforms
