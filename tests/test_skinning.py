@@ -361,3 +361,42 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
             dev.launch(plain, L * n, [rest, sk._ids, sk._w, *extra], [a], device=device)
             dev.launch(tiled, -(-L // T) * n, [rest, sk._ids, sk._w, *extra, T], [b], device=device)
             np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))
+
+
+@pytest.mark.parametrize("anchoring", ["bones", "root"])
+def test_anchoring_fixes_fully_owned_vertices_at_their_bones(device, rng, anchoring):
+    """"bones": every vertex of weight 1 to some bone is an anchor, placed exactly by
+    that bone; "root": only those of the shallowest such bone in each piece."""
+    c = load_shared("hand")
+    W = harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton)
+    sk = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring)
+    owned = np.flatnonzero(W.max(1) >= 1 - 1e-9)
+    depth = c.skeleton.depths()[W.argmax(1)]
+    expected = owned if anchoring == "bones" else owned[depth[owned] == depth[owned].min()]
+    np.testing.assert_array_equal(sk.anchors, expected)
+    q = random_quaternions(rng, (1, c.skeleton.num_bones)) * 0.2 + [0, 0, 0, 1]
+    R, t = forward_kinematics(c.skeleton, q / np.linalg.norm(q, axis=-1, keepdims=True))
+    out = sk.faces(R, t)[0]
+    b = W.argmax(1)[expected]
+    rigid = np.einsum("cij,cj->ci", Rotation.from_quat(R[0, b]).as_matrix(), c.mesh.vertices[expected]) + t[0, b]
+    np.testing.assert_allclose(out[expected], rigid, atol=1e-6 * c.mesh.size)
+
+
+def test_per_face_welds_split_vertices():
+    """A glTF mesh split at seams (Fox is a triangle soup) is stitched as one surface:
+    coincident vertices get one position, and the result stays connected."""
+    from conftest import SHARED_DATA
+
+    path = SHARED_DATA / "gltf" / "Fox.glb"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    import warpskin as ws
+
+    c = ws.load_character(path)
+    welded, vertex_map, _ = ws.mesh.weld(c.mesh)
+    assert welded.num_vertices < c.mesh.num_vertices / 2
+    frames = ws.animate(c, method="face", times=[1.0, 3.0], device="cpu")
+    first = np.unique(vertex_map, return_index=True)[1]
+    np.testing.assert_array_equal(frames, frames[:, first[vertex_map]])
+    lbs = ws.animate(c, method="lbs", times=[1.0, 3.0], device="cpu")
+    assert np.linalg.norm(frames - lbs, axis=-1).mean() < 0.01 * c.mesh.size

@@ -305,6 +305,9 @@ class ContextDeformer:
             sk, pose, J = self.skinner, self._example_pose, self.num_examples
             m = self.mesh.num_faces
             V0, F = self.mesh.vertices, self.mesh.faces
+            if sk.stitch_mesh[0] is not self.mesh:
+                raise ValueError(f"{self.mesh.source}: context-aware per-face deformation needs a mesh without duplicated vertices "
+                                 "(the examples' corrections are per vertex); weld it first (warpskin.mesh.weld)")
             stitcher = sk.stitcher
             face_q = sk.face_rotations_device(pose).numpy().astype(np.float64).reshape(J, m, 4)
             R_f = quaternion_to_matrix(face_q / np.linalg.norm(face_q, axis=-1, keepdims=True))

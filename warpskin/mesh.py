@@ -115,3 +115,20 @@ def upsample(vertices: np.ndarray, faces: np.ndarray, target_vertices: int):
         )
         V = np.vstack([V, mid])
     return V, F
+
+
+def weld(mesh: Mesh):
+    """Merge vertices at identical positions (glTF files duplicate them at UV seams
+    and hard edges; a flat-shaded file may share none): the connected surface that
+    topology-based solves need.
+
+    Returns (welded Mesh (n', 3) with faces (m, 3) in the same order, vertex_map (n,)
+    int64 welded id of each vertex, representatives (n',) int64 one original vertex
+    of each welded vertex). A mesh without duplicates comes back as it is.
+    """
+    unique, first, inverse = np.unique(mesh.vertices, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if unique.shape[0] == mesh.num_vertices:
+        ids = np.arange(mesh.num_vertices)
+        return mesh, ids, ids
+    return Mesh(unique, inverse[mesh.faces], source=f"{mesh.source} (welded)"), inverse.astype(np.int64), first.astype(np.int64)

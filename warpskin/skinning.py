@@ -8,11 +8,14 @@ skins many frames per launch. Inputs are the global bone transforms from
 """
 from __future__ import annotations
 
+from functools import cached_property
+from typing import NamedTuple
+
 import numpy as np
 import warp as wp
 
 from . import device as dev
-from .mesh import Mesh, vertex_normals
+from .mesh import Mesh, vertex_normals, weld
 from .operators import face_pieces
 from .rig import SkinningTransforms
 from .weights import face_weights, prune_influences
@@ -25,6 +28,9 @@ RIGID_TOLERANCE = 1e-5
 #: (kernels skin_*_tiled). On the 2-core CPU, 8 frames of 1M vertices: 1.3x faster
 #: than one thread per (frame, vertex); 1000 frames of 7.4k vertices: 1.2x.
 FRAMES_PER_THREAD = 8
+#: Per-face anchoring (select_anchors): "bones" or "root".
+ANCHORINGS = ("bones", "root")
+DEFAULT_ANCHORING = "bones"
 
 
 class BonePose:
@@ -137,17 +143,22 @@ class Skinner:
 
     mesh : Mesh (n vertices, m faces)
     weights : (n, K) float64 skinning weights (rows sum to 1)
-    skeleton : Skeleton, needed only for per-face skinning (its roots' handle
-        vertices anchor the Poisson solve)
+    skeleton : Skeleton, needed only for per-face skinning (it orders the bones
+        whose fully owned vertices anchor the Poisson solve)
     max_influences : k, top-k influences per vertex and per face (None: all K)
     device : Warp device (None: Warp's default)
     threads : CPU threads for chunked launches (None: every core)
     """
 
-    def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None, influences=None):
+    def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None, influences=None,
+                 anchoring: str = DEFAULT_ANCHORING):
         """influences: instead of dense ``weights`` (pass None), pre-pruned
         (bone ids (n, k) int, weights (n, k), heaviest first, K) for meshes whose
-        dense (n, K) matrix would not fit; per-face skinning then needs weights."""
+        dense (n, K) matrix would not fit; per-face skinning then needs weights.
+        anchoring: which vertices per-face stitching fixes (:func:`select_anchors`)."""
+        if anchoring not in ANCHORINGS:
+            raise ValueError(f"anchoring must be one of {ANCHORINGS}, found {anchoring!r}")
+        self.anchoring = anchoring
         if influences is not None:
             ids, w, num_bones = influences
             self._setup(mesh, None, skeleton, int(num_bones), device, threads, np.asarray(ids, np.int32), np.asarray(w, np.float32))
@@ -179,7 +190,6 @@ class Skinner:
         self._w = dev.to_warp(w, wp.float32, device=d)
         self._normals = None
         self._face = None  # (ids, weights) of the faces, built on first use
-        self._stitcher = None
 
     # ------------------------------------------------------------ helpers
     def device_arrays(self):
@@ -332,63 +342,90 @@ class Skinner:
         q = self.face_rotations_device(pose).numpy().astype(np.float64).reshape(pose.num_frames, -1, 4)
         return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
-    @property
-    def stitcher(self):
-        """The prefactored PoissonStitcher (built on first use)."""
-        if self._stitcher is None:
-            from .stitching import PoissonStitcher
+    @cached_property
+    def stitch_mesh(self):
+        """(mesh, vertex_map, representatives) of :func:`warpskin.mesh.weld`: the
+        stitching solves on the welded surface (glTF meshes split vertices at seams)."""
+        return weld(self.mesh)
 
-            self._anchors, self._anchor_bones = self._anchor_vertices()
-            self._stitcher = PoissonStitcher(self.mesh, self._anchors, device=self.device)
-        return self._stitcher
-
-    def _anchor_vertices(self):
-        """Vertices the stitching fixes, and the bone that places each.
-
-        The handle vertices of root bones (weight 1 to a root); in a piece that
-        has none, the vertices fully owned by its shallowest bone, else its
-        single heaviest vertex. Each is placed by its bone's rigid transform.
-        """
+    @cached_property
+    def anchor_set(self) -> "Anchors":
+        """The vertices of :attr:`stitch_mesh` the stitching fixes, and the bone that
+        places each (:func:`select_anchors`)."""
         if self.skeleton is None:
             raise ValueError("per-face skinning needs the skeleton (Skinner(..., skeleton=...)) to anchor the stitching")
-        W = self.weights
-        dominant = W.argmax(axis=1)
-        full = W[np.arange(W.shape[0]), dominant] >= 1.0 - 1e-9
-        depth = self.skeleton.depths()
-        pieces = face_pieces(self.mesh.num_vertices, self.mesh.faces, self.mesh.vertices)
-        anchors = []
-        for p in np.unique(pieces):
-            members = np.flatnonzero(pieces == p)
-            owned = members[full[members]]
-            if owned.size:
-                shallow = depth[dominant[owned]].min()
-                anchors.append(owned[depth[dominant[owned]] == shallow])
-            else:
-                anchors.append(members[[np.argmax(W[members].max(axis=1))]])
-        anchors = np.sort(np.concatenate(anchors))
-        return anchors, dominant[anchors]
+        if self.weights is None:
+            raise ValueError("per-face skinning needs the dense weights (this Skinner was built from influences)")
+        welded, _, representatives = self.stitch_mesh
+        return select_anchors(welded, self.weights[representatives], self.skeleton, self.anchoring)
 
     @property
     def anchors(self) -> np.ndarray:
-        """(c,) vertex ids the stitching fixes (see :meth:`_anchor_vertices`)."""
-        self.stitcher  # noqa: B018  (builds the anchors)
-        return self._anchors
+        """(c,) ids (into :attr:`stitch_mesh`) of the vertices the stitching fixes."""
+        return self.anchor_set.vertices
+
+    @cached_property
+    def stitcher(self):
+        """The prefactored PoissonStitcher on :attr:`stitch_mesh` (built on first use)."""
+        from .stitching import PoissonStitcher
+
+        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device)
 
     def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
         """(L, c, 3) positions of the stitching's fixed vertices, A_b (v0 + o) + t_b
         with b each anchor's bone; rest_offsets o (L, c, 3) default to zero
         (context-aware deformation moves the anchors by their corrections)."""
-        v0 = self.mesh.vertices[self.anchors][None]
-        R = pose.host_linear[:, self._anchor_bones]  # (L, c, 3, 3)
+        v0 = self.stitch_mesh[0].vertices[self.anchors][None]
+        bones = self.anchor_set.bones
+        R = pose.host_linear[:, bones]  # (L, c, 3, 3)
         points = v0 if rest_offsets is None else v0 + np.asarray(rest_offsets, dtype=np.float64)
         points = np.broadcast_to(points, R.shape[:2] + (3,))
-        return np.einsum("lcij,lcj->lci", R, points) + pose.host_translations[:, self._anchor_bones]
+        return np.einsum("lcij,lcj->lci", R, points) + pose.host_translations[:, bones]
 
     def faces(self, rotations, translations=None) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""
         pose = self.pose(rotations, translations)
-        stitcher = self.stitcher
-        return stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), threads=self.threads)
+        stitched = self.stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), threads=self.threads)
+        vertex_map = self.stitch_mesh[1]
+        return stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
+
+
+class Anchors(NamedTuple):
+    """Vertices the Poisson stitching fixes: ``vertices`` (c,) int64 ids and ``bones``
+    (c,) int64 the bone whose transform places each."""
+
+    vertices: np.ndarray
+    bones: np.ndarray
+
+
+def select_anchors(mesh: Mesh, weights, skeleton, anchoring: str = DEFAULT_ANCHORING) -> Anchors:
+    """The vertices per-face stitching fixes, each placed by its bone's transform.
+
+    anchoring "root" (the handout's formulation): in each connected piece, the
+    vertices fully owned (weight 1) by the shallowest bone that fully owns any.
+    "bones": the fully owned vertices of every bone, so that blending and stitching
+    act in the joint bands only and limbs stay on their bones. Either way a piece
+    with no fully owned vertex is held by its single heaviest vertex.
+    """
+    W = np.asarray(weights, dtype=np.float64)
+    dominant = W.argmax(axis=1)
+    full = W[np.arange(W.shape[0]), dominant] >= 1.0 - 1e-9
+    depth = skeleton.depths()
+    pieces = face_pieces(mesh.num_vertices, mesh.faces, mesh.vertices)
+    order = np.argsort(pieces, kind="stable")
+    bounds = np.flatnonzero(np.diff(pieces[order])) + 1
+    anchors = []
+    for members in np.split(order, bounds):
+        owned = members[full[members]]
+        if owned.size and anchoring == "bones":
+            anchors.append(owned)
+        elif owned.size:
+            shallow = depth[dominant[owned]].min()
+            anchors.append(owned[depth[dominant[owned]] == shallow])
+        else:
+            anchors.append(members[[np.argmax(W[members].max(axis=1))]])
+    vertices = np.sort(np.concatenate(anchors))
+    return Anchors(vertices, dominant[vertices])
 
 
 def skin_lbs(mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:

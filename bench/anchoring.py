@@ -1,0 +1,72 @@
+"""Per-face anchoring: the root's handle (the handout's formulation) against every
+bone's fully owned vertices, measured against DQS over each character's animation:
+mean and max vertex distance as a share of the size, and the p99 of edge-length
+distortion |l / l0 - 1| (per-face should be at least as smooth as DQS in the bands).
+
+    python bench/anchoring.py [--frames 24] [--out NAME]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import run as harness  # noqa: E402
+
+import warpskin as ws  # noqa: E402
+from warpskin.playback import bone_pose, default_weights, influence_count  # noqa: E402
+
+
+def edge_distortion(frames, mesh):
+    E = np.unique(np.sort(np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]]), axis=1), axis=0)
+    rest = np.linalg.norm(mesh.vertices[E[:, 0]] - mesh.vertices[E[:, 1]], axis=1)
+    keep = rest > 1e-9 * mesh.size
+    posed = np.linalg.norm(frames[:, E[keep, 0]] - frames[:, E[keep, 1]], axis=2)
+    return np.abs(posed / rest[keep] - 1)
+
+
+def characters():
+    out = [("demo arm", ws.demo_character())]
+    for name in ("hand", "cylinder", "context-aware"):
+        out.append((name, harness.load(name)))
+    for name in ("Fox.glb", "Soldier.glb"):
+        out.append((name, ws.load_character(harness.SHARED / "gltf" / name)))
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=24)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    if args.out is None:
+        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-anchoring")
+    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    for label, c in characters():
+        clip = c.clip()
+        # a folder's reference frames (2 for hand and cylinder), else frames spread over the clip
+        times = clip.times[np.unique(np.linspace(0, clip.num_frames - 1, args.frames).round().astype(int))] if hasattr(clip, "times") \
+            else np.linspace(clip.start, clip.end, args.frames)
+        W = default_weights(c)
+        k = influence_count(W) if c.weights is not None else 4
+        pose = bone_pose(c, clip, times, device="cpu")
+        dqs = ws.Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=k, device="cpu").dqs(pose)
+        dqs_edges = np.percentile(edge_distortion(dqs, c.mesh), 99)
+        for anchoring in ("root", "bones"):
+            sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=k, device="cpu", anchoring=anchoring)
+            face = sk.faces(pose)
+            d = np.linalg.norm(face - dqs, axis=-1) / c.mesh.size
+            edges = np.percentile(edge_distortion(face, c.mesh), 99)
+            harness.record(device="cpu", case=label, method=f"per-face, anchoring={anchoring}", vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones,
+                           frames=len(times), ratio=edges / dqs_edges,
+                           note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; {sk.anchors.size} anchors; "
+                                f"ratio = edge distortion p99 {edges:.3g} / DQS's {dqs_edges:.3g}")
+    harness.write(args, ["cpu"])
+
+
+if __name__ == "__main__":
+    main()
