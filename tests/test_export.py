@@ -156,3 +156,20 @@ def test_texture_is_embedded(tmp_path):
     data = ref.buffers[0][view["byteOffset"]:view["byteOffset"] + view["byteLength"]]
     assert data == c.texture.read_bytes()
     assert ref.doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["index"] == 0
+
+
+def test_usd_without_usd_core_says_how_to_get_it(tmp_path, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_pxr(name, *args, **kwargs):
+        if name == "pxr" or name.startswith("pxr."):
+            raise ImportError("No module named 'pxr'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_pxr)
+    c = ws.demo_character()
+    with pytest.raises(ValueError, match=r'pip install "warpskin\[usd\]"'):
+        ws.save_usd(tmp_path / "x.usdc", np.zeros((1, c.mesh.num_vertices, 3)), c.mesh)
+    assert list(tmp_path.iterdir()) == []
