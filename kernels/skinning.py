@@ -250,6 +250,14 @@ def skin_dqs_scaled(
     posed[index] = blended_dual_quat_transform_point(real, dual, scaled)
 
 
+@wp.func
+def frame_tile(index: int, n: int, frames_per_thread: int, num_frames: int):
+    """Flat index of a tiled launch -> (vertex i, first frame, one past the last frame)."""
+    tile = index // n
+    first = tile * frames_per_thread
+    return index - tile * n, first, wp.min(first + frames_per_thread, num_frames)
+
+
 @wp.kernel
 def skin_lbs_tiled(
     rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
@@ -265,26 +273,14 @@ def skin_lbs_tiled(
     and weights once and writes T frames, so batched frames stream the per-vertex
     inputs once per tile instead of once per frame. Threads of a tile cover
     consecutive vertices, so each frame's writes stay coalesced."""
-    index = wp.tid() + start
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, matrices.shape[0])
     n = bone_ids.shape[0]
-    tile = index // n
-    i = index - tile * n
-    num_frames = matrices.shape[0]
-    k = bone_ids.shape[1]
-    first = tile * frames_per_thread
-    last = wp.min(first + frames_per_thread, num_frames)
     shared_rest = rest.shape[0] == n
-    v = rest[i]
+    v = rest[i]  # read once for all T frames (the point of tiling)
     for frame in range(first, last):
         if not shared_rest:
             v = rest[frame * n + i]
-        blended = wp.mat33(0.0)
-        offset = wp.vec3(0.0)
-        for j in range(k):
-            b = bone_ids[i, j]
-            w = weights[i, j]
-            blended = blended + w * matrices[frame, b]
-            offset = offset + w * translations[frame, b]
+        blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
         posed[frame * n + i] = blended * v + offset
 
 
@@ -301,13 +297,8 @@ def skin_dqs_tiled(
     posed: wp.array(dtype=wp.vec3),  # out (L*n,)
 ):
     """DQS over (frame tiles x vertices), as skin_lbs_tiled for LBS."""
-    index = wp.tid() + start
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
-    tile = index // n
-    i = index - tile * n
-    num_frames = dual_real.shape[0]
-    first = tile * frames_per_thread
-    last = wp.min(first + frames_per_thread, num_frames)
     shared_rest = rest.shape[0] == n
     v = rest[i]
     for frame in range(first, last):

@@ -25,8 +25,9 @@ from warpskin.kernels import skinning as ks
 #: Largest |S - I| (S the scale/shear part of a bone's matrix) still treated as rigid.
 RIGID_TOLERANCE = 1e-5
 #: Batched LBS/DQS: each thread skins its vertex in this many consecutive frames
-#: (kernels skin_*_tiled). On the 2-core CPU, 8 frames of 1M vertices: 1.3x faster
-#: than one thread per (frame, vertex); 1000 frames of 7.4k vertices: 1.2x.
+#: (kernels skin_*_tiled). On the 2-core CPU (paired runs, 50 bones, 4 influences)
+#: 1.10x to 1.16x faster than one thread per (frame, vertex) for LBS and DQS at
+#: 1000 frames x 7.4k, 8 x 1M and 64 x 200k vertices.
 FRAMES_PER_THREAD = 8
 #: Per-face anchoring (select_anchors): "bones" or "root".
 ANCHORINGS = ("bones", "root")
