@@ -181,3 +181,18 @@ def test_export_command(demo_folder, context_folder, tmp_path):
         assert r.returncode == 0, r.stderr
         assert (tmp_path / f"{method}.usdc").is_file() and "frames of" in r.stdout
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_quiet_without_a_gpu_and_one_line_for_a_missing_one(demo_folder, tmp_path):
+    import warp as wp
+
+    if wp.is_cuda_available():
+        pytest.skip("this machine has a GPU")
+    r = run("info", str(demo_folder))
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    r = run("render", str(demo_folder), "--out", str(tmp_path / "x.gif"), "--device", "cuda:0")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no usable CUDA driver" in r.stderr, r.stderr
+    import warpskin as ws
+
+    with pytest.raises(ValueError, match="no usable CUDA driver"):
+        ws.animate(ws.demo_character(), device="cuda")

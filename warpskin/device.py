@@ -7,7 +7,9 @@ Kernels that go through it take a final ``start`` input (see kernels/).
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
@@ -22,8 +24,24 @@ _pool_lock = threading.Lock()
 _initialized = False
 
 
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """Route file descriptor 2 to /dev/null: Warp's native library prints "Could not
+    find or load the NVIDIA CUDA driver" on every CPU-only machine, past Python."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def init() -> None:
-    """Initialize Warp once, quietly."""
+    """Initialize Warp once, quietly (an absent CUDA driver is reported by
+    :func:`get_device` when a CUDA device is asked for)."""
     global _initialized
     if not _initialized:
         # Warp < 1.10 has config.quiet; newer releases a log level
@@ -31,14 +49,22 @@ def init() -> None:
             wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
         else:
             wp.config.quiet = True
-        wp.init()
+        with _native_stderr_silenced():
+            wp.init()
         _initialized = True
 
 
 def get_device(device=None) -> "wp.context.Device":
-    """The Warp device for ``device`` (None: Warp's default device)."""
+    """The Warp device for ``device`` (None: Warp's default device); an unknown or
+    absent device raises ValueError naming what this machine has."""
     init()
-    return wp.get_device(device)
+    if str(device).startswith("cuda") and not wp.is_cuda_available():
+        raise ValueError(f"device {device!r} was asked for, but this machine has no usable CUDA driver or GPU (Warp sees: cpu)")
+    try:
+        return wp.get_device(device)
+    except (RuntimeError, ValueError) as err:
+        have = ", ".join(d.alias for d in wp.get_devices())
+        raise ValueError(f"device {device!r} is not available here (Warp sees: {have}): {err}") from None
 
 
 def cpu_threads() -> int:
