@@ -110,3 +110,16 @@ def test_kernel_helpers_against_scipy(device, rng):
     np.testing.assert_allclose(np.abs(np.sum(slerped * ref, -1)), 1, atol=1e-5)
     # and the kernel's result stays in a's hemisphere (short arc, no sign jump)
     assert np.all(np.sum(slerped * a, -1) > -1e-6)
+
+
+def test_only_deviations_that_matter_warn():
+    import warnings
+
+    from warpskin import validate_quaternions
+
+    q = np.array([[0.0, 0.0, 0.0, 1.0 + 1e-6]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        validate_quaternions(q)  # float32 noise: silent
+    with pytest.warns(UserWarning, match="not unit length"):
+        validate_quaternions(np.array([[0.0, 0.0, 0.0, 1.001]]))

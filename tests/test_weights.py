@@ -141,7 +141,7 @@ def test_bone_without_handles_warns():
     c = demo_character(segments=10, rings=12)
     h = c.handles.copy()
     h[h == 2] = 1
-    with pytest.warns(UserWarning, match=r"bones \[2\] have no handle vertices"):
+    with pytest.warns(UserWarning, match=r"bones without handle vertices \(zero weight everywhere\): 1 of 3, \[2\]"):
         W = harmonic_weights(c.mesh, h, num_bones=3)
     np.testing.assert_array_equal(W[:, 2], 0)
 

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 #: Relative deviation from unit length above which normalizing warns.
-UNIT_TOLERANCE = 1e-6
+UNIT_TOLERANCE = 1e-4  # relative; float32 files carry ~1e-7, only real drift is worth a word
 
 
 def validate_quaternions(quaternions, *, name: str = "quaternions") -> np.ndarray:

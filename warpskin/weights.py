@@ -20,6 +20,13 @@ from .sparse_solve import cholesky
 UNHANDLED_CHOICES = ("error", "nearest")
 
 
+def _first_few(ids, count: int = 5) -> str:
+    """'[1, 2, 12] ' or '[1, 2, 12, 13, 14] and 9 more': a summary instead of a full list."""
+    ids = [int(i) for i in ids]
+    more = f" and {len(ids) - count} more" if len(ids) > count else ""
+    return f"{ids[:count]}{more}"
+
+
 class UnhandledPiecesError(ValueError):
     """Raised when connected pieces of the mesh hold no handle vertex."""
 
@@ -93,7 +100,8 @@ class HarmonicSolver:
         self.empty_bones = np.setdiff1d(np.arange(K), bone_of[bone_of >= 0])
         if self.empty_bones.size:
             warnings.warn(
-                f"bones {self.empty_bones.tolist()} have no handle vertices; they get zero weight everywhere",
+                f"bones without handle vertices (zero weight everywhere): {self.empty_bones.size} of {K}, "
+                f"{_first_few(self.empty_bones)}",
                 stacklevel=2,
             )
         self.constrained = np.flatnonzero(bone_of >= 0)
