@@ -159,32 +159,46 @@ def face_weights(faces, weights) -> np.ndarray:
     return W[F].mean(axis=1)
 
 
+#: Rows per block in prune_influences: the (b, K) temporaries stay small.
+PRUNE_BLOCK_ROWS = 65536
+
+
 def prune_influences(weights, k: int = 4):
     """Top-k influences per row, renormalized to sum to 1.
 
     weights : (n, K) float64
     Returns (bone ids (n, k') int32, weights (n, k') float32), heaviest first,
-    with k' = min(k, K) (keeping all K loses nothing).
+    with k' = min(k, K) (keeping all K loses nothing). Rows go in blocks of
+    PRUNE_BLOCK_ROWS, so memory beyond the input and the outputs stays small
+    (a 4M x 50 input no longer needs two more dense copies).
     """
-    W = np.asarray(weights, dtype=np.float64)
+    W = np.asarray(weights)
     if W.ndim != 2:
         raise ValueError(f"weights must be (n, K), found {W.shape}")
     if int(k) < 1:
         raise ValueError(f"k must be at least 1, found {k}")
-    k = min(int(k), W.shape[1])
-    if k < W.shape[1]:
-        ids = np.argpartition(-W, k - 1, axis=1)[:, :k]
-    else:
-        ids = np.tile(np.arange(W.shape[1]), (W.shape[0], 1))
-    top = np.take_along_axis(W, ids, axis=1)
-    order = np.argsort(-top, axis=1, kind="stable")
-    ids = np.take_along_axis(ids, order, axis=1)
-    top = np.take_along_axis(top, order, axis=1)
-    total = top.sum(axis=1, keepdims=True)
-    bad = np.flatnonzero(~(total[:, 0] > 0))
-    if bad.size:
-        raise ValueError(f"weights: row {bad[0]}'s top {k} influences sum to {total[bad[0], 0]}, cannot renormalize")
-    return ids.astype(np.int32), (top / total).astype(np.float32)
+    n, K = W.shape
+    k = min(int(k), K)
+    ids = np.empty((n, k), dtype=np.int32)
+    out = np.empty((n, k), dtype=np.float32)
+    for lo in range(0, n, PRUNE_BLOCK_ROWS):
+        block = np.asarray(W[lo:lo + PRUNE_BLOCK_ROWS], dtype=np.float64)
+        if k < K:
+            top_ids = np.argpartition(-block, k - 1, axis=1)[:, :k]
+        else:
+            top_ids = np.broadcast_to(np.arange(K), block.shape)
+        top = np.take_along_axis(block, top_ids, axis=1)
+        order = np.argsort(-top, axis=1, kind="stable")
+        top_ids = np.take_along_axis(top_ids, order, axis=1)
+        top = np.take_along_axis(top, order, axis=1)
+        total = top.sum(axis=1, keepdims=True)
+        bad = np.flatnonzero(~(total[:, 0] > 0))
+        if bad.size:
+            row = lo + int(bad[0])
+            raise ValueError(f"weights: row {row}'s top {k} influences sum to {total[bad[0], 0]}, cannot renormalize")
+        ids[lo:lo + PRUNE_BLOCK_ROWS] = top_ids
+        out[lo:lo + PRUNE_BLOCK_ROWS] = top / total
+    return ids, out
 
 
 def save_weights(path, weights) -> None:
