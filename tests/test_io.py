@@ -244,3 +244,42 @@ def test_interrupted_write_leaves_nothing(tmp_path):
     with pytest.raises(Exception):
         write_dmat(tmp_path / "x.dmat", np.array([1.0, Boom(2.0)], dtype=object))
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name, content, words", [
+    ("a.dmat", b"--1 2\n1\n2\n", ["line 1", "two integers"]),
+    ("b.dmat", b"1 \xc2\xb2\n1\n2\n", ["line 1"]),
+    ("c.dmat", b"1 2\n1e39\n2\n", ["row 0, column 0", "float32"]),
+    ("d.skel", b"b 0 0 0 0 1 0\nb 0 1 0 0 2 0\np --1 1\n", ["d.skel:3", "two bone ids"]),
+    ("e.skel", b"b 0 0 0 0 1e39 0\n", ["e.skel:1", "float32"]),
+    ("f.obj", b"v 0 0 0\nv 1e39 0 0\nv 0 1 0\nf 1 2 3\n", ["f.obj:2", "float32"]),
+    ("g.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", ["g.obj:2", "NaN"]),
+])
+def test_reader_errors_name_the_file_and_place(tmp_path, name, content, words):
+    from warpskin import read_dmat, read_obj, read_skel
+
+    path = tmp_path / name
+    path.write_bytes(content)
+    reader = {".dmat": read_dmat, ".skel": read_skel, ".obj": read_obj}[path.suffix]
+    with pytest.raises(ValueError) as info:
+        reader(path)
+    assert str(path) in str(info.value)
+    for word in words:
+        assert word in str(info.value), str(info.value)
+
+
+def test_zero_frames_bad_ids_and_unnormalized_weights():
+    import warpskin as ws
+
+    c = ws.demo_character()
+    W = ws.harmonic_weights(c.mesh, c.handles, num_bones=3)
+    sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device="cpu")
+    for method in (sk.lbs, sk.dqs, sk.faces):
+        assert method(np.zeros((0, 3, 4)), np.zeros((0, 3, 3))).shape == (0, c.mesh.num_vertices, 3)
+    assert ws.animate(c, times=[], device="cpu").shape == (0, c.mesh.num_vertices, 3)
+    n = c.mesh.num_vertices
+    for ids, word in ((np.full((n, 1), 2**32), "expected 0..2"), (np.full((n, 1), 1.5), "expected an integer")):
+        with pytest.raises(ValueError, match=word):
+            ws.Skinner(c.mesh, None, influences=(ids, np.ones((n, 1)), 3))
+    with pytest.warns(UserWarning, match="rows do not sum to 1"):
+        ws.Skinner(c.mesh, W * 1.5, device="cpu")

@@ -16,6 +16,25 @@ from .mesh import Mesh
 from .skeleton import Skeleton
 
 
+#: Values past this magnitude turn into inf in the float32 kernels: reject them at the reader.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+_INTEGER = re.compile(r"^-?[0-9]+$")
+
+
+def _is_int(token: str) -> bool:
+    """An ASCII integer such as '12' or '-1' (not '--1', not a superscript digit)."""
+    return bool(_INTEGER.match(token))
+
+
+def _finite_float32(values, where: str):
+    """Raise ValueError naming ``where`` unless every value is finite and within float32."""
+    a = np.asarray(values, dtype=np.float64)
+    bad = ~np.isfinite(a) | (np.abs(a) > FLOAT32_MAX)
+    if bad.any():
+        value = a.reshape(-1)[int(np.flatnonzero(bad.reshape(-1))[0])]
+        raise ValueError(f"{where}: value {float(value)!r} is NaN, infinite or beyond float32 range (|x| <= {FLOAT32_MAX:.4g})")
+
+
 # ---------------------------------------------------------------- DMAT
 def read_dmat(path) -> np.ndarray:
     """Read a libigl DMAT file into a (rows, cols) float64 array.
@@ -43,6 +62,7 @@ def read_dmat(path) -> np.ndarray:
                 f"found {len(payload)} bytes"
             )
         values = np.frombuffer(payload, dtype="<f8")
+        _check_dmat_values(values, path, rows)
     else:
         tokens = data[newline + 1 :].split() if newline >= 0 else []
         if len(tokens) != cols * rows:
@@ -55,11 +75,21 @@ def read_dmat(path) -> np.ndarray:
         except ValueError:
             bad = next(t for t in tokens if not _is_float(t))
             raise ValueError(f"{path}: value {bad.decode(errors='replace')!r} is not a number") from None
+        _check_dmat_values(values, path, rows)
     return values.reshape(cols, rows).T.copy()
 
 
+def _check_dmat_values(values, path, rows: int):
+    """Finite and within float32, else ValueError naming the row and column."""
+    bad = ~np.isfinite(values) | (np.abs(values) > FLOAT32_MAX)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{path}: value {float(values[k])!r} at row {k % max(rows, 1)}, column {k // max(rows, 1)} "
+                         f"is NaN, infinite or beyond float32 range (|x| <= {FLOAT32_MAX:.4g})")
+
+
 def _dmat_header(fields, path, line):
-    if len(fields) != 2 or not all(f.lstrip("-").isdigit() for f in fields):
+    if len(fields) != 2 or not all(_is_int(f) for f in fields):
         raise ValueError(f"{path}: line {line} must be 'cols rows' (two integers), found {' '.join(fields)!r}")
     cols, rows = int(fields[0]), int(fields[1])
     if cols < 0 or rows < 0:
@@ -135,12 +165,11 @@ def read_skel(path) -> Skeleton:
                     xyz = [float(v) for v in fields[1:]]
                 except ValueError:
                     raise ValueError(f"{path}:{number}: 'b' line has a value that is not a number: {line!r}") from None
-                if not np.all(np.isfinite(xyz)):
-                    raise ValueError(f"{path}:{number}: bone coordinates must be finite, found {line!r}")
+                _finite_float32(xyz, f"{path}:{number}: bone coordinates")
                 heads.append(xyz[:3])
                 tails.append(xyz[3:])
             elif tag == "p":
-                if len(fields) != 3 or not all(f.lstrip("-").isdigit() for f in fields[1:]):
+                if len(fields) != 3 or not all(_is_int(f) for f in fields[1:]):
                     raise ValueError(f"{path}:{number}: a 'p' line needs two bone ids 'p parent child', found {line!r}")
                 links.append((int(fields[1]), int(fields[2]), number))
             else:
@@ -175,7 +204,7 @@ def write_skel(path, skeleton: Skeleton) -> None:
 
 
 # ---------------------------------------------------------------- OBJ
-_OBJ_INDEX = re.compile(r"^(-?\d+)(?:/(-?\d*)(?:/(-?\d*))?)?$")
+_OBJ_INDEX = re.compile(r"^(-?[0-9]+)(?:/(-?[0-9]*)(?:/(-?[0-9]*))?)?$")
 
 
 def read_obj(path, *, polygons: str = "triangulate") -> Mesh:
@@ -201,16 +230,20 @@ def read_obj(path, *, polygons: str = "triangulate") -> Mesh:
                 if len(fields) < 4:
                     raise ValueError(f"{path}:{number}: a 'v' line needs 3 coordinates, found {len(fields) - 1}")
                 try:
-                    vertices.append([float(x) for x in fields[1:4]])
+                    xyz = [float(x) for x in fields[1:4]]
                 except ValueError:
                     raise ValueError(f"{path}:{number}: vertex coordinate is not a number: {line!r}") from None
+                _finite_float32(xyz, f"{path}:{number}: vertex coordinates")
+                vertices.append(xyz)
             elif tag == "vt":
                 if len(fields) < 3:
                     raise ValueError(f"{path}:{number}: a 'vt' line needs 2 coordinates, found {len(fields) - 1}")
                 try:
-                    uvs.append([float(x) for x in fields[1:3]])
+                    uv = [float(x) for x in fields[1:3]]
                 except ValueError:
                     raise ValueError(f"{path}:{number}: texture coordinate is not a number: {line!r}") from None
+                _finite_float32(uv, f"{path}:{number}: texture coordinates")
+                uvs.append(uv)
             elif tag == "f":
                 corners = fields[1:]
                 if len(corners) < 3:

@@ -8,6 +8,7 @@ skins many frames per launch. Inputs are the global bone transforms from
 """
 from __future__ import annotations
 
+import warnings
 from functools import cached_property
 from typing import NamedTuple
 
@@ -162,7 +163,7 @@ class Skinner:
         self.anchoring = anchoring
         if influences is not None:
             ids, w, num_bones = influences
-            self._setup(mesh, None, skeleton, int(num_bones), device, threads, np.asarray(ids, np.int32), np.asarray(w, np.float32))
+            self._setup(mesh, None, skeleton, int(num_bones), device, threads, _bone_ids(ids, int(num_bones)), np.asarray(w, np.float32))
             return
         W = np.asarray(weights, dtype=np.float64)
         if W.ndim != 2 or W.shape[0] != mesh.num_vertices:
@@ -171,6 +172,7 @@ class Skinner:
             raise ValueError("weights contain NaN or infinite values")
         if skeleton is not None and W.shape[1] != skeleton.num_bones:
             raise ValueError(f"weights have {W.shape[1]} bones, the skeleton {skeleton.num_bones}")
+        _warn_unnormalized(W)
         k = W.shape[1] if max_influences is None else max_influences
         ids, w = prune_influences(W, k)
         self._setup(mesh, W, skeleton, W.shape[1], device, threads, ids, w)
@@ -209,7 +211,7 @@ class Skinner:
         return wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device)
 
     def _host(self, array: "wp.array", L: int) -> np.ndarray:
-        return array.numpy().astype(np.float64).reshape(L, -1, 3)
+        return array.numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
 
     def _rest_points(self, pose: BonePose, rest_frames) -> "wp.array":
         """The rest points the kernels read: the mesh's (n,), or rest_frames (L, n, 3)
@@ -389,6 +391,32 @@ class Skinner:
         stitched = self.stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), threads=self.threads)
         vertex_map = self.stitch_mesh[1]
         return stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
+
+
+#: Weight rows whose sum is further than this from 1 get a warning (they are renormalized).
+ROW_SUM_TOLERANCE = 1e-4
+
+
+def _warn_unnormalized(W: np.ndarray) -> None:
+    off = np.abs(W.sum(axis=1) - 1.0)
+    if off.size and off.max() > ROW_SUM_TOLERANCE:
+        warnings.warn(f"weights: {int((off > ROW_SUM_TOLERANCE).sum())} of {off.size} rows do not sum to 1 (up to {off.max():.3g} off, "
+                      f"row {int(off.argmax())}); each vertex's kept influences are renormalized", stacklevel=3)
+
+
+def _bone_ids(ids, num_bones: int) -> np.ndarray:
+    """(n, k) int32 bone ids, checked before the cast: integers in 0..K-1 (no truncation, no wrap-around)."""
+    a = np.asarray(ids)
+    if a.dtype.kind == "f":
+        if not np.all(np.isfinite(a)) or np.any(a != np.round(a)):
+            bad = np.argwhere(~np.isfinite(a) | (a != np.round(a)))[0]
+            raise ValueError(f"influences: bone id at {tuple(int(i) for i in bad)} is {float(a[tuple(bad)])!r}, expected an integer")
+    elif a.dtype.kind not in "iu":
+        raise ValueError(f"influences: bone ids must be integers, found dtype {a.dtype}")
+    if a.size and (a.min() < 0 or a.max() >= num_bones):
+        bad = np.argwhere((a < 0) | (a >= num_bones))[0]
+        raise ValueError(f"influences: bone id at {tuple(int(i) for i in bad)} is {a[tuple(bad)]}, expected 0..{num_bones - 1}")
+    return a.astype(np.int32)
 
 
 class Anchors(NamedTuple):

@@ -163,9 +163,9 @@ class PoissonStitcher:
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         L = fixed.shape[0]
         if self.engine == "cholespy":
-            return self.stitch_device(face_transforms, fixed, threads=threads).numpy().astype(np.float64).reshape(L, -1, 3)
+            return self.stitch_device(face_transforms, fixed, threads=threads).numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
         face_transforms = self._face_transforms(face_transforms, L)
-        rhs = self.right_hand_side(face_transforms, L, threads=threads).numpy().reshape(L, -1, 3)
+        rhs = self.right_hand_side(face_transforms, L, threads=threads).numpy().reshape(L, self.mesh.num_vertices, 3)
         return self.solve(rhs, fixed)
 
     def _face_transforms(self, face_transforms, L: int) -> "wp.array":
