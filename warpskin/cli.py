@@ -207,9 +207,15 @@ def cmd_export(args):
     check_usd_path(out)  # before any work: usd-core present
     method = args.method or "dqs"
     c = load_character(args.source)
+    from .progress import bar
+
     frames, count = _baked_frames(c, method, args)
     start = time.perf_counter()
-    save_usd(out, frames, c.mesh, fps=args.fps, normals=args.normals, name=c.name)
+    progress = bar(count, f"baking {out.name}", enabled=not args.no_progress)
+    try:
+        save_usd(out, frames, c.mesh, fps=args.fps, normals=args.normals, name=c.name, progress=progress.update)
+    finally:
+        progress.close()
     print(f"wrote {out.resolve()} ({count} frames of {TITLES[method]}, {c.mesh.num_vertices} vertices, in {time.perf_counter() - start:.1f} s)")
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .mesh import vertex_normals
+from .progress import bar as progress_bar
 
 BACKGROUND = "white"
 MESH_COLOR = "#d9c2a6"
@@ -198,7 +199,7 @@ def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: boo
     pv, plotter, actors = _setup(panels, size, ground, view_up)
     tmp = _temporary(out)
     kwargs = dict(fps=fps, macro_block_size=1, quality=7) if out.suffix.lower() == ".mp4" else dict(duration=1000.0 / fps, loop=0)
-    bar = _progress(L, progress, f"rendering {out.name}")
+    bar = progress_bar(L, f"rendering {out.name}", enabled=progress)
     try:
         with imageio.get_writer(str(tmp), **kwargs) as writer:
             for l in range(L):
@@ -253,21 +254,3 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
         plotter.add_text(title, font_size=10, color="black")
         _fixed_camera(plotter, center, diag, view_up)
     return _snapshot(plotter, out)
-
-
-class _NoBar:
-    def update(self, n):
-        pass
-
-    def close(self):
-        pass
-
-
-def _progress(total: int, enabled: bool, desc: str):
-    if not enabled:
-        return _NoBar()
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return _NoBar()
-    return tqdm(total=total, desc=desc, unit="frame", leave=False)
