@@ -196,3 +196,16 @@ def test_quiet_without_a_gpu_and_one_line_for_a_missing_one(demo_folder, tmp_pat
 
     with pytest.raises(ValueError, match="no usable CUDA driver"):
         ws.animate(ws.demo_character(), device="cuda")
+
+
+def test_outputs_checked_before_any_work(demo_folder, tmp_path):
+    for args, words in (
+        (["--out", str(tmp_path / "missing" / "x.mp4")], "does not exist"),
+        (["--out", str(tmp_path / "x.avi")], "must end in .mp4 or .gif"),
+        (["--out", str(tmp_path / "x.mp4"), "--duration", "1e9"], "would need"),
+    ):
+        r = run("render", str(demo_folder), *args, timeout=60)
+        assert r.returncode == 2 and words in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    r = run("weights", str(demo_folder), "--out", str(tmp_path / "w.txt"))
+    assert r.returncode == 2 and "must end in .npz or .dmat" in r.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -193,7 +193,11 @@ def _icosphere(center, radius):
 def test_unhandled_piece_error_names_it():
     mesh, skeleton, handles, sphere = multi_piece_character()
     with pytest.raises(UnhandledPiecesError, match=rf"1 connected pieces .* 12 vertices \(e.g. vertex {sphere[0]}\)"):
-        harmonic_weights(mesh, handles, skeleton=skeleton)
+        harmonic_weights(mesh, handles, skeleton=skeleton, unhandled="error")
+    with pytest.raises(UnhandledPiecesError, match="pass the skeleton"):
+        harmonic_weights(mesh, handles, num_bones=skeleton.num_bones)  # no skeleton: nothing to attach to
+    with pytest.warns(UserWarning, match="attached rigidly to the nearest bone"):
+        harmonic_weights(mesh, handles, skeleton=skeleton)  # the default with a skeleton, as the command line does
 
 
 def test_unhandled_piece_attached_to_nearest_bone():
@@ -273,3 +277,18 @@ def test_load_weights_rejects_bad_files(tmp_path):
         load_weights(tmp_path / "x.npz")
     with pytest.raises(ValueError, match="suffix"):
         save_weights(tmp_path / "w.txt", np.zeros((2, 2)))
+
+
+def test_folder_without_handles_selects_them_and_says_so(tmp_path):
+    import warpskin as ws
+    from warpskin.playback import default_weights
+
+    c = demo_character()
+    folder = ws.save_character(c, tmp_path / "arm")
+    (folder / "handles.dmat").unlink()
+    c2 = ws.load_character(folder)
+    assert not np.any(c2.handles >= 0)
+    with pytest.warns(UserWarning, match="no handle vertices .* selected geometrically"):
+        W = default_weights(c2)
+    np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-9)
+    assert (W.max(1) < 1 - 1e-9).sum() > 0.1 * c.mesh.num_vertices  # blended bands, not a rigid mesh

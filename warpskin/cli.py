@@ -5,6 +5,7 @@ Bad input prints one line ``warpskin: error: ...`` on stderr and exits with 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -32,6 +33,33 @@ def _size(text: str):
         return w, h
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT (at least 16x16), found {text!r}") from None
+
+
+def check_output(path, suffixes) -> Path:
+    """The output path, checked before any work: a known extension, an existing and
+    writable folder (CommandError naming the final path otherwise)."""
+    out = Path(path)
+    if out.suffix.lower() not in suffixes:
+        raise CommandError(f"{out}: the output must end in {' or '.join(suffixes)}, found {out.suffix or 'no extension'!r}")
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        raise CommandError(f"{out}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise CommandError(f"{out}: the folder {folder} is not writable")
+    return out
+
+
+def check_memory(num_frames: int, num_vertices: int, copies: int, what: str) -> None:
+    """CommandError when ``copies`` float64 (frames, vertices, 3) arrays would not fit
+    in this machine's memory (a --duration of 1e9 s, say)."""
+    need = float(num_frames) * num_vertices * 3 * 8 * copies
+    try:
+        have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return
+    if need > 0.8 * have:
+        raise CommandError(f"{what}: {num_frames} frames of {num_vertices} vertices would need {need / 2**30:.3g} GiB, "
+                           f"this machine has {have / 2**30:.3g} GiB; shorten --duration or lower --fps")
 
 
 def _one_line_warnings():
@@ -66,6 +94,8 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
     if duration is None:
         # characters with a few reference frames (2 for hand and cylinder) still play for 2 s
         duration = max(clip.duration, MIN_DEFAULT_DURATION)
+    # the frames' memory, before any of it is allocated
+    check_memory(int(round(duration * fps)) + 1, character.mesh.num_vertices, len(methods) + 1, str(out))
     times = frame_times(clip, fps=fps, duration=duration)
     pose = bone_pose(character, clip, times, device=device)
     heads, tails = posed_joints(character.skeleton, pose)
@@ -109,6 +139,7 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
 def cmd_demo(args):
     from .demo import demo_character
 
+    check_output(args.out, (".mp4", ".gif"))
     character = demo_character()
     path, frames, seconds = render_character(character, ["lbs", "dqs", "face"], args.out, duration=args.duration, fps=args.fps,
                                              size=args.size, device=args.device, progress=not args.no_progress)
@@ -157,6 +188,7 @@ def cmd_weights(args):
     from .handles import select_handles
     from .weights import harmonic_weights, save_weights
 
+    check_output(args.out, (".npz", ".dmat"))
     c = load_character(args.folder)
     if c.weights is not None and not args.select:
         raise CommandError(f"{args.folder}: a glTF rig has no handle file; pass --select to select handles geometrically "
@@ -174,6 +206,7 @@ def cmd_render(args):
     from .character import load_character
 
     methods = [args.method] + [m for m in (args.compare or []) if m != args.method]
+    check_output(args.out, (".mp4", ".gif"))
     c = load_character(args.folder)
     path, frames, seconds = render_character(c, methods, args.out, animation=args.animation, duration=args.duration, fps=args.fps, size=args.size,
                                              device=args.device, weights_file=args.weights, progress=not args.no_progress,
@@ -184,12 +217,8 @@ def cmd_render(args):
 def cmd_export(args):
     from .character import load_character
 
-    out = Path(args.out)
+    out = check_output(args.out, (".glb", ".gltf", ".usd", ".usdc", ".usda"))
     suffix = out.suffix.lower()
-    if suffix not in (".glb", ".gltf", ".usd", ".usdc", ".usda"):
-        raise CommandError(f"{out}: the output must end in .glb or .gltf (the rig) or .usd, .usdc, .usda (baked frames)")
-    if not out.parent.is_dir():
-        raise CommandError(f"{out}: the folder {out.parent} does not exist")
     if suffix in (".glb", ".gltf"):
         if args.method:
             raise CommandError(f"{out}: --method bakes frames, which a USD file holds; a glTF export carries the rig and its animations")

@@ -5,6 +5,8 @@ deformed frames, through the rig's FK kernel and the Skinner's kernels.
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .animation import DEFAULT_FPS, Animation
@@ -68,15 +70,22 @@ def rest_shapes(character, clip, times) -> np.ndarray | None:
     return character.mesh.vertices[None] + np.einsum("tm,mnd->tnd", w, deltas)
 
 
-def default_weights(character, *, progress: bool = False) -> np.ndarray:
+def default_weights(character) -> np.ndarray:
     """The character's own weights: the file's (glTF), or harmonic weights from its
     handles for a folder (pieces without a handle attached to their nearest bone,
-    as the command line does)."""
+    as the command line does). A folder without any handle (no handles.dmat) gets
+    handles selected geometrically (warpskin.select_handles), with a warning."""
     if character.weights is not None:
         return character.weights
+    from .handles import select_handles
     from .weights import harmonic_weights
 
-    return harmonic_weights(character.mesh, character.handles, skeleton=character.skeleton, unhandled="nearest")
+    handles = character.handles
+    if not np.any(handles >= 0):
+        warnings.warn(f"{character.name}: no handle vertices (no handles.dmat); the weights use handles selected "
+                      "geometrically (warpskin.select_handles, or `warpskin weights FOLDER --select --out w.npz`)", stacklevel=2)
+        handles = select_handles(character.mesh, character.skeleton)
+    return harmonic_weights(character.mesh, handles, skeleton=character.skeleton, unhandled="nearest")
 
 
 def influence_count(weights) -> int:

@@ -17,7 +17,7 @@ from .mesh import Mesh
 from .operators import barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks, face_pieces
 from .sparse_solve import cholesky
 
-UNHANDLED_CHOICES = ("error", "nearest")
+UNHANDLED_CHOICES = ("auto", "error", "nearest")
 
 
 def _first_few(ids, count: int = 5) -> str:
@@ -40,7 +40,9 @@ class HarmonicSolver:
     order : 1 harmonic (L), 2 biharmonic (L M^-1 L)
     unhandled : what to do with connected pieces that hold no handle vertex:
         "error" raises UnhandledPiecesError naming them; "nearest" attaches each
-        rigidly to the bone nearest to it (needs ``skeleton``), with a warning.
+        rigidly to the bone nearest to it (needs ``skeleton``), with a warning;
+        "auto" (default, the API and the command line alike): "nearest" when a
+        skeleton is given, else "error".
     skeleton : Skeleton, needed for unhandled="nearest"
 
     Attributes: ``constrained`` (c,) vertex ids with fixed values (handle
@@ -48,11 +50,13 @@ class HarmonicSolver:
     ``attachments`` a list of (vertex ids, bone) for the pieces attached rigidly.
     """
 
-    def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "error", skeleton=None):
+    def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None):
         if order not in (1, 2):
             raise ValueError(f"order must be 1 (harmonic) or 2 (biharmonic), found {order}")
         if unhandled not in UNHANDLED_CHOICES:
             raise ValueError(f"unhandled must be one of {UNHANDLED_CHOICES}, found {unhandled!r}")
+        if unhandled == "auto":
+            unhandled = "nearest" if skeleton is not None else "error"
         n = mesh.num_vertices
         h = np.asarray(handles)
         if num_bones is None:
@@ -79,8 +83,8 @@ class HarmonicSolver:
             if unhandled == "error":
                 raise UnhandledPiecesError(
                     f"{len(members)} connected pieces of the mesh hold no handle vertex, so their weights are "
-                    f"undefined: {described}{more}. Add handles there, or pass unhandled='nearest' to attach "
-                    f"each piece rigidly to its nearest bone."
+                    f"undefined: {described}{more}. Add handles there, or pass the skeleton (unhandled='nearest') "
+                    f"to attach each piece rigidly to its nearest bone."
                 )
             if skeleton is None:
                 raise ValueError("unhandled='nearest' needs the skeleton to find each piece's nearest bone")
@@ -143,7 +147,7 @@ class HarmonicSolver:
         return W
 
 
-def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "error", skeleton=None) -> np.ndarray:
+def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None) -> np.ndarray:
     """(n, K) float64 harmonic (order=1) or biharmonic (order=2) skinning weights.
 
     Rows sum to 1; a bone without handle vertices gets a zero column and a
