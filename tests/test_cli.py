@@ -209,3 +209,12 @@ def test_outputs_checked_before_any_work(demo_folder, tmp_path):
     r = run("weights", str(demo_folder), "--out", str(tmp_path / "w.txt"))
     assert r.returncode == 2 and "must end in .npz or .dmat" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_weights_png(demo_folder, tmp_path):
+    r = run("weights", str(demo_folder), "--out", str(tmp_path / "w.npz"), "--png", str(tmp_path / "w.png"))
+    assert r.returncode == 0, r.stderr
+    import imageio.v2 as imageio
+
+    img = imageio.imread(tmp_path / "w.png")
+    assert img.shape[0] == 360 and img.shape[1] == 4 * 360

@@ -8,14 +8,17 @@ imageio = pytest.importorskip("imageio.v2")
 
 from conftest import load_shared  # noqa: E402
 from warpskin import demo_character, forward_kinematics, posed_bones  # noqa: E402
-from warpskin.render import BACKGROUND, MESH_COLOR, Panel, render_image, render_video, render_weights  # noqa: E402
+from warpskin.render import BACKGROUND, BACKGROUND_TOP, MESH_COLOR, Panel, frame_camera, render_image, render_video, render_weights  # noqa: E402
 
 SIZE = (160, 120)
 
 
 def _foreground(img):
-    bg = np.array(pv.Color(BACKGROUND).int_rgb)
-    return np.any(np.abs(img[..., :3].astype(int) - bg) > 10, axis=-1)
+    """Pixels that differ from the vertical background gradient (bottom to top)."""
+    bottom, top = np.array(pv.Color(BACKGROUND).int_rgb), np.array(pv.Color(BACKGROUND_TOP).int_rgb)
+    s = np.linspace(1.0, 0.0, img.shape[0])[:, None, None]  # row 0 is the top
+    bg = (1 - s) * bottom + s * top
+    return np.any(np.abs(img[..., :3].astype(float) - bg) > 12, axis=-1)
 
 
 def _arm_frames(frames=3):
@@ -32,13 +35,11 @@ def test_frame_matches_plain_pyvista():
     assert img.shape == (SIZE[1], SIZE[0], 3)
     # reference: the same mesh and camera drawn directly with pyvista
     p = pv.Plotter(off_screen=True, window_size=list(SIZE))
-    p.set_background(BACKGROUND)
+    p.set_background(BACKGROUND, top=BACKGROUND_TOP)
     poly = pv.PolyData(c.mesh.vertices, np.hstack([np.full((c.mesh.num_faces, 1), 3), c.mesh.faces]).ravel())
     p.add_mesh(poly, color=MESH_COLOR, smooth_shading=True)
     lo, hi = frames.reshape(-1, 3).min(0), frames.reshape(-1, 3).max(0)
-    center, diag = (lo + hi) / 2, np.linalg.norm(hi - lo)
-    d = np.array([0.35, 0.25, 1.0])
-    p.camera_position = [tuple(center + d / np.linalg.norm(d) * 1.9 * diag), tuple(center), (0, 1, 0)]
+    p.camera_position = frame_camera(lo, hi, (0, 1, 0), SIZE[0] / SIZE[1], p.camera.view_angle)
     ref = p.screenshot(return_img=True)
     p.close()
     fg, ref_fg = _foreground(img), _foreground(ref)
@@ -47,6 +48,8 @@ def test_frame_matches_plain_pyvista():
     assert fg.mean() > 0.02, "the frame is blank"
     rows, cols = np.flatnonzero(fg.any(1)), np.flatnonzero(fg.any(0))
     assert rows.min() > 0 and cols.min() > 0 and rows.max() < SIZE[1] - 1 and cols.max() < SIZE[0] - 1, "mesh leaves the frame"
+    # the character fills most of the panel (height or width, whichever binds)
+    assert max((rows.max() - rows.min()) / SIZE[1], (cols.max() - cols.min()) / SIZE[0]) > 0.6
 
 
 def test_camera_frames_all_frames_and_normals_follow():

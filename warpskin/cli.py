@@ -82,8 +82,9 @@ def _weights_for(character, weights_file=None, *, progress=True):
 
 
 def render_character(character, methods, out, *, animation=None, duration=None, fps=30.0, size=(640, 480), device=None, weights_file=None,
-                     progress=True, face_blend="polar"):
-    """Animate ``character`` with each method (side by side) into ``out``."""
+                     progress=True, face_blend="polar", skeleton=False):
+    """Animate ``character`` with each method (side by side) into ``out``; the posed
+    skeleton is drawn over every panel with ``skeleton`` (always over "skeleton")."""
     from .playback import bone_pose, deform, frame_times, influence_count, posed_joints
     from .render import Panel, render_video
     from .skinning import Skinner
@@ -103,7 +104,7 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
     if context and not character.examples:
         raise CommandError(f"{character.name}: --method context needs example poses (egN.obj with egN.dmat) in the character folder")
     skinner = deformer = anim = None
-    if any(m != "skeleton" for m in methods):
+    if methods:
         W = _weights_for(character, weights_file, progress=progress)
         own = weights_file is None and character.weights is not None
         skinner = Skinner(character.mesh, W, skeleton=character.skeleton, device=device,
@@ -119,20 +120,19 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
             frames = deformer.deform(anim.rotations, anim.root_positions)
         elif m == "context-face":
             frames = deformer.deform(anim.rotations, anim.root_positions, method="face", face_blend=face_blend)
-        elif m == "skeleton":
-            frames = np.repeat(character.mesh.vertices[None], times.size, axis=0)
+        elif m == "skeleton":  # the posed mesh, translucent under its skeleton
+            frames = deform(skinner, character, clip, times, "lbs", pose)
         else:
             frames = deform(skinner, character, clip, times, m, pose)
         tex = character.texture if character.mesh.uvs is not None else None
+        draw = skeleton or m == "skeleton"
         panels.append(
-            Panel(frames, character.mesh.faces, TITLES[m] if len(methods) > 1 else "", heads, tails,
+            Panel(frames, character.mesh.faces, TITLES[m] if len(methods) > 1 else "", heads if draw else None, tails if draw else None,
                   uvs=character.mesh.uvs, face_uvs=character.mesh.face_uvs, texture=tex,
                   mesh_opacity=0.35 if m == "skeleton" else 1.0)
         )
-    roots = character.skeleton.roots
-    ground = bool(np.any(np.abs(heads[:, roots] - heads[:1, roots]) > 1e-9 * max(character.mesh.size, 1e-12)))
     start = time.perf_counter()
-    path = render_video(panels, out, fps=fps, size=size, ground=ground, progress=progress)
+    path = render_video(panels, out, fps=fps, size=size, ground=True, progress=progress)
     return path, times.size, time.perf_counter() - start
 
 
@@ -189,6 +189,8 @@ def cmd_weights(args):
     from .weights import harmonic_weights, save_weights
 
     check_output(args.out, (".npz", ".dmat"))
+    if args.png:
+        check_output(args.png, (".png",))
     c = load_character(args.folder)
     if c.weights is not None and not args.select:
         raise CommandError(f"{args.folder}: a glTF rig has no handle file; pass --select to select handles geometrically "
@@ -199,6 +201,12 @@ def cmd_weights(args):
         print(f"solving harmonic weights for {c.mesh.num_vertices} vertices, {c.skeleton.num_bones} bones...", file=sys.stderr)
     W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest")
     save_weights(args.out, W)
+    if args.png:
+        from .render import render_weights
+
+        bones = [int(b) for b in np.argsort(-W.sum(axis=0))[:3]]  # the three bones with the most weight
+        render_weights(c.mesh, W, handles=handles, bones=bones, out=args.png, size=(360, 360))
+        print(f"wrote {Path(args.png).resolve()} (handles, and the weights of bones {bones})")
     print(f"wrote {Path(args.out).resolve()} ({W.shape[0]} x {W.shape[1]} weights, solved in {time.perf_counter() - start:.2f} s)")
 
 
@@ -210,7 +218,7 @@ def cmd_render(args):
     c = load_character(args.folder)
     path, frames, seconds = render_character(c, methods, args.out, animation=args.animation, duration=args.duration, fps=args.fps, size=args.size,
                                              device=args.device, weights_file=args.weights, progress=not args.no_progress,
-                                             face_blend=args.face_blend)
+                                             face_blend=args.face_blend, skeleton=args.skeleton)
     print(f"wrote {path.resolve()} ({frames} frames, {' | '.join(TITLES[m] for m in methods)}, {frames / seconds:.1f} frames/s)")
 
 
@@ -315,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("folder", help="character folder, or a .gltf/.glb file with --select")
     p.add_argument("--out", required=True, help="output file, .npz or .dmat")
     p.add_argument("--select", action="store_true", help="select handles geometrically instead of reading handles.dmat")
+    p.add_argument("--png", help="also draw the handles and the three heaviest bones' weights to this .png")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_weights)
 
@@ -325,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="deformation to show (default lbs); context and context-face learn from the folder's example poses")
     p.add_argument("--compare", nargs="+", choices=METHODS, help="more methods, side by side with --method")
     p.add_argument("--weights", help="weights file (.npz/.dmat) instead of solving them")
+    p.add_argument("--skeleton", action="store_true", help="draw the posed skeleton over every panel (--method skeleton always does)")
     p.add_argument("--face-blend", choices=("polar", "linear"), default="polar",
                    help="context-face: blend the examples' gradients as polar factors (Eq. 10, default) or linearly (Eq. 9)")
     video_options(p)

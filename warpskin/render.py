@@ -17,9 +17,13 @@ import numpy as np
 from .mesh import vertex_normals
 from .progress import bar as progress_bar
 
-BACKGROUND = "white"
+#: A vertical gradient, dark at the bottom: light and dark meshes both stand out.
+BACKGROUND, BACKGROUND_TOP = "#2e3440", "#aab4c3"
 MESH_COLOR = "#d9c2a6"
 SKELETON_COLOR = "#2060c0"
+GROUND_COLOR, GRID_COLOR = "#5b6270", "#7b8392"
+#: The character's extent fills this share of the panel (height or width, whichever binds).
+FILL = 0.86
 
 
 @dataclass
@@ -73,7 +77,8 @@ class _PanelActor:
         self.poly = pv.PolyData(points, cells)
         self.poly.point_data["Normals"] = vertex_normals(points, F)
         self.poly.point_data.active_normals_name = "Normals"
-        kwargs = dict(color=MESH_COLOR, opacity=panel.mesh_opacity, smooth_shading=False, show_scalar_bar=False)
+        kwargs = dict(color=MESH_COLOR, opacity=panel.mesh_opacity, smooth_shading=False, show_scalar_bar=False,
+                      specular=0.25, specular_power=20, diffuse=0.85, ambient=0.12)
         if tcoords is not None:
             self.poly.active_texture_coordinates = tcoords
             kwargs = dict(texture=pv.read_texture(str(panel.texture)), opacity=panel.mesh_opacity)
@@ -90,8 +95,10 @@ class _PanelActor:
             plotter.add_mesh(self.bones, color=SKELETON_COLOR, smooth_shading=True)
             plotter.add_mesh(self.joints, color="#c03030", smooth_shading=True)
         if panel.title:
-            # a fixed position (not a corner annotation, which rescales short titles) keeps every title one size
-            plotter.add_text(panel.title, position=(6, height - 20), font_size=10, color="black")
+            # a fixed position (not a corner annotation, which rescales short titles) keeps every title one size,
+            # scaled with the panel so it stays readable at the output size
+            font = max(8, int(round(height / 26)))
+            plotter.add_text(panel.title, position=(int(0.02 * height) + 4, height - int(2.0 * font) - 6), font_size=font, color="white", shadow=True)
 
     def _points(self, l):
         V = np.asarray(self.panel.frames[l], dtype=np.float64)
@@ -126,23 +133,26 @@ def _bounds(panels) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _setup(panels, size, ground: bool, view_up=(0, 1, 0)):
+    """The plotter, one subplot per panel: the same camera framing the whole
+    animation's extent, a gradient background, VTK's light kit (key, fill, back
+    and head lights), and with ``ground`` a grid under the lowest point."""
     pv = _pv()
     plotter = pv.Plotter(off_screen=True, shape=(1, len(panels)), window_size=[size[0] * len(panels), size[1]], border=False)
-    plotter.set_background(BACKGROUND)
+    plotter.set_background(BACKGROUND, top=BACKGROUND_TOP)
     lo, hi = _bounds(panels)
     center, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo)) or 1.0
     up = np.asarray(view_up, dtype=float)
+    axis = int(np.argmax(np.abs(up)))
     actors = []
     for i, panel in enumerate(panels):
         plotter.subplot(0, i)
         actors.append(_PanelActor(pv, plotter, panel, size[1]))
         if ground:
-            axis = int(np.argmax(np.abs(up)))
             plane_center = center.copy()
             plane_center[axis] = lo[axis]
-            plotter.add_mesh(pv.Plane(center=plane_center, direction=up, i_size=1.5 * diag, j_size=1.5 * diag), color="#e8e8e8")
-        _fixed_camera(plotter, center, diag, up)
-        plotter.add_light(pv.Light(position=tuple(center + np.array([1.0, 2.0, 3.0]) * diag), light_type="scene light", intensity=0.5))
+            plane = pv.Plane(center=plane_center, direction=up, i_size=2.0 * diag, j_size=2.0 * diag, i_resolution=16, j_resolution=16)
+            plotter.add_mesh(plane, color=GROUND_COLOR, show_edges=True, edge_color=GRID_COLOR, line_width=1, ambient=0.3)
+        plotter.camera_position = frame_camera(lo, hi, up, size[0] / size[1], plotter.camera.view_angle)
     if len(panels) > 1:
         plotter.link_views()
     return pv, plotter, actors
@@ -152,11 +162,23 @@ def _temporary(path: Path) -> Path:
     return path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
 
 
-def _fixed_camera(plotter, center, diag, up) -> None:
-    """Look at ``center`` from a fixed oblique direction, 1.9 diagonals away."""
+def frame_camera(lo, hi, up, aspect: float = 4 / 3, view_angle: float = 30.0):
+    """(eye, center, up) looking at the box [lo, hi] from a fixed oblique direction
+    (a little from above), as close as lets the box fill FILL of the panel's height
+    or width, whichever binds; ``view_angle`` is the vertical field of view in degrees."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    center = 0.5 * (lo + hi)
+    up = np.asarray(up, dtype=float) / np.linalg.norm(up)
     direction = np.array([0.35, 0.25, 1.0])
-    eye = center + direction / np.linalg.norm(direction) * 1.9 * diag
-    plotter.camera_position = [tuple(eye), tuple(center), tuple(up)]
+    direction = direction - 0.6 * up * (direction @ up)
+    direction /= np.linalg.norm(direction)
+    right = np.cross(up, direction)
+    right /= np.linalg.norm(right)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - center
+    half_h, half_w = np.abs(corners @ up).max(), np.abs(corners @ right).max()
+    depth = np.abs(corners @ direction).max()
+    distance = max(half_h, half_w / aspect) / (FILL * np.tan(np.radians(view_angle) / 2)) + depth
+    return tuple(center + direction * max(distance, 1e-9)), tuple(center), tuple(up)
 
 
 def _snapshot(plotter, out=None) -> np.ndarray:
@@ -240,17 +262,19 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
     if not views:
         raise ValueError("render_weights: give handles, or weights with a list of bones")
     plotter = pv.Plotter(off_screen=True, shape=(1, len(views)), window_size=[size[0] * len(views), size[1]], border=False)
-    plotter.set_background(BACKGROUND)
+    plotter.set_background(BACKGROUND, top=BACKGROUND_TOP)
     V, F = mesh.vertices, mesh.faces
     lo, hi = V.min(0), V.max(0)
-    center, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    center = 0.5 * (lo + hi)
     for i, (title, values, cmap, clim) in enumerate(views):
         plotter.subplot(0, i)
         poly = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
         poly.point_data["value"] = values
         categorical = title == "handles"
+        # the bar's title stays empty (the panel title names it) so it cannot overlap the tick labels
         plotter.add_mesh(poly, scalars="value", cmap=cmap, clim=clim, categories=categorical, show_scalar_bar=not categorical,
-                         scalar_bar_args=dict(title=title, color="black", n_labels=3) if not categorical else None)
-        plotter.add_text(title, font_size=10, color="black")
-        _fixed_camera(plotter, center, diag, view_up)
+                         scalar_bar_args=dict(title="", color="white", n_labels=3, vertical=True, position_x=0.84, position_y=0.15,
+                                              height=0.7, width=0.08, fmt="%.1f") if not categorical else None)
+        plotter.add_text(title, font_size=max(8, size[1] // 26), color="white", shadow=True)
+        plotter.camera_position = frame_camera(lo, hi, view_up, size[0] / size[1], plotter.camera.view_angle)
     return _snapshot(plotter, out)
