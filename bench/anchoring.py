@@ -44,7 +44,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     if args.out is None:
-        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-anchoring")
+        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-anchoring")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for label, c in characters():
         clip = c.clip()

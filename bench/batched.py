@@ -63,7 +63,7 @@ def main():
     dev.init()
     devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
     if args.out is None:
-        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-batched")
+        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-batched")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for device in devices:
         if not wp.get_device(device).is_cpu:

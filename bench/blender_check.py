@@ -70,7 +70,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     if args.out is None:
-        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-blender-check")
+        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-blender-check")
     cases = []
     for name in ("hand", "context-aware"):
         c = harness.load(name)

@@ -85,7 +85,7 @@ def main():
     args = parser.parse_args()
     dev.init()
     if args.out is None:
-        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-export-cpu")
+        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-export-cpu")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for name in ("hand", "context-aware"):
         c = harness.load(name)

@@ -29,7 +29,7 @@ def main():
     dev.init()
     devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
     if args.out is None:
-        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-faces")
+        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-faces")
     hand = harness.load("hand")
     W = ws.harmonic_weights(hand.mesh, hand.handles, skeleton=hand.skeleton, unhandled="nearest")
     big = ws.Mesh(*ws.mesh.upsample(hand.mesh.vertices, hand.mesh.faces, args.vertices))

@@ -151,7 +151,7 @@ def main():
     if why:
         print(f"note: {why}", file=sys.stderr)
     if args.out is None:
-        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-gltf-{'gpu' if any(d != 'cpu' for d in devices) else 'cpu'}")
+        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-gltf-{'gpu' if any(d != 'cpu' for d in devices) else 'cpu'}")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     bench_load(soldier)
     for device in devices:

@@ -43,7 +43,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     if args.out is None:
-        args.out = str(Path(__file__).resolve().parent / "results" / f"{time.strftime('%Y-%m-%d')}-memory")
+        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-memory")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for case, label in (("prune", "prune_influences(W, 4)"), ("skinner", "Skinner(mesh, W)")):
         r = subprocess.run([sys.executable, "-c", CASE, str(args.vertices), str(args.bones), case], capture_output=True, text=True)

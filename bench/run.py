@@ -41,6 +41,14 @@ ROWS: list[dict] = []
 STREAMED_LAUNCHES = 20
 
 
+def results_dir() -> Path:
+    """bench/results in a source checkout; ./warpskin-bench-results for an installed package."""
+    here = Path(__file__).resolve().parent
+    if (here.parent / "pyproject.toml").is_file():
+        return here / "results"
+    return Path.cwd() / "warpskin-bench-results"
+
+
 def timeit(fn, *, device, repeats=7, warmup=2, inner=1):
     """Median seconds of one call of fn (synchronized), over repeats of ``inner`` calls."""
     for _ in range(warmup):
@@ -503,7 +511,7 @@ def write(args, devices):
         names.append(dd.name if not dd.is_cpu else _cpu_name())
     stamp = time.strftime("%Y-%m-%d")
     label = "gpu" if any(not wp.get_device(d).is_cpu for d in devices) else "cpu"
-    out = Path(args.out) if args.out else Path(__file__).resolve().parent / "results" / f"{stamp}-{label}"
+    out = Path(args.out) if args.out else results_dir() / f"{stamp}-{label}"
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(date=stamp, devices=devices, device_names=names, warp=wp.config.version, numpy=np.__version__,
                 torch=getattr(_torch(), "__version__", None), cpu_threads=dev.cpu_threads(), command=" ".join(sys.argv), python=platform.python_version())

@@ -288,13 +288,25 @@ def _baked_frames(character, method, args, chunk=16):
     return chunks(), anim.num_frames
 
 
+BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "blender_check")
+
+
 def cmd_bench(args):
+    import importlib.util
     import runpy
 
-    script = Path(__file__).resolve().parent.parent / "bench" / "run.py"
+    rest = list(args.rest)
+    name = rest.pop(0) if rest and not rest[0].startswith("-") else "run"
+    if rest and rest[0] == "--":
+        rest.pop(0)
+    if name not in BENCHMARKS:
+        raise CommandError(f"no benchmark {name!r}; choose one of {', '.join(BENCHMARKS)}")
+    spec = importlib.util.find_spec("warpskin.bench")  # installed, or mapped from bench/ in a checkout
+    folder = Path(spec.submodule_search_locations[0]) if spec and spec.submodule_search_locations else Path(__file__).resolve().parent.parent / "bench"
+    script = folder / f"{name}.py"
     if not script.is_file():
-        raise CommandError("the benchmark lives in bench/run.py of the source tree; run it from a checkout")
-    sys.argv = [str(script)] + args.rest
+        raise CommandError(f"{script}: the benchmark is missing from this installation")
+    sys.argv = [str(script)] + rest
     runpy.run_path(str(script), run_name="__main__")
 
 
@@ -354,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("bench", help="run bench/run.py (options after --, e.g. warpskin bench -- --quick)")
+    p = sub.add_parser("bench", help="run a benchmark: warpskin bench [NAME] -- OPTIONS (default run, e.g. warpskin bench -- --quick)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to bench/run.py")
     p.set_defaults(func=cmd_bench)
     return parser
