@@ -176,7 +176,7 @@ def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=
     sk = ws.Skinner(mesh, None, influences=influences, device=device, threads=threads)
     pose = sk.pose(q, t)
     out = wp.empty(L * n, dtype=wp.vec3, device=device)
-    k = sk.influences
+    k = sk.num_influences
     nbytes = lbs_bytes(n, k, L, K)
     calls = {"lbs": lambda: sk.lbs_device(pose, out), "dqs": lambda: sk.dqs_device(pose, out)}
     gpu = not wp.get_device(device).is_cpu
@@ -370,7 +370,7 @@ def bench_context(device, c):
         a_dev = wp.array(a[:frames].astype(np.float32), dtype=wp.float32, device=device)
         out = wp.empty(frames * n, dtype=wp.vec3, device=device)
         lbs, ctx, ratio = paired(lambda: cd.skinner.lbs_device(pose, out), lambda: cd.vertices_device(pose, a_dev, out), device=device)
-        nbytes = n * (12 + 8 * cd.skinner.influences + 12 * J) + frames * n * 12
+        nbytes = n * (12 + 8 * cd.skinner.num_influences + 12 * J) + frames * n * 12
         row = dict(device=str(device), case=c.name, method="context per vertex", vertices=n, bones=c.skeleton.num_bones, frames=frames,
                    ms_per_frame=1e3 * ctx / frames, mvert_per_s=n * frames / ctx / 1e6, gb_per_s=nbytes / ctx / 1e9, ratio=ratio,
                    note=f"ratio = context / LBS kernel time; {J} examples")

@@ -101,7 +101,7 @@ def test_unrolled_dqs_kernel_matches_the_loop(device, rng, check):
     outs = []
     for kernel in (ks.skin_dqs, ks.skin_dqs4):
         out = wp.empty(pose.num_frames * len(V), dtype=wp.vec3, device=device)
-        wp.launch(kernel, out.shape[0], [sk._rest, sk._ids, sk._w, pose.dual_real, pose.dual_dual, check, 0, out], device=device)
+        wp.launch(kernel, out.shape[0], [*sk.device_arrays(), pose.dual_real, pose.dual_dual, check, 0, out], device=device)
         outs.append(out.numpy())
     np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + np.abs(V).max()))
     # and the Skinner's own choice matches the loop too
@@ -352,14 +352,15 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
     sk = Skinner(mesh_of(V), W, max_influences=4, device=device)
     pose = sk.pose(q, t)
     L, n = pose.num_frames, len(V)
-    rest = dev.to_warp((V[None] + rng.normal(size=(L, n, 3)) * 0.1).reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else sk._rest
+    shared_rest, ids, w = sk.device_arrays()
+    rest = dev.to_warp((V[None] + rng.normal(size=(L, n, 3)) * 0.1).reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
     for T in (1, 3, 8, 16):
         for plain, tiled, extra in ((ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
                                     (ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
             a = wp.empty(L * n, dtype=wp.vec3, device=device)
             b = wp.empty(L * n, dtype=wp.vec3, device=device)
-            dev.launch(plain, L * n, [rest, sk._ids, sk._w, *extra], [a], device=device)
-            dev.launch(tiled, -(-L // T) * n, [rest, sk._ids, sk._w, *extra, T], [b], device=device)
+            dev.launch(plain, L * n, [rest, ids, w, *extra], [a], device=device)
+            dev.launch(tiled, -(-L // T) * n, [rest, ids, w, *extra, T], [b], device=device)
             np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))
 
 

@@ -236,7 +236,8 @@ class ContextDeformer:
         points = dev.to_warp(np.stack([e.mesh.vertices for e in self.examples]), wp.vec3, device=self.device, name="example vertices")
         disp = wp.empty((J, n), dtype=wp.vec3, device=self.device)
         det = wp.empty((J, n), dtype=wp.float32, device=self.device)
-        dev.launch(kc.unpose_vertices, J * n, [sk._rest, points, sk._ids, sk._w, pose.matrices, pose.translations],
+        rest, ids, w = sk.device_arrays()
+        dev.launch(kc.unpose_vertices, J * n, [rest, points, ids, w, pose.matrices, pose.translations],
                    [disp, det], device=self.device, threads=sk.threads)
         det = det.numpy()
         bad = np.argwhere(np.abs(det) < SINGULAR_DETERMINANT)
@@ -290,7 +291,7 @@ class ContextDeformer:
         sk, n = self.skinner, self.mesh.num_vertices
         out = wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device) if out is None else out
         dev.launch(kc.deform_vertices, pose.num_frames * n,
-                   [sk._rest, sk._ids, sk._w, pose.matrices, pose.translations, self._displacements, pose_weights],
+                   [*sk.device_arrays(), pose.matrices, pose.translations, self._displacements, pose_weights],
                    [out], device=self.device, threads=sk.threads)
         return out
 

@@ -187,7 +187,7 @@ class Skinner:
         self.device = dev.get_device(device)
         self.threads = threads
         d = self.device
-        self.influences = ids.shape[1]
+        self.num_influences = ids.shape[1]
         self._rest = dev.to_warp(mesh.vertices, wp.vec3, device=d)
         self._ids = dev.to_warp(ids, wp.int32, device=d)
         self._w = dev.to_warp(w, wp.float32, device=d)
@@ -293,7 +293,7 @@ class Skinner:
             return out
         # on a GPU, 4 influences (the default) take the unrolled kernel, 1.13x to 1.27x
         # faster there; on the CPU the loop is as fast or faster
-        unrolled = self.influences == 4 and not self.device.is_cpu
+        unrolled = self.num_influences == 4 and not self.device.is_cpu
         dev.launch(
             ks.skin_dqs4 if unrolled else ks.skin_dqs,
             pose.num_frames * n,
@@ -316,7 +316,7 @@ class Skinner:
         if self.weights is None:
             raise ValueError("per-face skinning needs the dense weights (this Skinner was built from influences)")
         if self._face is None:
-            ids, w = prune_influences(face_weights(self.mesh.faces, self.weights), self.influences)
+            ids, w = prune_influences(face_weights(self.mesh.faces, self.weights), self.num_influences)
             self._face = (dev.to_warp(ids, wp.int32, device=self.device), dev.to_warp(w, wp.float32, device=self.device))
         return self._face
 
