@@ -82,10 +82,12 @@ def _weights_for(character, weights_file=None, *, progress=True):
 
 
 def render_character(character, methods, out, *, animation=None, duration=None, fps=30.0, size=(640, 480), device=None, weights_file=None,
-                     progress=True, face_blend="polar", skeleton=False):
+                     progress=True, face_blend="polar", skeleton=False, color_by_difference=None):
     """Animate ``character`` with each method (side by side) into ``out``; the posed
-    skeleton is drawn over every panel with ``skeleton`` (always over "skeleton")."""
-    from .playback import bone_pose, deform, frame_times, influence_count, posed_joints
+    skeleton is drawn over every panel with ``skeleton`` (always over "skeleton");
+    ``color_by_difference`` (a method) paints each other panel with its per-vertex
+    distance to that method's frames, as a share of the size."""
+    from .playback import bone_pose, frame_times, influence_count, posed_joints
     from .render import Panel, render_video
     from .skinning import Skinner
 
@@ -100,7 +102,7 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
     times = frame_times(clip, fps=fps, duration=duration)
     pose = bone_pose(character, clip, times, device=device)
     heads, tails = posed_joints(character.skeleton, pose)
-    context = any(m.startswith("context") for m in methods)
+    context = any(m.startswith("context") for m in methods + [color_by_difference or ""])
     if context and not character.examples:
         raise CommandError(f"{character.name}: --method context needs example poses (egN.obj with egN.dmat) in the character folder")
     skinner = deformer = anim = None
@@ -114,26 +116,43 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
 
             anim = clip.resample(duration=duration, fps=fps, device=device)
             deformer = ContextDeformer(character.mesh, W, character.skeleton, character.examples, device=device)
+    frames_of = {}
+    for m in methods + ([color_by_difference] if color_by_difference and color_by_difference not in methods else []):
+        frames_of[m] = _method_frames(m, character, clip, times, pose, skinner, deformer, anim, face_blend)
+    reference = frames_of.get(color_by_difference)
+    extent = max(character.mesh.size, 1e-12)
+    top = max((np.percentile(np.linalg.norm(frames_of[m] - reference, axis=-1), 99) / extent * 100 for m in methods if m != color_by_difference),
+              default=1.0) if reference is not None else None
     panels = []
     for m in methods:
-        if m == "context":
-            frames = deformer.deform(anim.rotations, anim.root_positions)
-        elif m == "context-face":
-            frames = deformer.deform(anim.rotations, anim.root_positions, method="face", face_blend=face_blend)
-        elif m == "skeleton":  # the posed mesh, translucent under its skeleton
-            frames = deform(skinner, character, clip, times, "lbs", pose)
-        else:
-            frames = deform(skinner, character, clip, times, m, pose)
+        frames = frames_of[m]
+        scalars = None
+        if reference is not None and m != color_by_difference:
+            scalars = np.linalg.norm(frames - reference, axis=-1) / extent * 100
         tex = character.texture if character.mesh.uvs is not None else None
         draw = skeleton or m == "skeleton"
         panels.append(
             Panel(frames, character.mesh.faces, TITLES[m] if len(methods) > 1 else "", heads if draw else None, tails if draw else None,
-                  uvs=character.mesh.uvs, face_uvs=character.mesh.face_uvs, texture=tex,
-                  mesh_opacity=0.35 if m == "skeleton" else 1.0)
+                  uvs=character.mesh.uvs, face_uvs=character.mesh.face_uvs, texture=tex if scalars is None else None,
+                  mesh_opacity=0.35 if m == "skeleton" else 1.0, scalars=scalars, scalar_range=(0.0, max(top or 1.0, 1e-6)),
+                  scalar_title=f"% to {TITLES[color_by_difference]}" if scalars is not None else "")
         )
     start = time.perf_counter()
     path = render_video(panels, out, fps=fps, size=size, ground=True, progress=progress)
     return path, times.size, time.perf_counter() - start
+
+
+def _method_frames(m, character, clip, times, pose, skinner, deformer, anim, face_blend):
+    """(L, n, 3) frames of one method for render_character."""
+    from .playback import deform
+
+    if m == "context":
+        return deformer.deform(anim.rotations, anim.root_positions)
+    if m == "context-face":
+        return deformer.deform(anim.rotations, anim.root_positions, method="face", face_blend=face_blend)
+    if m == "skeleton":  # the posed mesh, translucent under its skeleton
+        return deform(skinner, character, clip, times, "lbs", pose)
+    return deform(skinner, character, clip, times, m, pose)
 
 
 def cmd_demo(args):
@@ -218,7 +237,7 @@ def cmd_render(args):
     c = load_character(args.folder)
     path, frames, seconds = render_character(c, methods, args.out, animation=args.animation, duration=args.duration, fps=args.fps, size=args.size,
                                              device=args.device, weights_file=args.weights, progress=not args.no_progress,
-                                             face_blend=args.face_blend, skeleton=args.skeleton)
+                                             face_blend=args.face_blend, skeleton=args.skeleton, color_by_difference=args.color_by_difference)
     print(f"wrote {path.resolve()} ({frames} frames, {' | '.join(TITLES[m] for m in methods)}, {frames / seconds:.1f} frames/s)")
 
 
@@ -347,6 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare", nargs="+", choices=METHODS, help="more methods, side by side with --method")
     p.add_argument("--weights", help="weights file (.npz/.dmat) instead of solving them")
     p.add_argument("--skeleton", action="store_true", help="draw the posed skeleton over every panel (--method skeleton always does)")
+    p.add_argument("--color-by-difference", choices=METHODS, metavar="METHOD",
+                   help="paint each other panel with its per-vertex distance to METHOD's frames (%% of the size)")
     p.add_argument("--face-blend", choices=("polar", "linear"), default="polar",
                    help="context-face: blend the examples' gradients as polar factors (Eq. 10, default) or linearly (Eq. 9)")
     video_options(p)

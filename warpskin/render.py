@@ -29,7 +29,9 @@ FILL = 0.86
 @dataclass
 class Panel:
     """One subplot: frames (L, n, 3) of a mesh with faces (m, 3), optionally a
-    skeleton (heads, tails: (L, K, 3) each), a title, UVs and a texture image."""
+    skeleton (heads, tails: (L, K, 3) each), a title, UVs and a texture image, or
+    per-vertex scalars (n,) or (L, n) painted with a colour bar over ``scalar_range``
+    (e.g. the distance to another method)."""
 
     frames: np.ndarray
     faces: np.ndarray
@@ -41,6 +43,8 @@ class Panel:
     texture: str | None = None
     mesh_opacity: float = 1.0
     scalars: np.ndarray | None = field(default=None)
+    scalar_range: tuple | None = None
+    scalar_title: str = ""
 
 
 def _pv():
@@ -83,8 +87,11 @@ class _PanelActor:
             self.poly.active_texture_coordinates = tcoords
             kwargs = dict(texture=pv.read_texture(str(panel.texture)), opacity=panel.mesh_opacity)
         if panel.scalars is not None:
-            self.poly.point_data["value"] = panel.scalars
-            kwargs.pop("color", None)
+            self.poly.point_data["value"] = self._scalars(0)
+            clim = panel.scalar_range or (float(np.min(panel.scalars)), float(np.max(panel.scalars)) or 1.0)
+            kwargs = dict(scalars="value", cmap="viridis", clim=clim, opacity=panel.mesh_opacity, show_scalar_bar=True,
+                          scalar_bar_args=dict(title=panel.scalar_title, color="white", n_labels=3, vertical=True, position_x=0.86,
+                                               position_y=0.2, height=0.6, width=0.07, fmt="%.2g"))
         plotter.add_mesh(self.poly, **kwargs)
         self.bones = None
         if panel.heads is not None:
@@ -99,6 +106,11 @@ class _PanelActor:
             # scaled with the panel so it stays readable at the output size
             font = max(8, int(round(height / 26)))
             plotter.add_text(panel.title, position=(int(0.02 * height) + 4, height - int(2.0 * font) - 6), font_size=font, color="white", shadow=True)
+
+    def _scalars(self, l):
+        values = np.asarray(self.panel.scalars, dtype=np.float64)
+        values = values[l] if values.ndim == 2 else values
+        return values[self.corner_vertex] if self.corner_vertex is not None else values
 
     def _points(self, l):
         V = np.asarray(self.panel.frames[l], dtype=np.float64)
@@ -116,6 +128,8 @@ class _PanelActor:
         self.poly.points = points
         self.poly.point_data["Normals"] = vertex_normals(points, self.render_faces)
         self.poly.point_data.active_normals_name = "Normals"
+        if self.panel.scalars is not None:
+            self.poly.point_data["value"] = self._scalars(l)
         if self.bones is not None:
             self._update_skeleton(pv, l)
 

@@ -25,6 +25,10 @@ from .sparse_solve import CHOLESPY_MAX_COLUMNS, device_cholesky, superlu_spd
 from warpskin.kernels import faces as kf
 
 
+#: On the CPU, "auto" uses cholespy from this many free vertices on (see PoissonStitcher).
+CHOLESPY_MIN_FREE = 50_000
+
+
 class PoissonStitcher:
     """Prefactored stitching solve for one mesh and one set of fixed vertices.
 
@@ -32,7 +36,11 @@ class PoissonStitcher:
     constrained : (c,) int vertex ids whose positions each frame prescribes;
         every connected piece must hold at least one (else ValueError).
     device : Warp device for the right-hand-side kernel (and the solve, engine "cholespy").
-    engine : "auto" (cholespy where installed, else SuperLU), "cholespy" or "superlu".
+    engine : "auto", "cholespy" or "superlu". "auto" takes cholespy (where installed)
+        on CUDA, and on the CPU from CHOLESPY_MIN_FREE free vertices; below that
+        SuperLU's host solve is faster (bench/results: whole per-face frame on the
+        2-core CPU, cholespy / SuperLU 1.95 on the 1.9k-vertex arm, 1.25 on the hand,
+        1.06 on the 18k context-aware character, 0.53 on the 306k upsampled hand).
 
     Attributes: ``constrained`` (c,), ``free`` (f,) vertex ids, ``free_system`` the
     (f, f) scipy matrix factored (K restricted to the free vertices), ``engine``.
@@ -68,8 +76,9 @@ class PoissonStitcher:
         # factored once, back-substituted every frame (sparse_solve.py): CHOLMOD on the
         # device where cholespy is installed, else SuperLU on the host
         self.free_system = sp.csr_matrix(-L_ff)
-        self._device_factor = device_cholesky(self.free_system, device=d) if (self.free.size and engine != "superlu") else None
-        if engine == "cholespy" and self._device_factor is None:
+        wanted = engine if engine != "auto" else ("cholespy" if (not d.is_cpu or self.free.size >= CHOLESPY_MIN_FREE) else "superlu")
+        self._device_factor = device_cholesky(self.free_system, device=d) if (self.free.size and wanted == "cholespy") else None
+        if engine == "cholespy" and self.free.size and self._device_factor is None:
             raise ValueError("engine='cholespy' needs cholespy (pip install cholespy)")
         self._factor = superlu_spd(self.free_system) if (self.free.size and self._device_factor is None) else None
         self.engine = "cholespy" if self._device_factor is not None else "superlu"
