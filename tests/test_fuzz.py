@@ -41,34 +41,26 @@ def check(read, path):
     return value
 
 
+TEXT_FILES = [("m.dmat", DMAT, "read_dmat"), ("s.skel", SKEL, "read_skel"), ("m.obj", OBJ, "read_obj")]
+
+
+def loaded_values(value) -> np.ndarray:
+    """The numbers a reader produced (a matrix, a skeleton's joints, a mesh's vertices)."""
+    if isinstance(value, np.ndarray):
+        return value
+    return value.heads if hasattr(value, "heads") else value.vertices
+
+
+@pytest.mark.parametrize("name, data, reader", TEXT_FILES, ids=[r for _, _, r in TEXT_FILES])
 @SETTINGS
 @given(edits=mutations())
-def test_fuzz_dmat(tmp_path, edits):
-    path = tmp_path / "m.dmat"
-    path.write_bytes(mutate(DMAT, edits))
-    A = check(ws.read_dmat, path)
-    if A is not None:
-        assert np.all(np.isfinite(A)) and np.all(np.abs(A) <= np.finfo(np.float32).max)
-
-
-@SETTINGS
-@given(edits=mutations())
-def test_fuzz_skel(tmp_path, edits):
-    path = tmp_path / "s.skel"
-    path.write_bytes(mutate(SKEL, edits))
-    sk = check(ws.read_skel, path)
-    if sk is not None:
-        assert np.all(np.abs(sk.heads) <= np.finfo(np.float32).max)
-
-
-@SETTINGS
-@given(edits=mutations())
-def test_fuzz_obj(tmp_path, edits):
-    path = tmp_path / "m.obj"
-    path.write_bytes(mutate(OBJ, edits))
-    mesh = check(ws.read_obj, path)
-    if mesh is not None:
-        assert np.all(np.abs(mesh.vertices) <= np.finfo(np.float32).max)
+def test_fuzz_text_readers(tmp_path, name, data, reader, edits):
+    path = tmp_path / name
+    path.write_bytes(mutate(data, edits))
+    value = check(getattr(ws, reader), path)
+    if value is not None:
+        values = loaded_values(value)
+        assert np.all(np.isfinite(values)) and np.all(np.abs(values) <= np.finfo(np.float32).max)
 
 
 def small_glb(tmp_path):
