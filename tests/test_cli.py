@@ -1,7 +1,6 @@
 """The warpskin command as a subprocess, on good and on bad input."""
 import subprocess
 import sys
-import warnings
 
 import numpy as np
 import pytest
@@ -34,7 +33,7 @@ def context_folder(tmp_path_factory):
 def multi_piece_folder(tmp_path_factory):
     """The arm plus a detached sphere without any handle vertex."""
     from test_weights import multi_piece_character
-    from warpskin import Character, demo_character, save_character
+    from warpskin import Character, save_character
     from warpskin.demo import demo_animation
 
     mesh, skeleton, handles, _ = multi_piece_character()

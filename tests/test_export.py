@@ -95,7 +95,7 @@ def test_export_errors_and_atomic_write(tmp_path, monkeypatch):
 
 
 def test_usd_bake_reads_back(tmp_path):
-    pxr = pytest.importorskip("pxr")
+    pytest.importorskip("pxr")
     from pxr import Usd, UsdGeom
 
     c = ws.demo_character()

@@ -4,7 +4,6 @@ files covering what those lack; the unified rig against today's course path;
 and the bad inputs the reader must name."""
 import json
 import struct
-import warnings
 
 import numpy as np
 import pytest

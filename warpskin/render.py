@@ -279,7 +279,6 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
     plotter.set_background(BACKGROUND, top=BACKGROUND_TOP)
     V, F = mesh.vertices, mesh.faces
     lo, hi = V.min(0), V.max(0)
-    center = 0.5 * (lo + hi)
     for i, (title, values, cmap, clim) in enumerate(views):
         plotter.subplot(0, i)
         poly = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())

@@ -51,7 +51,7 @@ class PoissonStitcher:
             raise ValueError(f"engine must be 'auto', 'cholespy' or 'superlu', found {engine!r}")
         self.mesh = mesh
         self.device = dev.get_device(device)
-        n, m = mesh.num_vertices, mesh.num_faces
+        n = mesh.num_vertices
         c = np.unique(np.asarray(constrained, dtype=np.int64))
         if c.size == 0:
             raise ValueError("Poisson stitching needs at least one constrained vertex (translation is free otherwise)")
