@@ -83,10 +83,13 @@ class Character:
 
     def clip(self, animation=None):
         """The animation named ``animation`` (a key of ``animations``), at that index
-        (int), or the first (None)."""
+        (an int, or digits no animation is named, as a command line gives them), or
+        the first (None)."""
         if not self.animations:
             raise ValueError(f"{self.name}: has no animation")
         names = list(self.animations)
+        if isinstance(animation, str) and animation not in self.animations and re.fullmatch(r"-?[0-9]+", animation):
+            animation = int(animation)
         if animation is None:
             return self.animations[names[0]]
         if isinstance(animation, (int, np.integer)) and not isinstance(animation, bool):

@@ -91,8 +91,6 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
     from .render import Panel, render_video
     from .skinning import Skinner
 
-    if isinstance(animation, str) and animation not in character.animations and animation.lstrip("-").isdigit():
-        animation = int(animation)  # an index given on the command line
     clip = character.clip(animation)
     if duration is None:
         # characters with a few reference frames (2 for hand and cylinder) still play for 2 s
@@ -280,8 +278,6 @@ def _baked_frames(character, method, args, chunk=16):
     from .playback import frame_times, iter_frames
 
     animation = args.animation
-    if isinstance(animation, str) and animation not in character.animations and animation.lstrip("-").isdigit():
-        animation = int(animation)
     clip = character.clip(animation)
     duration = args.duration
     times = frame_times(clip, fps=args.fps, duration=duration)
