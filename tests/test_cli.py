@@ -217,3 +217,20 @@ def test_weights_png(demo_folder, tmp_path):
 
     img = imageio.imread(tmp_path / "w.png")
     assert img.shape[0] == 360 and img.shape[1] == 4 * 360
+
+
+@pytest.mark.parametrize("delay", [1.5, 3.0, 5.0])
+def test_ctrl_c_exits_130_and_leaves_no_file(demo_folder, tmp_path, delay):
+    """Interrupted while loading, solving, skinning or rendering: exit 130, one line, no file."""
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "warpskin.cli", "render", str(demo_folder), "--method", "face", "--compare", "dqs",
+                          "--out", str(tmp_path / "x.mp4"), "--duration", "30", "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, (p.returncode, err)
+    assert err.strip().splitlines()[-1] == "warpskin: interrupted"
+    assert list(tmp_path.iterdir()) == []

@@ -117,8 +117,21 @@ def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: 
         for lo, hi in zip(bounds[:-1], bounds[1:])
         if hi > lo
     ]
-    for f in futures:
-        f.result()
+    try:
+        for f in futures:
+            f.result()
+    except KeyboardInterrupt:
+        # Ctrl-C: let the chunks already running end before the interpreter unwinds
+        # (tearing it down under a running native kernel crashes the process)
+        for f in futures:
+            f.cancel()
+        for f in futures:
+            if not f.cancelled():
+                try:
+                    f.result()
+                except BaseException:  # noqa: BLE001 (the interrupt is what matters now)
+                    pass
+        raise
 
 
 def to_warp(array, dtype, *, device, name: str = "array") -> "wp.array":
