@@ -292,3 +292,11 @@ def test_folder_without_handles_selects_them_and_says_so(tmp_path):
         W = default_weights(c2)
     np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-9)
     assert (W.max(1) < 1 - 1e-9).sum() > 0.1 * c.mesh.num_vertices  # blended bands, not a rigid mesh
+
+
+def test_solve_in_blocks_with_progress_matches_one_solve():
+    c = demo_character(segments=10, rings=12)
+    solver = HarmonicSolver(c.mesh, c.handles, num_bones=3)
+    seen = []
+    np.testing.assert_allclose(solver.solve(progress=seen.append), solver.solve(), atol=1e-12)
+    assert sum(seen) == 3

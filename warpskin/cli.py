@@ -74,11 +74,17 @@ def _weights_for(character, weights_file=None, *, progress=True):
     from .playback import default_weights
     from .weights import load_weights
 
+    from .progress import bar
+
     if weights_file:
         return load_weights(weights_file, num_vertices=character.mesh.num_vertices, num_bones=character.skeleton.num_bones)
-    if progress and character.weights is None:
-        print(f"solving harmonic weights for {character.mesh.num_vertices} vertices, {character.skeleton.num_bones} bones...", file=sys.stderr)
-    return default_weights(character)
+    if character.weights is not None:
+        return character.weights
+    solving = bar(character.skeleton.num_bones, f"harmonic weights, {character.mesh.num_vertices} vertices", unit="bone", enabled=progress)
+    try:
+        return default_weights(character, progress=solving.update)
+    finally:
+        solving.close()
 
 
 def render_character(character, methods, out, *, animation=None, duration=None, fps=30.0, size=(640, 480), device=None, weights_file=None,
@@ -213,10 +219,14 @@ def cmd_weights(args):
         raise CommandError(f"{args.folder}: a glTF rig has no handle file; pass --select to select handles geometrically "
                            "(its own weights need no solve: warpskin render uses them)")
     handles = select_handles(c.mesh, c.skeleton) if args.select else c.handles
+    from .progress import bar
+
     start = time.perf_counter()
-    if not args.no_progress:
-        print(f"solving harmonic weights for {c.mesh.num_vertices} vertices, {c.skeleton.num_bones} bones...", file=sys.stderr)
-    W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest")
+    solving = bar(c.skeleton.num_bones, f"harmonic weights, {c.mesh.num_vertices} vertices", unit="bone", enabled=not args.no_progress)
+    try:
+        W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", progress=solving.update)
+    finally:
+        solving.close()
     save_weights(args.out, W)
     if args.png:
         from .render import render_weights

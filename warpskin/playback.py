@@ -70,11 +70,12 @@ def rest_shapes(character, clip, times) -> np.ndarray | None:
     return character.mesh.vertices[None] + np.einsum("tm,mnd->tnd", w, deltas)
 
 
-def default_weights(character) -> np.ndarray:
+def default_weights(character, *, progress=None) -> np.ndarray:
     """The character's own weights: the file's (glTF), or harmonic weights from its
     handles for a folder (pieces without a handle attached to their nearest bone,
     as the command line does). A folder without any handle (no handles.dmat) gets
-    handles selected geometrically (warpskin.select_handles), with a warning."""
+    handles selected geometrically (warpskin.select_handles), with a warning.
+    progress: as for HarmonicSolver.solve."""
     if character.weights is not None:
         return character.weights
     from .handles import select_handles
@@ -85,7 +86,7 @@ def default_weights(character) -> np.ndarray:
         warnings.warn(f"{character.name}: no handle vertices (no handles.dmat); the weights use handles selected "
                       "geometrically (warpskin.select_handles, or `warpskin weights FOLDER --select --out w.npz`)", stacklevel=2)
         handles = select_handles(character.mesh, character.skeleton)
-    return harmonic_weights(character.mesh, handles, skeleton=character.skeleton, unhandled="nearest")
+    return harmonic_weights(character.mesh, handles, skeleton=character.skeleton, unhandled="nearest", progress=progress)
 
 
 def influence_count(weights) -> int:

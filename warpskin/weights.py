@@ -133,27 +133,41 @@ class HarmonicSolver:
         B[np.arange(self.constrained.size), self._bone_of[self.constrained]] = 1.0
         return B
 
-    def solve(self, boundary=None) -> np.ndarray:
-        """(n, K') weights for boundary values (c, K') (default: the one-hot handles)."""
+    def solve(self, boundary=None, *, progress=None) -> np.ndarray:
+        """(n, K') weights for boundary values (c, K') (default: the one-hot handles).
+
+        progress: None, or a callable told how many bones' columns were just solved
+        (they go in blocks of SOLVE_BLOCK; both engines solve column by column
+        inside, so blocks cost nothing extra)."""
         B = self.boundary_values() if boundary is None else np.asarray(boundary, dtype=np.float64)
         if B.ndim != 2 or B.shape[0] != self.constrained.size:
             raise ValueError(f"boundary: expected ({self.constrained.size}, K) values, found {B.shape}")
         W = np.zeros((self.mesh.num_vertices, B.shape[1]))
         W[self.constrained] = B
         if self._factor is not None:
-            W[self.free] = self._factor.solve(np.ascontiguousarray(-(self._Q_fc @ B)))
+            rhs = -(self._Q_fc @ B)
+            step = B.shape[1] if progress is None else SOLVE_BLOCK
+            for lo in range(0, B.shape[1], step):
+                W[self.free, lo:lo + step] = self._factor.solve(np.ascontiguousarray(rhs[:, lo:lo + step]))
+                if progress is not None:
+                    progress(min(step, B.shape[1] - lo))
         if not np.all(np.isfinite(W)):
             raise ValueError("harmonic solve produced non-finite weights; the mesh may have degenerate regions")
         return W
 
 
-def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None) -> np.ndarray:
+#: Bones solved per call when a progress callback watches (HarmonicSolver.solve).
+SOLVE_BLOCK = 4
+
+
+def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
+                     progress=None) -> np.ndarray:
     """(n, K) float64 harmonic (order=1) or biharmonic (order=2) skinning weights.
 
     Rows sum to 1; a bone without handle vertices gets a zero column and a
     warning. See :class:`HarmonicSolver` for the arguments.
     """
-    return HarmonicSolver(mesh, handles, num_bones=num_bones, order=order, unhandled=unhandled, skeleton=skeleton).solve()
+    return HarmonicSolver(mesh, handles, num_bones=num_bones, order=order, unhandled=unhandled, skeleton=skeleton).solve(progress=progress)
 
 
 def face_weights(faces, weights) -> np.ndarray:
