@@ -380,11 +380,7 @@ def bench_context(device, c):
     host_weights = host_time(lambda: cd.weights_for(rot))
     record(device="cpu", case=c.name, method="context pose-space weights", frames=len(rot), ms_per_frame=1e3 * host_weights / len(rot),
            note=f"host numpy, {J} examples")
-    def unpose_faces():
-        cd._face = None  # drop the cached per-face data so that it is built again
-        cd._face_data()
-
-    build = host_time(unpose_faces, repeats=1, warmup=0)
+    build = host_time(cd.unpose_examples_per_face, repeats=1, warmup=0)
     record(device=str(device), case=c.name, method="context per face: unpose examples", ms_per_frame=1e3 * build,
            note="once per character: face rotations, J Poisson stitches, gradients, polar factors")
     pose = cd.skinner.pose(R[:1], t[:1])

@@ -15,6 +15,9 @@ rest mesh sits: their poses are posed without root motion.
 """
 from __future__ import annotations
 
+from functools import cached_property
+from typing import NamedTuple
+
 import warnings
 
 import numpy as np
@@ -170,6 +173,21 @@ def polar_decomposition(matrices):
     return Q, S
 
 
+class ExampleFaces(NamedTuple):
+    """Per-face data of J examples over m faces: ``unposed`` (J, n, 3) stitched unposed
+    examples; ``gradients`` T_jf, ``rotations`` Q_jf and ``stretches`` S_jf (J, m, 3, 3)
+    with T = Q S; and on the device ``gradients_device``, ``rotvec_device`` (log of Q)
+    and ``stretches_device``."""
+
+    unposed: np.ndarray
+    gradients: np.ndarray
+    rotations: np.ndarray
+    stretches: np.ndarray
+    gradients_device: "wp.array"
+    rotvec_device: "wp.array"
+    stretches_device: "wp.array"
+
+
 class ContextDeformer:
     """Context-aware deformation of one mesh from example poses.
 
@@ -201,7 +219,6 @@ class ContextDeformer:
         J = len(examples)
         self.pose_weights = PoseSpaceWeights([e.rotations for e in examples], kernel=kernel, scale=scale,
                                              names=[e.name for e in examples]) if J else None
-        self._face = None
         if not J:
             self.displacements = np.zeros((0, mesh.num_vertices, 3))
             return
@@ -298,35 +315,40 @@ class ContextDeformer:
     # ------------------------------------------------------------ per face
     @property
     def unposed_examples(self) -> np.ndarray:
-        return self._face_data()["unposed"]
+        """(J, n, 3) the examples unposed per face and stitched (Sbar_j)."""
+        return self.example_faces.unposed
 
-    def _face_data(self) -> dict:
-        """Unpose the examples per face and precompute their gradients (once)."""
-        if self._face is None:
-            sk, pose, J = self.skinner, self._example_pose, self.num_examples
-            m = self.mesh.num_faces
-            V0, F = self.mesh.vertices, self.mesh.faces
-            if sk.stitch_mesh[0] is not self.mesh:
-                raise ValueError(f"{self.mesh.source}: context-aware per-face deformation needs a mesh without duplicated vertices "
-                                 "(the examples' corrections are per vertex); weld it first (warpskin.mesh.weld)")
-            stitcher = sk.stitcher
-            face_q = sk.face_rotations_device(pose).numpy().astype(np.float64).reshape(J, m, 4)
-            R_f = quaternion_to_matrix(face_q / np.linalg.norm(face_q, axis=-1, keepdims=True))
-            to_example = deformation_gradients(V0, np.stack([e.mesh.vertices for e in self.examples]), F)
-            unposing = np.swapaxes(R_f, -1, -2) @ to_example  # R_f^-1 D_jf
-            anchors = sk.anchors
-            unposed = stitcher.stitch(unposing, V0[anchors][None] + self.displacements[:, anchors], threads=sk.threads)
-            T = deformation_gradients(V0, unposed, F)
-            Q, S = polar_decomposition(T)
-            rotvec = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(J, m, 3)
-            d = self.device
-            self._face = dict(
-                unposed=unposed, gradients=T, rotations=Q, stretches=S,
-                gradients_device=dev.to_warp(T, wp.mat33, device=d, name="face gradients"),
-                rotvec_device=dev.to_warp(rotvec, wp.vec3, device=d, name="face rotation vectors"),
-                stretches_device=dev.to_warp(S, wp.mat33, device=d, name="face stretches"),
-            )
-        return self._face
+    @cached_property
+    def example_faces(self) -> "ExampleFaces":
+        """The examples' per-face data, built on first use (:meth:`unpose_examples_per_face`)."""
+        return self.unpose_examples_per_face()
+
+    def unpose_examples_per_face(self) -> "ExampleFaces":
+        """Unpose the examples per face, stitch them, and take their deformation
+        gradients with polar factors, on the host and the device (not cached)."""
+        sk, pose, J = self.skinner, self._example_pose, self.num_examples
+        m = self.mesh.num_faces
+        V0, F = self.mesh.vertices, self.mesh.faces
+        if sk.stitch_mesh[0] is not self.mesh:
+            raise ValueError(f"{self.mesh.source}: context-aware per-face deformation needs a mesh without duplicated vertices "
+                             "(the examples' corrections are per vertex); weld it first (warpskin.mesh.weld)")
+        stitcher = sk.stitcher
+        face_q = sk.face_rotations_device(pose).numpy().astype(np.float64).reshape(J, m, 4)
+        R_f = quaternion_to_matrix(face_q / np.linalg.norm(face_q, axis=-1, keepdims=True))
+        to_example = deformation_gradients(V0, np.stack([e.mesh.vertices for e in self.examples]), F)
+        unposing = np.swapaxes(R_f, -1, -2) @ to_example  # R_f^-1 D_jf
+        anchors = sk.anchors
+        unposed = stitcher.stitch(unposing, V0[anchors][None] + self.displacements[:, anchors], threads=sk.threads)
+        T = deformation_gradients(V0, unposed, F)
+        Q, S = polar_decomposition(T)
+        rotvec = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(J, m, 3)
+        d = self.device
+        return ExampleFaces(
+            unposed=unposed, gradients=T, rotations=Q, stretches=S,
+            gradients_device=dev.to_warp(T, wp.mat33, device=d, name="face gradients"),
+            rotvec_device=dev.to_warp(rotvec, wp.vec3, device=d, name="face rotation vectors"),
+            stretches_device=dev.to_warp(S, wp.mat33, device=d, name="face stretches"),
+        )
 
     def face_matrices_device(self, face_rotations, pose_weights, *, face_blend: str = "polar", gradients=None) -> "wp.array":
         """Per-face maps R'_f (L*m,) mat33 from face rotations (L*m,) quats on the
@@ -337,8 +359,8 @@ class ContextDeformer:
         L = a.shape[0]
         d = self.device
         if gradients is None:
-            data = self._face_data()
-            T_dev, rv_dev, S_dev = data["gradients_device"], data["rotvec_device"], data["stretches_device"]
+            data = self.example_faces
+            T_dev, rv_dev, S_dev = data.gradients_device, data.rotvec_device, data.stretches_device
         else:
             T = np.asarray(gradients, dtype=np.float64)
             Q, S = polar_decomposition(T)
