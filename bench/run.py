@@ -98,10 +98,27 @@ def host_time(fn, repeats=5, warmup=1):
     return statistics.median(samples)
 
 
+#: A running count of the rows measured (a tqdm bar on a terminal; see start_progress).
+PROGRESS = None
+
+
+def start_progress(enabled: bool = True):
+    """Count rows on a bar at the foot of the terminal while the table prints above it."""
+    global PROGRESS
+    from warpskin.progress import bar
+
+    PROGRESS = bar(None, "benchmark", unit="row", enabled=enabled)
+
+
 def record(**row):
     ROWS.append(row)
     keys = ("device", "case", "method", "vertices", "bones", "frames", "ms_per_frame", "mvert_per_s", "gb_per_s", "pct_copy", "ratio", "note")
-    print(" | ".join(f"{row.get(k, '')}" if not isinstance(row.get(k), float) else f"{row[k]:.4g}" for k in keys), flush=True)
+    line = " | ".join(f"{row.get(k, '')}" if not isinstance(row.get(k), float) else f"{row[k]:.4g}" for k in keys)
+    if PROGRESS is not None and not PROGRESS.disable:
+        PROGRESS.write(line)
+        PROGRESS.update(1)
+    else:
+        print(line, flush=True)
 
 
 # ---------------------------------------------------------------- inputs
@@ -434,6 +451,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)")
     parser.add_argument("--quick", action="store_true", help="small sizes only (a minute on a laptop)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/<date>-<device>)")
     parser.add_argument("--gpu-sizes", default="1000000,4000000,16000000")
     parser.add_argument("--cpu-sizes", default="1000000")
@@ -441,6 +459,7 @@ def main():
     parser.add_argument("--weights-vertices", type=int, default=300000)
     args = parser.parse_args()
     dev.init()
+    start_progress(not args.no_progress)
     devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
     bones = [int(b) for b in args.bones.split(",")]
     have_shared = SHARED.is_dir()
