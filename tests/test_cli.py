@@ -219,7 +219,7 @@ def test_weights_png(demo_folder, tmp_path):
     assert img.shape[0] == 360 and img.shape[1] == 4 * 360
 
 
-@pytest.mark.parametrize("delay", [1.5, 3.0, 5.0])
+@pytest.mark.parametrize("delay", [2.0, 4.0, 6.0])
 def test_ctrl_c_exits_130_and_leaves_no_file(demo_folder, tmp_path, delay):
     """Interrupted while loading, solving, skinning or rendering: exit 130, one line, no file."""
     import signal

@@ -6,14 +6,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .animation import Animation
+from .progress import check_interrupt, interrupted
 
 METHODS = ("skeleton", "lbs", "dqs", "face", "context", "context-face")
 MIN_DEFAULT_DURATION = 2.0
@@ -170,6 +172,7 @@ def cmd_demo(args):
 
 
 def cmd_info(args):
+    from .animation import Animation
     from .character import load_character
     from .mesh import connected_pieces
 
@@ -399,19 +402,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _on_sigint(signum, frame):
+    interrupted.set()
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _one_line_warnings()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _on_sigint)
     try:
         args.func(args)
+        check_interrupt()  # a Ctrl-C that a destructor swallowed still ends the command
     except (ValueError, OSError) as err:
         print(f"warpskin: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        # no file left behind, partial or final
+        out = getattr(args, "out", None)
+        if out and interrupted.is_set() and Path(out).is_file() and Path(out).stat().st_mtime >= _STARTED:
+            Path(out).unlink()
         print("warpskin: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+_STARTED = time.time()
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import numpy as np
 
 from .mesh import vertex_normals
 from .progress import bar as progress_bar
+from .progress import check_interrupt
 
 #: A vertical gradient, dark at the bottom: light and dark meshes both stand out.
 BACKGROUND, BACKGROUND_TOP = "#2e3440", "#aab4c3"
@@ -239,6 +240,7 @@ def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: boo
     try:
         with imageio.get_writer(str(tmp), **kwargs) as writer:
             for l in range(L):
+                check_interrupt()
                 for actor in actors:
                     actor.update(pv, l)
                 plotter.render()  # screenshot alone returns the cached image

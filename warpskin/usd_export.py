@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .mesh import Mesh, vertex_normals
+from .progress import check_interrupt
 
 SUFFIXES = (".usd", ".usdc", ".usda")
 
@@ -96,6 +97,7 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
             geom.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         count = 0
         for chunk in _chunks(frames, mesh.num_vertices):
+            check_interrupt()
             for frame in chunk:
                 points.Set(Vt.Vec3fArray.FromNumpy(frame), Usd.TimeCode(count))
                 extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([frame.min(0), frame.max(0)])), Usd.TimeCode(count))
