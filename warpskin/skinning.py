@@ -377,13 +377,20 @@ class Skinner:
     def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
         """(L, c, 3) positions of the stitching's fixed vertices, A_b (v0 + o) + t_b
         with b each anchor's bone; rest_offsets o (L, c, 3) default to zero
-        (context-aware deformation moves the anchors by their corrections)."""
-        v0 = self.stitch_mesh[0].vertices[self.anchors][None]
+        (context-aware deformation moves the anchors by their corrections).
+        Bone by bone, so no (L, c, 3, 3) gather of matrices is made (c can be most
+        of the mesh with anchoring="bones")."""
+        v0 = self.stitch_mesh[0].vertices[self.anchors]
         bones = self.anchor_set.bones
-        R = pose.host_linear[:, bones]  # (L, c, 3, 3)
-        points = v0 if rest_offsets is None else v0 + np.asarray(rest_offsets, dtype=np.float64)
-        points = np.broadcast_to(points, R.shape[:2] + (3,))
-        return np.einsum("lcij,lcj->lci", R, points) + pose.host_translations[:, bones]
+        offsets = None if rest_offsets is None else np.asarray(rest_offsets, dtype=np.float64)
+        out = np.empty((pose.num_frames, v0.shape[0], 3))
+        order = np.argsort(bones, kind="stable")
+        for sel in np.split(order, np.flatnonzero(np.diff(bones[order])) + 1):
+            b = bones[sel[0]]
+            A_T = np.swapaxes(pose.host_linear[:, b], 1, 2)  # (L, 3, 3): points are rows
+            points = v0[sel][None] if offsets is None else v0[sel][None] + offsets[:, sel]
+            out[:, sel] = np.matmul(points, A_T) + pose.host_translations[:, b, None]
+        return out
 
     def faces(self, rotations, translations=None) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""
