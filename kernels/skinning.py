@@ -308,3 +308,30 @@ def skin_dqs_tiled(
         for j in range(1, bone_ids.shape[1]):
             real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
         posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)
+
+
+@wp.kernel
+def skin_lbs_with_normals_tiled(
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+    rest_normals: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    frames_per_thread: int,  # T, as for skin_lbs_tiled
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+    normals: wp.array(dtype=wp.vec3),  # out (L*n,) unit normals
+):
+    """skin_lbs_with_normals over (frame tiles x vertices), as skin_lbs_tiled."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, matrices.shape[0])
+    n = bone_ids.shape[0]
+    shared_rest = rest.shape[0] == n
+    v = rest[i]
+    rest_normal = rest_normals[i]
+    for frame in range(first, last):
+        if not shared_rest:
+            v = rest[frame * n + i]
+        blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
+        posed[frame * n + i] = blended * v + offset
+        normals[frame * n + i] = wp.normalize(blended * rest_normal)

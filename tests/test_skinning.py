@@ -362,6 +362,13 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
             dev.launch(plain, L * n, [rest, ids, w, *extra], [a], device=device)
             dev.launch(tiled, -(-L // T) * n, [rest, ids, w, *extra, T], [b], device=device)
             np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))
+        # and LBS with normals
+        normals = dev.to_warp(rng.normal(size=(n, 3)), wp.vec3, device=device)
+        outs = [wp.empty(L * n, dtype=wp.vec3, device=device) for _ in range(4)]
+        dev.launch(ks.skin_lbs_with_normals, L * n, [rest, normals, ids, w, pose.matrices, pose.translations], outs[:2], device=device)
+        dev.launch(ks.skin_lbs_with_normals_tiled, -(-L // T) * n, [rest, normals, ids, w, pose.matrices, pose.translations, T], outs[2:], device=device)
+        np.testing.assert_allclose(outs[2].numpy(), outs[0].numpy(), atol=1e-6 * (1 + np.abs(V).max()))
+        np.testing.assert_allclose(outs[3].numpy(), outs[1].numpy(), atol=1e-6)
 
 
 @pytest.mark.parametrize("anchoring", ["bones", "root"])

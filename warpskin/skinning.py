@@ -258,14 +258,13 @@ class Skinner:
             self._normals = dev.to_warp(vertex_normals(self.mesh.vertices, self.mesh.faces), wp.vec3, device=self.device)
         n = self.mesh.num_vertices
         pos, nrm = self._frames(pose, n), self._frames(pose, n)
-        dev.launch(
-            ks.skin_lbs_with_normals,
-            pose.num_frames * n,
-            [rest, self._normals, self._ids, self._w, pose.matrices, pose.translations],
-            [pos, nrm],
-            device=self.device,
-            threads=self.threads,
-        )
+        inputs = [rest, self._normals, self._ids, self._w, pose.matrices, pose.translations]
+        if pose.num_frames > 1:
+            T = FRAMES_PER_THREAD
+            dev.launch(ks.skin_lbs_with_normals_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [pos, nrm],
+                       device=self.device, threads=self.threads)
+        else:
+            dev.launch(ks.skin_lbs_with_normals, n, inputs, [pos, nrm], device=self.device, threads=self.threads)
         return self._host(pos, pose.num_frames), self._host(nrm, pose.num_frames)
 
     # ------------------------------------------------------------ DQS
