@@ -11,6 +11,7 @@ float32): rest 12, ids and weights 8k, displacements 12 J, output 12.
 """
 import warp as wp
 
+from .indexing import split_index
 from .skinning import blend_affine
 
 
@@ -29,8 +30,7 @@ def unpose_vertices(
     """Unpose vertex i of example j through the inverse of its blended 3x4."""
     index = wp.tid() + start
     n = rest.shape[0]
-    j = index // n
-    i = index - j * n
+    j, i = split_index(index, n)
     blended, offset = blend_affine(i, j, bone_ids, weights, matrices, translations)
     det = wp.determinant(blended)
     determinants[j, i] = det
@@ -55,8 +55,7 @@ def deform_vertices(
     """v_i = T(P, w(i)) (v0_i + sum_j a_j(P) d_ji)   (Eq. 7)."""
     index = wp.tid() + start
     n = rest.shape[0]
-    frame = index // n
-    i = index - frame * n
+    frame, i = split_index(index, n)
     blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
     corrected = rest[i]
     for j in range(displacements.shape[0]):
@@ -85,8 +84,7 @@ def blend_face_gradients(
     """R'_f = R_f sum_j a_j(P) T_jf   (Eq. 9)."""
     index = wp.tid() + start
     m = gradients.shape[1]
-    frame = index // m
-    f = index - frame * m
+    frame, f = split_index(index, m)
     blended = wp.mat33(0.0)
     for j in range(gradients.shape[0]):
         blended = blended + pose_weights[frame, j] * gradients[j, f]
@@ -105,8 +103,7 @@ def blend_face_polar(
     """R'_f = R_f exp(sum_j a_j log Q_jf) (sum_j a_j S_jf)   (Eq. 10)."""
     index = wp.tid() + start
     m = stretches.shape[1]
-    frame = index // m
-    f = index - frame * m
+    frame, f = split_index(index, m)
     log_q = wp.vec3(0.0)
     stretch = wp.mat33(0.0)
     for j in range(stretches.shape[0]):

@@ -3,6 +3,7 @@ from typing import Any
 
 import warp as wp
 
+from .indexing import split_index
 from .quaternion import align_hemisphere, rotate_point
 
 # Repeated squaring of the trace-normalized 4x4 matrix: after s squarings the
@@ -71,8 +72,7 @@ def average_face_rotations(
     """q_f = argmax_|q|=1 q^T (sum_k h_k q_k q_k^T) q, sign-aligned to the heaviest bone."""
     index = wp.tid() + start
     m = bone_ids.shape[0]
-    frame = index // m
-    f = index - frame * m
+    frame, f = split_index(index, m)
     k = bone_ids.shape[1]
     pivot_q = bone_rotations[frame, bone_ids[f, 0]]  # heaviest first
     mat = wp.mat44(0.0)
@@ -114,8 +114,7 @@ def gather_poisson_rhs(
     G_f V0 M_f^T (M_f = R_f for plain per-face skinning): a gather, so no atomics."""
     index = wp.tid() + start
     n = offsets.shape[0] - 1
-    frame = index // n
-    i = index - frame * n
+    frame, i = split_index(index, n)
     acc = wp.vec3(0.0)
     for c in range(offsets[i], offsets[i + 1]):
         acc = acc + transform_corner(face_transforms[frame * num_faces + corner_faces[c]], corner_vectors[c])
@@ -141,8 +140,7 @@ def scale_face_rotations(
     linearly blended scale parts (as DQS blends them)."""
     index = wp.tid() + start
     m = bone_ids.shape[0]
-    frame = index // m
-    f = index - frame * m
+    frame, f = split_index(index, m)
     blended = wp.mat33(0.0)
     for j in range(bone_ids.shape[1]):
         blended = blended + weights[f, j] * scale_linear[frame, bone_ids[f, j]]
@@ -167,8 +165,7 @@ def pack_free_rhs(
     side by side as the columns of one matrix (what the Cholesky solve takes)."""
     index = wp.tid() + start
     f = free.shape[0]
-    ll = index // f
-    r = index - ll * f
+    ll, r = split_index(index, f)
     frame = first_frame + ll
     b = rhs[frame * num_vertices + free[r]]
     x = wp.float64(b[0])
@@ -196,8 +193,7 @@ def unpack_free_solution(
 ):
     index = wp.tid() + start
     f = free.shape[0]
-    ll = index // f
-    r = index - ll * f
+    ll, r = split_index(index, f)
     positions[(first_frame + ll) * num_vertices + free[r]] = wp.vec3(
         float(solution[r, 3 * ll]), float(solution[r, 3 * ll + 1]), float(solution[r, 3 * ll + 2]))
 
@@ -212,6 +208,5 @@ def place_constrained(
 ):
     index = wp.tid() + start
     c = constrained.shape[0]
-    frame = index // c
-    j = index - frame * c
+    frame, j = split_index(index, c)
     positions[frame * num_vertices + constrained[j]] = fixed[index]

@@ -11,6 +11,7 @@ weights 4k, output 12; the per-bone transforms are small and stay in cache.
 """
 import warp as wp
 
+from .indexing import frame_tile, split_index
 from .quaternion import blended_dual_quat_transform_point, dual_from_rotation_translation
 
 #: Most scaled Newton steps of the polar decomposition (converges quadratically; a
@@ -69,8 +70,7 @@ def skin_lbs(
     """v = (sum_j w_j R_j) v0 + sum_j w_j t_j."""
     index = wp.tid() + start
     n = bone_ids.shape[0]
-    frame = index // n
-    i = index - frame * n
+    frame, i = split_index(index, n)
     blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
     posed[index] = blended * rest_point(rest, n, i, index) + offset
 
@@ -90,8 +90,7 @@ def skin_lbs_with_normals(
     """LBS, and the rest normal rotated by the blended linear part, renormalized."""
     index = wp.tid() + start
     n = bone_ids.shape[0]
-    frame = index // n
-    i = index - frame * n
+    frame, i = split_index(index, n)
     blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
     posed[index] = blended * rest_point(rest, n, i, index) + offset
     normals[index] = wp.normalize(blended * rest_normals[i])
@@ -136,8 +135,7 @@ def skin_dqs(
     """Blend unit dual quaternions (sign-aligned to the heaviest influence), normalize, apply."""
     index = wp.tid() + start
     n = bone_ids.shape[0]
-    frame = index // n
-    i = index - frame * n
+    frame, i = split_index(index, n)
     pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, bone_ids.shape[1]):
         real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
@@ -161,8 +159,7 @@ def skin_dqs4(
     per vertex. On the CPU the general loop is as fast or faster, so it stays there."""
     index = wp.tid() + start
     n = bone_ids.shape[0]
-    frame = index // n
-    i = index - frame * n
+    frame, i = split_index(index, n)
     pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, 4):
         real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
@@ -240,22 +237,13 @@ def skin_dqs_scaled(
     bone's affine map exactly; with rigid bones (S = I) it is plain DQS."""
     index = wp.tid() + start
     n = bone_ids.shape[0]
-    frame = index // n
-    i = index - frame * n
+    frame, i = split_index(index, n)
     blended, offset = blend_affine(i, frame, bone_ids, weights, scale_linear, scale_offset)
     scaled = blended * rest_point(rest, n, i, index) + offset
     pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, bone_ids.shape[1]):
         real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
     posed[index] = blended_dual_quat_transform_point(real, dual, scaled)
-
-
-@wp.func
-def frame_tile(index: int, n: int, frames_per_thread: int, num_frames: int):
-    """Flat index of a tiled launch -> (vertex i, first frame, one past the last frame)."""
-    tile = index // n
-    first = tile * frames_per_thread
-    return index - tile * n, first, wp.min(first + frames_per_thread, num_frames)
 
 
 @wp.kernel

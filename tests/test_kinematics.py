@@ -104,3 +104,42 @@ def test_bad_rotations(rng):
         forward_kinematics(sk, q)
     with pytest.raises(ValueError, match="parent cycle"):
         Skeleton(np.zeros((2, 3)), np.ones((2, 3)), [1, 0])
+
+
+def test_rig_fk_kernel_against_a_dense_reference(device, rng):
+    """compose_skinning_matrices on a random forest of nodes with translation, rotation
+    and non-uniform scale, against matrices composed here with scipy's Rotation."""
+    from scipy.spatial.transform import Rotation
+
+    from warpskin import Rig
+
+    N, L = 9, 4
+    parents = np.full(N, -1)
+    for k in range(2, N):  # two roots, parents before children in no particular order
+        parents[k] = rng.integers(0, k)
+    order = rng.permutation(N)  # shuffle the node numbering
+    inverse = np.argsort(order)
+    parents = np.where(parents[order] >= 0, inverse[np.maximum(parents[order], 0)], -1)
+    bone_nodes = rng.integers(0, N, 6)
+    ibm = rng.normal(size=(6, 3, 4))
+    rig = Rig(parents, rng.normal(size=(N, 3)), random_quaternions(rng, (N,)), rng.uniform(0.5, 2, (N, 3)), bone_nodes, ibm)
+    pose = rig.rest_pose(L)
+    pose.rotations[:] = random_quaternions(rng, (L, N))
+    pose.scales[:] = rng.uniform(0.5, 2, (L, N, 3))
+    pose.translations[:] = rng.normal(size=(L, N, 3))
+    got = rig.skinning_transforms(pose, device=device).numpy()
+
+    def local(l, k):
+        M = np.eye(4)
+        M[:3, :3] = Rotation.from_quat(pose.rotations[l, k]).as_matrix() @ np.diag(pose.scales[l, k])
+        M[:3, 3] = pose.translations[l, k]
+        return M
+
+    for l in range(L):
+        for b, node in enumerate(bone_nodes):
+            world, k = np.eye(4), node
+            while k >= 0:
+                world = local(l, k) @ world
+                k = parents[k]
+            expected = world @ np.vstack([ibm[b], [0, 0, 0, 1]])
+            np.testing.assert_allclose(got[l, b], expected[:3], rtol=1e-4, atol=1e-4 * np.abs(expected).max())

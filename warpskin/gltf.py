@@ -73,7 +73,6 @@ class GltfRig:
     mesh : Mesh (n vertices, bind pose)
     rig : Rig (N nodes, B bones)
     weights : (n, B) float64, rows sum to 1
-    bone_names : B names
     bone_parents : (B,) int64 nearest ancestor bone, -1 for none
     clips : dict name -> KeyframeClip, in file order
     morph_targets : (T, n, 3) float64 position deltas (T may be 0)
@@ -84,7 +83,6 @@ class GltfRig:
     mesh: Mesh
     rig: Rig
     weights: np.ndarray
-    bone_names: list
     bone_parents: np.ndarray
     clips: dict
     morph_targets: np.ndarray
@@ -444,7 +442,6 @@ class _Builder:
             node_names=[self.nodes[k].name or f"node {k}" for k in kept], source=self.source,
         )
         B = len(bone_nodes)
-        bone_names = [self.nodes[k].name or f"node {k}" for k in bone_nodes]
 
         # geometry
         pieces = []  # (vertices, faces, weights rows (ids, w), normals, uvs, morph deltas, primitive)
@@ -525,7 +522,7 @@ class _Builder:
             if bone_parents[b] == b:
                 bone_parents[b] = -1
         clips = self._clips(rig_index, dict(node_targets))
-        return GltfRig(merged, rig, weights, bone_names, bone_parents, clips, morph_targets,
+        return GltfRig(merged, rig, weights, bone_parents, clips, morph_targets,
                        np.concatenate(defaults) if defaults else np.zeros(0), [pc["primitive"] for pc in pieces])
 
     def _primitive(self, prim, where: str, joint_table):
