@@ -1,0 +1,370 @@
+"""Fit skeleton poses to target shapes through the skinning kernels' gradients.
+
+For each target frame the unknowns are the bones' rotations and the root
+translation; the objective is 1/2 sum_i |v_i(pose) - target_i|^2 with v the LBS
+or DQS shape. Each Levenberg-Marquardt step takes
+
+- the gradient from wp.Tape, through the forward-kinematics kernel (one launch
+  per depth of the bone forest) and the residual kernel of the method;
+- the Gauss-Newton matrix J^T J from the method's Jacobian in closed form
+  (kernels/fitting.py: 3x3 blocks per vertex and bone above it);
+
+and solves the (3K + 3)-unknown system per frame on the host. All frames of a
+batch share every launch.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from . import device as dev
+from .rotations import validate_quaternions
+from .skinning import Skinner
+from warpskin.kernels import fitting as kf
+
+METHODS = ("lbs", "dqs")
+#: Frames per batch are capped so that the Jacobian blocks (frames x n x chain x 36
+#: bytes) stay near this many bytes.
+BATCH_BYTES = 256 * 2**20
+#: A frame stops after this many rejected steps in a row (each multiplies the damping by 4).
+MAX_REJECTIONS = 12
+
+
+@dataclass
+class PoseFit:
+    """What :func:`fit_pose` found, for one target (shapes without L) or L targets.
+
+    rotations : (L, K, 4) float64 unit xyzw, each bone relative to its parent about its
+        own head (the .dmat pose convention of ../shared/MATH.md, section 2)
+    root_position : (L, 3) float64 where the first root's head lands ("root_head"
+        root motion: ``forward_kinematics(skeleton, rotations, root_position,
+        root_motion="root_head")`` reproduces the pose)
+    residual : (L,) float64 RMS distance between the fitted shape and the target
+    history : (iterations + 1, L) float64 the RMS distance before each step and at the end
+    iterations : (L,) int64 steps taken per frame
+    method : "lbs" or "dqs"
+    """
+
+    rotations: np.ndarray
+    root_position: np.ndarray
+    residual: np.ndarray
+    history: np.ndarray
+    iterations: np.ndarray
+    method: str
+
+
+class PoseFitter:
+    """The device data of one skinned skeleton, and LM steps over batches of frames.
+
+    skinner : Skinner with a skeleton (K bones) and at most 8 influences per vertex
+    method : "lbs" or "dqs"
+    """
+
+    def __init__(self, skinner: Skinner, method: str = "lbs"):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, found {method!r}")
+        skeleton = skinner.skeleton
+        if skeleton is None:
+            raise ValueError("fitting needs the Skinner's skeleton (Skinner(..., skeleton=...))")
+        if skinner.num_influences > kf.MAX_FIT_INFLUENCES:
+            raise ValueError(f"fitting takes at most {kf.MAX_FIT_INFLUENCES} influences per vertex, "
+                             f"the Skinner has {skinner.num_influences} (Skinner(..., max_influences=4))")
+        self.skinner, self.skeleton, self.method = skinner, skeleton, method
+        self.device = skinner.device
+        self.num_bones = skeleton.num_bones
+        self.num_vertices = skinner.mesh.num_vertices
+        self.num_unknowns = 3 * self.num_bones + 3
+        d = self.device
+        self.rest, self.bone_ids, self.bone_weights = skinner.device_arrays()
+        self.heads = dev.to_warp(skeleton.heads, wp.vec3, device=d)
+        self.parents = dev.to_warp(skeleton.parents, wp.int32, device=d)
+        depths = skeleton.depths()
+        self.levels = [dev.to_warp(np.flatnonzero(depths == level), wp.int32, device=d) for level in range(depths.max() + 1)]
+        below = bones_below(skeleton.parents)
+        ids, w = self.bone_ids.numpy(), self.bone_weights.numpy()
+        chains = influence_chains(ids, w, below)
+        self.chain_length = chains.shape[1]
+        self.below = dev.to_warp(below, wp.int32, device=d)
+        self.chains = dev.to_warp(chains, wp.int32, device=d)
+        self.residual_kernel = kf.residual_lbs if method == "lbs" else kf.residual_dqs
+        self.jacobian_kernel = kf.lbs_jacobian_blocks if method == "lbs" else kf.dqs_jacobian_blocks
+        self.root_bone = int(skeleton.roots[0])
+
+    @property
+    def frames_per_batch(self) -> int:
+        return max(1, BATCH_BYTES // (36 * self.num_vertices * max(1, self.chain_length)))
+
+    # ------------------------------------------------------------------ passes
+    def compose(self, local, increments, offsets, rotations, translations):
+        """Global transforms (L, K) from relative rotations, increments and root offsets."""
+        L = local.shape[0]
+        for level in self.levels:
+            wp.launch(kf.compose_level, dim=(L, level.shape[0]),
+                      inputs=[level, local, increments, offsets, self.heads, self.parents],
+                      outputs=[rotations, translations], device=self.device)
+
+    def residuals(self, rotations, translations, targets, out):
+        """(L, n) skinned vertices minus targets."""
+        wp.launch(self.residual_kernel, dim=out.shape,
+                  inputs=[self.rest, self.bone_ids, self.bone_weights, rotations, translations, targets],
+                  outputs=[out], device=self.device)
+
+    def objective(self, residuals) -> np.ndarray:
+        """(L,) float64 1/2 sum_i |r_i|^2."""
+        totals = wp.zeros(residuals.shape[0], dtype=wp.float32, device=self.device)
+        wp.launch(kf.sum_squares, dim=residuals.shape, inputs=[residuals], outputs=[totals], device=self.device)
+        return totals.numpy().astype(np.float64)
+
+    def gradient(self, state: "FitState", targets) -> tuple[np.ndarray, np.ndarray]:
+        """Objective (L,) and its gradient (L, 3K+3) with respect to the world-frame
+        rotation increments of every bone and the root translation, at zero increment,
+        through wp.Tape."""
+        L, K = state.local.shape
+        d = self.device
+        increments = wp.zeros((L, K), dtype=wp.vec3, device=d, requires_grad=True)
+        offsets = wp.clone(state.offsets, requires_grad=True)
+        rotations = wp.zeros((L, K), dtype=wp.quat, device=d, requires_grad=True)
+        translations = wp.zeros((L, K), dtype=wp.vec3, device=d, requires_grad=True)
+        residuals = wp.zeros((L, self.num_vertices), dtype=wp.vec3, device=d, requires_grad=True)
+        tape = wp.Tape()
+        with tape:
+            self.compose(state.local, increments, offsets, rotations, translations)
+            self.residuals(rotations, translations, targets, residuals)
+        value = self.objective(residuals)
+        # d(1/2 |r|^2)/dr = r: seed the residuals' adjoint with themselves
+        tape.backward(grads={residuals: wp.clone(residuals)})
+        grad = np.concatenate([increments.grad.numpy().reshape(L, 3 * K), offsets.grad.numpy()], axis=1)
+        tape.zero()
+        state.rotations, state.translations = rotations, translations
+        return value, grad.astype(np.float64)
+
+    def normal_equations(self, rotations, translations, residuals=None):
+        """J^T J (L, 3K+3, 3K+3) of the method at the given global transforms, and J^T r
+        (L, 3K+3) when residuals (L, n) are given (zeros otherwise)."""
+        L = rotations.shape[0]
+        n, P, d = self.num_vertices, self.num_unknowns, self.device
+        blocks = wp.empty((L, n, self.chain_length), dtype=wp.mat33, device=d)
+        wp.launch(self.jacobian_kernel, dim=(L, n),
+                  inputs=[self.rest, self.bone_ids, self.bone_weights, self.chains, self.below, self.heads, rotations, translations],
+                  outputs=[blocks], device=d)
+        hessian = wp.zeros((L, P, P), dtype=wp.float32, device=d)
+        gradient = wp.zeros((L, P), dtype=wp.float32, device=d)
+        if residuals is None:
+            residuals = wp.zeros((L, n), dtype=wp.vec3, device=d)
+        wp.launch(kf.accumulate_normal_equations, dim=(L, n), inputs=[self.chains, blocks, residuals],
+                  outputs=[hessian, gradient], device=d)
+        return hessian.numpy().astype(np.float64), gradient.numpy().astype(np.float64)
+
+    def trial(self, state: "FitState", step: np.ndarray, targets):
+        """Objective (L,) and relative rotations (L, K, 4) after ``step`` (L, 3K+3)."""
+        L, K = state.local.shape
+        d = self.device
+        increments = wp.array(step[:, : 3 * K].reshape(L, K, 3).astype(np.float32), dtype=wp.vec3, device=d)
+        offsets = wp.array((state.offsets.numpy() + step[:, 3 * K:]).astype(np.float32), dtype=wp.vec3, device=d)
+        rotations = wp.empty((L, K), dtype=wp.quat, device=d)
+        translations = wp.empty((L, K), dtype=wp.vec3, device=d)
+        self.compose(state.local, increments, offsets, rotations, translations)
+        residuals = wp.empty((L, self.num_vertices), dtype=wp.vec3, device=d)
+        self.residuals(rotations, translations, targets, residuals)
+        local = wp.empty((L, K), dtype=wp.quat, device=d)
+        wp.launch(kf.relative_rotations, dim=(L, K), inputs=[rotations, self.parents], outputs=[local], device=d)
+        return self.objective(residuals), local.numpy().astype(np.float64), offsets.numpy().astype(np.float64)
+
+    # ------------------------------------------------------------------ solve
+    def fit(self, targets: np.ndarray, local: np.ndarray, offsets: np.ndarray, *, root_translation: bool = True,
+            iterations: int = 50, tolerance: float = 1e-7):
+        """Levenberg-Marquardt on L frames at once.
+
+        targets : (L, n, 3); local : (L, K, 4) unit xyzw start; offsets : (L, 3) root
+        translations tau. Returns (local (L, K, 4), offsets (L, 3), history
+        (steps + 1, L) RMS, steps (L,)). A frame stops when a step lowers its
+        objective by less than ``tolerance`` of itself, MAX_REJECTIONS steps in a
+        row fail to lower it, or its RMS falls below 1e-6 of the skeleton's size.
+        """
+        L, K, n = targets.shape[0], self.num_bones, self.num_vertices
+        d = self.device
+        targets_d = wp.array(targets.astype(np.float32), dtype=wp.vec3, device=d)
+        state = FitState(wp.array(local.astype(np.float32), dtype=wp.quat, device=d),
+                         wp.array(offsets.astype(np.float32), dtype=wp.vec3, device=d))
+        local, offsets = local.copy(), offsets.copy()
+        damping = np.full(L, 1e-3)
+        rejected = np.zeros(L, np.int64)  # consecutive rejected steps
+        done = np.zeros(L, bool)
+        steps = np.zeros(L, np.int64)
+        floor = (1e-6 * self.skeleton.size) ** 2 * n / 2  # near float32 rounding of the shapes
+        value, grad = self.gradient(state, targets_d)
+        history = [np.sqrt(2 * value / n)]
+        P = self.num_unknowns
+        for _ in range(iterations):
+            done |= value <= floor
+            if done.all():
+                break
+            hessian, _ = self.normal_equations(state.rotations, state.translations)
+            if not root_translation:
+                hessian[:, 3 * K:, :] = 0
+                hessian[:, :, 3 * K:] = 0
+                hessian[:, 3 * K:, 3 * K:] = np.eye(3)
+                grad[:, 3 * K:] = 0
+            diagonal = np.einsum("lii->li", hessian)
+            scale = diagonal.max(axis=1, keepdims=True)
+            system = hessian + (damping[:, None] * diagonal + 1e-9 * scale)[:, :, None] * np.eye(P)
+            step = -np.linalg.solve(system, grad[:, :, None])[..., 0]
+            step[done] = 0
+            new_value, new_local, new_offsets = self.trial(state, step, targets_d)
+            better = (new_value < value) & ~done
+            converged = better & (value - new_value <= tolerance * value)
+            steps += ~done
+            local[better], offsets[better] = new_local[better], new_offsets[better]
+            damping = np.where(better, np.maximum(damping / 3, 1e-9), damping * 4)
+            rejected = np.where(better, 0, rejected + 1)
+            # MAX_REJECTIONS in a row: no step lowers the float32 objective any more
+            done |= converged | (rejected >= MAX_REJECTIONS)
+            state = FitState(wp.array(local.astype(np.float32), dtype=wp.quat, device=d),
+                             wp.array(offsets.astype(np.float32), dtype=wp.vec3, device=d))
+            value, grad = self.gradient(state, targets_d)
+            history.append(np.sqrt(2 * np.maximum(value, 0) / n))
+        return local, offsets, np.array(history), steps
+
+
+@dataclass
+class FitState:
+    """Device state of a batch: relative rotations (L, K) wp.quat, root offsets (L,)
+    wp.vec3, and the global transforms of the last taped pass."""
+
+    local: "wp.array"
+    offsets: "wp.array"
+    rotations: "wp.array" = None
+    translations: "wp.array" = None
+
+
+def bones_below(parents: np.ndarray) -> np.ndarray:
+    """(K, K) int32: [j, b] = 1 when bone b is bone j or one of its descendants."""
+    K = len(parents)
+    below = np.eye(K, dtype=np.int32)
+    for b in range(K):
+        j = parents[b]
+        while j >= 0:
+            below[j, b] = 1
+            j = parents[j]
+    return below
+
+
+def influence_chains(ids: np.ndarray, weights: np.ndarray, below: np.ndarray) -> np.ndarray:
+    """(n, A) int32: per vertex, every bone at or above one of its weighted influences
+    (the bones whose rotation moves it), ascending, padded with -1."""
+    n = ids.shape[0]
+    moves = np.zeros((n, below.shape[0]), bool)
+    for m in range(ids.shape[1]):
+        hit = weights[:, m] > 0
+        moves[hit] |= below[:, ids[hit, m]].T.astype(bool)
+    A = max(1, int(moves.sum(axis=1).max(initial=1)))
+    chains = np.full((n, A), -1, np.int32)
+    rows, cols = np.nonzero(moves)
+    slot = np.arange(len(rows)) - np.searchsorted(rows, rows)
+    chains[rows, slot] = cols
+    return chains
+
+
+def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init=None, init_root_position=None,
+             root_translation: bool = True, iterations: int = 50, tolerance: float = 1e-7, warm_start: bool | None = None,
+             device=None) -> PoseFit:
+    """Bone rotations and root translation whose LBS or DQS shape best matches a target.
+
+    skinner_or_character : a Skinner with a skeleton, or a Character (its own weights:
+        the file's, or harmonic weights from its handles; 4 influences per vertex)
+    target_vertices : (n, 3) one target, or (L, n, 3) a sequence, in the rest mesh's
+        vertex order
+    init : None (the rest pose), (K, 4) or (L, K, 4) relative rotations xyzw to start from
+    init_root_position : None (the rest position), (3,) or (L, 3), as PoseFit.root_position
+    root_translation : also fit the root translation (else it stays at its start)
+    iterations : most Levenberg-Marquardt steps per frame
+    warm_start : a sequence starts each frame from the last frame's fit (default when
+        ``init`` has no frame axis); False fits all frames at once from ``init``
+    device : for a Character (a Skinner brings its own)
+
+    Returns PoseFit (arrays without the L axis for one (n, 3) target).
+    """
+    skinner = _skinner(skinner_or_character, device)
+    fitter = PoseFitter(skinner, method)
+    K, n = fitter.num_bones, fitter.num_vertices
+    targets = np.asarray(target_vertices, dtype=np.float64)
+    single = targets.ndim == 2
+    if single:
+        targets = targets[None]
+    if targets.ndim != 3 or targets.shape[1:] != (n, 3):
+        raise ValueError(f"target_vertices: expected (n, 3) or (L, n, 3) with n = {n} (the mesh's vertices), found {np.shape(target_vertices)}")
+    if not np.all(np.isfinite(targets)):
+        bad = np.argwhere(~np.isfinite(targets))[0]
+        raise ValueError(f"target_vertices: NaN or infinite value at {tuple(int(i) for i in bad)}")
+    L = targets.shape[0]
+    local = _start_rotations(init, L, K)
+    head = fitter.skeleton.heads[fitter.root_bone]
+    offsets = _start_offsets(init_root_position, L) - head if init_root_position is not None else np.zeros((L, 3))
+    if warm_start is None:
+        warm_start = L > 1 and (init is None or np.ndim(init) == 2)
+    if warm_start:
+        results = []
+        start_local, start_offset = local[:1], offsets[:1]
+        for frame in range(L):
+            out = fitter.fit(targets[frame:frame + 1], start_local, start_offset, root_translation=root_translation,
+                             iterations=iterations, tolerance=tolerance)
+            results.append(out)
+            start_local, start_offset = out[0], out[1]
+        local = np.concatenate([r[0] for r in results])
+        offsets = np.concatenate([r[1] for r in results])
+        depth = max(len(r[2]) for r in results)
+        history = np.concatenate([np.vstack([r[2], np.repeat(r[2][-1:], depth - len(r[2]), 0)]) for r in results], axis=1)
+        steps = np.concatenate([r[3] for r in results])
+    else:
+        parts = []
+        B = fitter.frames_per_batch
+        for lo in range(0, L, B):
+            parts.append(fitter.fit(targets[lo:lo + B], local[lo:lo + B], offsets[lo:lo + B], root_translation=root_translation,
+                                    iterations=iterations, tolerance=tolerance))
+        local = np.concatenate([p[0] for p in parts])
+        offsets = np.concatenate([p[1] for p in parts])
+        depth = max(len(p[2]) for p in parts)
+        history = np.concatenate([np.vstack([p[2], np.repeat(p[2][-1:], depth - len(p[2]), 0)]) for p in parts], axis=1)
+        steps = np.concatenate([p[3] for p in parts])
+    local = local / np.linalg.norm(local, axis=-1, keepdims=True)
+    fit = PoseFit(local, offsets + head, history[-1].copy(), history, steps, method)
+    if single:
+        fit = PoseFit(fit.rotations[0], fit.root_position[0], float(fit.residual[0]), fit.history[:, 0], int(fit.iterations[0]), method)
+    return fit
+
+
+def _skinner(source, device) -> Skinner:
+    if isinstance(source, Skinner):
+        return source
+    from .character import Character
+    from .playback import default_weights
+
+    if not isinstance(source, Character):
+        raise TypeError(f"fit_pose takes a Skinner or a Character, found {type(source).__name__}")
+    return Skinner(source.mesh, default_weights(source), skeleton=source.skeleton, device=device)
+
+
+def _start_rotations(init, L: int, K: int) -> np.ndarray:
+    if init is None:
+        q = np.zeros((L, K, 4))
+        q[..., 3] = 1.0
+        return q
+    q = validate_quaternions(init, name="init")
+    if q.shape == (K, 4):
+        return np.repeat(q[None], L, axis=0)
+    if q.shape != (L, K, 4):
+        raise ValueError(f"init: expected ({K}, 4) or ({L}, {K}, 4) rotations, found {q.shape}")
+    return q
+
+
+def _start_offsets(root_position, L: int) -> np.ndarray:
+    r = np.asarray(root_position, dtype=np.float64)
+    if r.shape == (3,):
+        r = np.repeat(r[None], L, axis=0)
+    if r.shape != (L, 3):
+        raise ValueError(f"init_root_position: expected (3,) or ({L}, 3), found {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise ValueError("init_root_position contains NaN or infinite values")
+    return r
