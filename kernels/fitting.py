@@ -13,12 +13,14 @@ moves by w_j x (p - c_j), so the LBS Jacobian of vertex i has the 3x3 blocks
 DQS has blocks of its own (dqs_jacobian_blocks, by the chain rule through the
 blend's normalization); J^T J and J^T r are summed from the blocks.
 
-The residual kernels are 2-D (frame, vertex) launches without the chunking
+The taped kernels (compose_level, residual_*) are 2-D launches without the chunking
 ``start`` of kernels/skinning.py: their adjoints add into per-bone gradients, which
-must not race across CPU threads.
+must not race across CPU threads. The Jacobian kernels are 1-D over frames x vertices
+with ``start``, chunked on whole frames.
 """
 import warp as wp
 
+from .indexing import split_index
 from .quaternion import blended_dual_quat_transform_point, dual_from_rotation_translation
 
 #: Most influences per vertex the differentiable kernels take. The loop over them has
@@ -153,11 +155,12 @@ def lbs_jacobian_blocks(
     heads: wp.array(dtype=wp.vec3),  # (K,) rest heads
     rotations: wp.array2d(dtype=wp.quat),  # (L, K) global rotations
     translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    start: int,
     blocks: wp.array3d(dtype=wp.mat33),  # out (L, n, A) dv_i / dw_j per chain slot
 ):
     """J_ij = -[s_ij]x, s_ij = sum over influences b below j of w_ib (R_b v0 + t_b - c_j),
     c_j bone j's posed head."""
-    frame, i = wp.tid()
+    frame, i = split_index(wp.tid() + start, rest.shape[0])
     v0 = rest[i]
     for a in range(chains.shape[1]):
         j = chains[i, a]
@@ -201,13 +204,14 @@ def dqs_jacobian_blocks(
     heads: wp.array(dtype=wp.vec3),  # (K,)
     rotations: wp.array2d(dtype=wp.quat),  # (L, K)
     translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    start: int,
     blocks: wp.array3d(dtype=wp.mat33),  # out (L, n, A) dv_i / dw_j per chain slot
 ):
     """Exact DQS blocks: turning bone j's subtree by w about c_j moves each of its dual
     quaternions by (1/2 w q, 1/2 (w q_d + (c_j x w) q)) (pure quaternions w, c_j x w), so
     the blend moves by the same map of its partial sum over the bones below j; the
     normalized blend's point follows by the chain rule (blended_point_derivative)."""
-    frame, i = wp.tid()
+    frame, i = split_index(wp.tid() + start, rest.shape[0])
     v0 = rest[i]
     pivot = rotations[frame, bone_ids[i, 0]]
     real = wp.quat(0.0, 0.0, 0.0, 0.0)
@@ -264,13 +268,16 @@ def accumulate_normal_equations(
     chains: wp.array2d(dtype=wp.int32),  # (n, A)
     blocks: wp.array3d(dtype=wp.mat33),  # (L, n, A) J_ij
     residuals: wp.array2d(dtype=wp.vec3),  # (L, n)
+    start: int,
     hessian: wp.array3d(dtype=wp.float32),  # in/out (L, 3K+3, 3K+3) zeroed: J^T J
     gradient: wp.array2d(dtype=wp.float32),  # in/out (L, 3K+3) zeroed: J^T r
 ):
     """Add vertex i's J_i^T J_i and J_i^T r_i, J_i = [J_i1 ... J_iK | I] (dv_i / dtau = I:
     moving every root moves every vertex). Unknowns: 3 per bone (rows 3j..3j+2), then the
-    root translation (rows 3K..3K+2)."""
-    frame, i = wp.tid()
+    root translation (rows 3K..3K+2). Only the blocks on and above the block diagonal are
+    added (chains ascend, so slot a <= b means bone ja <= jb); the caller mirrors them.
+    Launch aligned to whole frames: the adds into one frame's sums must not race."""
+    frame, i = split_index(wp.tid() + start, residuals.shape[1])
     root = hessian.shape[1] - 3
     r = residuals[frame, i]
     add_block(hessian, frame, root, root, wp.identity(n=3, dtype=float))
@@ -279,13 +286,12 @@ def accumulate_normal_equations(
     for a in range(chains.shape[1]):
         ja = chains[i, a]
         if ja >= 0:
-            block_a = blocks[frame, i, a]
-            ga = wp.transpose(block_a) * r
+            block_t = wp.transpose(blocks[frame, i, a])
+            ga = block_t * r
             for c in range(3):
                 wp.atomic_add(gradient, frame, 3 * ja + c, ga[c])
-            add_block(hessian, frame, 3 * ja, root, wp.transpose(block_a))
-            add_block(hessian, frame, root, 3 * ja, block_a)
-            for b in range(chains.shape[1]):
+            add_block(hessian, frame, 3 * ja, root, block_t)
+            for b in range(a, chains.shape[1]):
                 jb = chains[i, b]
                 if jb >= 0:
-                    add_block(hessian, frame, 3 * ja, 3 * jb, wp.transpose(block_a) * blocks[frame, i, b])
+                    add_block(hessian, frame, 3 * ja, 3 * jb, block_t * blocks[frame, i, b])

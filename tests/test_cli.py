@@ -129,7 +129,7 @@ def test_hand_render_fps():
 
 def test_help_lists_every_command():
     r = run("--help")
-    for command in ("demo", "info", "weights", "render", "bench"):
+    for command in ("demo", "info", "weights", "render", "export", "fit", "bench"):
         assert command in r.stdout
     r = run("render", "--help")
     for option in ("--method", "--compare", "--duration", "--fps", "--out", "--device", "--size"):
@@ -234,3 +234,35 @@ def test_ctrl_c_exits_130_and_leaves_no_file(demo_folder, tmp_path, delay):
     assert p.returncode == 130, (p.returncode, err)
     assert err.strip().splitlines()[-1] == "warpskin: interrupted"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_fit_command_recovers_a_pose(demo_folder, tmp_path):
+    """Targets made by LBS of the folder's own frames: `warpskin fit` writes rotations and
+    root positions whose LBS shapes match the targets, in the pose.dmat / rootpos.dmat
+    layouts that the folder reader takes back."""
+    import warpskin as ws
+    from warpskin.playback import default_weights
+
+    c = ws.load_character(demo_folder)
+    sk = ws.Skinner(c.mesh, default_weights(c), skeleton=c.skeleton, device="cpu")
+    frames = [2, 4]
+    R, t = ws.forward_kinematics(c.skeleton, c.animation.rotations[frames], c.animation.root_positions[frames])
+    targets = sk.lbs(R, t)
+    paths = []
+    for j, shape in enumerate(targets):
+        paths.append(tmp_path / f"target{j}.obj")
+        ws.write_obj(paths[-1], shape, c.mesh.faces)
+    out = tmp_path / "fitted.dmat"
+    r = run("fit", str(demo_folder), *map(str, paths), "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "after" in r.stdout and "fitted-rootpos.dmat" in r.stdout
+    q = ws.read_dmat(out).reshape(2, c.skeleton.num_bones, 4)
+    root = ws.read_dmat(tmp_path / "fitted-rootpos.dmat")
+    fitted = sk.lbs(*ws.forward_kinematics(c.skeleton, q, root, root_motion="root_head"))
+    assert np.abs(fitted - targets).max() <= 1e-4 * c.skeleton.size
+
+    r = run("fit", str(demo_folder), str(paths[0]), "--out", str(tmp_path / "x.txt"))
+    assert r.returncode == 2 and "must end in .dmat" in r.stderr
+    ws.write_obj(tmp_path / "small.obj", c.mesh.vertices[:10], np.array([[0, 1, 2]]))
+    r = run("fit", str(demo_folder), str(tmp_path / "small.obj"), "--out", str(out))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "10 vertices" in r.stderr

@@ -162,7 +162,8 @@ def angle_errors(skeleton, q_fit, root_fit, q_true, root_true):
 
 
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
-def test_random_rig_recovered_from_rest(device, rng, method):
+@pytest.mark.parametrize("gradient", ["closed-form", "tape"])
+def test_random_rig_recovered_from_rest(device, rng, method, gradient):
     skeleton, rest, ids, w = random_rig(rng, K=8, n=400, k=4)
     q_true = random_pose(rng, 8, np.pi / 2)
     root_true = skeleton.heads[skeleton.roots[0]] + 0.3 * rng.normal(size=3)
@@ -170,7 +171,7 @@ def test_random_rig_recovered_from_rest(device, rng, method):
     mesh = ws.Mesh(rest, np.zeros((0, 3), dtype=np.int64))
     sk = ws.Skinner(mesh, None, influences=(ids, w, 8), skeleton=skeleton, device=device)
     target = (sk.lbs(R, t) if method == "lbs" else sk.dqs(R, t))[0]
-    fit = fit_pose(sk, target, method=method)
+    fit = fit_pose(sk, target, method=method, gradient=gradient)
     size = skeleton.size
     assert fit.residual <= 1e-5 * size
     assert np.abs(fit.history[-1] - fit.residual) == 0 and fit.history[0] > fit.residual

@@ -92,6 +92,9 @@ _EXPORTS = {
     "save_gltf": "gltf_export",
     "save_usd": "usd_export",
     "iter_frames": "playback",
+    "fit_pose": "fitting",
+    "PoseFit": "fitting",
+    "PoseFitter": "fitting",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

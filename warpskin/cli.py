@@ -319,6 +319,37 @@ def _baked_frames(character, method, args, chunk=16):
 BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "blender_check")
 
 
+def cmd_fit(args):
+    from .character import load_character
+    from .fitting import fit_pose
+    from .io import read_obj, write_dmat
+    from .skinning import Skinner
+
+    out = check_output(args.out, (".dmat",))
+    rootpos = Path(args.rootpos) if args.rootpos else out.with_name(f"{out.stem}-rootpos.dmat")
+    check_output(rootpos, (".dmat",))
+    c = load_character(args.folder)
+    n = c.mesh.num_vertices
+    targets = []
+    for path in args.targets:
+        mesh = read_obj(path)
+        if mesh.num_vertices != n:
+            raise CommandError(f"{path}: {mesh.num_vertices} vertices, the character's rest mesh {n} (a target lists the same vertices in the same order)")
+        targets.append(mesh.vertices)
+    W = _weights_for(c, args.weights, progress=not args.no_progress)
+    skinner = Skinner(c.mesh, W, skeleton=c.skeleton, device=args.device)
+    start = time.perf_counter()
+    fit = fit_pose(skinner, np.stack(targets), method=args.method, root_translation=not args.fixed_root, iterations=args.iterations)
+    seconds = time.perf_counter() - start
+    write_dmat(out, fit.rotations.reshape(-1, 4))
+    write_dmat(rootpos, fit.root_position)
+    size = c.skeleton.size
+    for path, rms, steps in zip(args.targets, fit.residual, fit.iterations):
+        print(f"{path}: RMS distance {rms:.4g} ({100 * rms / size:.3g}% of the skeleton's size) after {steps} steps")
+    print(f"wrote {out.resolve()} ({len(targets)} x {c.skeleton.num_bones} rotations, {args.method.upper()}) and {rootpos.resolve()} "
+          f"(root positions) in {seconds:.2f} s")
+
+
 def cmd_bench(args):
     import importlib.util
     import runpy
@@ -395,6 +426,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("fit", help="fit the pose whose LBS or DQS shape best matches target meshes (.obj), and save it as .dmat")
+    p.add_argument("folder", help="character folder (or .gltf/.glb file) whose rest mesh the targets share")
+    p.add_argument("targets", nargs="+", help="target .obj files, the rest mesh's vertices in the same order; several: a sequence, "
+                                             "each frame starting from the last fit")
+    p.add_argument("--out", required=True, help="rotations, one row of xyzw per bone and frame (.dmat, the pose.dmat layout)")
+    p.add_argument("--rootpos", help="root positions (.dmat, the rootpos.dmat layout; default OUT-rootpos.dmat beside --out)")
+    p.add_argument("--method", choices=("lbs", "dqs"), default="lbs", help="skinning the fit matches (default lbs)")
+    p.add_argument("--weights", help="weights file (.npz/.dmat) instead of the character's own")
+    p.add_argument("--fixed-root", action="store_true", help="keep the root at its rest position (fit rotations only)")
+    p.add_argument("--iterations", type=int, default=50, help="most Levenberg-Marquardt steps per frame (default 50)")
+    p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
+    p.add_argument("--no-progress", action="store_true", help="no progress messages")
+    p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("bench", help="run a benchmark: warpskin bench [NAME] -- OPTIONS (default run, e.g. warpskin bench -- --quick)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to bench/run.py")

@@ -91,13 +91,15 @@ def _thread_pool() -> ThreadPoolExecutor:
 
 
 def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: int | None = None,
-           min_items: int = CPU_CHUNK_MIN_ITEMS) -> None:
+           min_items: int = CPU_CHUNK_MIN_ITEMS, align: int = 1) -> None:
     """Launch a 1-D ``kernel`` over ``count`` items, chunked over CPU threads.
 
     ``inputs`` excludes the trailing ``start`` argument, which this adds.
     ``threads`` (default :func:`cpu_threads`) only matters on the CPU; 1 means a
     single launch. On CUDA it is always one launch. ``min_items``: smaller launches
     run as one chunk (lower it for kernels whose items are heavy, e.g. FK frames).
+    ``align``: chunk bounds fall on multiples of it, e.g. the vertex count for a
+    kernel whose threads of one frame add into that frame's sums.
     """
     if count <= 0:
         return
@@ -108,7 +110,8 @@ def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: 
         return
     # compile/load before the threads race to do it
     wp.load_module(kernel.module, device=device)
-    bounds = np.linspace(0, count, threads + 1).astype(np.int64)
+    bounds = np.linspace(0, count // align, threads + 1).astype(np.int64) * align
+    bounds[-1] = count
     pool = _thread_pool()
     futures = [
         pool.submit(

@@ -4,10 +4,12 @@ For each target frame the unknowns are the bones' rotations and the root
 translation; the objective is 1/2 sum_i |v_i(pose) - target_i|^2 with v the LBS
 or DQS shape. Each Levenberg-Marquardt step takes
 
-- the gradient from wp.Tape, through the forward-kinematics kernel (one launch
-  per depth of the bone forest) and the residual kernel of the method;
 - the Gauss-Newton matrix J^T J from the method's Jacobian in closed form
-  (kernels/fitting.py: 3x3 blocks per vertex and bone above it);
+  (kernels/fitting.py: 3x3 blocks per vertex and bone above it), and J^T r from the
+  same blocks; or, with gradient="tape", the gradient from wp.Tape through the
+  forward-kinematics kernel (one launch per depth of the bone forest) and the
+  residual kernel of the method (the same numbers; the taped pass costs 1.5x per
+  step on the hand, bench/fitting.py);
 
 and solves the (3K + 3)-unknown system per frame on the host. All frames of a
 batch share every launch.
@@ -140,22 +142,46 @@ class PoseFitter:
         state.rotations, state.translations = rotations, translations
         return value, grad.astype(np.float64)
 
+    def linearize(self, state: "FitState", targets, gradient: str = "tape"):
+        """Objective (L,), gradient (L, 3K+3) and J^T J (L, 3K+3, 3K+3) at ``state``.
+
+        gradient "tape": through wp.Tape (:meth:`gradient`); "closed-form": J^T r from the
+        same Jacobian blocks as J^T J, which saves the taped pass (equal to float32
+        rounding; tests/test_fitting.py checks both against central differences)."""
+        if gradient == "tape":
+            value, grad = self.gradient(state, targets)
+            hessian, _ = self.normal_equations(state.rotations, state.translations)
+            return value, grad, hessian
+        if gradient != "closed-form":
+            raise ValueError(f"gradient must be 'tape' or 'closed-form', found {gradient!r}")
+        L, K = state.local.shape
+        d = self.device
+        rotations = wp.empty((L, K), dtype=wp.quat, device=d)
+        translations = wp.empty((L, K), dtype=wp.vec3, device=d)
+        self.compose(state.local, wp.zeros((L, K), dtype=wp.vec3, device=d), state.offsets, rotations, translations)
+        residuals = wp.empty((L, self.num_vertices), dtype=wp.vec3, device=d)
+        self.residuals(rotations, translations, targets, residuals)
+        hessian, grad = self.normal_equations(rotations, translations, residuals)
+        return self.objective(residuals), grad, hessian
+
     def normal_equations(self, rotations, translations, residuals=None):
         """J^T J (L, 3K+3, 3K+3) of the method at the given global transforms, and J^T r
         (L, 3K+3) when residuals (L, n) are given (zeros otherwise)."""
         L = rotations.shape[0]
         n, P, d = self.num_vertices, self.num_unknowns, self.device
         blocks = wp.empty((L, n, self.chain_length), dtype=wp.mat33, device=d)
-        wp.launch(self.jacobian_kernel, dim=(L, n),
-                  inputs=[self.rest, self.bone_ids, self.bone_weights, self.chains, self.below, self.heads, rotations, translations],
-                  outputs=[blocks], device=d)
+        dev.launch(self.jacobian_kernel, L * n,
+                   [self.rest, self.bone_ids, self.bone_weights, self.chains, self.below, self.heads, rotations, translations],
+                   [blocks], device=d, align=n)
         hessian = wp.zeros((L, P, P), dtype=wp.float32, device=d)
         gradient = wp.zeros((L, P), dtype=wp.float32, device=d)
         if residuals is None:
             residuals = wp.zeros((L, n), dtype=wp.vec3, device=d)
-        wp.launch(kf.accumulate_normal_equations, dim=(L, n), inputs=[self.chains, blocks, residuals],
-                  outputs=[hessian, gradient], device=d)
-        return hessian.numpy().astype(np.float64), gradient.numpy().astype(np.float64)
+        dev.launch(kf.accumulate_normal_equations, L * n, [self.chains, blocks, residuals], [hessian, gradient], device=d, align=n)
+        upper = hessian.numpy().astype(np.float64)
+        block = np.arange(P) // 3
+        strictly_upper = block[:, None] < block[None, :]
+        return upper + np.swapaxes(upper * strictly_upper, 1, 2), gradient.numpy().astype(np.float64)
 
     def trial(self, state: "FitState", step: np.ndarray, targets):
         """Objective (L,) and relative rotations (L, K, 4) after ``step`` (L, 3K+3)."""
@@ -174,8 +200,8 @@ class PoseFitter:
 
     # ------------------------------------------------------------------ solve
     def fit(self, targets: np.ndarray, local: np.ndarray, offsets: np.ndarray, *, root_translation: bool = True,
-            iterations: int = 50, tolerance: float = 1e-7):
-        """Levenberg-Marquardt on L frames at once.
+            iterations: int = 50, tolerance: float = 1e-7, gradient: str = "closed-form"):
+        """Levenberg-Marquardt on L frames at once (gradient: see :meth:`linearize`).
 
         targets : (L, n, 3); local : (L, K, 4) unit xyzw start; offsets : (L, 3) root
         translations tau. Returns (local (L, K, 4), offsets (L, 3), history
@@ -194,14 +220,13 @@ class PoseFitter:
         done = np.zeros(L, bool)
         steps = np.zeros(L, np.int64)
         floor = (1e-6 * self.skeleton.size) ** 2 * n / 2  # near float32 rounding of the shapes
-        value, grad = self.gradient(state, targets_d)
+        value, grad, hessian = self.linearize(state, targets_d, gradient)
         history = [np.sqrt(2 * value / n)]
         P = self.num_unknowns
         for _ in range(iterations):
             done |= value <= floor
             if done.all():
                 break
-            hessian, _ = self.normal_equations(state.rotations, state.translations)
             if not root_translation:
                 hessian[:, 3 * K:, :] = 0
                 hessian[:, :, 3 * K:] = 0
@@ -223,7 +248,7 @@ class PoseFitter:
             done |= converged | (rejected >= MAX_REJECTIONS)
             state = FitState(wp.array(local.astype(np.float32), dtype=wp.quat, device=d),
                              wp.array(offsets.astype(np.float32), dtype=wp.vec3, device=d))
-            value, grad = self.gradient(state, targets_d)
+            value, grad, hessian = self.linearize(state, targets_d, gradient)
             history.append(np.sqrt(2 * np.maximum(value, 0) / n))
         return local, offsets, np.array(history), steps
 
@@ -269,7 +294,7 @@ def influence_chains(ids: np.ndarray, weights: np.ndarray, below: np.ndarray) ->
 
 def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init=None, init_root_position=None,
              root_translation: bool = True, iterations: int = 50, tolerance: float = 1e-7, warm_start: bool | None = None,
-             device=None) -> PoseFit:
+             gradient: str = "closed-form", device=None) -> PoseFit:
     """Bone rotations and root translation whose LBS or DQS shape best matches a target.
 
     skinner_or_character : a Skinner with a skeleton, or a Character (its own weights:
@@ -282,6 +307,8 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
     iterations : most Levenberg-Marquardt steps per frame
     warm_start : a sequence starts each frame from the last frame's fit (default when
         ``init`` has no frame axis); False fits all frames at once from ``init``
+    gradient : "closed-form" (default: J^T r from the Jacobian blocks that also give
+        J^T J, one pass less per step) or "tape" (through wp.Tape); the same numbers
     device : for a Character (a Skinner brings its own)
 
     Returns PoseFit (arrays without the L axis for one (n, 3) target).
@@ -309,7 +336,7 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
         start_local, start_offset = local[:1], offsets[:1]
         for frame in range(L):
             out = fitter.fit(targets[frame:frame + 1], start_local, start_offset, root_translation=root_translation,
-                             iterations=iterations, tolerance=tolerance)
+                             iterations=iterations, tolerance=tolerance, gradient=gradient)
             results.append(out)
             start_local, start_offset = out[0], out[1]
         local = np.concatenate([r[0] for r in results])
@@ -322,7 +349,7 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
         B = fitter.frames_per_batch
         for lo in range(0, L, B):
             parts.append(fitter.fit(targets[lo:lo + B], local[lo:lo + B], offsets[lo:lo + B], root_translation=root_translation,
-                                    iterations=iterations, tolerance=tolerance))
+                                    iterations=iterations, tolerance=tolerance, gradient=gradient))
         local = np.concatenate([p[0] for p in parts])
         offsets = np.concatenate([p[1] for p in parts])
         depth = max(len(p[2]) for p in parts)
