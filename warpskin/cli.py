@@ -1,4 +1,4 @@
-"""The ``warpskin`` command: demo, info, weights, render, bench.
+"""The ``warpskin`` command: demo, info, weights, render, export, fit, bench.
 
 Bad input prints one line ``warpskin: error: ...`` on stderr and exits with 2.
 """
@@ -316,7 +316,7 @@ def _baked_frames(character, method, args, chunk=16):
     return chunks(), anim.num_frames
 
 
-BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "blender_check")
+BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check")
 
 
 def cmd_fit(args):
