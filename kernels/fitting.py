@@ -295,3 +295,38 @@ def accumulate_normal_equations(
                 jb = chains[i, b]
                 if jb >= 0:
                     add_block(hessian, frame, 3 * ja, 3 * jb, block_t * blocks[frame, i, b])
+
+
+@wp.kernel(enable_backward=False)
+def accumulate_weight_systems(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    candidates: wp.array2d(dtype=wp.int32),  # (n, C) bones each vertex's weights may use
+    rotations: wp.array2d(dtype=wp.quat),  # (L, K) global rotations
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    targets: wp.array2d(dtype=wp.vec3),  # (L, n)
+    start: int,
+    offsets: wp.array2d(dtype=wp.vec3),  # scratch (n, C): this frame's R_c v0 + t_c - target
+    gram: wp.array3d(dtype=wp.float32),  # out (n, C, C) sum over frames of q_a . q_b
+):
+    """Per vertex, the Gram matrix of q_lc = R_c v0 + t_c - target_l over all frames l:
+    with weights summing to 1, the LBS error of frame l is sum_c w_c q_lc, so
+    sum_l |error_l|^2 = w^T G w (the weight solve's quadratic form). One thread per
+    vertex, looping over the frames; the scratch row is the thread's own."""
+    i = wp.tid() + start
+    v0 = rest[i]
+    C = candidates.shape[1]
+    for a in range(C):
+        for b in range(C):
+            gram[i, a, b] = 0.0
+    for frame in range(targets.shape[0]):
+        target = targets[frame, i]
+        for a in range(C):
+            c = candidates[i, a]
+            offsets[i, a] = wp.quat_rotate(rotations[frame, c], v0) + translations[frame, c] - target
+        for a in range(C):
+            qa = offsets[i, a]
+            for b in range(a, C):
+                gram[i, a, b] = gram[i, a, b] + wp.dot(qa, offsets[i, b])
+    for a in range(C):
+        for b in range(a + 1, C):
+            gram[i, b, a] = gram[i, a, b]

@@ -95,6 +95,8 @@ _EXPORTS = {
     "fit_pose": "fitting",
     "PoseFit": "fitting",
     "PoseFitter": "fitting",
+    "fit_weights": "decomposition",
+    "WeightFit": "decomposition",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
