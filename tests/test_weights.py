@@ -113,7 +113,7 @@ def test_weights_without_libigl_cholesky(monkeypatch):
     monkeypatch.setitem(sys.modules, "igl", None)  # import igl now raises ImportError
     c = demo_character(segments=10, rings=12)
     solver = HarmonicSolver(c.mesh, c.handles, num_bones=3)
-    assert type(solver._factor).__name__ == "SuperLU"
+    assert solver.engine == "SuperLU"
     np.testing.assert_allclose(solver.solve(), dense_reference(c.mesh, c.handles, 3), atol=1e-9)
 
 

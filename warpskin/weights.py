@@ -31,6 +31,43 @@ class UnhandledPiecesError(ValueError):
     """Raised when connected pieces of the mesh hold no handle vertex."""
 
 
+def attach_orphan_pieces(mesh: Mesh, bone_of: np.ndarray, edges, unhandled: str, skeleton) -> list:
+    """Connected pieces without any handle vertex: UnhandledPiecesError (unhandled="error"),
+    or each attached rigidly to its nearest bone, with a warning: ``bone_of`` (n,) is set
+    to that bone on the piece's vertices. Returns the attachments [(vertex ids, bone)]."""
+    pieces = face_pieces(mesh.num_vertices, mesh.faces, edges=edges)
+    handled = np.zeros(pieces.max() + 1, dtype=bool)
+    handled[pieces[bone_of >= 0]] = True
+    orphans = np.flatnonzero(~handled)
+    if not orphans.size:
+        return []
+    members = [np.flatnonzero(pieces == p) for p in orphans]
+    described = ", ".join(f"{len(v)} vertices (e.g. vertex {v[0]})" for v in members[:10])
+    more = "" if len(members) <= 10 else f" and {len(members) - 10} more"
+    if unhandled == "error":
+        raise UnhandledPiecesError(
+            f"{len(members)} connected pieces of the mesh hold no handle vertex, so their weights are "
+            f"undefined: {described}{more}. Add handles there, or pass the skeleton (unhandled='nearest') "
+            f"to attach each piece rigidly to its nearest bone."
+        )
+    if skeleton is None:
+        raise ValueError("unhandled='nearest' needs the skeleton to find each piece's nearest bone")
+    from .handles import segment_distances
+
+    attachments, chosen = [], []
+    for v in members:
+        bone = int(np.argmin(segment_distances(mesh.vertices[v], skeleton.heads, skeleton.tails).min(axis=0)))
+        bone_of[v] = bone
+        attachments.append((v, bone))
+        chosen.append(f"{len(v)} vertices (vertex {v[0]}) -> bone {bone}")
+    warnings.warn(
+        f"{len(members)} mesh pieces hold no handle vertex; attached rigidly to the nearest bone: "
+        + "; ".join(chosen[:10]) + more,
+        stacklevel=3,
+    )
+    return attachments
+
+
 class HarmonicSolver:
     """One factorization of the (bi)harmonic system for a mesh and its handles.
 
@@ -71,36 +108,7 @@ class HarmonicSolver:
         bone_of = self.handles.copy()
         # one cotangent pass: it also tells the pieces which faces are degenerate
         edges = cotangent_edges(mesh.vertices, mesh.faces)
-        pieces = face_pieces(n, mesh.faces, edges=edges)
-        handled = np.zeros(pieces.max() + 1, dtype=bool)
-        handled[pieces[bone_of >= 0]] = True
-        orphans = np.flatnonzero(~handled)
-        self.attachments = []
-        if orphans.size:
-            members = [np.flatnonzero(pieces == p) for p in orphans]
-            described = ", ".join(f"{len(v)} vertices (e.g. vertex {v[0]})" for v in members[:10])
-            more = "" if len(members) <= 10 else f" and {len(members) - 10} more"
-            if unhandled == "error":
-                raise UnhandledPiecesError(
-                    f"{len(members)} connected pieces of the mesh hold no handle vertex, so their weights are "
-                    f"undefined: {described}{more}. Add handles there, or pass the skeleton (unhandled='nearest') "
-                    f"to attach each piece rigidly to its nearest bone."
-                )
-            if skeleton is None:
-                raise ValueError("unhandled='nearest' needs the skeleton to find each piece's nearest bone")
-            from .handles import segment_distances
-
-            chosen = []
-            for v in members:
-                bone = int(np.argmin(segment_distances(mesh.vertices[v], skeleton.heads, skeleton.tails).min(axis=0)))
-                bone_of[v] = bone
-                self.attachments.append((v, bone))
-                chosen.append(f"{len(v)} vertices (vertex {v[0]}) -> bone {bone}")
-            warnings.warn(
-                f"{len(members)} mesh pieces hold no handle vertex; attached rigidly to the nearest bone: "
-                + "; ".join(chosen[:10]) + more,
-                stacklevel=2,
-            )
+        self.attachments = attach_orphan_pieces(mesh, bone_of, edges, unhandled, skeleton)
         self.empty_bones = np.setdiff1d(np.arange(K), bone_of[bone_of >= 0])
         if self.empty_bones.size:
             warnings.warn(
@@ -111,21 +119,28 @@ class HarmonicSolver:
         self.constrained = np.flatnonzero(bone_of >= 0)
         self.free = np.flatnonzero(bone_of < 0)
         self._bone_of = bone_of
-
-        if order == 1:
-            # only the free rows are needed: assemble them alone
-            L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, bone_of < 0, edges=edges)
-            Q_ff, Q_fc = -L_ff, -L_fc
-        else:
-            L = cotangent_laplacian(mesh.vertices, mesh.faces, edges=edges)
-            mass = barycentric_mass(mesh.vertices, mesh.faces).diagonal()
-            # a vertex whose faces all have zero area has no mass; give it a tiny one
-            floor = 1e-12 * (mass.mean() if mass.size else 1.0)
-            Q = (L @ sp.diags(1.0 / np.maximum(mass, floor)) @ L).tocsr()
-            Q_ff, Q_fc = Q[self.free][:, self.free], Q[self.free][:, self.constrained]
-        self._Q_fc = Q_fc.tocsr()
+        Q_ff, self._Q_fc = self._free_system(edges)
         # factored once, solved once: sparse Cholesky beats SuperLU here (sparse_solve.py)
         self._factor = cholesky(Q_ff) if self.free.size else None
+
+    def _free_system(self, edges):
+        """The energy's rows at the free vertices, split by column: (Q_ff, Q_fc) CSR."""
+        mesh = self.mesh
+        if self.order == 1:
+            # only the free rows are needed: assemble them alone
+            L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, self._bone_of < 0, edges=edges)
+            return -L_ff, (-L_fc).tocsr()
+        L = cotangent_laplacian(mesh.vertices, mesh.faces, edges=edges)
+        mass = barycentric_mass(mesh.vertices, mesh.faces).diagonal()
+        # a vertex whose faces all have zero area has no mass; give it a tiny one
+        floor = 1e-12 * (mass.mean() if mass.size else 1.0)
+        Q = (L @ sp.diags(1.0 / np.maximum(mass, floor)) @ L).tocsr()
+        return Q[self.free][:, self.free], Q[self.free][:, self.constrained].tocsr()
+
+    @property
+    def engine(self) -> str | None:
+        """Which factorization solves the free system (its class name; None without free vertices)."""
+        return None if self._factor is None else type(self._factor).__name__
 
     def boundary_values(self) -> np.ndarray:
         """(c, K) float64 one-hot values at the constrained vertices."""
