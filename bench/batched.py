@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run as harness  # noqa: E402
+import harness  # noqa: E402
+import skinning  # noqa: E402
 import warp as wp  # noqa: E402
 
 import warpskin as ws  # noqa: E402
@@ -29,14 +30,14 @@ TILES = (1, 2, 4, 8, 16)
 
 
 def bench(device, n, L, K=50, k=4):
-    V, influences, q, t = harness.synthetic_rig(n, K, L, k=k, coherent=True)
+    V, influences, q, t = skinning.synthetic_rig(n, K, L, k=k, coherent=True)
     sk = ws.Skinner(ws.Mesh(V, np.zeros((0, 3), dtype=np.int64)), None, influences=influences, device=device)
     pose = sk.pose(q, t)
     rest, ids, w = sk.device_arrays()
     out = wp.empty(L * n, dtype=wp.vec3, device=device)
-    nbytes = harness.lbs_bytes(n, k, L, K)
+    nbytes = skinning.lbs_bytes(n, k, L, K)
     inner = 1 if wp.get_device(device).is_cpu else harness.STREAMED_LAUNCHES
-    copy = harness.COPY_BW.get(str(device))
+    copy = harness.RESULTS.copy_bandwidth.get(str(device))
     for method, plain, tiled, extra in (("lbs", ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
                                         ("dqs", ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
         for T in TILES:

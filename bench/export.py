@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run as harness  # noqa: E402
+import harness  # noqa: E402
 
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402

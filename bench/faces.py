@@ -13,11 +13,48 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run as harness  # noqa: E402
+import harness  # noqa: E402
+import numpy as np  # noqa: E402
 import warp as wp  # noqa: E402
 
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
+from warpskin import sparse_solve  # noqa: E402
+
+
+def bench_faces(device, label, sk, pose):
+    """Per-face: rotation kernel, rhs kernel, and the solve, against one back-substitution."""
+    st = sk.stitcher
+    m, n = sk.mesh.num_faces, sk.mesh.num_vertices
+    face_q = wp.empty(m, dtype=wp.quat, device=sk.device)
+    rot = harness.timeit(lambda: sk.face_rotations_device(pose, face_q), device=sk.device)
+    rhs = harness.timeit(lambda: st.right_hand_side(face_q, 1), device=sk.device)
+    fixed = sk.anchor_positions(pose)
+    rhs_host = st.right_hand_side(face_q, 1).numpy().reshape(1, n, 3).astype(np.float64)
+    solve = harness.host_time(lambda: st.solve(rhs_host, fixed))
+    B = np.random.default_rng(0).normal(size=(st.free.size, 3))
+    superlu = sparse_solve.superlu_spd(st.free_system)
+    backsub = harness.host_time(lambda: superlu.solve(B))
+    whole = harness.host_time(lambda: sk.faces(pose))
+    harness.record(device=str(device), case=label, method="face: rotations kernel", vertices=n, frames=1, ms_per_frame=1e3 * rot, note=f"{m} faces")
+    harness.record(device=str(device), case=label, method="face: rhs kernel", vertices=n, frames=1, ms_per_frame=1e3 * rhs)
+    harness.record(device=str(device), case=label, method="face: solve", vertices=n, frames=1, ms_per_frame=1e3 * solve, ratio=solve / backsub,
+           note=f"ratio = solve / one back-substitution ({1e3 * backsub:.3g} ms)")
+    harness.record(device=str(device), case=label, method="face: whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole, ratio=whole / backsub,
+           note=f"kernels + transfers + solve ({st.engine}), ratio vs one SuperLU back-substitution")
+    # the same frame with the host SuperLU engine (the stitch before cholespy)
+    lu_stitcher = ws.PoissonStitcher(sk.mesh, st.constrained, device=sk.device, engine="superlu")
+    whole_lu = harness.host_time(lambda: lu_stitcher.stitch(sk.face_transforms_device(pose), fixed))
+    harness.record(device=str(device), case=label, method="face: whole frame, SuperLU engine", vertices=n, frames=1, ms_per_frame=1e3 * whole_lu,
+           ratio=whole / whole_lu, note=f"ratio = {st.engine} whole frame / SuperLU whole frame")
+    if pose.num_frames == 1 and st.engine == "cholespy":
+        batch = 32
+        R = np.repeat(pose.rotations, batch, axis=0)
+        t = np.repeat(pose.host_translations, batch, axis=0)
+        pose32 = sk.pose(R, t)
+        whole32 = harness.host_time(lambda: sk.faces(pose32), repeats=3)
+        harness.record(device=str(device), case=label, method="face: 32 frames in one call", vertices=n, frames=batch, ms_per_frame=1e3 * whole32 / batch,
+               note=f"{1e3 * whole32:.4g} ms for all {batch} frames ({st.engine})")
 
 
 def main():
@@ -39,7 +76,7 @@ def main():
         R, t = ws.forward_kinematics(hand.skeleton, hand.animation.rotations[1:2], device=device)
         for label, mesh, weights in (("hand", hand.mesh, W), ("hand upsampled", big, W_big)):
             sk = ws.Skinner(mesh, weights, skeleton=hand.skeleton, device=device)
-            harness.bench_faces(device, label, sk, sk.pose(R, t))
+            bench_faces(device, label, sk, sk.pose(R, t))
             harness.write(args, devices)
 
 

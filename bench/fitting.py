@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run as harness  # noqa: E402
+import harness  # noqa: E402
 import warp as wp  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
@@ -177,7 +177,7 @@ def bench_case(device, name, c, adam_steps):
                        note=f"ratio = this / closed-form per step; {int(steps[0])} steps to {100 * rms[-1]:.2g}% of the size RMS "
                             f"(from {100 * rms[0]:.3g}%), whole fit {1e3 * min(times):.1f} ms")
     ours = per_step["closed-form"]
-    torch = harness._torch()
+    torch = harness.torch_or_none()
     if torch is None:
         return
     tdev = "cpu" if wp.get_device(device).is_cpu else "cuda"

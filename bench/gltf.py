@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run as harness  # noqa: E402
+import harness  # noqa: E402
 import warp as wp  # noqa: E402
 
 import warpskin as ws  # noqa: E402

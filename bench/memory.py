@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run as harness  # noqa: E402
+import harness  # noqa: E402
 
 CASE = r"""
 import json, resource, sys, numpy as np

@@ -113,8 +113,18 @@ def test_weights_without_libigl_cholesky(monkeypatch):
     monkeypatch.setitem(sys.modules, "igl", None)  # import igl now raises ImportError
     c = demo_character(segments=10, rings=12)
     solver = HarmonicSolver(c.mesh, c.handles, num_bones=3)
-    assert solver.engine == "SuperLU"
+    assert solver.factorization == "SuperLU"
     np.testing.assert_allclose(solver.solve(), dense_reference(c.mesh, c.handles, 3), atol=1e-9)
+
+
+def test_superlu_engine_by_name():
+    """engine="superlu" (what the benchmark compares) solves the same system."""
+    c = demo_character(segments=10, rings=12)
+    solver = HarmonicSolver(c.mesh, c.handles, num_bones=3, engine="superlu")
+    assert solver.factorization == "SuperLU"
+    np.testing.assert_allclose(solver.solve(), dense_reference(c.mesh, c.handles, 3), atol=1e-9)
+    with pytest.raises(ValueError, match="engine must be one of"):
+        HarmonicSolver(c.mesh, c.handles, num_bones=3, engine="lu")
 
 
 def test_zero_area_triangles_stay_finite():

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 from .character import validate_handles
 from .mesh import Mesh
 from .operators import barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks, face_pieces
-from .sparse_solve import cholesky
+from .sparse_solve import cholesky, superlu_spd
 
 UNHANDLED_CHOICES = ("auto", "error", "nearest")
 
@@ -68,6 +68,10 @@ def attach_orphan_pieces(mesh: Mesh, bone_of: np.ndarray, edges, unhandled: str,
     return attachments
 
 
+#: Factorizations HarmonicSolver can use.
+ENGINES = ("cholesky", "superlu")
+
+
 class HarmonicSolver:
     """One factorization of the (bi)harmonic system for a mesh and its handles.
 
@@ -81,13 +85,18 @@ class HarmonicSolver:
         "auto" (default, the API and the command line alike): "nearest" when a
         skeleton is given, else "error".
     skeleton : Skeleton, needed for unhandled="nearest"
+    engine : "cholesky" (default: a sparse Cholesky, SuperLU where libigl lacks it) or
+        "superlu" (warpskin.sparse_solve)
 
     Attributes: ``constrained`` (c,) vertex ids with fixed values (handle
     vertices and vertices of attached pieces), ``free`` the rest, and
     ``attachments`` a list of (vertex ids, bone) for the pieces attached rigidly.
     """
 
-    def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None):
+    def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
+                 engine: str = "cholesky"):
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, found {engine!r}")
         if order not in (1, 2):
             raise ValueError(f"order must be 1 (harmonic) or 2 (biharmonic), found {order}")
         if unhandled not in UNHANDLED_CHOICES:
@@ -121,7 +130,8 @@ class HarmonicSolver:
         self._bone_of = bone_of
         Q_ff, self._Q_fc = self._free_system(edges)
         # factored once, solved once: sparse Cholesky beats SuperLU here (sparse_solve.py)
-        self._factor = cholesky(Q_ff) if self.free.size else None
+        factor = cholesky if engine == "cholesky" else superlu_spd
+        self._factor = factor(Q_ff) if self.free.size else None
 
     def _free_system(self, edges):
         """The energy's rows at the free vertices, split by column: (Q_ff, Q_fc) CSR."""
@@ -138,7 +148,7 @@ class HarmonicSolver:
         return Q[self.free][:, self.free], Q[self.free][:, self.constrained].tocsr()
 
     @property
-    def engine(self) -> str | None:
+    def factorization(self) -> str | None:
         """Which factorization solves the free system (its class name; None without free vertices)."""
         return None if self._factor is None else type(self._factor).__name__
 
@@ -176,13 +186,14 @@ SOLVE_BLOCK = 4
 
 
 def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
-                     progress=None) -> np.ndarray:
+                     progress=None, engine: str = "cholesky") -> np.ndarray:
     """(n, K) float64 harmonic (order=1) or biharmonic (order=2) skinning weights.
 
     Rows sum to 1; a bone without handle vertices gets a zero column and a
     warning. See :class:`HarmonicSolver` for the arguments.
     """
-    return HarmonicSolver(mesh, handles, num_bones=num_bones, order=order, unhandled=unhandled, skeleton=skeleton).solve(progress=progress)
+    return HarmonicSolver(mesh, handles, num_bones=num_bones, order=order, unhandled=unhandled, skeleton=skeleton,
+                          engine=engine).solve(progress=progress)
 
 
 def face_weights(faces, weights) -> np.ndarray:

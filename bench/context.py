@@ -1,0 +1,49 @@
+"""Context-aware deformation benchmarks: per vertex against LBS, the pose-space
+weights, and per face (unposing the examples once, the blend kernel, whole frames)."""
+from __future__ import annotations
+
+import harness
+import numpy as np
+import warp as wp
+
+import warpskin as ws
+
+
+def bench_context(device, c):
+    """Context-aware deformation of a character with examples: per vertex (one
+    frame and the whole animation per launch, against LBS) and per face."""
+    W = harness.character_weights(c)
+    cd = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples, device=device)
+    n, J = c.mesh.num_vertices, cd.num_examples
+    rot, rootpos = c.animation.rotations, c.animation.root_positions
+    R, t = ws.forward_kinematics(c.skeleton, rot, rootpos, device=device)
+    a = cd.weights_for(rot)
+    for frames in (1, len(rot)):
+        pose = cd.skinner.pose(R[:frames], t[:frames])
+        a_dev = wp.array(a[:frames].astype(np.float32), dtype=wp.float32, device=device)
+        out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+        lbs, ctx, ratio = harness.paired(lambda: cd.skinner.lbs_device(pose, out), lambda: cd.vertices_device(pose, a_dev, out), device=device)
+        nbytes = n * (12 + 8 * cd.skinner.num_influences + 12 * J) + frames * n * 12
+        row = dict(device=str(device), case=c.name, method="context per vertex", vertices=n, bones=c.skeleton.num_bones, frames=frames,
+                   ms_per_frame=1e3 * ctx / frames, mvert_per_s=n * frames / ctx / 1e6, gb_per_s=nbytes / ctx / 1e9, ratio=ratio,
+                   note=f"ratio = context / LBS kernel time; {J} examples")
+        row["pct_copy"] = harness.RESULTS.pct_copy(device, row["gb_per_s"])
+        harness.record(**row)
+    host_weights = harness.host_time(lambda: cd.weights_for(rot))
+    harness.record(device="cpu", case=c.name, method="context pose-space weights", frames=len(rot), ms_per_frame=1e3 * host_weights / len(rot),
+           note=f"host numpy, {J} examples")
+    build = harness.host_time(cd.unpose_examples_per_face, repeats=1, warmup=0)
+    harness.record(device=str(device), case=c.name, method="context per face: unpose examples", ms_per_frame=1e3 * build,
+           note="once per character: face rotations, J Poisson stitches, gradients, polar factors")
+    pose = cd.skinner.pose(R[:1], t[:1])
+    face_q = cd.skinner.face_rotations_device(pose)
+    a1 = a[:1]
+    for blend in ("polar", "linear"):
+        blend_t = harness.timeit(lambda: cd.face_matrices_device(face_q, a1, face_blend=blend), device=device)
+        whole = harness.host_time(lambda: cd.deform(rot[:1], rootpos[:1], method="face", face_blend=blend))
+        harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): blend kernel", vertices=n, frames=1, ms_per_frame=1e3 * blend_t,
+               note=f"{c.mesh.num_faces} faces")
+        harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole,
+               note="FK + weights + kernels + transfers + solve")
+
+

@@ -1,0 +1,222 @@
+"""The benchmarks' timing harness and results table (every bench/*.py uses it).
+
+Every timing: warm-up first (Warp compiles on first launch), synchronize before
+reading the clock, median of repeats; :func:`paired` alternates two calls so that a
+machine whose speed drifts affects both sides of a ratio alike. Rows go to
+:data:`RESULTS`, which writes NAME.md (a table) and NAME.json.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+import warpskin as ws
+from warpskin import device as dev
+
+SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA", Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
+#: GPU skinning rows time this many launches back to back, then synchronize
+STREAMED_LAUNCHES = 20
+
+
+def results_dir() -> Path:
+    """bench/results in a source checkout; ./warpskin-bench-results for an installed package."""
+    here = Path(__file__).resolve().parent
+    if (here.parent / "pyproject.toml").is_file():
+        return here / "results"
+    return Path.cwd() / "warpskin-bench-results"
+
+
+def timeit(fn, *, device, repeats=7, warmup=2, inner=1):
+    """Median seconds of one call of fn (synchronized), over repeats of ``inner`` calls."""
+    for _ in range(warmup):
+        fn()
+    wp.synchronize_device(device)
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        wp.synchronize_device(device)
+        samples.append((time.perf_counter() - start) / inner)
+    return statistics.median(samples)
+
+
+def paired(fn_a, fn_b, *, device, repeats=11, warmup=2, inner=1):
+    """Median seconds of fn_a and fn_b, and the median of their paired ratios
+    b / a. The two are timed alternately, so a machine whose speed drifts (a
+    shared or throttled CPU) affects both sides of each ratio alike."""
+    for _ in range(warmup):
+        fn_a()
+        fn_b()
+    wp.synchronize_device(device)
+
+    def once(fn):
+        start = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        wp.synchronize_device(device)
+        return (time.perf_counter() - start) / inner
+
+    a, b = [], []
+    for _ in range(repeats):
+        a.append(once(fn_a))
+        b.append(once(fn_b))
+    return statistics.median(a), statistics.median(b), statistics.median([y / x for x, y in zip(a, b)])
+
+
+def host_time(fn, repeats=5, warmup=1):
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples)
+
+
+@dataclass
+class Row:
+    """One line of a results table (None: the column is blank)."""
+
+    device: str
+    case: str
+    method: str
+    vertices: int | None = None
+    bones: int | None = None
+    frames: int | None = None
+    ms_per_frame: float | None = None
+    mvert_per_s: float | None = None
+    gb_per_s: float | None = None
+    pct_copy: float | None = None
+    ratio: float | None = None
+    note: str | None = None
+
+    def cells(self) -> list[str]:
+        return [f"{v:.4g}" if isinstance(v, float) else ("" if v is None else str(v)) for v in dataclasses.astuple(self)]
+
+
+COLUMNS = tuple(f.name for f in dataclasses.fields(Row))
+
+
+class Results:
+    """The rows of one benchmark run, the copy bandwidth of each device (for the
+    %-of-copy column) and a row counter at the foot of the terminal."""
+
+    def __init__(self):
+        self.rows: list[Row] = []
+        self.copy_bandwidth: dict[str, float] = {}
+        self.progress = None
+
+    def start_progress(self, enabled: bool = True):
+        """Count rows on a bar at the foot of the terminal while the table prints above it."""
+        from warpskin.progress import bar
+
+        self.progress = bar(None, "benchmark", unit="row", enabled=enabled)
+
+    def pct_copy(self, device, gb_per_s: float) -> float | None:
+        """gb_per_s as a percentage of the device's copy bandwidth, when measured."""
+        bw = self.copy_bandwidth.get(str(device))
+        return 100 * gb_per_s / bw if bw else None
+
+    def record(self, **fields) -> Row:
+        row = Row(**fields)
+        self.rows.append(row)
+        line = " | ".join(row.cells())
+        if self.progress is not None and not self.progress.disable:
+            self.progress.write(line)
+            self.progress.update(1)
+        else:
+            print(line, flush=True)
+        return row
+
+    def write(self, args, devices):
+        """NAME.md and NAME.json at args.out (default bench/results/<date>-<cpu|gpu>)."""
+        names = []
+        for d in devices:
+            dd = wp.get_device(d)
+            names.append(dd.name if not dd.is_cpu else _cpu_name())
+        stamp = time.strftime("%Y-%m-%d")
+        label = "gpu" if any(not wp.get_device(d).is_cpu for d in devices) else "cpu"
+        out = Path(args.out) if args.out else results_dir() / f"{stamp}-{label}"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        meta = dict(date=stamp, devices=devices, device_names=names, warp=wp.config.version, numpy=np.__version__,
+                    torch=getattr(torch_or_none(), "__version__", None), cpu_threads=dev.cpu_threads(), command=" ".join(sys.argv),
+                    python=platform.python_version())
+        rows = [{k: v for k, v in dataclasses.asdict(r).items() if v is not None} for r in self.rows]
+        out.with_suffix(".json").write_text(json.dumps(dict(meta=meta, rows=rows), indent=1))
+        lines = [f"# warpskin benchmark, {stamp}", "", "| " + " | ".join(f"{k}: {v}" for k, v in meta.items()) + " |", "",
+                 "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+        lines += ["| " + " | ".join(r.cells()) + " |" for r in self.rows]
+        out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+        print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.json')}")
+
+
+#: The run's results: every bench module records here.
+RESULTS = Results()
+record = RESULTS.record
+write = RESULTS.write
+
+
+def bench_copy(device):
+    """Device-to-device copy bandwidth (bytes read + written) for the %-of-copy column."""
+    n = 256 * 1024 * 1024 // 4
+    a = wp.zeros(n, dtype=wp.float32, device=device)
+    b = wp.empty(n, dtype=wp.float32, device=device)
+    sec = timeit(lambda: wp.copy(b, a), device=device, repeats=11, inner=5)
+    bw = 2 * n * 4 / sec / 1e9
+    RESULTS.copy_bandwidth[str(device)] = bw
+    record(device=str(device), case="copy 256 MiB", method="wp.copy", gb_per_s=bw, note="device-to-device, read + write")
+
+
+
+def torch_or_none():
+    """The torch module, or None where it is not installed (a peer, never a dependency)."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    return torch
+
+
+def load(name):
+    """A shared character by folder or file name, its loading warnings silenced."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ws.load_character(SHARED / name)
+
+
+_CHARACTER_WEIGHTS: dict[str, np.ndarray] = {}
+
+
+def character_weights(c):
+    """Harmonic weights of a character from its handles, solved once per run."""
+    if c.name not in _CHARACTER_WEIGHTS:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _CHARACTER_WEIGHTS[c.name] = ws.harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest")
+    return _CHARACTER_WEIGHTS[c.name]
+
+
+def _cpu_name() -> str:
+    """The processor's model name (platform.processor() is often empty on Linux)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
