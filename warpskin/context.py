@@ -254,8 +254,7 @@ class ContextDeformer:
         disp = wp.empty((J, n), dtype=wp.vec3, device=self.device)
         det = wp.empty((J, n), dtype=wp.float32, device=self.device)
         rest, ids, w = sk.device_arrays()
-        dev.launch(kc.unpose_vertices, J * n, [rest, points, ids, w, pose.matrices, pose.translations],
-                   [disp, det], device=self.device, threads=sk.threads)
+        sk.launcher.launch(kc.unpose_vertices, J * n, [rest, points, ids, w, pose.matrices, pose.translations], [disp, det])
         det = det.numpy()
         bad = np.argwhere(np.abs(det) < SINGULAR_DETERMINANT)
         if bad.size:
@@ -307,9 +306,8 @@ class ContextDeformer:
         transforms (L frames), pose_weights (L, J) float32 on the device."""
         sk, n = self.skinner, self.mesh.num_vertices
         out = wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device) if out is None else out
-        dev.launch(kc.deform_vertices, pose.num_frames * n,
-                   [*sk.device_arrays(), pose.matrices, pose.translations, self._displacements, pose_weights],
-                   [out], device=self.device, threads=sk.threads)
+        sk.launcher.launch(kc.deform_vertices, pose.num_frames * n,
+                           [*sk.device_arrays(), pose.matrices, pose.translations, self._displacements, pose_weights], [out])
         return out
 
     # ------------------------------------------------------------ per face
@@ -338,7 +336,7 @@ class ContextDeformer:
         to_example = deformation_gradients(V0, np.stack([e.mesh.vertices for e in self.examples]), F)
         unposing = np.swapaxes(R_f, -1, -2) @ to_example  # R_f^-1 D_jf
         anchors = sk.anchors
-        unposed = stitcher.stitch(unposing, V0[anchors][None] + self.displacements[:, anchors], threads=sk.threads)
+        unposed = stitcher.stitch(unposing, V0[anchors][None] + self.displacements[:, anchors])
         T = deformation_gradients(V0, unposed, F)
         Q, S = polar_decomposition(T)
         rotvec = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(J, m, 3)
@@ -369,9 +367,9 @@ class ContextDeformer:
         a_dev = dev.to_warp(a, wp.float32, device=d, name="pose weights")
         out = wp.empty(L * m, dtype=wp.mat33, device=d)
         if face_blend == "linear":
-            dev.launch(kc.blend_face_gradients, L * m, [face_rotations, a_dev, T_dev], [out], device=d, threads=self.skinner.threads)
+            self.skinner.launcher.launch(kc.blend_face_gradients, L * m, [face_rotations, a_dev, T_dev], [out])
         else:
-            dev.launch(kc.blend_face_polar, L * m, [face_rotations, a_dev, rv_dev, S_dev], [out], device=d, threads=self.skinner.threads)
+            self.skinner.launcher.launch(kc.blend_face_polar, L * m, [face_rotations, a_dev, rv_dev, S_dev], [out])
         return out
 
     def _deform_faces(self, pose, a, face_blend) -> np.ndarray:
@@ -383,7 +381,7 @@ class ContextDeformer:
         matrices = self.face_matrices_device(face_q, a, face_blend=face_blend)
         # the anchors move with their own per-vertex correction, so examples stay reproduced there
         corrections = np.einsum("lj,jcd->lcd", a, self.displacements[:, sk.anchors])
-        return stitcher.stitch(matrices, sk.anchor_positions(pose, corrections), threads=sk.threads)
+        return stitcher.stitch(matrices, sk.anchor_positions(pose, corrections))
 
 
 def context_deform(character, weights, rotations=None, root_positions=None, *, method: str = "vertex", device=None, **options) -> np.ndarray:

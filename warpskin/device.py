@@ -137,6 +137,20 @@ def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: 
         raise
 
 
+class Launcher:
+    """Where a model's kernels run: a Warp device and, on the CPU, how many threads
+    split one launch (None: every core). Skinner, PoissonStitcher and ContextDeformer
+    each hold one and launch through it."""
+
+    def __init__(self, device=None, threads: int | None = None):
+        self.device = get_device(device)
+        self.threads = threads
+
+    def launch(self, kernel, count: int, inputs: list, outputs: list, *, min_items: int = CPU_CHUNK_MIN_ITEMS, align: int = 1) -> None:
+        """:func:`launch` on this device with these threads."""
+        launch(kernel, count, inputs, outputs, device=self.device, threads=self.threads, min_items=min_items, align=align)
+
+
 def to_warp(array, dtype, *, device, name: str = "array") -> "wp.array":
     """Copy a host array to ``device`` as Warp ``dtype``.
 

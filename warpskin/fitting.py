@@ -74,7 +74,7 @@ class PoseFitter:
             raise ValueError(f"fitting takes at most {kf.MAX_FIT_INFLUENCES} influences per vertex, "
                              f"the Skinner has {skinner.num_influences} (Skinner(..., max_influences=4))")
         self.skinner, self.skeleton, self.method = skinner, skeleton, method
-        self.device = skinner.device
+        self.device, self.launcher = skinner.device, skinner.launcher
         self.num_bones = skeleton.num_bones
         self.num_vertices = skinner.mesh.num_vertices
         self.num_unknowns = 3 * self.num_bones + 3
@@ -170,14 +170,15 @@ class PoseFitter:
         L = rotations.shape[0]
         n, P, d = self.num_vertices, self.num_unknowns, self.device
         blocks = wp.empty((L, n, self.chain_length), dtype=wp.mat33, device=d)
-        dev.launch(self.jacobian_kernel, L * n,
-                   [self.rest, self.bone_ids, self.bone_weights, self.chains, self.below, self.heads, rotations, translations],
-                   [blocks], device=d, align=n)
+        # chunks on whole frames: the accumulation adds into per-frame sums
+        self.launcher.launch(self.jacobian_kernel, L * n,
+                             [self.rest, self.bone_ids, self.bone_weights, self.chains, self.below, self.heads, rotations, translations],
+                             [blocks], align=n)
         hessian = wp.zeros((L, P, P), dtype=wp.float32, device=d)
         gradient = wp.zeros((L, P), dtype=wp.float32, device=d)
         if residuals is None:
             residuals = wp.zeros((L, n), dtype=wp.vec3, device=d)
-        dev.launch(kf.accumulate_normal_equations, L * n, [self.chains, blocks, residuals], [hessian, gradient], device=d, align=n)
+        self.launcher.launch(kf.accumulate_normal_equations, L * n, [self.chains, blocks, residuals], [hessian, gradient], align=n)
         upper = hessian.numpy().astype(np.float64)
         block = np.arange(P) // 3
         strictly_upper = block[:, None] < block[None, :]

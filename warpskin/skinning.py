@@ -184,8 +184,8 @@ class Skinner:
             raise ValueError(f"influences: bone ids must lie in 0..{num_bones - 1}")
         self.mesh, self.weights, self.skeleton = mesh, W, skeleton
         self.num_bones = num_bones
-        self.device = dev.get_device(device)
-        self.threads = threads
+        self.launcher = dev.Launcher(device, threads)
+        self.device, self.threads = self.launcher.device, threads
         d = self.device
         self.num_influences = ids.shape[1]
         self._rest = dev.to_warp(mesh.vertices, wp.vec3, device=d)
@@ -233,16 +233,14 @@ class Skinner:
         rest = self._rest if rest is None else rest
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
-            dev.launch(ks.skin_lbs_tiled, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T],
-                       [out], device=self.device, threads=self.threads)
+            self.launcher.launch(ks.skin_lbs_tiled, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T],
+                       [out])
             return out
-        dev.launch(
+        self.launcher.launch(
             ks.skin_lbs,
             pose.num_frames * n,
             [rest, self._ids, self._w, pose.matrices, pose.translations],
             [out],
-            device=self.device,
-            threads=self.threads,
         )
         return out
 
@@ -261,10 +259,9 @@ class Skinner:
         inputs = [rest, self._normals, self._ids, self._w, pose.matrices, pose.translations]
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
-            dev.launch(ks.skin_lbs_with_normals_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [pos, nrm],
-                       device=self.device, threads=self.threads)
+            self.launcher.launch(ks.skin_lbs_with_normals_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [pos, nrm])
         else:
-            dev.launch(ks.skin_lbs_with_normals, n, inputs, [pos, nrm], device=self.device, threads=self.threads)
+            self.launcher.launch(ks.skin_lbs_with_normals, n, inputs, [pos, nrm])
         return self._host(pos, pose.num_frames), self._host(nrm, pose.num_frames)
 
     # ------------------------------------------------------------ DQS
@@ -275,31 +272,27 @@ class Skinner:
         out = self._frames(pose, n) if out is None else out
         rest = self._rest if rest is None else rest
         if pose.scaled:
-            dev.launch(
+            self.launcher.launch(
                 ks.skin_dqs_scaled,
                 pose.num_frames * n,
                 [rest, self._ids, self._w, pose.scale_linear, pose.scale_offset, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
                 [out],
-                device=self.device,
-                threads=self.threads,
             )
             return out
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
-            dev.launch(ks.skin_dqs_tiled, -(-pose.num_frames // T) * n,
+            self.launcher.launch(ks.skin_dqs_tiled, -(-pose.num_frames // T) * n,
                        [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
-                       [out], device=self.device, threads=self.threads)
+                       [out])
             return out
         # on a GPU, 4 influences (the default) take the unrolled kernel, 1.13x to 1.27x
         # faster there; on the CPU the loop is as fast or faster
         unrolled = self.num_influences == 4 and not self.device.is_cpu
-        dev.launch(
+        self.launcher.launch(
             ks.skin_dqs4 if unrolled else ks.skin_dqs,
             pose.num_frames * n,
             [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
             [out],
-            device=self.device,
-            threads=self.threads,
         )
         return out
 
@@ -324,7 +317,7 @@ class Skinner:
         m = self.mesh.num_faces
         ids, w = self._face_influences()
         out = wp.empty(pose.num_frames * m, dtype=wp.quat, device=self.device) if out is None else out
-        dev.launch(kf.average_face_rotations, pose.num_frames * m, [ids, w, pose.quats], [out], device=self.device, threads=self.threads)
+        self.launcher.launch(kf.average_face_rotations, pose.num_frames * m, [ids, w, pose.quats], [out])
         return out
 
     def face_transforms_device(self, pose: BonePose) -> "wp.array":
@@ -335,7 +328,7 @@ class Skinner:
             return face_q
         ids, w = self._face_influences()
         maps = wp.empty(face_q.shape[0], dtype=wp.mat33, device=self.device)
-        dev.launch(kf.scale_face_rotations, face_q.shape[0], [face_q, ids, w, pose.scale_linear], [maps], device=self.device, threads=self.threads)
+        self.launcher.launch(kf.scale_face_rotations, face_q.shape[0], [face_q, ids, w, pose.scale_linear], [maps])
         return maps
 
     def face_rotations(self, rotations, translations=None) -> np.ndarray:
@@ -371,7 +364,7 @@ class Skinner:
         """The prefactored PoissonStitcher on :attr:`stitch_mesh` (built on first use)."""
         from .stitching import PoissonStitcher
 
-        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device)
+        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads)
 
     def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
         """(L, c, 3) positions of the stitching's fixed vertices, A_b (v0 + o) + t_b
@@ -394,7 +387,7 @@ class Skinner:
     def faces(self, rotations, translations=None) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""
         pose = self.pose(rotations, translations)
-        stitched = self.stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), threads=self.threads)
+        stitched = self.stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose))
         vertex_map = self.stitch_mesh[1]
         return stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
 

@@ -41,16 +41,19 @@ class PoissonStitcher:
         SuperLU's host solve is faster (bench/results: whole per-face frame on the
         2-core CPU, cholespy / SuperLU 1.95 on the 1.9k-vertex arm, 1.25 on the hand,
         1.06 on the 18k context-aware character, 0.53 on the 306k upsampled hand).
+    threads : CPU threads for chunked launches (None: every core)
 
     Attributes: ``constrained`` (c,), ``free`` (f,) vertex ids, ``free_system`` the
-    (f, f) scipy matrix factored (K restricted to the free vertices), ``engine``.
+    (f, f) scipy matrix factored (K restricted to the free vertices), ``engine``,
+    ``launcher`` (the device and threads its kernels run with).
     """
 
-    def __init__(self, mesh: Mesh, constrained, *, device=None, engine: str = "auto"):
+    def __init__(self, mesh: Mesh, constrained, *, device=None, engine: str = "auto", threads: int | None = None):
         if engine not in ("auto", "cholespy", "superlu"):
             raise ValueError(f"engine must be 'auto', 'cholespy' or 'superlu', found {engine!r}")
         self.mesh = mesh
-        self.device = dev.get_device(device)
+        self.launcher = dev.Launcher(device, threads)
+        self.device = self.launcher.device
         n = mesh.num_vertices
         c = np.unique(np.asarray(constrained, dtype=np.int64))
         if c.size == 0:
@@ -99,20 +102,18 @@ class PoissonStitcher:
         self._corner_faces = dev.to_warp(order // 3, wp.int32, device=d)
         self._corner_vectors = dev.to_warp(corner_vectors.reshape(-1, 3)[order], wp.vec3, device=d)
 
-    def right_hand_side(self, face_transforms: "wp.array", num_frames: int, *, threads=None) -> "wp.array":
+    def right_hand_side(self, face_transforms: "wp.array", num_frames: int) -> "wp.array":
         """(L*n,) vec3 device array G^T A T for per-face rotations ((L*m,) wp.quat)
         or general per-face linear maps ((L*m,) wp.mat33), on the device."""
         n, m = self.mesh.num_vertices, self.mesh.num_faces
         if face_transforms.shape != (num_frames * m,):
             raise ValueError(f"stitch: expected {num_frames} x {m} face transforms, found shape {face_transforms.shape}")
         rhs = wp.empty(num_frames * n, dtype=wp.vec3, device=self.device)
-        dev.launch(
+        self.launcher.launch(
             kf.gather_poisson_rhs,
             num_frames * n,
             [self._offsets, self._corner_faces, self._corner_vectors, face_transforms, m],
             [rhs],
-            device=self.device,
-            threads=threads,
         )
         return rhs
 
@@ -135,7 +136,7 @@ class PoissonStitcher:
             out[:, self.free] = X.reshape(self.free.size, L, 3).transpose(1, 0, 2)
         return out
 
-    def solve_device(self, rhs: "wp.array", fixed_positions, *, threads=None) -> "wp.array":
+    def solve_device(self, rhs: "wp.array", fixed_positions) -> "wp.array":
         """Back-substitute on the device (engine "cholespy"): rhs (L*n,) vec3 device array
         and fixed positions (L, c, 3) -> positions (L*n,) vec3 device array."""
         if self.engine != "cholespy":
@@ -148,33 +149,33 @@ class PoissonStitcher:
         d = self.device
         fixed_dev = dev.to_warp(fixed.reshape(-1, 3), wp.vec3, device=d, name="fixed positions")
         out = wp.empty(L * n, dtype=wp.vec3, device=d)
-        dev.launch(kf.place_constrained, L * c, [fixed_dev, self._constrained_ids, n], [out], device=d, threads=threads)
+        self.launcher.launch(kf.place_constrained, L * c, [fixed_dev, self._constrained_ids, n], [out])
         block = CHOLESPY_MAX_COLUMNS // 3  # frames per solve call
         for first in range(0, L, block):
             frames = min(block, L - first)
             packed = wp.empty((f, 3 * frames), dtype=wp.float64, device=d)
             solution = wp.zeros((f, 3 * frames), dtype=wp.float64, device=d)
-            dev.launch(kf.pack_free_rhs, f * frames, [rhs, fixed_dev, self._free_ids, *self._coupling, n, c, first], [packed], device=d, threads=threads)
+            self.launcher.launch(kf.pack_free_rhs, f * frames, [rhs, fixed_dev, self._free_ids, *self._coupling, n, c, first], [packed])
             self._device_factor.solve(packed, solution)
-            dev.launch(kf.unpack_free_solution, f * frames, [solution, self._free_ids, n, first], [out], device=d, threads=threads)
+            self.launcher.launch(kf.unpack_free_solution, f * frames, [solution, self._free_ids, n, first], [out])
         return out
 
-    def stitch_device(self, face_transforms, fixed_positions, *, threads=None) -> "wp.array":
+    def stitch_device(self, face_transforms, fixed_positions) -> "wp.array":
         """Positions (L*n,) vec3 on the device from per-face transforms (see :meth:`stitch`)."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         face_transforms = self._face_transforms(face_transforms, fixed.shape[0])
-        rhs = self.right_hand_side(face_transforms, fixed.shape[0], threads=threads)
-        return self.solve_device(rhs, fixed, threads=threads)
+        rhs = self.right_hand_side(face_transforms, fixed.shape[0])
+        return self.solve_device(rhs, fixed)
 
-    def stitch(self, face_transforms, fixed_positions, *, threads=None) -> np.ndarray:
+    def stitch(self, face_transforms, fixed_positions) -> np.ndarray:
         """Positions (L, n, 3) float64 from per-face rotations (L, m, 4) xyzw or linear
         maps (L, m, 3, 3) on the host, or their flat device arrays (L*m,)."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         L = fixed.shape[0]
         if self.engine == "cholespy":
-            return self.stitch_device(face_transforms, fixed, threads=threads).numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
+            return self.stitch_device(face_transforms, fixed).numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
         face_transforms = self._face_transforms(face_transforms, L)
-        rhs = self.right_hand_side(face_transforms, L, threads=threads).numpy().reshape(L, self.mesh.num_vertices, 3)
+        rhs = self.right_hand_side(face_transforms, L).numpy().reshape(L, self.mesh.num_vertices, 3)
         return self.solve(rhs, fixed)
 
     def _face_transforms(self, face_transforms, L: int) -> "wp.array":
