@@ -49,7 +49,7 @@ def bench_faces(device, label, sk, pose):
            ratio=whole / whole_lu, note=f"ratio = {st.engine} whole frame / SuperLU whole frame")
     if pose.num_frames == 1 and st.engine == "cholespy":
         batch = 32
-        R = np.repeat(pose.rotations, batch, axis=0)
+        R = np.repeat(pose.host_rotations, batch, axis=0)
         t = np.repeat(pose.host_translations, batch, axis=0)
         pose32 = sk.pose(R, t)
         whole32 = harness.host_time(lambda: sk.faces(pose32), repeats=3)

@@ -39,7 +39,7 @@ class BonePose:
     """Per-frame bone transforms on a device, in every form the kernels use.
 
     quats (L, K) wp.quat, matrices (L, K) wp.mat33, translations (L, K) wp.vec3,
-    dual_real / dual_dual (L, K) wp.quat; host copies ``rotations`` (L, K, 4),
+    dual_real / dual_dual (L, K) wp.quat; host copies ``host_rotations`` (L, K, 4),
     ``host_linear`` (L, K, 3, 3) and ``host_translations`` (L, K, 3) float64.
     Bones that scale (:meth:`from_matrices`) also carry ``scale_linear`` (L, K)
     wp.mat33 and ``scale_offset`` (L, K) wp.vec3, and ``scaled`` is True; then
@@ -58,14 +58,14 @@ class BonePose:
             raise ValueError("bone transforms contain NaN or infinite values")
         if np.any(norm < 1e-12):
             raise ValueError(f"bone rotation {tuple(int(i) for i in np.argwhere(norm < 1e-12)[0])} has zero length")
-        self.rotations = q / norm[..., None]
+        self.host_rotations = q / norm[..., None]
         self.host_translations = t
         self._host_linear = None
         self.num_frames, self.num_bones = q.shape[:2]
         self.scaled = False
         self.scale_linear = self.scale_offset = None
         L, K = q.shape[:2]
-        self.quats = dev.to_warp(self.rotations, wp.quat, device=device).reshape((L, K))
+        self.quats = dev.to_warp(self.host_rotations, wp.quat, device=device).reshape((L, K))
         self.translations = dev.to_warp(t, wp.vec3, device=device).reshape((L, K))
         self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
         self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
@@ -124,7 +124,7 @@ class BonePose:
             raise ValueError("bone matrices contain NaN or infinite values")
         pose._host_linear = host_linear
         pose.host_translations = offsets.numpy().astype(np.float64)
-        pose.rotations = pose.quats.numpy().astype(np.float64)
+        pose.host_rotations = pose.quats.numpy().astype(np.float64)
         S = scale_linear.numpy()
         pose.scaled = bool(S.size) and float(np.abs(S - np.eye(3)).max()) > rigid_tolerance
         pose.scale_linear, pose.scale_offset = (scale_linear, scale_offset) if pose.scaled else (None, None)
@@ -136,7 +136,7 @@ class BonePose:
         if self._host_linear is None:
             from .rotations import quaternion_to_matrix
 
-            self._host_linear = quaternion_to_matrix(self.rotations)
+            self._host_linear = quaternion_to_matrix(self.host_rotations)
         return self._host_linear
 
 
