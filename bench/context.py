@@ -7,6 +7,8 @@ import numpy as np
 import warp as wp
 
 import warpskin as ws
+from warpskin.kernels import context as kc
+from warpskin.skinning import FRAMES_PER_THREAD
 
 
 def bench_context(device, c):
@@ -29,6 +31,14 @@ def bench_context(device, c):
                    note=f"ratio = context / LBS kernel time; {J} examples")
         row["pct_copy"] = harness.RESULTS.pct_copy(device, row["gb_per_s"])
         harness.record(**row)
+        if frames > 1:
+            # the frame-major kernel (one thread per (frame, vertex)) against the tiled one in use
+            args = [*cd.skinner.device_arrays(), pose.matrices, pose.translations, cd.displacements_device, a_dev]
+            plain = lambda: cd.skinner.launcher.launch(kc.deform_vertices, frames * n, args, [out])  # noqa: E731
+            tiled, plain_t, ratio_t = harness.paired(lambda: cd.vertices_device(pose, a_dev, out), plain, device=device)
+            harness.record(device=str(device), case=c.name, method="context per vertex, frame-major kernel", vertices=n, bones=c.skeleton.num_bones,
+                           frames=frames, ms_per_frame=1e3 * plain_t / frames, ratio=ratio_t,
+                           note=f"ratio = frame-major / tiled ({FRAMES_PER_THREAD} frames per thread) time, median of paired runs")
     host_weights = harness.host_time(lambda: cd.weights_for(rot))
     harness.record(device="cpu", case=c.name, method="context pose-space weights", frames=len(rot), ms_per_frame=1e3 * host_weights / len(rot),
            note=f"host numpy, {J} examples")

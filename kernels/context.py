@@ -11,7 +11,7 @@ float32): rest 12, ids and weights 8k, displacements 12 J, output 12.
 """
 import warp as wp
 
-from .indexing import split_index
+from .indexing import frame_tile, split_index
 from .skinning import blend_affine
 
 
@@ -61,6 +61,32 @@ def deform_vertices(
     for j in range(displacements.shape[0]):
         corrected = corrected + pose_weights[frame, j] * displacements[j, i]
     posed[index] = blended * corrected + offset
+
+
+@wp.kernel
+def deform_vertices_tiled(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, k)
+    weights: wp.array2d(dtype=wp.float32),  # (n, k)
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    displacements: wp.array2d(dtype=wp.vec3),  # (J, n)
+    pose_weights: wp.array2d(dtype=wp.float32),  # (L, J)
+    frames_per_thread: int,  # T: each thread deforms one vertex in T consecutive frames
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """deform_vertices over (frame tiles x vertices), as skin_lbs_tiled: the rest point
+    is read once per tile, the vertex's J displacements stay in cache across its T frames."""
+    n = rest.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, matrices.shape[0])
+    v0 = rest[i]
+    for frame in range(first, last):
+        blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
+        corrected = v0
+        for j in range(displacements.shape[0]):
+            corrected = corrected + pose_weights[frame, j] * displacements[j, i]
+        posed[frame * n + i] = blended * corrected + offset
 
 
 @wp.func

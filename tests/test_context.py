@@ -130,10 +130,13 @@ def test_pose_weights_bad_input(rng):
 
 
 # ---------------------------------------------------------------- per vertex
-def test_vertex_context_against_reference(device, rng):
+@pytest.mark.parametrize("frames", [1, 4, 19])
+def test_vertex_context_against_reference(device, rng, frames):
+    """One frame (one thread per vertex), one partial tile of frames, and 19 frames
+    (two whole tiles of 8 and a partial one) against the float64 reference."""
     c, W, examples = arm_with_examples(rng)
     cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device)
-    poses = np.stack([random_pose(rng, 3) for _ in range(4)])
+    poses = np.stack([random_pose(rng, 3) for _ in range(frames)])
     got = cd.deform(poses)
     want = reference_vertex_context(c.mesh.vertices, dense_pruned(W), c.skeleton, examples, poses, IMQ, cd.pose_weights.scale)
     err = np.abs(got - want).max() / c.mesh.size

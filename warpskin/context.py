@@ -30,7 +30,7 @@ from .kinematics import forward_kinematics
 from .mesh import Mesh
 from .operators import double_areas
 from .rotations import quaternion_to_matrix, validate_quaternions
-from .skinning import Skinner
+from .skinning import FRAMES_PER_THREAD, Skinner
 from warpskin.kernels import context as kc
 
 POSE_KERNELS = {
@@ -202,7 +202,8 @@ class ContextDeformer:
     device, threads : as for :class:`warpskin.Skinner`
 
     Attributes: ``displacements`` (J, n, 3) float64, the unposed per-vertex
-    corrections d_j; ``unposed_examples`` (J, n, 3), the per-face unposed
+    corrections d_j (``displacements_device``: the same, (J, n) wp.vec3, as the
+    kernels read them); ``unposed_examples`` (J, n, 3), the per-face unposed
     examples Sbar_j (built on first per-face use).
     """
 
@@ -225,7 +226,7 @@ class ContextDeformer:
         R, t = forward_kinematics(skeleton, np.stack([e.rotations for e in examples]), device=self.device)
         self._example_pose = self.skinner.pose(R, t)
         self.displacements = self._unpose_vertices()
-        self._displacements = dev.to_warp(self.displacements, wp.vec3, device=self.device, name="displacements")
+        self.displacements_device = dev.to_warp(self.displacements, wp.vec3, device=self.device, name="displacements")
 
     def _checked(self, example, j):
         name = getattr(example, "name", f"example {j}")
@@ -306,8 +307,12 @@ class ContextDeformer:
         transforms (L frames), pose_weights (L, J) float32 on the device."""
         sk, n = self.skinner, self.mesh.num_vertices
         out = wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device) if out is None else out
-        sk.launcher.launch(kc.deform_vertices, pose.num_frames * n,
-                           [*sk.device_arrays(), pose.matrices, pose.translations, self._displacements, pose_weights], [out])
+        inputs = [*sk.device_arrays(), pose.matrices, pose.translations, self.displacements_device, pose_weights]
+        if pose.num_frames > 1:
+            T = FRAMES_PER_THREAD  # tiles of frames, as Skinner's batched LBS and DQS
+            sk.launcher.launch(kc.deform_vertices_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [out])
+        else:
+            sk.launcher.launch(kc.deform_vertices, n, inputs, [out])
         return out
 
     # ------------------------------------------------------------ per face
