@@ -61,14 +61,35 @@ def reference_objective(rig, state_local, offset, x, method):
     return v - target
 
 
-def random_rig(rng, K=6, n=150, k=3):
-    skeleton = random_forest(rng, K, num_roots=2)
+def random_rig(rng, K=6, n=150, k=3, local=False, roots=2):
+    """A random forest, points and k influences per vertex: any k bones, or (local=True)
+    a bone and the bones nearest it in the tree, as on a real mesh (then DQS blends
+    rotations that differ by one joint, far from the hemisphere boundary)."""
+    skeleton = random_forest(rng, K, num_roots=roots)
     rest = rng.normal(size=(n, 3))
-    ids = np.stack([rng.choice(K, size=k, replace=False) for _ in range(n)])
+    if local:
+        hops = tree_distances(skeleton.parents)
+        ids = np.stack([np.argsort(hops[b] + rng.uniform(0, 0.5, K))[:k] for b in rng.integers(0, K, n)])
+    else:
+        ids = np.stack([rng.choice(K, size=k, replace=False) for _ in range(n)])
     w = rng.uniform(0.05, 1, size=(n, k))
     w = -np.sort(-w, axis=1)
     w /= w.sum(1, keepdims=True)
     return skeleton, rest, ids, w
+
+
+def tree_distances(parents):
+    """(K, K) number of joints between two bones along the forest (K + 1 across trees)."""
+    K = len(parents)
+    hops = np.full((K, K), K + 1.0)
+    for a in range(K):
+        hops[a, a] = 0
+    for b, p in enumerate(parents):
+        if p >= 0:
+            hops[b, p] = hops[p, b] = 1
+    for m in range(K):  # Floyd-Warshall on a tiny graph
+        hops = np.minimum(hops, hops[:, m:m + 1] + hops[m:m + 1, :])
+    return hops
 
 
 def fitter_for(rig, method, device):
@@ -164,7 +185,9 @@ def angle_errors(skeleton, q_fit, root_fit, q_true, root_true):
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
 @pytest.mark.parametrize("gradient", ["closed-form", "tape"])
 def test_random_rig_recovered_from_rest(device, rng, method, gradient):
-    skeleton, rest, ids, w = random_rig(rng, K=8, n=400, k=4)
+    # one tree: influences from two trees would blend unrelated rotations (up to 180
+    # degrees apart), which no mesh does; context-aware's three roots are tested below
+    skeleton, rest, ids, w = random_rig(rng, K=8, n=400, k=4, local=True, roots=1)
     q_true = random_pose(rng, 8, np.pi / 2)
     root_true = skeleton.heads[skeleton.roots[0]] + 0.3 * rng.normal(size=3)
     R, t = ws.forward_kinematics(skeleton, q_true, root_true, root_motion="root_head")
@@ -258,21 +281,23 @@ def test_context_aware_examples(device):
 
 
 def test_sequence_warm_start(device, rng):
-    """A short sequence without per-frame starts: each frame starts from the last fit."""
+    """A short sequence without per-frame starts: each frame starts from the last fit,
+    and needs fewer steps than the same frames fitted from the rest pose."""
     c = load_shared("hand")
     from warpskin.playback import default_weights
 
     sk = ws.Skinner(c.mesh, default_weights(c), skeleton=c.skeleton, device=device)
     K = c.skeleton.num_bones
-    base = random_pose(rng, K, 0.8)
-    frames = [(Rotation.from_quat(base) * Rotation.from_rotvec(np.full((K, 3), 0.05 * s))).as_quat() for s in range(4)]
+    base = random_pose(rng, K, 1.5)
+    frames = [(Rotation.from_quat(base) * Rotation.from_rotvec(np.full((K, 3), 0.02 * s))).as_quat() for s in range(4)]
     q_true = np.stack(frames)
     R, t = ws.forward_kinematics(c.skeleton, q_true)
-    fit = fit_pose(sk, sk.lbs(R, t))
-    assert fit.rotations.shape == (4, K, 4)
-    assert fit.residual.max() <= 1e-5 * c.skeleton.size
-    # warm-started frames after the first need fewer steps than the first from rest
-    assert fit.iterations[1:].max() < fit.iterations[0]
+    targets = sk.lbs(R, t)
+    warm = fit_pose(sk, targets)
+    cold = fit_pose(sk, targets, warm_start=False)
+    assert warm.rotations.shape == (4, K, 4)
+    assert warm.residual.max() <= 1e-5 * c.skeleton.size and cold.residual.max() <= 1e-5 * c.skeleton.size
+    assert warm.iterations[1:].sum() < cold.iterations[1:].sum()
 
 
 def test_bad_inputs(rng):
