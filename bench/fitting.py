@@ -8,7 +8,9 @@ Target: the LBS shape of a random pose (every bone up to 90 degrees, the root mo
 steps to converge, the residual reached (RMS, % of the skeleton's size), and for Adam
 the steps it needs to reach the residual that warpskin's fit passes after a few steps.
 
-    python bench/fitting.py [--devices cpu,cuda:0] [--adam-steps 2000] [--out NAME]
+Last, the 394 frames of context-aware fitted in batches from a perturbed start.
+
+    python bench/fitting.py [--devices cpu,cuda:0] [--adam-steps 2000] [--sequence-frames 394] [--out NAME]
 """
 from __future__ import annotations
 
@@ -215,10 +217,35 @@ def bench_case(device, name, c, adam_steps):
                         f"({'-' if ours_to is None else f'{1e3 * ours_to * ours:.0f}'} ms)")
 
 
+def bench_sequence(device, c, frames):
+    """All frames of the character's animation in batched LM (every frame in the same
+    launches), from the file's pose perturbed by up to 0.3 rad per bone."""
+    W = harness.character_weights(c)
+    sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
+    q, root = c.animation.rotations[:frames], c.animation.root_positions[:frames]
+    R, t = ws.forward_kinematics(c.skeleton, q, root, root_motion="root_head")
+    targets = sk.lbs(R, t)
+    L, K = q.shape[:2]
+    rng = np.random.default_rng(0)
+    noise = Rotation.from_rotvec(rng.normal(size=(L * K, 3)) * 0.3 / np.sqrt(3))
+    start = (noise * Rotation.from_quat(q.reshape(-1, 4))).as_quat().reshape(L, K, 4)
+    ws.fit_pose(sk, targets[:2], init=start[:2], init_root_position=root[:2])  # compile
+    begin = time.perf_counter()
+    fit = ws.fit_pose(sk, targets, init=start, init_root_position=root)
+    wp.synchronize_device(device)
+    seconds = time.perf_counter() - begin
+    size = c.skeleton.size
+    harness.record(device=str(device), case=c.name, method="fit LBS: batched frames, perturbed start", vertices=c.mesh.num_vertices, bones=K,
+                   frames=L, ms_per_frame=1e3 * seconds / L,
+                   note=f"{L} frames in batches of {PoseFitter(sk).frames_per_batch}: steps per frame median {int(np.median(fit.iterations))}, "
+                        f"max {int(fit.iterations.max())}; RMS after: max {100 * fit.residual.max() / size:.2g}% of the size; {seconds:.2f} s in all")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--devices", default=None)
     parser.add_argument("--adam-steps", type=int, default=2000)
+    parser.add_argument("--sequence-frames", type=int, default=394, help="frames of context-aware fitted in batches")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
@@ -230,6 +257,8 @@ def main():
         for name in ("hand", "context-aware"):
             bench_case(device, name, harness.load(name), args.adam_steps)
             harness.write(args, devices)
+        bench_sequence(device, harness.load("context-aware"), args.sequence_frames)
+        harness.write(args, devices)
 
 
 if __name__ == "__main__":

@@ -212,22 +212,32 @@ class PoseFitter:
         """
         L, K, n = targets.shape[0], self.num_bones, self.num_vertices
         d = self.device
-        targets_d = wp.array(targets.astype(np.float32), dtype=wp.vec3, device=d)
-        state = FitState(wp.array(local.astype(np.float32), dtype=wp.quat, device=d),
-                         wp.array(offsets.astype(np.float32), dtype=wp.vec3, device=d))
         local, offsets = local.copy(), offsets.copy()
         damping = np.full(L, 1e-3)
         rejected = np.zeros(L, np.int64)  # consecutive rejected steps
         done = np.zeros(L, bool)
         steps = np.zeros(L, np.int64)
         floor = (1e-6 * self.skeleton.size) ** 2 * n / 2  # near float32 rounding of the shapes
-        value, grad, hessian = self.linearize(state, targets_d, gradient)
-        history = [np.sqrt(2 * value / n)]
         P = self.num_unknowns
+
+        def upload(frames):
+            return FitState(wp.array(local[frames].astype(np.float32), dtype=wp.quat, device=d),
+                            wp.array(offsets[frames].astype(np.float32), dtype=wp.vec3, device=d))
+
+        # only the frames still moving take part in each step's launches
+        active = np.arange(L)
+        targets_d = wp.array(targets.astype(np.float32), dtype=wp.vec3, device=d)
+        value = np.zeros(L)
+        value[active], grad, hessian = self.linearize(upload(active), targets_d, gradient)
+        history = [np.sqrt(2 * value / n)]
         for _ in range(iterations):
             done |= value <= floor
-            if done.all():
-                break
+            moving = ~done[active]
+            if not moving.all():
+                active, grad, hessian = active[moving], grad[moving], hessian[moving]
+                if not active.size:
+                    break
+                targets_d = wp.array(targets[active].astype(np.float32), dtype=wp.vec3, device=d)
             if not root_translation:
                 hessian[:, 3 * K:, :] = 0
                 hessian[:, :, 3 * K:] = 0
@@ -235,21 +245,20 @@ class PoseFitter:
                 grad[:, 3 * K:] = 0
             diagonal = np.einsum("lii->li", hessian)
             scale = diagonal.max(axis=1, keepdims=True)
-            system = hessian + (damping[:, None] * diagonal + 1e-9 * scale)[:, :, None] * np.eye(P)
+            system = hessian + (damping[active, None] * diagonal + 1e-9 * scale)[:, :, None] * np.eye(P)
             step = -np.linalg.solve(system, grad[:, :, None])[..., 0]
-            step[done] = 0
-            new_value, new_local, new_offsets = self.trial(state, step, targets_d)
-            better = (new_value < value) & ~done
-            converged = better & (value - new_value <= tolerance * value)
-            steps += ~done
-            local[better], offsets[better] = new_local[better], new_offsets[better]
-            damping = np.where(better, np.maximum(damping / 3, 1e-9), damping * 4)
-            rejected = np.where(better, 0, rejected + 1)
+            new_value, new_local, new_offsets = self.trial(upload(active), step, targets_d)
+            old = value[active]
+            better = new_value < old
+            converged = better & (old - new_value <= tolerance * old)
+            steps[active] += 1
+            improved = active[better]
+            local[improved], offsets[improved] = new_local[better], new_offsets[better]
+            damping[active] = np.where(better, np.maximum(damping[active] / 3, 1e-9), damping[active] * 4)
+            rejected[active] = np.where(better, 0, rejected[active] + 1)
             # MAX_REJECTIONS in a row: no step lowers the float32 objective any more
-            done |= converged | (rejected >= MAX_REJECTIONS)
-            state = FitState(wp.array(local.astype(np.float32), dtype=wp.quat, device=d),
-                             wp.array(offsets.astype(np.float32), dtype=wp.vec3, device=d))
-            value, grad, hessian = self.linearize(state, targets_d, gradient)
+            done[active] |= converged | (rejected[active] >= MAX_REJECTIONS)
+            value[active], grad, hessian = self.linearize(upload(active), targets_d, gradient)
             history.append(np.sqrt(2 * np.maximum(value, 0) / n))
         return local, offsets, np.array(history), steps
 
