@@ -40,6 +40,15 @@ def unpose_vertices(
     displacements[j, i] = d
 
 
+@wp.func
+def corrected_rest(v0: wp.vec3, i: int, frame: int, displacements: wp.array2d(dtype=wp.vec3), pose_weights: wp.array2d(dtype=wp.float32)):
+    """v0_i + sum_j a_j(P) d_ji: the rest point with the pose-space blend of the corrections."""
+    corrected = v0
+    for j in range(displacements.shape[0]):
+        corrected = corrected + pose_weights[frame, j] * displacements[j, i]
+    return corrected
+
+
 @wp.kernel
 def deform_vertices(
     rest: wp.array(dtype=wp.vec3),  # (n,)
@@ -57,10 +66,7 @@ def deform_vertices(
     n = rest.shape[0]
     frame, i = split_index(index, n)
     blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
-    corrected = rest[i]
-    for j in range(displacements.shape[0]):
-        corrected = corrected + pose_weights[frame, j] * displacements[j, i]
-    posed[index] = blended * corrected + offset
+    posed[index] = blended * corrected_rest(rest[i], i, frame, displacements, pose_weights) + offset
 
 
 @wp.kernel
@@ -83,10 +89,7 @@ def deform_vertices_tiled(
     v0 = rest[i]
     for frame in range(first, last):
         blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
-        corrected = v0
-        for j in range(displacements.shape[0]):
-            corrected = corrected + pose_weights[frame, j] * displacements[j, i]
-        posed[frame * n + i] = blended * corrected + offset
+        posed[frame * n + i] = blended * corrected_rest(v0, i, frame, displacements, pose_weights) + offset
 
 
 @wp.func

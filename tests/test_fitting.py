@@ -107,20 +107,27 @@ def device_state(local, offset, device):
 
 
 # ---------------------------------------------------------------- gradients
-@pytest.mark.parametrize("method", ["lbs", "dqs"])
-def test_taped_gradient_matches_central_differences(device, rng, method):
+def random_problem(rng, method, device):
+    """A random rig at a random pose, its target another pose plus noise, and the
+    fitter's device state there: (rig, local, offset, fitter, state, targets)."""
     import warp as wp
 
     skeleton, rest, ids, w = random_rig(rng)
     K = skeleton.num_bones
     local = random_quaternions(rng, (K,))
     offset = rng.normal(size=3)
-    # a target away from the current shape: another pose plus noise
     R2, t2 = reference_globals(skeleton, random_quaternions(rng, (K,)), np.zeros((K, 3)), rng.normal(size=3))
     target = reference_lbs(rest, ids, w, R2, t2) + 0.1 * rng.normal(size=rest.shape)
     rig = (skeleton, rest, ids, w, target)
-    fitter = fitter_for(rig, method, device)
-    value, grad = fitter.gradient(device_state(local, offset, device), wp.array(target[None].astype(np.float32), dtype=wp.vec3, device=device))
+    targets = wp.array(target[None].astype(np.float32), dtype=wp.vec3, device=device)
+    return rig, local, offset, fitter_for(rig, method, device), device_state(local, offset, device), targets
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_taped_gradient_matches_central_differences(device, rng, method):
+    rig, local, offset, fitter, state, targets = random_problem(rng, method, device)
+    K = rig[0].num_bones
+    value, grad = fitter.gradient(state, targets)
 
     P = 3 * K + 3
     r0 = reference_objective(rig, local, offset, np.zeros(P), method)
@@ -141,15 +148,8 @@ def test_gauss_newton_matrix_matches_central_differences(device, rng, method):
     """J^T J and J^T r in closed form against J from central differences."""
     import warp as wp
 
-    skeleton, rest, ids, w = random_rig(rng)
-    K = skeleton.num_bones
-    local = random_quaternions(rng, (K,))
-    offset = rng.normal(size=3)
-    target = rest + rng.normal(size=rest.shape)
-    rig = (skeleton, rest, ids, w, target)
-    fitter = fitter_for(rig, method, device)
-    state = device_state(local, offset, device)
-    targets = wp.array(target[None].astype(np.float32), dtype=wp.vec3, device=device)
+    rig, local, offset, fitter, state, targets = random_problem(rng, method, device)
+    rest, K = rig[1], rig[0].num_bones
     _, taped = fitter.gradient(state, targets)
     residuals = wp.empty((1, len(rest)), dtype=wp.vec3, device=device)
     fitter.residuals(state.rotations, state.translations, targets, residuals)
