@@ -142,7 +142,7 @@ class PoseFitter:
         state.rotations, state.translations = rotations, translations
         return value, grad.astype(np.float64)
 
-    def linearize(self, state: "FitState", targets, gradient: str = "tape"):
+    def linearize(self, state: "FitState", targets, gradient: str = "closed-form"):
         """Objective (L,), gradient (L, 3K+3) and J^T J (L, 3K+3, 3K+3) at ``state``.
 
         gradient "tape": through wp.Tape (:meth:`gradient`); "closed-form": J^T r from the
@@ -185,7 +185,8 @@ class PoseFitter:
         return upper + np.swapaxes(upper * strictly_upper, 1, 2), gradient.numpy().astype(np.float64)
 
     def trial(self, state: "FitState", step: np.ndarray, targets):
-        """Objective (L,) and relative rotations (L, K, 4) after ``step`` (L, 3K+3)."""
+        """After ``step`` (L, 3K+3) from ``state``: objective (L,), relative rotations
+        (L, K, 4) and root offsets (L, 3), float64 host arrays."""
         L, K = state.local.shape
         d = self.device
         increments = wp.array(step[:, : 3 * K].reshape(L, K, 3).astype(np.float32), dtype=wp.vec3, device=d)
