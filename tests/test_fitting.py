@@ -319,3 +319,21 @@ def test_bad_inputs(rng):
     no_skeleton = ws.Skinner(c.mesh, default_weights(c), device="cpu")
     with pytest.raises(ValueError, match="needs the Skinner's skeleton"):
         fit_pose(no_skeleton, c.mesh.vertices)
+
+
+@pytest.mark.parametrize("name", ["Fox.glb", "Soldier.glb"])
+def test_gltf_rig_frame_recovered(device, name):
+    """A frame of a glTF character's own animation (LBS with the file's weights), fitted
+    from the bind pose through the course skeleton model of its joints."""
+    from conftest import SHARED_DATA
+
+    path = SHARED_DATA / "gltf" / name
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    c = ws.load_character(path)
+    target = ws.animate(c, method="lbs", times=[0.7], device=device)[0]
+    sk = ws.Skinner(c.mesh, c.weights, skeleton=c.skeleton, device=device)
+    fit = fit_pose(sk, target, iterations=100)
+    assert fit.residual <= 1e-5 * c.skeleton.size
+    fitted = sk.lbs(*ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))[0]
+    assert np.abs(fitted - target).max() <= 1e-4 * c.skeleton.size
