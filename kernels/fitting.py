@@ -1,5 +1,7 @@
-"""Pose fitting kernels: forward kinematics with pose increments, skinning residuals
-that Warp differentiates (wp.Tape), and the Gauss-Newton matrix of LBS in closed form.
+"""Fitting kernels: forward kinematics with pose increments, skinning residuals that
+Warp differentiates (wp.Tape), the Gauss-Newton matrix of LBS and DQS in closed form
+(warpskin/fitting.py), and the per-vertex Gram matrices of the weight solve
+(warpskin/decomposition.py).
 
 The fit's unknowns per frame are a world-frame rotation increment w_j (3) per bone
 and the root translation tau (3). The increment rotates bone j's subtree about its
@@ -8,7 +10,7 @@ increment applied first). At w = 0 a point p = R_b v + t_b of a descendant b of 
 moves by w_j x (p - c_j), so the LBS Jacobian of vertex i has the 3x3 blocks
 
     dv_i / dw_j = -[s_ij]x,   s_ij = sum over influences b of i below j of w_ib (p_ib - c_j),
-    dv_i / dtau = I,
+    dv_i / dtau = I.
 
 DQS has blocks of its own (dqs_jacobian_blocks, by the chain rule through the
 blend's normalization); J^T J and J^T r are summed from the blocks.
