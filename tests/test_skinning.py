@@ -408,3 +408,24 @@ def test_per_face_welds_split_vertices():
     np.testing.assert_array_equal(frames, frames[:, first[vertex_map]])
     lbs = ws.animate(c, method="lbs", times=[1.0, 3.0], device="cpu")
     assert np.linalg.norm(frames - lbs, axis=-1).mean() < 0.01 * c.mesh.size
+
+
+def test_chunked_cpu_launch_aligns_to_whole_frames(monkeypatch):
+    """device.launch(align=n) splits a frames x n range only between frames, so kernels
+    that add into per-frame sums (the fitting's normal equations) never share a frame
+    across threads; the chunks cover the range once."""
+    from types import SimpleNamespace
+
+    from warpskin import device as dev
+
+    kernel = SimpleNamespace(module=None)  # launches are recorded, not run
+    calls = []
+    monkeypatch.setattr(dev.wp, "load_module", lambda *args, **kwargs: None)
+    monkeypatch.setattr(dev.wp, "launch", lambda kernel, dim, inputs, outputs, device: calls.append((inputs[-1], dim)))
+    for count, align, threads in ((70, 7, 3), (7 * 1000, 1000, 2), (13, 13, 4), (100, 1, 3)):
+        calls.clear()
+        dev.launch(kernel, count, [], [], device="cpu", threads=threads, min_items=1, align=align)
+        spans = sorted(calls)
+        assert spans[0][0] == 0 and sum(d for _, d in spans) == count
+        assert all(a + d == b for (a, d), (b, _) in zip(spans, spans[1:]))
+        assert all(start % align == 0 for start, _ in spans)
