@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +42,7 @@ def main():
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-anchoring")
+    args.out = args.out or harness.default_out("anchoring")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for label, c in characters():
         clip = c.clip()

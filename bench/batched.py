@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -62,9 +61,8 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-batched")
+    devices = harness.devices_from(args.devices)
+    args.out = args.out or harness.default_out("batched")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for device in devices:
         if not wp.get_device(device).is_cpu:

@@ -14,7 +14,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -69,8 +68,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-blender-check")
+    args.out = args.out or harness.default_out("blender-check")
     cases = []
     for name in ("hand", "context-aware"):
         c = harness.load(name)

@@ -13,7 +13,6 @@ import json
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -82,8 +81,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-export-cpu")
+    args.out = args.out or harness.default_out("export-cpu")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for name in ("hand", "context-aware"):
         c = harness.load(name)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -64,9 +63,8 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-faces")
+    devices = harness.devices_from(args.devices)
+    args.out = args.out or harness.default_out("faces")
     hand = harness.load("hand")
     W = ws.harmonic_weights(hand.mesh, hand.handles, skeleton=hand.skeleton, unhandled="nearest")
     big = ws.Mesh(*ws.mesh.upsample(hand.mesh.vertices, hand.mesh.faces, args.vertices))

@@ -249,9 +249,8 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-fitting")
+    devices = harness.devices_from(args.devices)
+    args.out = args.out or harness.default_out("fitting")
     print("device | case | method | vertices | bones | frames | ms/step | | | | ratio | note")
     for device in devices:
         for name in ("hand", "context-aware"):

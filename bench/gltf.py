@@ -14,7 +14,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -143,15 +142,14 @@ def main():
     parser.add_argument("--no-blender", action="store_true", help="skip the Blender peer")
     args = parser.parse_args()
     dev.init()
-    devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+    devices = harness.devices_from(args.devices)
     soldier = harness.SHARED / "gltf" / "Soldier.glb"
     if not soldier.is_file():
         sys.exit(f"bench/gltf.py needs {soldier} (the shared glTF files)")
     blender, why = (None, "skipped") if args.no_blender else blender_peer(soldier, "Run", FRAMES)
     if why:
         print(f"note: {why}", file=sys.stderr)
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-gltf-{'gpu' if any(d != 'cpu' for d in devices) else 'cpu'}")
+    args.out = args.out or harness.default_out(f"gltf-{'gpu' if any(d != 'cpu' for d in devices) else 'cpu'}")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     bench_load(soldier)
     for device in devices:

@@ -29,6 +29,18 @@ SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA", Path(__file__).resolve().pa
 STREAMED_LAUNCHES = 20
 
 
+def devices_from(option: str | None) -> list[str]:
+    """Warp devices from a --devices value ("cpu,cuda:0"); default: cpu, and cuda:0 when present."""
+    if option:
+        return option.split(",")
+    return ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+
+
+def default_out(name: str) -> str:
+    """Results path without suffix for a benchmark: bench/results/<date>-<name>."""
+    return str(results_dir() / f"{time.strftime('%Y-%m-%d')}-{name}")
+
+
 def results_dir() -> Path:
     """bench/results in a source checkout; ./warpskin-bench-results for an installed package."""
     here = Path(__file__).resolve().parent

@@ -9,7 +9,6 @@ import argparse
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -42,8 +41,7 @@ def main():
     parser.add_argument("--bones", type=int, default=50)
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
-    if args.out is None:
-        args.out = str(harness.results_dir() / f"{time.strftime('%Y-%m-%d')}-memory")
+    args.out = args.out or harness.default_out("memory")
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for case, label in (("prune", "prune_influences(W, 4)"), ("skinner", "Skinner(mesh, W)")):
         r = subprocess.run([sys.executable, "-c", CASE, str(args.vertices), str(args.bones), case], capture_output=True, text=True)

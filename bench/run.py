@@ -46,7 +46,7 @@ def main():
     args = parser.parse_args()
     dev.init()
     harness.RESULTS.start_progress(not args.no_progress)
-    devices = args.devices.split(",") if args.devices else ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+    devices = harness.devices_from(args.devices)
     bones = [int(b) for b in args.bones.split(",")]
     have_shared = harness.SHARED.is_dir()
     chars = [harness.load(n) for n in ("hand", "cylinder", "context-aware")] if have_shared else []

@@ -121,6 +121,17 @@ def dqs_add(real: wp.quat, dual: wp.quat, pivot_real: wp.quat, i: int, j: int, f
     return real + s * r, dual + s * dual_dual[frame, b]
 
 
+@wp.func
+def blend_dual_quats(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                     dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int):
+    """The DQS blend of vertex i in ``frame`` over all its influences: (real, dual),
+    unnormalized (blended_dual_quat_transform_point normalizes as it applies)."""
+    pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
+    for j in range(1, bone_ids.shape[1]):
+        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+    return real, dual
+
+
 @wp.kernel
 def skin_dqs(
     rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
@@ -136,9 +147,7 @@ def skin_dqs(
     index = wp.tid() + start
     n = bone_ids.shape[0]
     frame, i = split_index(index, n)
-    pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
-    for j in range(1, bone_ids.shape[1]):
-        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+    real, dual = blend_dual_quats(i, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
     posed[index] = blended_dual_quat_transform_point(real, dual, rest_point(rest, n, i, index))
 
 
@@ -240,9 +249,7 @@ def skin_dqs_scaled(
     frame, i = split_index(index, n)
     blended, offset = blend_affine(i, frame, bone_ids, weights, scale_linear, scale_offset)
     scaled = blended * rest_point(rest, n, i, index) + offset
-    pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
-    for j in range(1, bone_ids.shape[1]):
-        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+    real, dual = blend_dual_quats(i, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
     posed[index] = blended_dual_quat_transform_point(real, dual, scaled)
 
 
@@ -292,9 +299,7 @@ def skin_dqs_tiled(
     for frame in range(first, last):
         if not shared_rest:
             v = rest[frame * n + i]
-        pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
-        for j in range(1, bone_ids.shape[1]):
-            real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+        real, dual = blend_dual_quats(i, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
         posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)
 
 

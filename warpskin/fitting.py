@@ -184,13 +184,14 @@ class PoseFitter:
         strictly_upper = block[:, None] < block[None, :]
         return upper + np.swapaxes(upper * strictly_upper, 1, 2), gradient.numpy().astype(np.float64)
 
-    def trial(self, state: "FitState", step: np.ndarray, targets):
-        """After ``step`` (L, 3K+3) from ``state``: objective (L,), relative rotations
-        (L, K, 4) and root offsets (L, 3), float64 host arrays."""
+    def trial(self, state: "FitState", offsets: np.ndarray, step: np.ndarray, targets):
+        """After ``step`` (L, 3K+3) from ``state`` (whose root offsets are ``offsets`` (L, 3)
+        on the host): objective (L,), relative rotations (L, K, 4) and root offsets (L, 3),
+        float64 host arrays."""
         L, K = state.local.shape
         d = self.device
         increments = wp.array(step[:, : 3 * K].reshape(L, K, 3).astype(np.float32), dtype=wp.vec3, device=d)
-        offsets = wp.array((state.offsets.numpy() + step[:, 3 * K:]).astype(np.float32), dtype=wp.vec3, device=d)
+        offsets = wp.array((offsets + step[:, 3 * K:]).astype(np.float32), dtype=wp.vec3, device=d)
         rotations = wp.empty((L, K), dtype=wp.quat, device=d)
         translations = wp.empty((L, K), dtype=wp.vec3, device=d)
         self.compose(state.local, increments, offsets, rotations, translations)
@@ -248,7 +249,7 @@ class PoseFitter:
             scale = diagonal.max(axis=1, keepdims=True)
             system = hessian + (damping[active, None] * diagonal + 1e-9 * scale)[:, :, None] * np.eye(P)
             step = -np.linalg.solve(system, grad[:, :, None])[..., 0]
-            new_value, new_local, new_offsets = self.trial(upload(active), step, targets_d)
+            new_value, new_local, new_offsets = self.trial(upload(active), offsets[active], step, targets_d)
             old = value[active]
             better = new_value < old
             converged = better & (old - new_value <= tolerance * old)
@@ -309,7 +310,8 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
     """Bone rotations and root translation whose LBS or DQS shape best matches a target.
 
     skinner_or_character : a Skinner with a skeleton, or a Character (its own weights:
-        the file's, or harmonic weights from its handles; 4 influences per vertex)
+        the file's, or harmonic weights from its handles, solved on each call; pass a
+        Skinner to fit many times with the same weights; 4 influences per vertex)
     target_vertices : (n, 3) one target, or (L, n, 3) a sequence, in the rest mesh's
         vertex order
     init : None (the rest pose), (K, 4) or (L, K, 4) relative rotations xyzw to start from
