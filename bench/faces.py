@@ -40,7 +40,12 @@ def bench_faces(device, label, sk, pose):
     harness.record(device=str(device), case=label, method="face: solve", vertices=n, frames=1, ms_per_frame=1e3 * solve, ratio=solve / backsub,
            note=f"ratio = solve / one back-substitution ({1e3 * backsub:.3g} ms)")
     harness.record(device=str(device), case=label, method="face: whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole, ratio=whole / backsub,
-           note=f"kernels + transfers + solve ({st.engine}), ratio vs one SuperLU back-substitution")
+           note=f"kernels + transfers + solve ({st.engine}), host float64 result; ratio vs one SuperLU back-substitution")
+    if st.engine == "cholespy":
+        resident = harness.timeit(lambda: sk.faces_device(pose), device=sk.device)
+        harness.record(device=str(device), case=label, method="face: whole frame, result on the device", vertices=n, frames=1,
+               ms_per_frame=1e3 * resident, ratio=whole / resident,
+               note="faces_device: rotations, anchors, rhs, solve, all on the device; ratio = host-result frame / this")
     # the same frame with the host SuperLU engine (the stitch before cholespy)
     lu_stitcher = ws.PoissonStitcher(sk.mesh, st.constrained, device=sk.device, engine="superlu")
     whole_lu = harness.host_time(lambda: lu_stitcher.stitch(sk.face_transforms_device(pose), fixed))
@@ -53,7 +58,11 @@ def bench_faces(device, label, sk, pose):
         pose32 = sk.pose(R, t)
         whole32 = harness.host_time(lambda: sk.faces(pose32), repeats=3)
         harness.record(device=str(device), case=label, method="face: 32 frames in one call", vertices=n, frames=batch, ms_per_frame=1e3 * whole32 / batch,
-               note=f"{1e3 * whole32:.4g} ms for all {batch} frames ({st.engine})")
+               note=f"{1e3 * whole32:.4g} ms for all {batch} frames ({st.engine}), host float64 result")
+        resident32 = harness.timeit(lambda: sk.faces_device(pose32), device=sk.device, repeats=5)
+        harness.record(device=str(device), case=label, method="face: 32 frames in one call, result on the device", vertices=n, frames=batch,
+               ms_per_frame=1e3 * resident32 / batch, ratio=whole32 / resident32,
+               note=f"{1e3 * resident32:.4g} ms for all {batch} frames (faces_device); ratio = host-result call / this")
 
 
 def main():

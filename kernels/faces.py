@@ -210,3 +210,61 @@ def place_constrained(
     c = constrained.shape[0]
     frame, j = split_index(index, c)
     positions[frame * num_vertices + constrained[j]] = fixed[index]
+
+
+@wp.func
+def anchor_position(linear: wp.array(dtype=wp.mat33), translations: wp.array(dtype=wp.vec3), bones: wp.array(dtype=wp.int32),
+                    frame: int, j: int, num_bones: int, point: wp.vec3):
+    b = frame * num_bones + bones[j]
+    return linear[b] * point + translations[b]
+
+
+@wp.kernel
+def place_anchors(
+    linear: wp.array(dtype=wp.mat33),  # (L*K,) each bone's linear part per frame
+    translations: wp.array(dtype=wp.vec3),  # (L*K,)
+    rest: wp.array(dtype=wp.vec3),  # (c,) the anchors' rest positions
+    bones: wp.array(dtype=wp.int32),  # (c,) the bone that places each anchor
+    num_bones: int,
+    start: int,
+    fixed: wp.array(dtype=wp.vec3),  # out (L*c,) A_b v0 + t_b
+):
+    index = wp.tid() + start
+    frame, j = split_index(index, rest.shape[0])
+    fixed[index] = anchor_position(linear, translations, bones, frame, j, num_bones, rest[j])
+
+
+@wp.kernel
+def place_corrected_anchors(
+    linear: wp.array(dtype=wp.mat33),  # (L*K,)
+    translations: wp.array(dtype=wp.vec3),  # (L*K,)
+    rest: wp.array(dtype=wp.vec3),  # (c,)
+    bones: wp.array(dtype=wp.int32),  # (c,)
+    anchor_vertices: wp.array(dtype=wp.int32),  # (c,) mesh vertex of each anchor
+    displacements: wp.array2d(dtype=wp.vec3),  # (J, n) each example's rest-space correction
+    pose_weights: wp.array2d(dtype=wp.float32),  # (L, J)
+    num_bones: int,
+    start: int,
+    fixed: wp.array(dtype=wp.vec3),  # out (L*c,) A_b (v0 + sum_j a_j d_j) + t_b
+):
+    """Anchors of context-aware per-face deformation: each moves with its own
+    per-vertex correction, so the examples stay reproduced there."""
+    index = wp.tid() + start
+    frame, j = split_index(index, rest.shape[0])
+    point = rest[j]
+    for e in range(displacements.shape[0]):
+        point = point + pose_weights[frame, e] * displacements[e, anchor_vertices[j]]
+    fixed[index] = anchor_position(linear, translations, bones, frame, j, num_bones, point)
+
+
+@wp.kernel
+def gather_frame_vertices(
+    source: wp.array(dtype=wp.vec3),  # (L*s,) per-frame positions on s vertices
+    vertex_map: wp.array(dtype=wp.int32),  # (n,) source vertex of each output vertex
+    source_count: int,  # s
+    start: int,
+    out: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    index = wp.tid() + start
+    frame, i = split_index(index, vertex_map.shape[0])
+    out[index] = source[frame * source_count + vertex_map[i]]

@@ -76,6 +76,36 @@ def compose_level(
 
 
 @wp.kernel(enable_backward=False)
+def compose_frames(
+    order: wp.array(dtype=wp.int32),  # (K,) bone ids, every parent before its children
+    local: wp.array2d(dtype=wp.quat),  # (L, K)
+    increments: wp.array2d(dtype=wp.vec3),  # (L, K)
+    root_offsets: wp.array(dtype=wp.vec3),  # (L,)
+    heads: wp.array(dtype=wp.vec3),  # (K,)
+    parents: wp.array(dtype=wp.int32),  # (K,)
+    rotations: wp.array2d(dtype=wp.quat),  # out (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # out (L, K)
+):
+    """The FK of compose_level for all bones in one launch, one thread per frame
+    walking the bones parents first; no adjoint (the taped pass uses compose_level).
+    A root composes with the identity placed at the root offset, a child with its
+    parent: R_k = exp(w_k) R_p L_k and R_k h + t_k = R_p h + t_p."""
+    frame = wp.tid()
+    for j in range(order.shape[0]):
+        k = order[j]
+        p = parents[k]
+        head = heads[k]
+        parent_q = wp.quat_identity()
+        parent_t = root_offsets[frame]
+        if p >= 0:
+            parent_q = rotations[frame, p]
+            parent_t = translations[frame, p]
+        q = rotation_exp(increments[frame, k]) * (parent_q * wp.normalize(local[frame, k]))
+        rotations[frame, k] = q
+        translations[frame, k] = wp.quat_rotate(parent_q, head) + parent_t - wp.quat_rotate(q, head)
+
+
+@wp.kernel(enable_backward=False)
 def relative_rotations(
     rotations: wp.array2d(dtype=wp.quat),  # (L, K) global rotations
     parents: wp.array(dtype=wp.int32),  # (K,)

@@ -342,3 +342,21 @@ def test_context_on_a_multi_piece_character(device, rng):
         assert np.all(np.isfinite(out))
     got = cd.deform(poses)
     np.testing.assert_allclose(got, np.stack([e.mesh.vertices for e in examples]), atol=1e-4 * mesh.size)
+
+
+def test_face_context_device_path_matches_host_path(device, rng):
+    """Context-aware per-face with the cholespy engine (corrected anchors placed by a
+    kernel, solve on the device) against the SuperLU engine (anchors in NumPy, host
+    solve), at the examples' poses and at random ones."""
+    import importlib.util
+
+    if importlib.util.find_spec("cholespy") is None:
+        pytest.skip("cholespy is not installed")
+    c, W, examples = arm_with_examples(rng)
+    poses = np.concatenate([np.stack([e.rotations for e in examples]), np.stack([random_pose(rng, 3) for _ in range(2)])])
+    got = {}
+    for engine in ("cholespy", "superlu"):
+        cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device, stitch_engine=engine)
+        assert cd.skinner.stitcher.engine == engine
+        got[engine] = cd.deform(poses, method="face")
+    np.testing.assert_allclose(got["cholespy"], got["superlu"], atol=1e-5 * c.mesh.size)

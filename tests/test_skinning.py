@@ -429,3 +429,75 @@ def test_chunked_cpu_launch_aligns_to_whole_frames(monkeypatch):
         assert spans[0][0] == 0 and sum(d for _, d in spans) == count
         assert all(a + d == b for (a, d), (b, _) in zip(spans, spans[1:]))
         assert all(start % align == 0 for start, _ in spans)
+
+
+@pytest.mark.skipif("cholespy" not in ENGINES, reason="cholespy is not installed")
+@pytest.mark.parametrize("anchoring", ["bones", "root"])
+def test_device_per_face_path_matches_host_path(device, rng, anchoring):
+    """Skinner.faces with the cholespy engine (anchors placed by a kernel; solve and
+    result stay on the device) against the SuperLU engine (anchors in float64 NumPy,
+    host solve), 3 random frames of the hand."""
+    c = load_shared("hand")
+    W = harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton)
+    q = random_quaternions(rng, (3, c.skeleton.num_bones)) * 0.3 + [0, 0, 0, 1]
+    R, t = forward_kinematics(c.skeleton, q / np.linalg.norm(q, axis=-1, keepdims=True))
+    on_device = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring, stitch_engine="cholespy")
+    on_host = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring, stitch_engine="superlu")
+    assert on_device.stitcher.engine == "cholespy" and on_host.stitcher.engine == "superlu"
+    a, b = on_device.faces(R, t), on_host.faces(R, t)
+    assert a.shape == b.shape == (3, c.mesh.num_vertices, 3)
+    np.testing.assert_allclose(a, b, atol=1e-5 * c.mesh.size)
+    device_result = on_device.faces_device(R, t)
+    assert device_result.shape == (3 * c.mesh.num_vertices,) and str(device_result.device) == str(on_device.device)
+
+
+def test_anchor_positions_device_against_numpy(device, rng):
+    """The anchor kernels against scipy's rotations in float64, with and without
+    pose-space corrections (sum_j a_j d_j added to each anchor's rest position)."""
+    import warp as wp
+
+    c = load_shared("hand")
+    W = harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton)
+    sk = Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
+    L, J, n = 4, 3, c.mesh.num_vertices
+    q = random_quaternions(rng, (L, c.skeleton.num_bones))
+    R, t = forward_kinematics(c.skeleton, q)
+    pose = sk.pose(R, t)
+    ids, bones = sk.anchors, W.argmax(1)[sk.anchors]
+    d = 0.01 * c.mesh.size * rng.normal(size=(J, n, 3))
+    a = rng.uniform(size=(L, J))
+    for corrected in (False, True):
+        rest = c.mesh.vertices[ids][None] + (np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else 0.0)
+        ref = np.stack([Rotation.from_quat(R[f, bones]).apply(rest[f if corrected else 0]) + t[f, bones] for f in range(L)])
+        if corrected:
+            got = sk.anchor_positions_device(pose, wp.array(d.astype(np.float32), dtype=wp.vec3, device=sk.device),
+                                             wp.array(a.astype(np.float32), dtype=wp.float32, device=sk.device))
+        else:
+            got = sk.anchor_positions_device(pose)
+        np.testing.assert_allclose(got.numpy().reshape(L, -1, 3), ref, atol=2e-6 * c.mesh.size)
+        np.testing.assert_allclose(sk.anchor_positions(pose, np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else None), ref,
+                                   atol=1e-9 * c.mesh.size)
+
+
+@pytest.mark.skipif("cholespy" not in ENGINES, reason="cholespy is not installed")
+def test_device_per_face_on_a_welded_gltf_mesh(device):
+    """Fox is split at its seams: the device path solves on the welded surface and
+    copies each welded vertex to its split copies in a kernel; the host path indexes
+    in NumPy. Both agree, with the file's own skinning matrices (from_matrices poses)."""
+    from conftest import SHARED_DATA
+
+    path = SHARED_DATA / "gltf" / "Fox.glb"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    import warpskin as ws
+    from warpskin.playback import bone_pose
+
+    c = ws.load_character(path)
+    clip = c.clip()
+    W = c.weights
+    out = []
+    for engine in ("cholespy", "superlu"):
+        sk = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, stitch_engine=engine)
+        out.append(sk.faces(bone_pose(c, clip, [0.5, 1.5], device=sk.device)))
+    assert sk.stitch_mesh[0].num_vertices < c.mesh.num_vertices
+    np.testing.assert_allclose(out[0], out[1], atol=1e-5 * c.mesh.size)

@@ -199,7 +199,7 @@ class ContextDeformer:
     kernel, scale : of the pose-space weights (see :class:`PoseSpaceWeights`)
     include_rest : also use the rest pose as an example with no correction, so
         that corrections fade out towards the rest pose
-    device, threads : as for :class:`warpskin.Skinner`
+    device, threads, stitch_engine : as for :class:`warpskin.Skinner`
 
     Attributes: ``displacements`` (J, n, 3) float64, the unposed per-vertex
     corrections d_j (``displacements_device``: the same, (J, n) wp.vec3, as the
@@ -208,8 +208,9 @@ class ContextDeformer:
     """
 
     def __init__(self, mesh: Mesh, weights, skeleton, examples, *, max_influences: int | None = 4, kernel: str = "inverse_multiquadric",
-                 scale: float | None = None, include_rest: bool = False, device=None, threads=None):
-        self.skinner = Skinner(mesh, weights, skeleton=skeleton, max_influences=max_influences, device=device, threads=threads)
+                 scale: float | None = None, include_rest: bool = False, device=None, threads=None, stitch_engine: str = "auto"):
+        self.skinner = Skinner(mesh, weights, skeleton=skeleton, max_influences=max_influences, device=device, threads=threads,
+                               stitch_engine=stitch_engine)
         self.mesh, self.skeleton, self.device = mesh, skeleton, self.skinner.device
         K = skeleton.num_bones
         examples = [self._checked(e, j) for j, e in enumerate(examples)]
@@ -355,12 +356,15 @@ class ContextDeformer:
 
     def face_matrices_device(self, face_rotations, pose_weights, *, face_blend: str = "polar", gradients=None) -> "wp.array":
         """Per-face maps R'_f (L*m,) mat33 from face rotations (L*m,) quats on the
-        device and weights (L, J). gradients: (J, m, 3, 3) instead of the
+        device and pose weights (L, J), host or float32 on the device. gradients: (J, m, 3, 3) instead of the
         examples' own (for tests of Eq. 9 against Eq. 10)."""
         m = self.mesh.num_faces
-        a = np.asarray(pose_weights, dtype=np.float64)
-        L = a.shape[0]
         d = self.device
+        if isinstance(pose_weights, wp.array):
+            a_dev = pose_weights
+        else:
+            a_dev = dev.to_warp(np.asarray(pose_weights, dtype=np.float64), wp.float32, device=d, name="pose weights")
+        L = a_dev.shape[0]
         if gradients is None:
             data = self.example_faces
             T_dev, rv_dev, S_dev = data.gradients_device, data.rotvec_device, data.stretches_device
@@ -369,7 +373,6 @@ class ContextDeformer:
             Q, S = polar_decomposition(T)
             rv = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(T.shape[:2] + (3,))
             T_dev, rv_dev, S_dev = (dev.to_warp(T, wp.mat33, device=d), dev.to_warp(rv, wp.vec3, device=d), dev.to_warp(S, wp.mat33, device=d))
-        a_dev = dev.to_warp(a, wp.float32, device=d, name="pose weights")
         out = wp.empty(L * m, dtype=wp.mat33, device=d)
         if face_blend == "linear":
             self.skinner.launcher.launch(kc.blend_face_gradients, L * m, [face_rotations, a_dev, T_dev], [out])
@@ -381,12 +384,14 @@ class ContextDeformer:
         sk = self.skinner
         if not self.num_examples:
             return sk.faces(pose)
-        stitcher = sk.stitcher
-        face_q = sk.face_rotations_device(pose)
-        matrices = self.face_matrices_device(face_q, a, face_blend=face_blend)
+        a_dev = dev.to_warp(a, wp.float32, device=self.device, name="pose weights")
+        matrices = self.face_matrices_device(sk.face_rotations_device(pose), a_dev, face_blend=face_blend)
         # the anchors move with their own per-vertex correction, so examples stay reproduced there
+        if sk.stitcher.engine == "cholespy":
+            fixed = sk.anchor_positions_device(pose, self.displacements_device, a_dev)
+            return sk.stitch_device(pose, matrices, fixed).numpy().astype(np.float64).reshape(pose.num_frames, -1, 3)
         corrections = np.einsum("lj,jcd->lcd", a, self.displacements[:, sk.anchors])
-        return stitcher.stitch(matrices, sk.anchor_positions(pose, corrections))
+        return sk.stitcher.stitch(matrices, sk.anchor_positions(pose, corrections))
 
 
 def context_deform(character, weights, rotations=None, root_positions=None, *, method: str = "vertex", device=None, **options) -> np.ndarray:

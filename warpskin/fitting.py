@@ -84,6 +84,7 @@ class PoseFitter:
         self.parents = dev.to_warp(skeleton.parents, wp.int32, device=d)
         depths = skeleton.depths()
         self.levels = [dev.to_warp(np.flatnonzero(depths == level), wp.int32, device=d) for level in range(depths.max() + 1)]
+        self.order = dev.to_warp(skeleton.order, wp.int32, device=d)
         below = bones_below(skeleton.parents)
         ids, w = self.bone_ids.numpy(), self.bone_weights.numpy()
         chains = influence_chains(ids, w, below)
@@ -106,6 +107,18 @@ class PoseFitter:
             wp.launch(kf.compose_level, dim=(L, level.shape[0]),
                       inputs=[level, local, increments, offsets, self.heads, self.parents],
                       outputs=[rotations, translations], device=self.device)
+
+    def posed(self, local, increments, offsets) -> "Posed":
+        """Global transforms (L, K) after ``increments`` (L, K) vec3 (None: zero) from
+        relative rotations ``local`` (L, K) and root offsets (L,), in one launch
+        (kernels/fitting.py compose_frames; untaped)."""
+        L, K = local.shape
+        d = self.device
+        increments = wp.zeros((L, K), dtype=wp.vec3, device=d) if increments is None else increments
+        posed = Posed(wp.empty((L, K), dtype=wp.quat, device=d), wp.empty((L, K), dtype=wp.vec3, device=d))
+        wp.launch(kf.compose_frames, dim=L, inputs=[self.order, local, increments, offsets, self.heads, self.parents],
+                  outputs=[posed.rotations, posed.translations], device=d)
+        return posed
 
     def residuals(self, rotations, translations, targets, out):
         """(L, n) skinned vertices minus targets."""
@@ -154,14 +167,10 @@ class PoseFitter:
             return value, grad, hessian
         if gradient != "closed-form":
             raise ValueError(f"gradient must be 'tape' or 'closed-form', found {gradient!r}")
-        L, K = state.local.shape
-        d = self.device
-        rotations = wp.empty((L, K), dtype=wp.quat, device=d)
-        translations = wp.empty((L, K), dtype=wp.vec3, device=d)
-        self.compose(state.local, wp.zeros((L, K), dtype=wp.vec3, device=d), state.offsets, rotations, translations)
-        residuals = wp.empty((L, self.num_vertices), dtype=wp.vec3, device=d)
-        self.residuals(rotations, translations, targets, residuals)
-        hessian, grad = self.normal_equations(rotations, translations, residuals)
+        posed = self.posed(state.local, None, state.offsets)
+        residuals = wp.empty((state.local.shape[0], self.num_vertices), dtype=wp.vec3, device=self.device)
+        self.residuals(posed.rotations, posed.translations, targets, residuals)
+        hessian, grad = self.normal_equations(posed.rotations, posed.translations, residuals)
         return self.objective(residuals), grad, hessian
 
     def normal_equations(self, rotations, translations, residuals=None):
@@ -187,19 +196,20 @@ class PoseFitter:
     def trial(self, state: "FitState", offsets: np.ndarray, step: np.ndarray, targets):
         """After ``step`` (L, 3K+3) from ``state`` (whose root offsets are ``offsets`` (L, 3)
         on the host): objective (L,), relative rotations (L, K, 4) and root offsets (L, 3),
-        float64 host arrays."""
+        float64 host arrays, and the trial point on the device (a :class:`Trial`, whose
+        normal equations the next step needs where the step is taken)."""
         L, K = state.local.shape
         d = self.device
         increments = wp.array(step[:, : 3 * K].reshape(L, K, 3).astype(np.float32), dtype=wp.vec3, device=d)
-        offsets = wp.array((offsets + step[:, 3 * K:]).astype(np.float32), dtype=wp.vec3, device=d)
-        rotations = wp.empty((L, K), dtype=wp.quat, device=d)
-        translations = wp.empty((L, K), dtype=wp.vec3, device=d)
-        self.compose(state.local, increments, offsets, rotations, translations)
+        moved = (offsets + step[:, 3 * K:]).astype(np.float32)
+        offsets_d = wp.array(moved, dtype=wp.vec3, device=d)
+        posed = self.posed(state.local, increments, offsets_d)
         residuals = wp.empty((L, self.num_vertices), dtype=wp.vec3, device=d)
-        self.residuals(rotations, translations, targets, residuals)
+        self.residuals(posed.rotations, posed.translations, targets, residuals)
         local = wp.empty((L, K), dtype=wp.quat, device=d)
-        wp.launch(kf.relative_rotations, dim=(L, K), inputs=[rotations, self.parents], outputs=[local], device=d)
-        return self.objective(residuals), local.numpy().astype(np.float64), offsets.numpy().astype(np.float64)
+        wp.launch(kf.relative_rotations, dim=(L, K), inputs=[posed.rotations, self.parents], outputs=[local], device=d)
+        point = Trial(FitState(local, offsets_d), posed, residuals)
+        return self.objective(residuals), local.numpy().astype(np.float64), moved.astype(np.float64), point
 
     # ------------------------------------------------------------------ solve
     def fit(self, targets: np.ndarray, local: np.ndarray, offsets: np.ndarray, *, root_translation: bool = True,
@@ -226,11 +236,15 @@ class PoseFitter:
             return FitState(wp.array(local[frames].astype(np.float32), dtype=wp.quat, device=d),
                             wp.array(offsets[frames].astype(np.float32), dtype=wp.vec3, device=d))
 
+        def upload_targets(frames):
+            return wp.array(targets[frames].astype(np.float32), dtype=wp.vec3, device=d)
+
         # only the frames still moving take part in each step's launches
         active = np.arange(L)
-        targets_d = wp.array(targets.astype(np.float32), dtype=wp.vec3, device=d)
+        targets_d = upload_targets(active)
+        state = upload(active)
         value = np.zeros(L)
-        value[active], grad, hessian = self.linearize(upload(active), targets_d, gradient)
+        value[active], grad, hessian = self.linearize(state, targets_d, gradient)
         history = [np.sqrt(2 * value / n)]
         for _ in range(iterations):
             done |= value <= floor
@@ -239,7 +253,7 @@ class PoseFitter:
                 active, grad, hessian = active[moving], grad[moving], hessian[moving]
                 if not active.size:
                     break
-                targets_d = wp.array(targets[active].astype(np.float32), dtype=wp.vec3, device=d)
+                targets_d, state = upload_targets(active), upload(active)
             if not root_translation:
                 hessian[:, 3 * K:, :] = 0
                 hessian[:, :, 3 * K:] = 0
@@ -249,7 +263,7 @@ class PoseFitter:
             scale = diagonal.max(axis=1, keepdims=True)
             system = hessian + (damping[active, None] * diagonal + 1e-9 * scale)[:, :, None] * np.eye(P)
             step = -np.linalg.solve(system, grad[:, :, None])[..., 0]
-            new_value, new_local, new_offsets = self.trial(upload(active), offsets[active], step, targets_d)
+            new_value, new_local, new_offsets, point = self.trial(state, offsets[active], step, targets_d)
             old = value[active]
             better = new_value < old
             converged = better & (old - new_value <= tolerance * old)
@@ -260,9 +274,35 @@ class PoseFitter:
             rejected[active] = np.where(better, 0, rejected[active] + 1)
             # MAX_REJECTIONS in a row: no step lowers the float32 objective any more
             done[active] |= converged | (rejected[active] >= MAX_REJECTIONS)
-            value[active], grad, hessian = self.linearize(upload(active), targets_d, gradient)
+            # a rejected frame keeps its state, so its J^T J and gradient stand; where
+            # every frame moved, the trial point already holds FK and residuals
+            if better.all() and gradient == "closed-form":
+                value[active] = new_value
+                hessian, grad = self.normal_equations(point.posed.rotations, point.posed.translations, point.residuals)
+                state = point.state
+            elif better.any():
+                rows = np.flatnonzero(better)
+                value[improved], grad[rows], hessian[rows] = self.linearize(upload(improved), upload_targets(improved), gradient)
+                state = upload(active)
             history.append(np.sqrt(2 * np.maximum(value, 0) / n))
         return local, offsets, np.array(history), steps
+
+
+@dataclass
+class Posed:
+    """Global transforms of a batch: rotations (L, K) wp.quat, translations (L, K) wp.vec3."""
+
+    rotations: "wp.array"
+    translations: "wp.array"
+
+
+@dataclass
+class Trial:
+    """A trial point on the device: its state, global transforms and residuals (L, n) wp.vec3."""
+
+    state: "FitState"
+    posed: Posed
+    residuals: "wp.array"
 
 
 @dataclass

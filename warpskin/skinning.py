@@ -153,14 +153,18 @@ class Skinner:
     """
 
     def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None, influences=None,
-                 anchoring: str = DEFAULT_ANCHORING):
+                 anchoring: str = DEFAULT_ANCHORING, stitch_engine: str = "auto"):
         """influences: instead of dense ``weights`` (pass None), pre-pruned
         (bone ids (n, k) int, weights (n, k), heaviest first, K) for meshes whose
         dense (n, K) matrix would not fit; per-face skinning then needs weights.
-        anchoring: which vertices per-face stitching fixes (:func:`select_anchors`)."""
+        anchoring: which vertices per-face stitching fixes (:func:`select_anchors`).
+        stitch_engine: the per-face solve's engine, "auto", "cholespy" (on the
+        device) or "superlu" (on the host); see :class:`warpskin.stitching.PoissonStitcher`."""
         if anchoring not in ANCHORINGS:
             raise ValueError(f"anchoring must be one of {ANCHORINGS}, found {anchoring!r}")
-        self.anchoring = anchoring
+        if stitch_engine not in ("auto", "cholespy", "superlu"):
+            raise ValueError(f"stitch_engine must be 'auto', 'cholespy' or 'superlu', found {stitch_engine!r}")
+        self.anchoring, self.stitch_engine = anchoring, stitch_engine
         if influences is not None:
             ids, w, num_bones = influences
             self._setup(mesh, None, skeleton, int(num_bones), device, threads, _bone_ids(ids, int(num_bones)), np.asarray(w, np.float32))
@@ -364,7 +368,7 @@ class Skinner:
         """The prefactored PoissonStitcher on :attr:`stitch_mesh` (built on first use)."""
         from .stitching import PoissonStitcher
 
-        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads)
+        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine)
 
     def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
         """(L, c, 3) positions of the stitching's fixed vertices, A_b (v0 + o) + t_b
@@ -384,9 +388,62 @@ class Skinner:
             out[:, sel] = np.matmul(points, A_T) + pose.host_translations[:, b, None]
         return out
 
+    @cached_property
+    def _anchor_device_arrays(self):
+        """The anchors on the device: rest positions (c,) vec3, bones (c,) int32,
+        vertex ids (c,) int32 (into :attr:`stitch_mesh`)."""
+        d = self.device
+        return (dev.to_warp(self.stitch_mesh[0].vertices[self.anchors], wp.vec3, device=d, name="anchor rest positions"),
+                dev.to_warp(self.anchor_set.bones, wp.int32, device=d), dev.to_warp(self.anchors, wp.int32, device=d))
+
+    def anchor_positions_device(self, pose: BonePose, displacements=None, pose_weights=None) -> "wp.array":
+        """:meth:`anchor_positions` computed on the device: (L*c,) vec3. With
+        displacements (J, n) wp.vec3 and pose_weights (L, J) float32 device arrays
+        (context-aware deformation), each anchor moves by sum_j a_j d_j first."""
+        rest, bones, vertex_ids = self._anchor_device_arrays
+        L, K = pose.num_frames, pose.num_bones
+        fixed = wp.empty(L * rest.shape[0], dtype=wp.vec3, device=self.device)
+        frames = [pose.matrices.flatten(), pose.translations.flatten(), rest, bones]
+        if displacements is None:
+            self.launcher.launch(kf.place_anchors, fixed.shape[0], [*frames, K], [fixed])
+        else:
+            self.launcher.launch(kf.place_corrected_anchors, fixed.shape[0], [*frames, vertex_ids, displacements, pose_weights, K], [fixed])
+        return fixed
+
+    def stitch_device(self, pose: BonePose, face_transforms: "wp.array", fixed: "wp.array") -> "wp.array":
+        """Stitch per-face transforms (L*m,) with the anchors at ``fixed`` (L*c,) vec3,
+        both device arrays, into positions (L*n,) vec3 on this Skinner's mesh (the
+        welded surface's solution copied to every split vertex). With the SuperLU
+        engine the solve runs on the host and the result is uploaded."""
+        st, L = self.stitcher, pose.num_frames
+        if st.engine == "cholespy":
+            stitched = st.solve_device(st.right_hand_side(face_transforms, L), fixed)
+        else:
+            c = st.constrained.size
+            stitched = dev.to_warp(st.stitch(face_transforms, fixed.numpy().reshape(L, c, 3)).reshape(-1, 3), wp.vec3, device=self.device)
+        welded_count = self.stitch_mesh[0].num_vertices
+        if welded_count == self.mesh.num_vertices:
+            return stitched
+        out = wp.empty(L * self.mesh.num_vertices, dtype=wp.vec3, device=self.device)
+        self.launcher.launch(kf.gather_frame_vertices, out.shape[0], [stitched, self._vertex_map_device, welded_count], [out])
+        return out
+
+    @cached_property
+    def _vertex_map_device(self) -> "wp.array":
+        return dev.to_warp(self.stitch_mesh[1], wp.int32, device=self.device)
+
+    def faces_device(self, rotations, translations=None) -> "wp.array":
+        """Per-face rotation blending, then Poisson stitching, into (L*n,) vec3 on the
+        device: face rotations, anchors, right-hand side, solve (engine cholespy)
+        and the copy to split vertices all stay there."""
+        pose = self.pose(rotations, translations)
+        return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose))
+
     def faces(self, rotations, translations=None) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""
         pose = self.pose(rotations, translations)
+        if self.stitcher.engine == "cholespy":
+            return self._host(self.faces_device(pose), pose.num_frames)
         stitched = self.stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose))
         vertex_map = self.stitch_mesh[1]
         return stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]

@@ -138,16 +138,25 @@ class PoissonStitcher:
 
     def solve_device(self, rhs: "wp.array", fixed_positions) -> "wp.array":
         """Back-substitute on the device (engine "cholespy"): rhs (L*n,) vec3 device array
-        and fixed positions (L, c, 3) -> positions (L*n,) vec3 device array."""
+        and fixed positions, host (L, c, 3) or a (L*c,) vec3 device array -> positions
+        (L*n,) vec3 device array."""
         if self.engine != "cholespy":
             raise ValueError("solve_device needs cholespy (pip install cholespy); this stitcher solves with SuperLU on the host")
-        fixed = np.asarray(fixed_positions, dtype=np.float64)
         n, c, f = self.mesh.num_vertices, self.constrained.size, self.free.size
-        L = fixed.shape[0]
-        if fixed.shape != (L, c, 3) or rhs.shape != (L * n,):
-            raise ValueError(f"stitch: expected rhs ({L * n},) and fixed ({L}, {c}, 3), found {rhs.shape}, {fixed.shape}")
         d = self.device
-        fixed_dev = dev.to_warp(fixed.reshape(-1, 3), wp.vec3, device=d, name="fixed positions")
+        if isinstance(fixed_positions, wp.array):
+            fixed_dev = fixed_positions
+            L = rhs.shape[0] // n
+            found = fixed_dev.shape
+            ok = fixed_dev.shape == (L * c,) and fixed_dev.dtype == wp.vec3
+        else:
+            fixed = np.asarray(fixed_positions, dtype=np.float64)
+            L = fixed.shape[0]
+            found = fixed.shape
+            ok = fixed.shape == (L, c, 3)
+            fixed_dev = dev.to_warp(fixed.reshape(-1, 3), wp.vec3, device=d, name="fixed positions") if ok else None
+        if not ok or rhs.shape != (L * n,):
+            raise ValueError(f"stitch: expected rhs ({L * n},) and fixed ({L}, {c}, 3) or ({L * c},) vec3, found {rhs.shape}, {found}")
         out = wp.empty(L * n, dtype=wp.vec3, device=d)
         self.launcher.launch(kf.place_constrained, L * c, [fixed_dev, self._constrained_ids, n], [out])
         block = CHOLESPY_MAX_COLUMNS // 3  # frames per solve call
