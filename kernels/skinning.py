@@ -46,14 +46,17 @@ def convert_bone_transforms(
 @wp.func
 def blend_affine(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
                  matrices: wp.array2d(dtype=wp.mat33), translations: wp.array2d(dtype=wp.vec3)):
-    """T(P, w(i)) = sum_j w_j [R_j | t_j] of vertex i in ``frame``, as (linear part, offset)."""
+    """T(P, w(i)) = sum_j w_j [R_j | t_j] of vertex i in ``frame``, as (linear part, offset).
+    Zero weights (padding of vertices with fewer influences) are skipped: glTF rigs
+    give most vertices 1 to 3 of their 4 slots."""
     blended = wp.mat33(0.0)
     offset = wp.vec3(0.0)
     for j in range(bone_ids.shape[1]):
-        b = bone_ids[i, j]
         w = weights[i, j]
-        blended = blended + w * matrices[frame, b]
-        offset = offset + w * translations[frame, b]
+        if w != 0.0:
+            b = bone_ids[i, j]
+            blended = blended + w * matrices[frame, b]
+            offset = offset + w * translations[frame, b]
     return blended, offset
 
 

@@ -249,6 +249,11 @@ def synthetic_rig(tmp_path, rng, *, glb):
         sampler([0.1, 0.8, 1.4], rng.uniform(0.8, 1.3, (3, 3, 3)), "CUBICSPLINE"),
         sampler([0.0, 0.5, 1.5], rng.uniform(0, 1, (3, 1))),
         sampler([0.0, 1.5], random_quaternions(rng, (2,))),
+        # channels keyed at the times of another of their path and interpolation, as
+        # exporters write them: the loader samples each such set as one group
+        sampler([0.0, 0.4, 0.9, 1.5], random_quaternions(rng, (4,))),
+        sampler([0.0, 0.7, 1.2], rng.normal(size=(3, 3)), "STEP"),
+        sampler([0.1, 0.8, 1.4], rng.uniform(0.8, 1.3, (3, 3, 3)), "CUBICSPLINE"),
     ]
     channels = [
         {"sampler": 0, "target": {"node": 1, "path": "rotation"}},
@@ -257,6 +262,9 @@ def synthetic_rig(tmp_path, rng, *, glb):
         {"sampler": 3, "target": {"node": 3, "path": "scale"}},
         {"sampler": 4, "target": {"node": 5, "path": "weights"}},
         {"sampler": 5, "target": {"node": 4, "path": "rotation"}},
+        {"sampler": 6, "target": {"node": 0, "path": "rotation"}},
+        {"sampler": 7, "target": {"node": 4, "path": "translation"}},
+        {"sampler": 8, "target": {"node": 1, "path": "scale"}},
     ]
     still = [sampler([0.0, 2.0], [[1.0, 2.0, 3.0], [1.5, 2.5, 2.0]])]
     doc["animations"] = [{"name": "move", "samplers": samplers, "channels": channels},
@@ -273,6 +281,7 @@ def test_synthetic_rig_against_the_spec_reference(tmp_path, rng, device, glb):
     assert c.skeleton.num_bones == 5  # 3 joints + the cape's other bind of "spine" + the prop
     assert c.morph_targets.shape[0] == 1
     size = c.mesh.size
+    assert sorted(len(g.nodes) for g in c.clip("move").track_groups) == [1, 1, 2, 2, 2]
     for a, name in enumerate(["move", "slide"]):
         clip = c.clip(name)
         times = np.linspace(clip.start - 0.2, clip.end + 0.2, 9)
@@ -301,6 +310,17 @@ def test_animate_playback_options():
         c.clip("Dance")
     with pytest.raises(ValueError, match="method must be one of"):
         ws.animate(c, method="xyz")
+    # float32 results are the kernels' numbers without the float64 conversion
+    for method in ("lbs", "dqs", "face"):
+        f64 = ws.animate(c, method=method, fps=10, device="cpu")
+        f32 = ws.animate(c, method=method, fps=10, device="cpu", dtype=np.float32)
+        assert f64.dtype == np.float64 and f32.dtype == np.float32
+        np.testing.assert_allclose(f32, f64, rtol=0, atol=1e-6 * c.mesh.size)
+    chunks = list(ws.iter_frames(c, fps=10, device="cpu", chunk=3, dtype=np.float32))
+    assert all(chunk.dtype == np.float32 for chunk in chunks)
+    np.testing.assert_array_equal(np.concatenate(chunks), ws.animate(c, fps=10, device="cpu", dtype=np.float32))
+    with pytest.raises(ValueError, match="dtype must be float32 or float64"):
+        ws.animate(c, fps=10, device="cpu", dtype=np.int32)
 
 
 # ---------------------------------------------------------------- bad input

@@ -2,13 +2,14 @@
 rotation, scale (and morph target weights), each with its own keyframe times and
 LINEAR, STEP or CUBICSPLINE interpolation (glTF 2.0, "Animations" and Appendix C).
 
-Sampling is host NumPy, vectorized over the requested times per track: a clip has
-a few hundred tracks at most, while the per-frame work over joints and vertices
-runs in the kernels.
+Sampling is host NumPy, vectorized over the requested times and over the tracks
+that share keyframe times: a clip has a few hundred tracks at most, while the
+per-frame work over joints and vertices runs in the kernels.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -37,26 +38,36 @@ class Track:
     def sample(self, t: np.ndarray) -> np.ndarray:
         """(T, c) values at times t (T,); times outside the keyframes clamp to the ends.
         LINEAR rotations SLERP along the shortest arc; CUBICSPLINE rotations are normalized."""
-        key_t, interp = self.times, self.interpolation
-        values = self.values[:, 1] if interp == "CUBICSPLINE" else self.values
-        if key_t.size == 1:
-            out = np.repeat(values[:1], t.size, axis=0)
-            return _unit(out) if self.path == "rotation" else out
-        tc = np.clip(t, key_t[0], key_t[-1])
-        if interp == "STEP":
-            return values[np.searchsorted(key_t, tc, side="right") - 1].copy()
-        seg = np.clip(np.searchsorted(key_t, tc, side="right") - 1, 0, key_t.size - 2)
-        dt = key_t[seg + 1] - key_t[seg]
-        s = ((tc - key_t[seg]) / dt)[:, None]
-        v0, v1 = values[seg], values[seg + 1]
-        if interp == "LINEAR":
-            return slerp(v0, v1, s[:, 0]) if self.path == "rotation" else v0 * (1 - s) + v1 * s
-        # cubic Hermite with the tangents scaled by the segment's length (spec, Appendix C)
-        m0 = self.values[seg, 2] * dt[:, None]
-        m1 = self.values[seg + 1, 0] * dt[:, None]
-        s2, s3 = s * s, s * s * s
-        out = (2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * v1 + (s3 - s2) * m1
-        return _unit(out) if self.path == "rotation" else out
+        values = self.values[:, :, None] if self.interpolation == "CUBICSPLINE" else self.values[:, None]
+        return sample_keyframes(self.times, values, self.interpolation, self.path == "rotation", t)[:, 0]
+
+
+def sample_keyframes(key_t: np.ndarray, values: np.ndarray, interpolation: str, rotation: bool, t: np.ndarray) -> np.ndarray:
+    """(T, G, c) values of G tracks that share keyframe times key_t (k,), at times t (T,).
+
+    values : (k, G, c), or (k, 3, G, c) for CUBICSPLINE (in-tangent, value, out-tangent)
+    rotation : the values are xyzw quaternions (LINEAR: shortest-arc SLERP; others
+        normalized)
+    """
+    points = values[:, 1] if interpolation == "CUBICSPLINE" else values
+    if key_t.size == 1:
+        out = np.repeat(points[:1], t.size, axis=0)
+        return _unit(out) if rotation else out
+    tc = np.clip(t, key_t[0], key_t[-1])
+    if interpolation == "STEP":
+        return points[np.searchsorted(key_t, tc, side="right") - 1].copy()
+    seg = np.clip(np.searchsorted(key_t, tc, side="right") - 1, 0, key_t.size - 2)
+    dt = key_t[seg + 1] - key_t[seg]
+    s = ((tc - key_t[seg]) / dt)[:, None, None]
+    v0, v1 = points[seg], points[seg + 1]
+    if interpolation == "LINEAR":
+        return slerp(v0, v1, s[..., 0]) if rotation else v0 * (1 - s) + v1 * s
+    # cubic Hermite with the tangents scaled by the segment's length (spec, Appendix C)
+    m0 = values[seg, 2] * dt[:, None, None]
+    m1 = values[seg + 1, 0] * dt[:, None, None]
+    s2, s3 = s * s, s * s * s
+    out = (2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * v1 + (s3 - s2) * m1
+    return _unit(out) if rotation else out
 
 
 def _unit(q: np.ndarray) -> np.ndarray:
@@ -64,15 +75,43 @@ def _unit(q: np.ndarray) -> np.ndarray:
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """(T, 4) shortest-arc SLERP between rows of q0 and q1 (xyzw) at fractions s (T,)."""
+    """(..., 4) shortest-arc SLERP between q0 and q1 (..., 4) xyzw at fractions s
+    (broadcast against q0[..., 0])."""
     a, b = _unit(q0), _unit(q1)
-    b = np.where((np.sum(a * b, axis=-1) < 0)[:, None], -b, b)
+    b = np.where((np.sum(a * b, axis=-1) < 0)[..., None], -b, b)
     omega = 2.0 * np.arctan2(np.linalg.norm(b - a, axis=-1), np.linalg.norm(b + a, axis=-1))
     small = omega < 1e-6
     sin_omega = np.where(small, 1.0, np.sin(omega))
     wa = np.where(small, 1.0 - s, np.sin((1.0 - s) * omega) / sin_omega)
     wb = np.where(small, s, np.sin(s * omega) / sin_omega)
-    return _unit(wa[:, None] * a + wb[:, None] * b)
+    return _unit(wa[..., None] * a + wb[..., None] * b)
+
+
+@dataclass(frozen=True)
+class TrackGroup:
+    """Node tracks of one path and interpolation that share keyframe times, sampled
+    together: nodes (G,) int64, values (k, G, c) or (k, 3, G, c) for CUBICSPLINE."""
+
+    path: str
+    interpolation: str
+    times: np.ndarray
+    nodes: np.ndarray
+    values: np.ndarray
+
+
+def group_tracks(tracks) -> list:
+    """The node tracks (translation, rotation, scale) grouped by path, interpolation
+    and keyframe times (exporters such as Blender's and Mixamo's key every channel
+    at the same times, so a clip of a few hundred tracks samples as a few groups)."""
+    groups = {}
+    for track in tracks:
+        if track.path in ("translation", "rotation", "scale") and track.node >= 0:
+            key = (track.path, track.interpolation, track.times.size, track.times.tobytes())
+            groups.setdefault(key, []).append(track)
+    axis = {"CUBICSPLINE": 2}
+    return [TrackGroup(path, interp, members[0].times, np.array([m.node for m in members], dtype=np.int64),
+                       np.stack([m.values for m in members], axis=axis.get(interp, 1)))
+            for (path, interp, _, _), members in groups.items()]
 
 
 class KeyframeClip:
@@ -104,10 +143,14 @@ class KeyframeClip:
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         pose = rig.rest_pose(t.size)
         fields = {"translation": pose.translations, "rotation": pose.rotations, "scale": pose.scales}
-        for track in self.tracks:
-            if track.path in fields and track.node >= 0:
-                fields[track.path][:, track.node] = track.sample(t)
+        for group in self.track_groups:
+            fields[group.path][:, group.nodes] = sample_keyframes(group.times, group.values, group.interpolation, group.path == "rotation", t)
         return pose
+
+    @cached_property
+    def track_groups(self) -> list:
+        """The node tracks grouped for sampling (:func:`group_tracks`)."""
+        return group_tracks(self.tracks)
 
     def morph_weights(self, times, defaults) -> np.ndarray:
         """(T, M) morph target weights at ``times``: animated where a track drives them,

@@ -97,8 +97,9 @@ def influence_count(weights) -> int:
 
 
 def animate(character, *, method: str = "lbs", animation=None, times=None, fps: float = DEFAULT_FPS, duration: float | None = None,
-            weights=None, max_influences: int | None = None, device=None) -> np.ndarray:
-    """Deform ``character`` over an animation: (L, n, 3) float64.
+            weights=None, max_influences: int | None = None, device=None, dtype=np.float64) -> np.ndarray:
+    """Deform ``character`` over an animation: (L, n, 3) float64 (or ``dtype`` float32:
+    the kernels' own precision, without a conversion pass over every frame).
 
     method : "lbs", "dqs" or "face" (per-face blending with Poisson stitching)
     animation : a name or index of ``character.animations`` (None: the first)
@@ -109,16 +110,16 @@ def animate(character, *, method: str = "lbs", animation=None, times=None, fps: 
         harmonic weights)
     """
     skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device)
-    return deform(skinner, character, clip, t, method)
+    return deform(skinner, character, clip, t, method, dtype=dtype)
 
 
 def iter_frames(character, *, method: str = "lbs", animation=None, times=None, fps: float = DEFAULT_FPS, duration: float | None = None,
-                weights=None, max_influences: int | None = None, device=None, chunk: int = 16):
+                weights=None, max_influences: int | None = None, device=None, chunk: int = 16, dtype=np.float64):
     """The frames of :func:`animate` as (l, n, 3) chunks of at most ``chunk`` frames,
     so that long animations of big meshes stream (to a file, say) in bounded memory."""
     skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device)
     for start in range(0, t.size, max(1, int(chunk))):
-        yield deform(skinner, character, clip, t[start:start + chunk], method)
+        yield deform(skinner, character, clip, t[start:start + chunk], method, dtype=dtype)
 
 
 def _prepare(character, method, animation, times, fps, duration, weights, max_influences, device):
@@ -134,19 +135,19 @@ def _prepare(character, method, animation, times, fps, duration, weights, max_in
     return skinner, clip, t
 
 
-def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None) -> np.ndarray:
+def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None, dtype=np.float64) -> np.ndarray:
     """(L, n, 3) frames of ``method`` with a ready Skinner (see :func:`animate`);
     ``pose``: the bone_pose of these times, when the caller has it already."""
     pose = bone_pose(character, clip, times, device=skinner.device) if pose is None else pose
     rest = rest_shapes(character, clip, times)
     if method == "lbs":
-        return skinner.lbs(pose, rest_frames=rest)
+        return skinner.lbs(pose, rest_frames=rest, dtype=dtype)
     if method == "dqs":
-        return skinner.dqs(pose, rest_frames=rest)
+        return skinner.dqs(pose, rest_frames=rest, dtype=dtype)
     if rest is not None:
         raise ValueError(f"{character.name}: per-face blending stitches against one rest shape; "
                          "this animation drives morph targets (use lbs or dqs)")
-    return skinner.faces(pose)
+    return skinner.faces(pose, dtype=dtype)
 
 
 def posed_joints(skeleton, pose: BonePose):

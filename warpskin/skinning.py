@@ -214,8 +214,10 @@ class Skinner:
     def _frames(self, pose: BonePose, n: int):
         return wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device)
 
-    def _host(self, array: "wp.array", L: int) -> np.ndarray:
-        return array.numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
+    def _host(self, array: "wp.array", L: int, dtype=np.float64) -> np.ndarray:
+        """(L, n, 3) host copy; float32 is the kernels' own precision (no conversion pass)."""
+        host = array.numpy().reshape(L, self.mesh.num_vertices, 3)
+        return host if np.dtype(dtype) == np.float32 else host.astype(_output_dtype(dtype))
 
     def _rest_points(self, pose: BonePose, rest_frames) -> "wp.array":
         """The rest points the kernels read: the mesh's (n,), or rest_frames (L, n, 3)
@@ -248,14 +250,16 @@ class Skinner:
         )
         return out
 
-    def lbs(self, rotations, translations=None, *, normals: bool = False, rest_frames=None):
+    def lbs(self, rotations, translations=None, *, normals: bool = False, rest_frames=None, dtype=np.float64):
         """Linear blend skinning: (L, n, 3) positions; with normals=True also
         (L, n, 3) unit normals (rest normals through the blended linear part).
-        rest_frames (L, n, 3): one rest shape per frame instead of the mesh's."""
+        rest_frames (L, n, 3): one rest shape per frame instead of the mesh's.
+        dtype: of the result, float64 (default) or float32 (the kernels' precision,
+        without the conversion pass over every frame)."""
         pose = self.pose(rotations, translations)
         rest = self._rest_points(pose, rest_frames)
         if not normals:
-            return self._host(self.lbs_device(pose, rest=rest), pose.num_frames)
+            return self._host(self.lbs_device(pose, rest=rest), pose.num_frames, dtype)
         if self._normals is None:
             self._normals = dev.to_warp(vertex_normals(self.mesh.vertices, self.mesh.faces), wp.vec3, device=self.device)
         n = self.mesh.num_vertices
@@ -266,7 +270,7 @@ class Skinner:
             self.launcher.launch(ks.skin_lbs_with_normals_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [pos, nrm])
         else:
             self.launcher.launch(ks.skin_lbs_with_normals, n, inputs, [pos, nrm])
-        return self._host(pos, pose.num_frames), self._host(nrm, pose.num_frames)
+        return self._host(pos, pose.num_frames, dtype), self._host(nrm, pose.num_frames, dtype)
 
     # ------------------------------------------------------------ DQS
     def dqs_device(self, pose: BonePose, out=None, *, hemisphere_check: bool = True, rest=None) -> "wp.array":
@@ -300,12 +304,13 @@ class Skinner:
         )
         return out
 
-    def dqs(self, rotations, translations=None, *, hemisphere_check: bool = True, rest_frames=None) -> np.ndarray:
+    def dqs(self, rotations, translations=None, *, hemisphere_check: bool = True, rest_frames=None, dtype=np.float64) -> np.ndarray:
         """Dual quaternion skinning: (L, n, 3). hemisphere_check=False blends the
-        quaternions as given (only to show why the check matters); rest_frames as for lbs."""
+        quaternions as given (only to show why the check matters); rest_frames and
+        dtype as for lbs."""
         pose = self.pose(rotations, translations)
         rest = self._rest_points(pose, rest_frames)
-        return self._host(self.dqs_device(pose, hemisphere_check=hemisphere_check, rest=rest), pose.num_frames)
+        return self._host(self.dqs_device(pose, hemisphere_check=hemisphere_check, rest=rest), pose.num_frames, dtype)
 
     # ------------------------------------------------------------ per face
     def _face_influences(self):
@@ -439,14 +444,23 @@ class Skinner:
         pose = self.pose(rotations, translations)
         return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose))
 
-    def faces(self, rotations, translations=None) -> np.ndarray:
-        """Per-face rotation blending, then Poisson stitching: (L, n, 3)."""
+    def faces(self, rotations, translations=None, *, dtype=np.float64) -> np.ndarray:
+        """Per-face rotation blending, then Poisson stitching: (L, n, 3); dtype as for lbs."""
         pose = self.pose(rotations, translations)
         if self.stitcher.engine == "cholespy":
-            return self._host(self.faces_device(pose), pose.num_frames)
+            return self._host(self.faces_device(pose), pose.num_frames, dtype)
         stitched = self.stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose))
         vertex_map = self.stitch_mesh[1]
-        return stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
+        stitched = stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
+        return stitched.astype(_output_dtype(dtype), copy=False)
+
+
+def _output_dtype(dtype) -> np.dtype:
+    """float32 or float64, else ValueError."""
+    d = np.dtype(dtype)
+    if d not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be float32 or float64, found {d}")
+    return d
 
 
 #: Weight rows whose sum is further than this from 1 get a warning (they are renormalized).
