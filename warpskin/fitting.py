@@ -9,10 +9,14 @@ or DQS shape. Each Levenberg-Marquardt step takes
   same blocks; or, with gradient="tape", the gradient from wp.Tape through the
   forward-kinematics kernel (one launch per depth of the bone forest) and the
   residual kernel of the method (the same numbers; a step with the taped pass
-  costs 1.05x to 1.3x, bench/results/*-fitting.md);
+  costs 1.2x to 1.8x, bench/results/*-fitting.md);
 
 and solves the (3K + 3)-unknown system per frame on the host. All frames of a
-batch share every launch.
+batch share every launch. A step costs one trial (FK in one launch, residuals,
+objective) and, where the trial is taken, the normal equations at the trial
+point itself; a rejected frame keeps its J^T J and gradient (only the damping
+changes), so the launches and host round trips per step stay few (on a GPU they,
+not the arithmetic, set a step's time).
 """
 from __future__ import annotations
 
