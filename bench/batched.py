@@ -24,6 +24,7 @@ import warp as wp  # noqa: E402
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
 from warpskin.kernels import skinning as ks  # noqa: E402
+from warpskin.skinning import FRAMES_PER_THREAD  # noqa: E402
 
 TILES = (1, 2, 4, 8, 16)
 
@@ -39,6 +40,7 @@ def bench(device, n, L, K=50, k=4):
     copy = harness.RESULTS.copy_bandwidth.get(str(device))
     for method, plain, tiled, extra in (("lbs", ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
                                         ("dqs", ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
+        rows = []
         for T in TILES:
             if T == 1:
                 fn = lambda: dev.launch(plain, L * n, [rest, ids, w, *extra], [out], device=device)  # noqa: E731
@@ -46,6 +48,12 @@ def bench(device, n, L, K=50, k=4):
             else:
                 fn = lambda T=T: dev.launch(tiled, -(-L // T) * n, [rest, ids, w, *extra, T], [out], device=device)  # noqa: E731
                 label = f"tiled, {T} frames per thread"
+            rows.append((method, label, fn))
+        if method == "lbs" and k == 4:
+            rows.append((method, f"tiled4 (ids and weights in registers), {FRAMES_PER_THREAD} frames per thread",
+                         lambda: dev.launch(ks.skin_lbs_tiled4, -(-L // FRAMES_PER_THREAD) * n, [rest, ids, w, *extra, FRAMES_PER_THREAD], [out],
+                                            device=device)))
+        for method, label, fn in rows:
             sec = harness.timeit(fn, device=device, inner=inner)
             gbs = nbytes / sec / 1e9
             harness.record(device=str(device), case="synthetic, coherent bones", method=f"{method} {label}", vertices=n, bones=K, frames=L,

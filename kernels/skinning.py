@@ -210,6 +210,7 @@ def split_bone_transforms(
     linear: wp.array(dtype=wp.mat33),  # (L*K,) affine bone transforms x -> A x + t ...
     offsets: wp.array(dtype=wp.vec3),  # (L*K,) ... their t
     pivots: wp.array(dtype=wp.vec3),  # (K,) each bone's joint in bind space (scale acts about it)
+    start: int,
     rotations: wp.array(dtype=wp.quat),  # out (L*K,) rotation Q of A = Q S
     dual_real: wp.array(dtype=wp.quat),  # out (L*K,) unit dual quaternion of the rigid part
     dual_dual: wp.array(dtype=wp.quat),  # out (L*K,)
@@ -218,7 +219,7 @@ def split_bone_transforms(
 ):
     """A x + t = Q (S (x - h) + h) + (t + A h - Q h): a scale/shear about the joint h,
     then a rigid motion (Kavan et al. 2008, scale before the dual quaternions)."""
-    i = wp.tid()
+    i = wp.tid() + start
     a = linear[i]
     h = pivots[i % pivots.shape[0]]
     q_mat = polar_rotation(a)
@@ -279,6 +280,41 @@ def skin_lbs_tiled(
         if not shared_rest:
             v = rest[frame * n + i]
         blended, offset = blend_affine(i, frame, bone_ids, weights, matrices, translations)
+        posed[frame * n + i] = blended * v + offset
+
+
+@wp.kernel
+def skin_lbs_tiled4(
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
+    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    frames_per_thread: int,  # T, as for skin_lbs_tiled
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """skin_lbs_tiled for exactly 4 influences: the ids and weights are read into
+    registers once per tile (the loop of blend_affine reads them again every frame,
+    as the compiler cannot prove the output does not alias them), so per frame a
+    thread loads only the 4 bone transforms and stores its vertex."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, matrices.shape[0])
+    n = bone_ids.shape[0]
+    shared_rest = rest.shape[0] == n
+    b0 = bone_ids[i, 0]
+    b1 = bone_ids[i, 1]
+    b2 = bone_ids[i, 2]
+    b3 = bone_ids[i, 3]
+    w0 = weights[i, 0]
+    w1 = weights[i, 1]
+    w2 = weights[i, 2]
+    w3 = weights[i, 3]
+    v = rest[i]
+    for frame in range(first, last):
+        if not shared_rest:
+            v = rest[frame * n + i]
+        blended = w0 * matrices[frame, b0] + w1 * matrices[frame, b1] + w2 * matrices[frame, b2] + w3 * matrices[frame, b3]
+        offset = w0 * translations[frame, b0] + w1 * translations[frame, b1] + w2 * translations[frame, b2] + w3 * translations[frame, b3]
         posed[frame * n + i] = blended * v + offset
 
 

@@ -356,6 +356,7 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
     rest = dev.to_warp((V[None] + rng.normal(size=(L, n, 3)) * 0.1).reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
     for T in (1, 3, 8, 16):
         for plain, tiled, extra in ((ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
+                                    (ks.skin_lbs, ks.skin_lbs_tiled4, [pose.matrices, pose.translations]),
                                     (ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
             a = wp.empty(L * n, dtype=wp.vec3, device=device)
             b = wp.empty(L * n, dtype=wp.vec3, device=device)

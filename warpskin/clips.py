@@ -59,9 +59,11 @@ def sample_keyframes(key_t: np.ndarray, values: np.ndarray, interpolation: str, 
     seg = np.clip(np.searchsorted(key_t, tc, side="right") - 1, 0, key_t.size - 2)
     dt = key_t[seg + 1] - key_t[seg]
     s = ((tc - key_t[seg]) / dt)[:, None, None]
+    if interpolation == "LINEAR" and rotation:
+        return slerp_segments(points, seg, s[..., 0])
     v0, v1 = points[seg], points[seg + 1]
     if interpolation == "LINEAR":
-        return slerp(v0, v1, s[..., 0]) if rotation else v0 * (1 - s) + v1 * s
+        return v0 * (1 - s) + v1 * s
     # cubic Hermite with the tangents scaled by the segment's length (spec, Appendix C)
     m0 = values[seg, 2] * dt[:, None, None]
     m1 = values[seg + 1, 0] * dt[:, None, None]
@@ -74,17 +76,21 @@ def _unit(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
-def slerp(q0: np.ndarray, q1: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """(..., 4) shortest-arc SLERP between q0 and q1 (..., 4) xyzw at fractions s
-    (broadcast against q0[..., 0])."""
-    a, b = _unit(q0), _unit(q1)
+def slerp_segments(keys: np.ndarray, seg: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(T, G, 4) shortest-arc SLERP inside keyframe segments: keys (k, G, 4) xyzw,
+    seg (T,) the segment of each time, s (T, 1) the fraction into it. Each segment's
+    arc (endpoints on one hemisphere, angle, sine) is computed once for the keys,
+    so the per-time work is two sines and a blend."""
+    a = _unit(keys[:-1])
+    b = _unit(keys[1:])
     b = np.where((np.sum(a * b, axis=-1) < 0)[..., None], -b, b)
-    omega = 2.0 * np.arctan2(np.linalg.norm(b - a, axis=-1), np.linalg.norm(b + a, axis=-1))
-    small = omega < 1e-6
-    sin_omega = np.where(small, 1.0, np.sin(omega))
-    wa = np.where(small, 1.0 - s, np.sin((1.0 - s) * omega) / sin_omega)
-    wb = np.where(small, s, np.sin(s * omega) / sin_omega)
-    return _unit(wa[..., None] * a + wb[..., None] * b)
+    angle = 2.0 * np.arctan2(np.linalg.norm(b - a, axis=-1), np.linalg.norm(b + a, axis=-1))  # (k-1, G)
+    small = angle < 1e-6
+    sine = np.where(small, 1.0, np.sin(angle))
+    omega, sin_omega, near = angle[seg], sine[seg], small[seg]
+    wa = np.where(near, 1.0 - s, np.sin((1.0 - s) * omega) / sin_omega)
+    wb = np.where(near, s, np.sin(s * omega) / sin_omega)
+    return _unit(wa[..., None] * a[seg] + wb[..., None] * b[seg])
 
 
 @dataclass(frozen=True)

@@ -151,6 +151,17 @@ class Launcher:
         launch(kernel, count, inputs, outputs, device=self.device, threads=self.threads, min_items=min_items, align=align)
 
 
+def empty_vec3(count: int, *, device) -> "wp.array":
+    """An uninitialized (count,) wp.vec3 array for large outputs. On the CPU its memory
+    comes from NumPy, whose allocator asks Linux for transparent huge pages on large
+    arrays: the first write into fresh pages then faults at about half the cost of
+    Warp's host allocation (Soldier's 1000 LBS frames, 89 MB: 80 vs 89 ms)."""
+    device = get_device(device)
+    if device.is_cpu:
+        return wp.array(np.empty((count, 3), dtype=np.float32), dtype=wp.vec3, device=device, copy=False)
+    return wp.empty(count, dtype=wp.vec3, device=device)
+
+
 def to_warp(array, dtype, *, device, name: str = "array") -> "wp.array":
     """Copy a host array to ``device`` as Warp ``dtype``.
 

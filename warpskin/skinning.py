@@ -58,14 +58,15 @@ class BonePose:
             raise ValueError("bone transforms contain NaN or infinite values")
         if np.any(norm < 1e-12):
             raise ValueError(f"bone rotation {tuple(int(i) for i in np.argwhere(norm < 1e-12)[0])} has zero length")
-        self.host_rotations = q / norm[..., None]
-        self.host_translations = t
+        self._host_rotations = q / norm[..., None]
+        self._host_translations = t
         self._host_linear = None
+        self._linear_from_rotations = True  # the host rotations are exact (float64); the device matrices are their float32 images
         self.num_frames, self.num_bones = q.shape[:2]
         self.scaled = False
         self.scale_linear = self.scale_offset = None
         L, K = q.shape[:2]
-        self.quats = dev.to_warp(self.host_rotations, wp.quat, device=device).reshape((L, K))
+        self.quats = dev.to_warp(self._host_rotations, wp.quat, device=device).reshape((L, K))
         self.translations = dev.to_warp(t, wp.vec3, device=device).reshape((L, K))
         self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
         self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
@@ -111,33 +112,47 @@ class BonePose:
         pose.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
         scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
         scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
-        if L * K:
-            wp.launch(
-                ks.split_bone_transforms,
-                dim=L * K,
-                inputs=[linear.flatten(), offsets.flatten(), dev.to_warp(h, wp.vec3, device=device, name="pivots")],
-                outputs=[pose.quats.flatten(), pose.dual_real.flatten(), pose.dual_dual.flatten(), scale_linear.flatten(), scale_offset.flatten()],
-                device=device,
-            )
-        host_linear = linear.numpy().astype(np.float64)
-        if not np.all(np.isfinite(host_linear)):
+        # frames x bones polar decompositions: chunked over the CPU's threads
+        dev.launch(ks.split_bone_transforms, L * K, [linear.flatten(), offsets.flatten(), dev.to_warp(h, wp.vec3, device=device, name="pivots")],
+                   [pose.quats.flatten(), pose.dual_real.flatten(), pose.dual_dual.flatten(), scale_linear.flatten(), scale_offset.flatten()],
+                   device=device)
+        # the host copies are made when asked for (host_linear, ...); the checks read
+        # the float32 arrays as they are (views on the CPU)
+        if not (np.all(np.isfinite(linear.numpy())) and np.all(np.isfinite(offsets.numpy()))):
             raise ValueError("bone matrices contain NaN or infinite values")
-        pose._host_linear = host_linear
-        pose.host_translations = offsets.numpy().astype(np.float64)
-        pose.host_rotations = pose.quats.numpy().astype(np.float64)
+        pose._host_linear = pose._host_rotations = pose._host_translations = None
+        pose._linear_from_rotations = False  # the matrices may scale: only they hold the linear part
         S = scale_linear.numpy()
-        pose.scaled = bool(S.size) and float(np.abs(S - np.eye(3)).max()) > rigid_tolerance
+        pose.scaled = bool(S.size) and float(np.abs(S - np.eye(3, dtype=np.float32)).max()) > rigid_tolerance
         pose.scale_linear, pose.scale_offset = (scale_linear, scale_offset) if pose.scaled else (None, None)
         return pose
 
     @property
     def host_linear(self) -> np.ndarray:
-        """(L, K, 3, 3) float64 linear part of each bone transform."""
+        """(L, K, 3, 3) float64 linear part of each bone transform: from the host
+        rotations of a pose built from quaternions, else the device matrices."""
         if self._host_linear is None:
             from .rotations import quaternion_to_matrix
 
-            self._host_linear = quaternion_to_matrix(self.host_rotations)
+            if self._linear_from_rotations:
+                self._host_linear = quaternion_to_matrix(self.host_rotations)
+            else:
+                self._host_linear = self.matrices.numpy().astype(np.float64)
         return self._host_linear
+
+    @property
+    def host_rotations(self) -> np.ndarray:
+        """(L, K, 4) float64 unit xyzw (the rigid parts, for bones that scale)."""
+        if self._host_rotations is None:
+            self._host_rotations = self.quats.numpy().astype(np.float64)
+        return self._host_rotations
+
+    @property
+    def host_translations(self) -> np.ndarray:
+        """(L, K, 3) float64 translation of each bone transform."""
+        if self._host_translations is None:
+            self._host_translations = self.translations.numpy().astype(np.float64)
+        return self._host_translations
 
 
 class Skinner:
@@ -212,7 +227,7 @@ class Skinner:
         return pose
 
     def _frames(self, pose: BonePose, n: int):
-        return wp.empty(pose.num_frames * n, dtype=wp.vec3, device=self.device)
+        return dev.empty_vec3(pose.num_frames * n, device=self.device)
 
     def _host(self, array: "wp.array", L: int, dtype=np.float64) -> np.ndarray:
         """(L, n, 3) host copy; float32 is the kernels' own precision (no conversion pass)."""
@@ -239,8 +254,10 @@ class Skinner:
         rest = self._rest if rest is None else rest
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
-            self.launcher.launch(ks.skin_lbs_tiled, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T],
-                       [out])
+            # 4 influences (the default) keep ids and weights in registers: 1.55x on the
+            # 2-core CPU (bench/results/*-batched.md)
+            kernel = ks.skin_lbs_tiled4 if self.num_influences == 4 else ks.skin_lbs_tiled
+            self.launcher.launch(kernel, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T], [out])
             return out
         self.launcher.launch(
             ks.skin_lbs,
