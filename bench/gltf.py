@@ -123,14 +123,12 @@ def bench_soldier_run(device, path: Path, frames=FRAMES, blender=None):
     pose = bone_pose(c, clip, times, device=device)
     out = wp.empty(frames * c.mesh.num_vertices, dtype=wp.vec3, device=device)
     kernel = harness.timeit(lambda: sk.lbs_device(pose, out), device=device)
-    fresh = harness.timeit(lambda: sk.lbs_device(pose), device=device)
     n = c.mesh.num_vertices
     for dtype in (np.float64, np.float32):
         whole = harness.timeit(lambda: ws.animate(c, method="lbs", animation="Run", times=times, device=device, dtype=dtype), device=device,
                                repeats=5, warmup=1)
-        note = (f"{frames} frames in one call, {np.dtype(dtype).name} result: kernel {1e3 * kernel:.3g} ms ({1e3 * fresh:.3g} ms into a "
-                f"fresh output, whose pages fault in on first write), the whole ws.animate (clip sampling, FK, upload, skinning, host copy) "
-                f"{1e3 * whole:.3g} ms")
+        note = (f"{frames} frames in one call, {np.dtype(dtype).name} result: kernel {1e3 * kernel:.3g} ms (into an output already "
+                f"written once), the whole ws.animate (clip sampling, FK, upload, skinning into fresh memory, host copy) {1e3 * whole:.3g} ms")
         ratio = None
         if blender is not None:
             ratio = blender["seconds_per_frame"] / (whole / frames)
