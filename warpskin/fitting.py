@@ -279,15 +279,16 @@ class PoseFitter:
             # MAX_REJECTIONS in a row: no step lowers the float32 objective any more
             done[active] |= converged | (rejected[active] >= MAX_REJECTIONS)
             # a rejected frame keeps its state, so its J^T J and gradient stand; where
-            # every frame moved, the trial point already holds FK and residuals
+            # every frame moved, the trial point already holds FK and residuals; a
+            # batch where some moved linearizes all its frames again in one pass
+            # (the targets are on the device for all of them)
             if better.all() and gradient == "closed-form":
                 value[active] = new_value
                 hessian, grad = self.normal_equations(point.posed.rotations, point.posed.translations, point.residuals)
                 state = point.state
             elif better.any():
-                rows = np.flatnonzero(better)
-                value[improved], grad[rows], hessian[rows] = self.linearize(upload(improved), upload_targets(improved), gradient)
                 state = upload(active)
+                value[active], grad, hessian = self.linearize(state, targets_d, gradient)
             history.append(np.sqrt(2 * np.maximum(value, 0) / n))
         return local, offsets, np.array(history), steps
 
