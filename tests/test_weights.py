@@ -310,3 +310,48 @@ def test_solve_in_blocks_with_progress_matches_one_solve():
     seen = []
     np.testing.assert_allclose(solver.solve(progress=seen.append), solver.solve(), atol=1e-12)
     assert sum(seen) == 3
+
+
+def test_intrinsic_laplacian_weights_against_robust_laplacian_solve(rng):
+    """laplacian="intrinsic": the harmonic weights equal a direct sparse solve with
+    robust_laplacian's own matrix (L_ff w_f = -L_fc w_c per bone), rows sum to 1."""
+    import robust_laplacian
+    import scipy.sparse.linalg as spla
+
+    c = load_shared("hand")
+    W = harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton, laplacian="intrinsic")
+    L, _ = robust_laplacian.mesh_laplacian(c.mesh.vertices, c.mesh.faces)
+    L = L.tocsr()
+    fixed = np.flatnonzero(c.handles >= 0)
+    free = np.flatnonzero(c.handles < 0)
+    boundary = np.eye(c.skeleton.num_bones)[c.handles[fixed]]
+    ref = np.zeros_like(W)
+    ref[fixed] = boundary
+    ref[free] = spla.spsolve(L[free][:, free].tocsc(), -(L[free][:, fixed] @ boundary))
+    np.testing.assert_allclose(W, ref, atol=1e-8)
+    np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["Fox.glb", "Soldier.glb"])
+def test_intrinsic_laplacian_keeps_weights_in_unit_interval(name):
+    """With geometric handles on the shared glTF characters, cotangent harmonic weights
+    leave [0, 1] at obtuse triangles; the intrinsic Delaunay Laplacian's stay inside."""
+    from conftest import SHARED_DATA
+
+    import warpskin as ws
+
+    path = SHARED_DATA / "gltf" / name
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    c = ws.load_character(path)
+    handles = ws.select_handles(c.mesh, c.skeleton)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cotan = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest")
+        intrinsic = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", laplacian="intrinsic")
+    print(f"{name}: cotan weights in [{cotan.min():.3g}, {cotan.max():.4g}], intrinsic in [{intrinsic.min():.3g}, {intrinsic.max():.4g}]")
+    assert cotan.min() < -1e-3  # the failure the intrinsic Laplacian fixes is present
+    assert intrinsic.min() >= -1e-9 and intrinsic.max() <= 1 + 1e-9
+    np.testing.assert_allclose(intrinsic.sum(1), 1.0, atol=1e-9)
+    with pytest.raises(ValueError, match="laplacian must be one of"):
+        harmonic_weights(c.mesh, handles, skeleton=c.skeleton, laplacian="belkin")

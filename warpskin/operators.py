@@ -77,6 +77,21 @@ def cotangent_edges(vertices, faces) -> CotangentEdges:
     return CotangentEdges(i, j, 0.5 * cot.reshape(-1), good)
 
 
+def intrinsic_delaunay_edges(vertices, faces, nondegenerate) -> CotangentEdges:
+    """The off-diagonal entries of the intrinsic Delaunay Laplacian (Sharp and Crane
+    2020, the robust-laplacian package): cotangent weights on an intrinsic Delaunay
+    retriangulation of the same surface, never negative, so harmonic functions keep
+    the maximum principle (weights stay in [0, 1]); the cotangent Laplacian loses it
+    at obtuse triangles. ``nondegenerate`` (m,) is passed through from
+    :func:`cotangent_edges` (which faces count for the pieces of the mesh)."""
+    import robust_laplacian
+
+    L, _ = robust_laplacian.mesh_laplacian(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
+    upper = sp.triu(L, k=1).tocoo()
+    # robust_laplacian's L is positive semi-definite: its off-diagonals are -w_ij
+    return CotangentEdges(upper.row.astype(np.int64), upper.col.astype(np.int64), -upper.data, np.asarray(nondegenerate, dtype=bool))
+
+
 def cotangent_laplacian(vertices, faces, *, edges: CotangentEdges | None = None) -> sp.csr_matrix:
     """(n, n) cotangent Laplacian L, negative semi-definite (libigl's sign):
     L_ij = 1/2 (cot alpha_ij + cot beta_ij), L_ii = -sum_j L_ij.

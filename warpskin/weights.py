@@ -14,7 +14,8 @@ import scipy.sparse as sp
 
 from .character import validate_handles
 from .mesh import Mesh
-from .operators import barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks, face_pieces
+from .operators import (barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks, face_pieces,
+                        intrinsic_delaunay_edges)
 from .sparse_solve import cholesky, superlu_spd
 
 UNHANDLED_CHOICES = ("auto", "error", "nearest")
@@ -70,6 +71,9 @@ def attach_orphan_pieces(mesh: Mesh, bone_of: np.ndarray, edges, unhandled: str,
 
 #: Factorizations HarmonicSolver can use.
 ENGINES = ("cholesky", "superlu")
+#: "cotan": the cotangent Laplacian (agrees with igl.harmonic); "intrinsic": the
+#: intrinsic Delaunay Laplacian (robust-laplacian), whose harmonic weights stay in [0, 1].
+LAPLACIANS = ("cotan", "intrinsic")
 
 
 class HarmonicSolver:
@@ -87,6 +91,8 @@ class HarmonicSolver:
     skeleton : Skeleton, needed for unhandled="nearest"
     engine : "cholesky" (default: a sparse Cholesky, SuperLU where libigl lacks it) or
         "superlu" (warpskin.sparse_solve)
+    laplacian : "cotan" (default) or "intrinsic" (see LAPLACIANS and
+        :func:`warpskin.operators.intrinsic_delaunay_edges`)
 
     Attributes: ``constrained`` (c,) vertex ids with fixed values (handle
     vertices and vertices of attached pieces), ``free`` the rest, and
@@ -94,9 +100,11 @@ class HarmonicSolver:
     """
 
     def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
-                 engine: str = "cholesky"):
+                 engine: str = "cholesky", laplacian: str = "cotan"):
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, found {engine!r}")
+        if laplacian not in LAPLACIANS:
+            raise ValueError(f"laplacian must be one of {LAPLACIANS}, found {laplacian!r}")
         if order not in (1, 2):
             raise ValueError(f"order must be 1 (harmonic) or 2 (biharmonic), found {order}")
         if unhandled not in UNHANDLED_CHOICES:
@@ -128,6 +136,8 @@ class HarmonicSolver:
         self.constrained = np.flatnonzero(bone_of >= 0)
         self.free = np.flatnonzero(bone_of < 0)
         self._bone_of = bone_of
+        if laplacian == "intrinsic":
+            edges = intrinsic_delaunay_edges(mesh.vertices, mesh.faces, edges.nondegenerate)
         Q_ff, self._Q_fc = self._free_system(edges)
         # factored once, solved once: sparse Cholesky beats SuperLU here (sparse_solve.py)
         factor = cholesky if engine == "cholesky" else superlu_spd
@@ -186,14 +196,14 @@ SOLVE_BLOCK = 4
 
 
 def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
-                     progress=None, engine: str = "cholesky") -> np.ndarray:
+                     progress=None, engine: str = "cholesky", laplacian: str = "cotan") -> np.ndarray:
     """(n, K) float64 harmonic (order=1) or biharmonic (order=2) skinning weights.
 
     Rows sum to 1; a bone without handle vertices gets a zero column and a
     warning. See :class:`HarmonicSolver` for the arguments.
     """
     return HarmonicSolver(mesh, handles, num_bones=num_bones, order=order, unhandled=unhandled, skeleton=skeleton,
-                          engine=engine).solve(progress=progress)
+                          engine=engine, laplacian=laplacian).solve(progress=progress)
 
 
 def face_weights(faces, weights) -> np.ndarray:
