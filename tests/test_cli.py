@@ -54,6 +54,9 @@ def test_weights_command(demo_folder, tmp_path):
     assert r.returncode == 0, r.stderr
     c = load_character(demo_folder)
     np.testing.assert_allclose(load_weights(tmp_path / "w.npz"), harmonic_weights(c.mesh, c.handles, num_bones=3), atol=1e-12)
+    r = run("weights", str(demo_folder), "--laplacian", "intrinsic", "--out", str(tmp_path / "wi.npz"))
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_allclose(load_weights(tmp_path / "wi.npz"), harmonic_weights(c.mesh, c.handles, num_bones=3, laplacian="intrinsic"), atol=1e-12)
 
 
 def test_render_compare(demo_folder, tmp_path):

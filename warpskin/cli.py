@@ -227,7 +227,7 @@ def cmd_weights(args):
     start = time.perf_counter()
     solving = bar(c.skeleton.num_bones, f"harmonic weights, {c.mesh.num_vertices} vertices", unit="bone", enabled=not args.no_progress)
     try:
-        W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", progress=solving.update)
+        W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", progress=solving.update, laplacian=args.laplacian)
     finally:
         solving.close()
     save_weights(args.out, W)
@@ -394,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("folder", help="character folder, or a .gltf/.glb file with --select")
     p.add_argument("--out", required=True, help="output file, .npz or .dmat")
     p.add_argument("--select", action="store_true", help="select handles geometrically instead of reading handles.dmat")
+    p.add_argument("--laplacian", choices=("cotan", "intrinsic"), default="cotan",
+                   help="cotan (default, as igl.harmonic) or intrinsic (intrinsic Delaunay: weights stay in [0, 1] on any mesh)")
     p.add_argument("--png", help="also draw the handles and the three heaviest bones' weights to this .png")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_weights)
