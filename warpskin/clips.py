@@ -114,9 +114,9 @@ def group_tracks(tracks) -> list:
         if track.path in ("translation", "rotation", "scale") and track.node >= 0:
             key = (track.path, track.interpolation, track.times.size, track.times.tobytes())
             groups.setdefault(key, []).append(track)
-    axis = {"CUBICSPLINE": 2}
+    # the group axis goes after the keyframe axis (and after CUBICSPLINE's tangent axis)
     return [TrackGroup(path, interp, members[0].times, np.array([m.node for m in members], dtype=np.int64),
-                       np.stack([m.values for m in members], axis=axis.get(interp, 1)))
+                       np.stack([m.values for m in members], axis=2 if interp == "CUBICSPLINE" else 1))
             for (path, interp, _, _), members in groups.items()]
 
 

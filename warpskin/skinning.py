@@ -254,9 +254,11 @@ class Skinner:
         rest = self._rest if rest is None else rest
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
-            # 4 influences (the default) keep ids and weights in registers: 1.55x on the
-            # 2-core CPU (bench/results/*-batched.md)
-            kernel = ks.skin_lbs_tiled4 if self.num_influences == 4 else ks.skin_lbs_tiled
+            # on the CPU, 4 influences (the default) keep ids and weights in registers:
+            # 1.55x there (bench/results/2026-12-15-batched-cpu.md); on a GPU the generic
+            # tiled kernel is the one measured (bench/batched.py times both)
+            registers = self.num_influences == 4 and self.device.is_cpu
+            kernel = ks.skin_lbs_tiled4 if registers else ks.skin_lbs_tiled
             self.launcher.launch(kernel, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T], [out])
             return out
         self.launcher.launch(
