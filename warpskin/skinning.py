@@ -255,7 +255,7 @@ class Skinner:
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
             # on the CPU, 4 influences (the default) keep ids and weights in registers:
-            # 1.55x there (bench/results/2026-12-15-batched-cpu.md); on a GPU the generic
+            # 1.62x at 1M vertices x 8 frames (bench/results/2026-12-15-batched-cpu.md); on a GPU the generic
             # tiled kernel is the one measured (bench/batched.py times both)
             registers = self.num_influences == 4 and self.device.is_cpu
             kernel = ks.skin_lbs_tiled4 if registers else ks.skin_lbs_tiled
