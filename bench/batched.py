@@ -23,6 +23,7 @@ import warp as wp  # noqa: E402
 
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
+from warpskin.kernels import packed as kp  # noqa: E402
 from warpskin.kernels import skinning as ks  # noqa: E402
 from warpskin.skinning import FRAMES_PER_THREAD  # noqa: E402
 
@@ -53,12 +54,38 @@ def bench(device, n, L, K=50, k=4):
             rows.append((method, f"tiled4 (ids and weights in registers), {FRAMES_PER_THREAD} frames per thread",
                          lambda: dev.launch(ks.skin_lbs_tiled4, -(-L // FRAMES_PER_THREAD) * n, [rest, ids, w, *extra, FRAMES_PER_THREAD], [out],
                                             device=device)))
+        if k == 4:
+            rows += packed_rows(method, device, L, n, rest, ids, w, pose, out)
+        reference = None
         for method, label, fn in rows:
             sec = harness.timeit(fn, device=device, inner=inner)
             gbs = nbytes / sec / 1e9
+            # every kernel checked against the first (one thread per (frame, vertex)) on the first and last frames
+            sample = np.concatenate([out[:n].numpy(), out[(L - 1) * n:].numpy()])
+            reference = sample if reference is None else reference
             harness.record(device=str(device), case="synthetic, coherent bones", method=f"{method} {label}", vertices=n, bones=K, frames=L,
                            ms_per_frame=1e3 * sec / L, mvert_per_s=n * L / sec / 1e6, gb_per_s=gbs,
-                           pct_copy=100 * gbs / copy if copy else None, note=f"{1e3 * sec:.3g} ms for all {L} frames")
+                           pct_copy=100 * gbs / copy if copy else None,
+                           note=f"{1e3 * sec:.3g} ms for all {L} frames; max diff from the first row {np.abs(sample - reference).max():.1e}")
+
+
+def packed_rows(method, device, L, n, rest, ids, w, pose, out):
+    """(method, label, launch) of the 16-byte-row kernels of kernels/packed.py at
+    several tile lengths; the LBS launch includes packing the rows (L*K threads)."""
+    rows = []
+    for T in (FRAMES_PER_THREAD, 16, L):
+        label = f"packed4 (16-byte rows), {T} frames per thread"
+        if method == "lbs":
+            packed = wp.empty((L, 3 * pose.matrices.shape[1]), dtype=wp.vec4, device=device)
+
+            def fn(T=T, packed=packed):
+                wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device)
+                dev.launch(kp.skin_lbs_packed4, -(-L // T) * n, [rest, ids, w, packed, T], [out], device=device)
+        else:
+            def fn(T=T):
+                dev.launch(kp.skin_dqs_packed4, -(-L // T) * n, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out], device=device)
+        rows.append((method, label, fn))
+    return rows
 
 
 def main():

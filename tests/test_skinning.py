@@ -346,6 +346,7 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
     import warp as wp
 
     from warpskin import device as dev
+    from warpskin.kernels import packed as kp
     from warpskin.kernels import skinning as ks
 
     V, W, q, t = random_rig(rng, n=257, K=7, L=11)
@@ -362,6 +363,16 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
             b = wp.empty(L * n, dtype=wp.vec3, device=device)
             dev.launch(plain, L * n, [rest, ids, w, *extra], [a], device=device)
             dev.launch(tiled, -(-L // T) * n, [rest, ids, w, *extra, T], [b], device=device)
+            np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))
+        # the 16-byte-row kernels of kernels/packed.py
+        rows = wp.empty((L, 3 * pose.matrices.shape[1]), dtype=wp.vec4, device=device)
+        wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
+        for plain, packed, inputs, extra in ((ks.skin_lbs, kp.skin_lbs_packed4, [pose.matrices, pose.translations], [rows]),
+                                             (ks.skin_dqs, kp.skin_dqs_packed4, [pose.dual_real, pose.dual_dual, 1], [pose.dual_real, pose.dual_dual, 1])):
+            a = wp.empty(L * n, dtype=wp.vec3, device=device)
+            b = wp.empty(L * n, dtype=wp.vec3, device=device)
+            dev.launch(plain, L * n, [rest, ids, w, *inputs], [a], device=device)
+            dev.launch(packed, -(-L // T) * n, [rest, ids, w, *extra, T], [b], device=device)
             np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))
         # and LBS with normals
         normals = dev.to_warp(rng.normal(size=(n, 3)), wp.vec3, device=device)

@@ -1,0 +1,154 @@
+"""Batched-frame skinning kernels that load bone transforms as 16-byte rows.
+
+Why a module of its own: on a GPU the frame-tiled kernels of kernels/skinning.py
+are bound by load instructions, not by memory. Per vertex and frame, 4 influences
+gather 4 x 12 floats of bone transform (mat33 + vec3), and Warp's vectors carry no
+16-byte alignment, so each float is its own load: 48 loads to write 12 bytes. Here a
+bone's LBS transform is 3 rows (R_r0, R_r1, R_r2, t_r) of a vec4 array and its dual
+quaternion two quats, read through :func:`load_vec4` / :func:`load_quat`, which issue
+one 128-bit load per row on CUDA (12 loads per vertex and frame for LBS, 8 for DQS)
+and a plain load on the CPU. They are native snippets, so they live apart: were a
+toolkit to reject them, only this module would fail to build.
+
+Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
+``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
+``dual_real``/``dual_dual`` (L, K) quat.
+"""
+import warp as wp
+
+from .indexing import frame_tile
+from .quaternion import blended_dual_quat_transform_point
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    struct alignas(16) Packed4 { float x, y, z, w; };
+    const Packed4 p = reinterpret_cast<const Packed4*>(rows.data)[row * rows.shape[1] + col];
+    return wp::vec4(p.x, p.y, p.z, p.w);
+#else
+    return rows.data[row * rows.shape[1] + col];
+#endif
+""")
+def load_vec4(rows: wp.array2d(dtype=wp.vec4), row: int, col: int) -> wp.vec4:
+    """rows[row, col] of a contiguous (L, m) vec4 array, in one 128-bit load on CUDA."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    struct alignas(16) Packed4 { float x, y, z, w; };
+    const Packed4 p = reinterpret_cast<const Packed4*>(quats.data)[row * quats.shape[1] + col];
+    return wp::quat(p.x, p.y, p.z, p.w);
+#else
+    return quats.data[row * quats.shape[1] + col];
+#endif
+""")
+def load_quat(quats: wp.array2d(dtype=wp.quat), row: int, col: int) -> wp.quat:
+    """quats[row, col] of a contiguous (L, K) quat array, in one 128-bit load on CUDA."""
+    ...
+
+
+@wp.kernel(enable_backward=False)
+def pack_lbs_rows(
+    matrices: wp.array2d(dtype=wp.mat33),  # (L, K) linear parts
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    rows: wp.array2d(dtype=wp.vec4),  # out (L, 3K)
+):
+    """Row r of bone b's [M | t] in frame f -> rows[f, 3b + r]."""
+    f, b = wp.tid()
+    m = matrices[f, b]
+    t = translations[f, b]
+    for r in range(3):
+        rows[f, 3 * b + r] = wp.vec4(m[r, 0], m[r, 1], m[r, 2], t[r])
+
+
+@wp.func
+def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b0: int, b1: int, b2: int, b3: int,
+              w0: float, w1: float, w2: float, w3: float):
+    """Row r of sum_j w_j [M_j | t_j] over 4 influences."""
+    return (w0 * load_vec4(rows, frame, 3 * b0 + r) + w1 * load_vec4(rows, frame, 3 * b1 + r)
+            + w2 * load_vec4(rows, frame, 3 * b2 + r) + w3 * load_vec4(rows, frame, 3 * b3 + r))
+
+
+@wp.kernel(enable_backward=False)
+def skin_lbs_packed4(
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
+    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
+    rows: wp.array2d(dtype=wp.vec4),  # (L, 3K) from pack_lbs_rows
+    frames_per_thread: int,  # T: each thread skins one vertex in T consecutive frames
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """LBS, 4 influences, over (frame tiles x vertices): ids, weights and the rest point
+    read once per tile into registers; per frame 12 row loads and one store."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+    n = bone_ids.shape[0]
+    shared_rest = rest.shape[0] == n
+    b0 = bone_ids[i, 0]
+    b1 = bone_ids[i, 1]
+    b2 = bone_ids[i, 2]
+    b3 = bone_ids[i, 3]
+    w0 = weights[i, 0]
+    w1 = weights[i, 1]
+    w2 = weights[i, 2]
+    w3 = weights[i, 3]
+    v = rest[i]
+    for frame in range(first, last):
+        if not shared_rest:
+            v = rest[frame * n + i]
+        p = wp.vec4(v[0], v[1], v[2], 1.0)
+        x = wp.dot(blend_row(rows, frame, 0, b0, b1, b2, b3, w0, w1, w2, w3), p)
+        y = wp.dot(blend_row(rows, frame, 1, b0, b1, b2, b3, w0, w1, w2, w3), p)
+        z = wp.dot(blend_row(rows, frame, 2, b0, b1, b2, b3, w0, w1, w2, w3), p)
+        posed[frame * n + i] = wp.vec3(x, y, z)
+
+
+@wp.func
+def signed_weight(w: float, r: wp.quat, pivot: wp.quat, hemisphere_check: int):
+    """w, negated when r lies across the pivot's hemisphere (hemisphere_check != 0)."""
+    if hemisphere_check != 0:
+        return w * wp.sign(wp.dot(r, pivot))
+    return w
+
+
+@wp.kernel(enable_backward=False)
+def skin_dqs_packed4(
+    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4), heaviest first (the pivot)
+    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
+    dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
+    dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
+    hemisphere_check: int,
+    frames_per_thread: int,  # T, as for skin_lbs_packed4
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """DQS, 4 influences, over (frame tiles x vertices), as skin_lbs_packed4: per
+    frame 8 quaternion loads and one store."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
+    n = bone_ids.shape[0]
+    shared_rest = rest.shape[0] == n
+    b0 = bone_ids[i, 0]
+    b1 = bone_ids[i, 1]
+    b2 = bone_ids[i, 2]
+    b3 = bone_ids[i, 3]
+    w0 = weights[i, 0]
+    w1 = weights[i, 1]
+    w2 = weights[i, 2]
+    w3 = weights[i, 3]
+    v = rest[i]
+    for frame in range(first, last):
+        if not shared_rest:
+            v = rest[frame * n + i]
+        r0 = load_quat(dual_real, frame, b0)
+        r1 = load_quat(dual_real, frame, b1)
+        r2 = load_quat(dual_real, frame, b2)
+        r3 = load_quat(dual_real, frame, b3)
+        s1 = signed_weight(w1, r1, r0, hemisphere_check)
+        s2 = signed_weight(w2, r2, r0, hemisphere_check)
+        s3 = signed_weight(w3, r3, r0, hemisphere_check)
+        real = w0 * r0 + s1 * r1 + s2 * r2 + s3 * r3
+        dual = (w0 * load_quat(dual_dual, frame, b0) + s1 * load_quat(dual_dual, frame, b1)
+                + s2 * load_quat(dual_dual, frame, b2) + s3 * load_quat(dual_dual, frame, b3))
+        posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)
