@@ -65,6 +65,7 @@ _EXPORTS = {
     "to_dual_quaternion": "rotations",
     "from_dual_quaternion": "rotations",
     "select_handles": "handles",
+    "auto_weights": "automatic_weights",
     "harmonic_weights": "weights",
     "HarmonicSolver": "weights",
     "face_weights": "weights",

@@ -72,12 +72,21 @@ def _one_line_warnings():
 
 
 def _weights_for(character, weights_file=None, *, progress=True):
-    """(n, K) weights: a file's, the glTF file's own, or harmonic weights from the handles."""
+    """(n, K) weights: a file's, automatic ones (``weights_file="auto"``), the glTF
+    file's own, or harmonic weights from the handles."""
     from .playback import default_weights
     from .weights import load_weights
 
     from .progress import bar
 
+    if weights_file == "auto":
+        from .automatic_weights import auto_weights
+
+        solving = bar(character.skeleton.num_bones, f"automatic weights, {character.mesh.num_vertices} vertices", unit="bone", enabled=progress)
+        try:
+            return auto_weights(character.mesh, character.skeleton, progress=solving.update)
+        finally:
+            solving.close()
     if weights_file:
         return load_weights(weights_file, num_vertices=character.mesh.num_vertices, num_bones=character.skeleton.num_bones)
     if character.weights is not None:
@@ -217,17 +226,29 @@ def cmd_weights(args):
     check_output(args.out, (".npz", ".dmat"))
     if args.png:
         check_output(args.png, (".png",))
+    if args.auto and args.select:
+        raise CommandError("--auto selects its own handles; pass --auto or --select, not both")
     c = load_character(args.folder)
-    if c.weights is not None and not args.select:
-        raise CommandError(f"{args.folder}: a glTF rig has no handle file; pass --select to select handles geometrically "
-                           "(its own weights need no solve: warpskin render uses them)")
-    handles = select_handles(c.mesh, c.skeleton) if args.select else c.handles
+    if c.weights is not None and not (args.select or args.auto):
+        raise CommandError(f"{args.folder}: a glTF rig has no handle file; pass --auto for automatic weights or --select to select "
+                           "handles geometrically (its own weights need no solve: warpskin render uses them)")
     from .progress import bar
 
     start = time.perf_counter()
-    solving = bar(c.skeleton.num_bones, f"harmonic weights, {c.mesh.num_vertices} vertices", unit="bone", enabled=not args.no_progress)
+    kind = "automatic" if args.auto else "harmonic"
+    solving = bar(c.skeleton.num_bones, f"{kind} weights, {c.mesh.num_vertices} vertices", unit="bone", enabled=not args.no_progress)
     try:
-        W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", progress=solving.update, laplacian=args.laplacian)
+        if args.auto:
+            from .automatic_weights import auto_weights, surface_aware_handles
+            from .mesh import weld
+
+            W = auto_weights(c.mesh, c.skeleton, laplacian=args.laplacian or "intrinsic", progress=solving.update)
+            welded, vertex_map, _ = weld(c.mesh)
+            handles = surface_aware_handles(welded, c.skeleton)[vertex_map]  # for the --png view
+        else:
+            handles = select_handles(c.mesh, c.skeleton) if args.select else c.handles
+            W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", progress=solving.update,
+                                 laplacian=args.laplacian or "cotan")
     finally:
         solving.close()
     save_weights(args.out, W)
@@ -393,9 +414,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("weights", help="solve harmonic weights and save them (.npz or .dmat)")
     p.add_argument("folder", help="character folder, or a .gltf/.glb file with --select")
     p.add_argument("--out", required=True, help="output file, .npz or .dmat")
+    p.add_argument("--auto", action="store_true",
+                   help="automatic weights (warpskin.auto_weights: bones clipped to the inside of the mesh, intrinsic Laplacian)")
     p.add_argument("--select", action="store_true", help="select handles geometrically instead of reading handles.dmat")
-    p.add_argument("--laplacian", choices=("cotan", "intrinsic"), default="cotan",
-                   help="cotan (default, as igl.harmonic) or intrinsic (intrinsic Delaunay: weights stay in [0, 1] on any mesh)")
+    p.add_argument("--laplacian", choices=("cotan", "intrinsic"), default=None,
+                   help="cotan (default, as igl.harmonic; --auto: intrinsic) or intrinsic (intrinsic Delaunay: weights stay in [0, 1] on any mesh)")
     p.add_argument("--png", help="also draw the handles and the three heaviest bones' weights to this .png")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_weights)
@@ -406,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="lbs",
                    help="deformation to show (default lbs); context and context-face learn from the folder's example poses")
     p.add_argument("--compare", nargs="+", choices=METHODS, help="more methods, side by side with --method")
-    p.add_argument("--weights", help="weights file (.npz/.dmat) instead of solving them")
+    p.add_argument("--weights", help="weights file (.npz/.dmat) instead of solving them, or 'auto' for automatic weights")
     p.add_argument("--skeleton", action="store_true", help="draw the posed skeleton over every panel (--method skeleton always does)")
     p.add_argument("--color-by-difference", choices=METHODS, metavar="METHOD",
                    help="paint each other panel with its per-vertex distance to METHOD's frames (%% of the size)")

@@ -32,7 +32,8 @@ def segment_distances(points, heads, tails, *, with_parameter: bool = False):
     return (dist, param) if with_parameter else dist
 
 
-def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, margin: float = 1.1, within_bone: bool = False) -> np.ndarray:
+def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, margin: float = 1.1, within_bone: bool = False,
+                   bones=None, ensure_every_bone: bool = False) -> np.ndarray:
     """Bone handles chosen by distance: (n,) int64 bone id per vertex, -1 for free.
 
     Vertex i joins bone k's handle when k is its nearest bone, and
@@ -42,8 +43,11 @@ def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, marg
     bone, e.g. a cap centre on the cylinder's axis, so the median is used).
     margin >= 1: the second-nearest bone must be at least ``margin`` times as
     far, which frees a band at each joint. within_bone: also require the
-    vertex to project inside the bone (a cylinder without caps). Handles are
-    disjoint by construction. The defaults are compared with the reference
+    vertex to project inside the bone (a cylinder without caps). bones: ids of
+    the bones that may take handles (default all; the others are ignored, as if
+    absent). ensure_every_bone: a candidate bone left without a handle gets the
+    vertices nearest to it within its radius, margin or not. Handles are disjoint
+    by construction. The defaults are compared with the reference
     handles of the shared characters in tests/test_weights.py.
     """
     if not factor > 0:
@@ -51,6 +55,11 @@ def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, marg
     if not margin >= 1.0:
         raise ValueError(f"margin must be >= 1, found {margin}")
     dist, param = segment_distances(mesh.vertices, skeleton.heads, skeleton.tails, with_parameter=True)
+    candidates = np.arange(skeleton.num_bones) if bones is None else np.unique(np.asarray(bones, dtype=np.int64))
+    if candidates.size == 0 or candidates.min() < 0 or candidates.max() >= skeleton.num_bones:
+        raise ValueError(f"bones must be a non-empty list of bone ids in [0, {skeleton.num_bones}), found {candidates.tolist()[:8]}")
+    ignored = np.setdiff1d(np.arange(skeleton.num_bones), candidates)
+    dist[:, ignored] = np.inf
     rows = np.arange(dist.shape[0])
     order = np.argsort(dist, axis=1)
     nearest = order[:, 0]
@@ -65,10 +74,15 @@ def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, marg
         elif np.any(mine):
             radius[k] = np.median(d_near[mine])
     chosen = d_near <= factor * radius[nearest]
-    if skeleton.num_bones > 1 and margin > 1.0:
+    if candidates.size > 1 and margin > 1.0:
         chosen &= dist[rows, order[:, 1]] >= margin * d_near
     if within_bone:
         chosen &= inside
+    if ensure_every_bone:
+        # a short bone between two others fails the margin test everywhere (every vertex
+        # near it is about as near a neighbour): give it its nearest vertices without the test
+        for k in np.setdiff1d(candidates, nearest[chosen]):
+            chosen |= (nearest == k) & (d_near <= factor * radius[k])
     return np.where(chosen, nearest, -1).astype(np.int64)
 
 

@@ -1,0 +1,100 @@
+"""Automatic weights (warpskin.auto_weights) against the artist weights of the shared
+glTF files, the handles of the course characters, and today's harmonic weights' time.
+
+Per glTF file: LBS with automatic weights against LBS with the file's artist weights,
+every frame of every animation at 30 fps, vertex distance as a share of the size
+(mean, p99, max), for the "inside" rule (default) and the "nearest" rule (today's
+select_handles on the same welded surface and Laplacian). Per course character: mean
+per-bone Jaccard of the handles with the reference handles. Time: Soldier, and the
+hand upsampled to 306k vertices against today's select_handles + harmonic_weights.
+
+    python bench/auto_weights.py [--upsampled 306000] [--out NAME]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import harness  # noqa: E402
+
+import warpskin as ws  # noqa: E402
+from warpskin.automatic_weights import surface_aware_handles  # noqa: E402
+from warpskin.handles import jaccard_per_bone  # noqa: E402
+from warpskin.playback import frame_times  # noqa: E402
+
+
+def distances_to_artist(c, W):
+    """(all frames x vertices,) |LBS(W) - LBS(artist)| / size over every animation."""
+    out = []
+    for name in c.animations:
+        a = ws.animate(c, animation=name, weights=c.weights, dtype=np.float32)
+        b = ws.animate(c, animation=name, weights=W, dtype=np.float32)
+        out.append((np.linalg.norm(a - b, axis=-1) / c.mesh.size).ravel())
+    return np.concatenate(out)
+
+
+def bench_gltf(name):
+    c = ws.load_character(harness.SHARED / "gltf" / name)
+    frames = sum(len(frame_times(c.clip(a))) for a in c.animations)
+    for rule in ("inside", "nearest"):
+        start = time.perf_counter()
+        W = ws.auto_weights(c.mesh, c.skeleton, handles=rule)
+        seconds = time.perf_counter() - start
+        d = distances_to_artist(c, W)
+        harness.record(device="cpu", case=f"{name}, all animations", method=f"auto_weights(handles={rule!r})", vertices=c.mesh.num_vertices,
+                       bones=c.skeleton.num_bones, frames=frames, ms_per_frame=None,
+                       note=f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
+                            f"of the size; weights in [{W.min():.3g}, {W.max():.12g}]; {seconds:.3g} s")
+
+
+def bench_jaccard(name):
+    c = harness.load(name)
+    K = c.skeleton.num_bones
+    today = np.nanmean(jaccard_per_bone(ws.select_handles(c.mesh, c.skeleton), c.handles, K))
+    ours = np.nanmean(jaccard_per_bone(surface_aware_handles(c.mesh, c.skeleton), c.handles, K))
+    harness.record(device="cpu", case=name, method="handles vs reference (mean per-bone Jaccard)", vertices=c.mesh.num_vertices, bones=K,
+                   ratio=ours / today, note=f"auto_weights' handles {ours:.3f}, select_handles {today:.3f}; ratio = auto / today")
+
+
+def bench_time(label, mesh, skeleton):
+    def today():
+        return ws.harmonic_weights(mesh, ws.select_handles(mesh, skeleton), skeleton=skeleton, unhandled="nearest")
+
+    def auto():
+        return ws.auto_weights(mesh, skeleton)
+
+    ours, ref, ratio = harness.paired(auto, today, device="cpu", repeats=3, warmup=1)
+    harness.record(device="cpu", case=label, method="auto_weights time", vertices=mesh.num_vertices, bones=skeleton.num_bones,
+                   ms_per_frame=1e3 * ours, ratio=ratio,
+                   note=f"{ours:.3g} s; ratio = select_handles + harmonic_weights (cotan, {ref:.3g} s) / auto_weights, median of paired runs")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--upsampled", type=int, default=306000, help="vertices of the upsampled hand for the time row (0: skip)")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    args.out = args.out or harness.default_out("auto-weights")
+    warnings.simplefilter("ignore")  # bones without weight are reported by the rows
+    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    for name in ("Fox.glb", "Soldier.glb"):
+        bench_gltf(name)
+    for name in ("hand", "context-aware", "cylinder"):
+        bench_jaccard(name)
+    soldier = ws.load_character(harness.SHARED / "gltf" / "Soldier.glb")
+    bench_time("Soldier.glb", soldier.mesh, soldier.skeleton)
+    if args.upsampled:
+        hand = harness.load("hand")
+        V, F = ws.mesh.upsample(hand.mesh.vertices, hand.mesh.faces, args.upsampled)
+        bench_time("hand upsampled", ws.Mesh(V, F), hand.skeleton)
+    harness.write(args, ["cpu"])
+
+
+if __name__ == "__main__":
+    main()
