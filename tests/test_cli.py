@@ -59,6 +59,20 @@ def test_weights_command(demo_folder, tmp_path):
     np.testing.assert_allclose(load_weights(tmp_path / "wi.npz"), harmonic_weights(c.mesh, c.handles, num_bones=3, laplacian="intrinsic"), atol=1e-12)
 
 
+def test_weights_command_auto(demo_folder, tmp_path):
+    """--auto writes warpskin.auto_weights' weights; with --select it is refused in one line."""
+    from warpskin import auto_weights, load_character, load_weights
+
+    r = run("weights", str(demo_folder), "--auto", "--out", str(tmp_path / "wa.npz"))
+    assert r.returncode == 0, r.stderr
+    c = load_character(demo_folder)
+    W = load_weights(tmp_path / "wa.npz")
+    np.testing.assert_allclose(W, auto_weights(c.mesh, c.skeleton), atol=1e-12)
+    assert W.min() >= -1e-9 and W.max() <= 1 + 1e-9
+    r = run("weights", str(demo_folder), "--auto", "--select", "--out", str(tmp_path / "wb.npz"))
+    assert r.returncode != 0 and "not both" in r.stderr and not (tmp_path / "wb.npz").exists()
+
+
 def test_render_compare(demo_folder, tmp_path):
     from test_render import _read_video
 
