@@ -77,7 +77,7 @@ def bench_time(label, mesh, skeleton):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--upsampled", type=int, default=306000, help="vertices of the upsampled hand for the time row (0: skip)")
+    parser.add_argument("--upsampled", type=int, default=300000, help="upsample the hand to at least this many vertices for the time row (300000: 305,794; 0: skip)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     args.out = args.out or harness.default_out("auto-weights")
