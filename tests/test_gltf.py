@@ -381,6 +381,15 @@ def test_bad_files_get_one_line_naming_the_part(tmp_path):
         writer.accessors[0]["count"] = 40
 
     expect_error(small_file(tmp_path, "past.glb", mutate=past_view), "accessor 0", "reaches past its bufferView")
+
+    def empty_output(doc, writer):  # found by test_fuzz_gltf: an animation output with no values
+        times = writer.accessor(np.array([[0.0], [1.0]], np.float32), 5126, "SCALAR")
+        values = writer.accessor(np.tile(np.array([0, 0, 0, 1], np.float32), (2, 1)), 5126, "VEC4")
+        writer.accessors[values]["count"] = 0
+        doc["animations"] = [{"name": "spin", "samplers": [{"input": times, "output": values}],
+                              "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}]}]
+
+    expect_error(small_file(tmp_path, "empty.glb", mutate=empty_output), "('spin') channel 0", "output accessor is empty")
     for ext in ("KHR_draco_mesh_compression", "EXT_meshopt_compression"):
         def require(doc, writer, ext=ext):
             doc["extensionsRequired"] = [ext]

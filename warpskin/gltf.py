@@ -638,6 +638,8 @@ class _Builder:
                 if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
                     self.fail(f"{where}: keyframe times must be finite and strictly increasing")
                 per_key = 3 if interpolation == "CUBICSPLINE" else 1
+                if values.size == 0:
+                    self.fail(f"{where}: the output accessor is empty; {times.size} keyframes need values")
                 values = values.reshape(values.shape[0], -1)
                 if path != "weights" and values.shape[1] != width:
                     self.fail(f"{where}: {path} output must be VEC{width}, found {values.shape[1]} components")
