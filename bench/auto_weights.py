@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import harness  # noqa: E402
 
 import warpskin as ws  # noqa: E402
-from warpskin.automatic_weights import surface_aware_handles  # noqa: E402
+from warpskin.automatic_weights import auto_handles  # noqa: E402
 from warpskin.handles import jaccard_per_bone  # noqa: E402
 from warpskin.playback import frame_times  # noqa: E402
 
@@ -57,7 +57,7 @@ def bench_jaccard(name):
     c = harness.load(name)
     K = c.skeleton.num_bones
     today = np.nanmean(jaccard_per_bone(ws.select_handles(c.mesh, c.skeleton), c.handles, K))
-    ours = np.nanmean(jaccard_per_bone(surface_aware_handles(c.mesh, c.skeleton), c.handles, K))
+    ours = np.nanmean(jaccard_per_bone(auto_handles(c.mesh, c.skeleton), c.handles, K))
     harness.record(device="cpu", case=name, method="handles vs reference (mean per-bone Jaccard)", vertices=c.mesh.num_vertices, bones=K,
                    ratio=ours / today, note=f"auto_weights' handles {ours:.3f}, select_handles {today:.3f}; ratio = auto / today")
 

@@ -73,7 +73,7 @@ def packed_rows(method, device, L, n, rest, ids, w, pose, out):
     """(method, label, launch) of the 16-byte-row kernels of kernels/packed.py at
     several tile lengths; the LBS launch includes packing the rows (L*K threads)."""
     rows = []
-    for T in (FRAMES_PER_THREAD, 16, L):
+    for T in sorted({FRAMES_PER_THREAD, 16, L}):  # a set: with L = 8 the tile of all frames is the first one
         label = f"packed4 (16-byte rows), {T} frames per thread"
         if method == "lbs":
             packed = wp.empty((L, 3 * pose.matrices.shape[1]), dtype=wp.vec4, device=device)

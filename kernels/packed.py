@@ -18,6 +18,7 @@ import warp as wp
 
 from .indexing import frame_tile
 from .quaternion import blended_dual_quat_transform_point
+from .skinning import four_influences
 
 
 @wp.func_native("""
@@ -63,11 +64,10 @@ def pack_lbs_rows(
 
 
 @wp.func
-def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b0: int, b1: int, b2: int, b3: int,
-              w0: float, w1: float, w2: float, w3: float):
-    """Row r of sum_j w_j [M_j | t_j] over 4 influences."""
-    return (w0 * load_vec4(rows, frame, 3 * b0 + r) + w1 * load_vec4(rows, frame, 3 * b1 + r)
-            + w2 * load_vec4(rows, frame, 3 * b2 + r) + w3 * load_vec4(rows, frame, 3 * b3 + r))
+def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, w: wp.vec4):
+    """Row r of sum_j w_j [M_j | t_j] over 4 influences (ids b, weights w)."""
+    return (w[0] * load_vec4(rows, frame, 3 * b[0] + r) + w[1] * load_vec4(rows, frame, 3 * b[1] + r)
+            + w[2] * load_vec4(rows, frame, 3 * b[2] + r) + w[3] * load_vec4(rows, frame, 3 * b[3] + r))
 
 
 @wp.kernel(enable_backward=False)
@@ -85,22 +85,15 @@ def skin_lbs_packed4(
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
     n = bone_ids.shape[0]
     shared_rest = rest.shape[0] == n
-    b0 = bone_ids[i, 0]
-    b1 = bone_ids[i, 1]
-    b2 = bone_ids[i, 2]
-    b3 = bone_ids[i, 3]
-    w0 = weights[i, 0]
-    w1 = weights[i, 1]
-    w2 = weights[i, 2]
-    w3 = weights[i, 3]
+    b, w = four_influences(bone_ids, weights, i)
     v = rest[i]
     for frame in range(first, last):
         if not shared_rest:
             v = rest[frame * n + i]
         p = wp.vec4(v[0], v[1], v[2], 1.0)
-        x = wp.dot(blend_row(rows, frame, 0, b0, b1, b2, b3, w0, w1, w2, w3), p)
-        y = wp.dot(blend_row(rows, frame, 1, b0, b1, b2, b3, w0, w1, w2, w3), p)
-        z = wp.dot(blend_row(rows, frame, 2, b0, b1, b2, b3, w0, w1, w2, w3), p)
+        x = wp.dot(blend_row(rows, frame, 0, b, w), p)
+        y = wp.dot(blend_row(rows, frame, 1, b, w), p)
+        z = wp.dot(blend_row(rows, frame, 2, b, w), p)
         posed[frame * n + i] = wp.vec3(x, y, z)
 
 
@@ -129,26 +122,19 @@ def skin_dqs_packed4(
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
     shared_rest = rest.shape[0] == n
-    b0 = bone_ids[i, 0]
-    b1 = bone_ids[i, 1]
-    b2 = bone_ids[i, 2]
-    b3 = bone_ids[i, 3]
-    w0 = weights[i, 0]
-    w1 = weights[i, 1]
-    w2 = weights[i, 2]
-    w3 = weights[i, 3]
+    b, w = four_influences(bone_ids, weights, i)
     v = rest[i]
     for frame in range(first, last):
         if not shared_rest:
             v = rest[frame * n + i]
-        r0 = load_quat(dual_real, frame, b0)
-        r1 = load_quat(dual_real, frame, b1)
-        r2 = load_quat(dual_real, frame, b2)
-        r3 = load_quat(dual_real, frame, b3)
-        s1 = signed_weight(w1, r1, r0, hemisphere_check)
-        s2 = signed_weight(w2, r2, r0, hemisphere_check)
-        s3 = signed_weight(w3, r3, r0, hemisphere_check)
-        real = w0 * r0 + s1 * r1 + s2 * r2 + s3 * r3
-        dual = (w0 * load_quat(dual_dual, frame, b0) + s1 * load_quat(dual_dual, frame, b1)
-                + s2 * load_quat(dual_dual, frame, b2) + s3 * load_quat(dual_dual, frame, b3))
+        r0 = load_quat(dual_real, frame, b[0])
+        r1 = load_quat(dual_real, frame, b[1])
+        r2 = load_quat(dual_real, frame, b[2])
+        r3 = load_quat(dual_real, frame, b[3])
+        s1 = signed_weight(w[1], r1, r0, hemisphere_check)
+        s2 = signed_weight(w[2], r2, r0, hemisphere_check)
+        s3 = signed_weight(w[3], r3, r0, hemisphere_check)
+        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
+        dual = (w[0] * load_quat(dual_dual, frame, b[0]) + s1 * load_quat(dual_dual, frame, b[1])
+                + s2 * load_quat(dual_dual, frame, b[2]) + s3 * load_quat(dual_dual, frame, b[3]))
         posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)

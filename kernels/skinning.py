@@ -283,6 +283,14 @@ def skin_lbs_tiled(
         posed[frame * n + i] = blended * v + offset
 
 
+@wp.func
+def four_influences(bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32), i: int):
+    """Vertex i's 4 bone ids and weights as (wp.vec4i, wp.vec4), read once into registers
+    by the kernels that loop over frames (4-influence kernels here and in packed.py)."""
+    return (wp.vec4i(bone_ids[i, 0], bone_ids[i, 1], bone_ids[i, 2], bone_ids[i, 3]),
+            wp.vec4(weights[i, 0], weights[i, 1], weights[i, 2], weights[i, 3]))
+
+
 @wp.kernel
 def skin_lbs_tiled4(
     rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
@@ -301,20 +309,14 @@ def skin_lbs_tiled4(
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, matrices.shape[0])
     n = bone_ids.shape[0]
     shared_rest = rest.shape[0] == n
-    b0 = bone_ids[i, 0]
-    b1 = bone_ids[i, 1]
-    b2 = bone_ids[i, 2]
-    b3 = bone_ids[i, 3]
-    w0 = weights[i, 0]
-    w1 = weights[i, 1]
-    w2 = weights[i, 2]
-    w3 = weights[i, 3]
+    b, w = four_influences(bone_ids, weights, i)
     v = rest[i]
     for frame in range(first, last):
         if not shared_rest:
             v = rest[frame * n + i]
-        blended = w0 * matrices[frame, b0] + w1 * matrices[frame, b1] + w2 * matrices[frame, b2] + w3 * matrices[frame, b3]
-        offset = w0 * translations[frame, b0] + w1 * translations[frame, b1] + w2 * translations[frame, b2] + w3 * translations[frame, b3]
+        blended = w[0] * matrices[frame, b[0]] + w[1] * matrices[frame, b[1]] + w[2] * matrices[frame, b[2]] + w[3] * matrices[frame, b[3]]
+        offset = (w[0] * translations[frame, b[0]] + w[1] * translations[frame, b[1]] + w[2] * translations[frame, b[2]]
+                  + w[3] * translations[frame, b[3]])
         posed[frame * n + i] = blended * v + offset
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from conftest import SHARED_DATA, load_shared
 from warpskin import Mesh, Skeleton, auto_weights, select_handles
-from warpskin.automatic_weights import extend_stub_bones, inside_segments, surface_aware_handles
+from warpskin.automatic_weights import auto_handles, extend_stub_bones, inside_segments
 from warpskin.handles import jaccard_per_bone
 
 
@@ -57,9 +57,7 @@ def test_select_handles_ignores_bones_left_out():
     keep = np.arange(0, K, 2)
     h = select_handles(c.mesh, c.skeleton, bones=keep)
     assert set(np.unique(h[h >= 0])) <= set(keep)
-    # a vertex handled by a kept bone in the full selection, whose nearest bone is
-    # still that bone, keeps it: removing competitors only frees the margin test
-    assert np.sum(h >= 0) > 0
+    assert np.sum(h >= 0) > 0  # the kept bones still take handles
     with pytest.raises(ValueError, match="bones must be"):
         select_handles(c.mesh, c.skeleton, bones=[K])
 
@@ -74,7 +72,7 @@ def test_auto_weights_course_characters(name):
     assert W.shape == (c.mesh.num_vertices, K)
     assert W.min() >= -1e-9 and W.max() <= 1 + 1e-9
     np.testing.assert_allclose(W.sum(axis=1), 1, atol=1e-9)
-    ours = np.nanmean(jaccard_per_bone(surface_aware_handles(c.mesh, c.skeleton), c.handles, K))
+    ours = np.nanmean(jaccard_per_bone(auto_handles(c.mesh, c.skeleton), c.handles, K))
     today = np.nanmean(jaccard_per_bone(select_handles(c.mesh, c.skeleton), c.handles, K))
     assert ours >= today - 0.01  # cylinder: 0.995 vs 0.996
     if name == "hand":

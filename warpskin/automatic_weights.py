@@ -86,13 +86,32 @@ def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUT
     """(n,) int64 bone handle per vertex (-1 free) from the bones of step 1 (module
     docstring); falls back to the plain segments when no bone reaches inside the mesh
     (an open sheet, say)."""
-    tails = extend_stub_bones(skeleton)
-    heads, tails, inside = inside_segments(mesh, skeleton.heads, tails)
+    extended = extend_stub_bones(skeleton)
+    heads, tails, inside = inside_segments(mesh, skeleton.heads, extended)
     if not inside.any():
         warnings.warn(f"{skeleton.source}: no bone lies inside the mesh (is it closed?); handles use the whole bones", stacklevel=2)
-        return select_handles(mesh, Skeleton(skeleton.heads, extend_stub_bones(skeleton), skeleton.parents), factor=factor, margin=margin)
+        heads, tails, inside = skeleton.heads, extended, np.ones(skeleton.num_bones, dtype=bool)
     return select_handles(mesh, Skeleton(heads, tails, skeleton.parents, source=skeleton.source), factor=factor, margin=margin,
                           bones=np.flatnonzero(inside), ensure_every_bone=ENSURE_EVERY_BONE)
+
+
+def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin) -> np.ndarray:
+    """(n',) handles of a welded mesh by ``rule`` (see auto_weights)."""
+    if rule not in HANDLE_RULES:
+        raise ValueError(f"handles must be one of {HANDLE_RULES}, found {rule!r}")
+    if rule == "inside":
+        return surface_aware_handles(welded, skeleton, factor=AUTO_FACTOR if factor is None else factor,
+                                     margin=AUTO_MARGIN if margin is None else margin)
+    given = {"factor": factor, "margin": margin}
+    return select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None})
+
+
+def auto_handles(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", factor: float | None = None,
+                 margin: float | None = None) -> np.ndarray:
+    """(n,) int64 the handles auto_weights solves with (-1 free), per vertex of ``mesh``;
+    arguments as for auto_weights (to draw them, say)."""
+    welded, vertex_map, _ = weld(mesh)
+    return _welded_handles(welded, skeleton, handles, factor, margin)[vertex_map]
 
 
 def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", laplacian: str = "intrinsic", factor: float | None = None,
@@ -108,15 +127,8 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
         AUTO_MARGIN for "inside", select_handles' own for "nearest")
     progress : called with the number of bones solved, as for harmonic_weights
     """
-    if handles not in HANDLE_RULES:
-        raise ValueError(f"handles must be one of {HANDLE_RULES}, found {handles!r}")
     welded, vertex_map, _ = weld(mesh)
-    if handles == "inside":
-        h = surface_aware_handles(welded, skeleton, factor=AUTO_FACTOR if factor is None else factor,
-                                  margin=AUTO_MARGIN if margin is None else margin)
-    else:
-        given = {"factor": factor, "margin": margin}
-        h = select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None})
+    h = _welded_handles(welded, skeleton, handles, factor, margin)
     with warnings.catch_warnings():
         # bones outside the mesh get no handle by design; say it once, below, in our words
         warnings.filterwarnings("ignore", message="bones without handle vertices")

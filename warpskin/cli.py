@@ -239,12 +239,10 @@ def cmd_weights(args):
     solving = bar(c.skeleton.num_bones, f"{kind} weights, {c.mesh.num_vertices} vertices", unit="bone", enabled=not args.no_progress)
     try:
         if args.auto:
-            from .automatic_weights import auto_weights, surface_aware_handles
-            from .mesh import weld
+            from .automatic_weights import auto_handles, auto_weights
 
             W = auto_weights(c.mesh, c.skeleton, laplacian=args.laplacian or "intrinsic", progress=solving.update)
-            welded, vertex_map, _ = weld(c.mesh)
-            handles = surface_aware_handles(welded, c.skeleton)[vertex_map]  # for the --png view
+            handles = auto_handles(c.mesh, c.skeleton) if args.png else None  # only the --png view draws them
         else:
             handles = select_handles(c.mesh, c.skeleton) if args.select else c.handles
             W = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", progress=solving.update,
