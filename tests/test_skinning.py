@@ -64,6 +64,20 @@ def test_lbs_dense_and_pruned(device, rng):
     np.testing.assert_allclose(pruned, dense_lbs(V, Wp, q, t), atol=1e-5 * (1 + np.abs(V).max()))
 
 
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_four_influences_over_many_frames_against_dense(device, rng, method):
+    """The batched 4-influence path (frame tiles; 11 frames, not a multiple of the
+    tile) against the dense reference with the same pruned weights."""
+    V, W, q, t = random_rig(rng, n=500, K=7, L=11)
+    ids, w = prune_influences(W, 4)
+    Wp = np.zeros_like(W)
+    np.put_along_axis(Wp, ids.astype(int), w.astype(float), axis=1)
+    skinner = Skinner(mesh_of(V), W, max_influences=4, device=device)
+    out = skinner.lbs(q, t) if method == "lbs" else skinner.dqs(q, t)
+    reference = dense_lbs(V, Wp, q, t) if method == "lbs" else dense_dqs(V, Wp, q, t)
+    np.testing.assert_allclose(out, reference, atol=2e-5 * (1 + np.abs(V).max()))
+
+
 def test_lbs_normals(device, rng):
     c = demo_character(segments=10, rings=12)
     W = harmonic_weights(c.mesh, c.handles, num_bones=3)
