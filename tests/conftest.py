@@ -41,8 +41,8 @@ def rng(request):
 
 
 def shared_folder(name: str) -> Path:
-    folder = SHARED_DATA / name
-    if not folder.is_dir():
+    folder = SHARED_DATA / name  # a character folder, or a file such as "gltf/Fox.glb"
+    if not folder.exists():
         pytest.skip(f"{folder} is absent (the shared characters are not in this checkout)")
     return folder
 
@@ -51,7 +51,7 @@ _loaded = {}
 
 
 def load_shared(name: str):
-    """A shared character, loaded once per test session."""
+    """A shared character (a folder name, or "gltf/Fox.glb"), loaded once per test session."""
     import warnings
 
     from warpskin import load_character

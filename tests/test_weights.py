@@ -249,6 +249,26 @@ def test_handles_are_nearest_bone_and_disjoint(rng):
     assert np.all(strict[strict >= 0] == h[strict >= 0]) and (strict >= 0).sum() < chosen.sum()
 
 
+def test_segment_distances_against_a_point_by_point_loop(rng):
+    """Distances to segments (one of zero length) and projection parameters against
+    the closest point found one point and bone at a time, far from the origin too."""
+    from warpskin.handles import segment_distances
+
+    for offset in (0.0, 1e3):
+        P = rng.normal(size=(200, 3)) + offset
+        H = rng.normal(size=(5, 3)) + offset
+        T = H + rng.normal(size=(5, 3))
+        T[3] = H[3]
+        dist, param = segment_distances(P, H, T, with_parameter=True)
+        for i in range(len(P)):
+            for k in range(len(H)):
+                d = T[k] - H[k]
+                s = 0.0 if not d.any() else float(np.dot(P[i] - H[k], d) / np.dot(d, d))
+                closest = H[k] + min(max(s, 0.0), 1.0) * d
+                assert abs(dist[i, k] - np.linalg.norm(P[i] - closest)) <= 1e-9 * (1 + offset)
+                assert abs(param[i, k] - s) <= 1e-9 * (1 + offset)
+
+
 def test_face_weights_and_pruning(rng):
     W = rng.dirichlet(np.ones(7), size=50)
     F = rng.integers(0, 50, size=(30, 3))
@@ -312,22 +332,36 @@ def test_solve_in_blocks_with_progress_matches_one_solve():
     assert sum(seen) == 3
 
 
-def test_intrinsic_laplacian_weights_against_robust_laplacian_solve(rng):
+@pytest.mark.parametrize("name", ["hand", "Soldier.glb"])
+def test_intrinsic_laplacian_weights_against_robust_laplacian_solve(name):
     """laplacian="intrinsic": the harmonic weights equal a direct sparse solve with
-    robust_laplacian's own matrix (L_ff w_f = -L_fc w_c per bone), rows sum to 1."""
+    robust_laplacian's own matrix of the whole mesh (L_ff w_f = -L_fc w_c per bone),
+    rows sum to 1. The solver retriangulates only the faces near free vertices;
+    Soldier with automatic handles is a case where too few rings of them differ."""
     import robust_laplacian
     import scipy.sparse.linalg as spla
 
-    c = load_shared("hand")
-    W = harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton, laplacian="intrinsic")
-    L, _ = robust_laplacian.mesh_laplacian(c.mesh.vertices, c.mesh.faces)
+    from warpskin.automatic_weights import auto_handles
+    from warpskin.mesh import weld
+
+    if name == "hand":
+        c = load_shared("hand")
+        mesh, handles = c.mesh, c.handles
+    else:
+        c = load_shared(f"gltf/{name}")
+        mesh = weld(c.mesh)[0]
+        handles = auto_handles(mesh, c.skeleton)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Soldier: bones without handles
+        solver = HarmonicSolver(mesh, handles, skeleton=c.skeleton, laplacian="intrinsic")
+    W = solver.solve()
+    L, _ = robust_laplacian.mesh_laplacian(mesh.vertices, mesh.faces)
     L = L.tocsr()
-    fixed = np.flatnonzero(c.handles >= 0)
-    free = np.flatnonzero(c.handles < 0)
-    boundary = np.eye(c.skeleton.num_bones)[c.handles[fixed]]
+    fixed, free = solver.constrained, solver.free
+    boundary = np.eye(c.skeleton.num_bones)[np.argmax(solver.boundary_values(), axis=1)]
     ref = np.zeros_like(W)
     ref[fixed] = boundary
-    ref[free] = spla.spsolve(L[free][:, free].tocsc(), -(L[free][:, fixed] @ boundary))
+    ref[free] = spla.spsolve(L[free][:, free].tocsc(), -(L[free][:, fixed] @ boundary)).reshape(free.size, -1)
     np.testing.assert_allclose(W, ref, atol=1e-8)
     np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-9)
 

@@ -19,14 +19,23 @@ def segment_distances(points, heads, tails, *, with_parameter: bool = False):
     P = np.asarray(points, dtype=np.float64)
     H = np.asarray(heads, dtype=np.float64)
     D = np.asarray(tails, dtype=np.float64) - H
+    # about the points' centre, so the expanded squares below lose no digits to an offset
+    centre = P.mean(axis=0) if P.size else np.zeros(3)
+    P, H = P - centre, H - centre
     length2 = np.sum(D * D, axis=1)
+    h_dot_d = np.sum(H * D, axis=1)
+    h2 = np.sum(H * H, axis=1)
     dist = np.empty((P.shape[0], H.shape[0]))
     param = np.empty_like(dist) if with_parameter else None
     for lo in range(0, P.shape[0], _BLOCK):
-        rel = P[lo : lo + _BLOCK, None, :] - H[None]  # (b, K, 3)
-        s = np.divide(np.einsum("bkd,kd->bk", rel, D), length2, out=np.zeros(rel.shape[:2]), where=length2 > 0)
-        closest = rel - np.clip(s, 0, 1)[..., None] * D[None]
-        dist[lo : lo + _BLOCK] = np.linalg.norm(closest, axis=2)
+        block = P[lo : lo + _BLOCK]
+        # (p - h).d and |p - h|^2 as matrix products: (b, K) arrays only, no (b, K, 3)
+        rel_dot_d = block @ D.T - h_dot_d
+        rel2 = np.sum(block * block, axis=1)[:, None] - 2.0 * (block @ H.T) + h2
+        s = np.divide(rel_dot_d, length2, out=np.zeros_like(rel_dot_d), where=length2 > 0)
+        c = np.clip(s, 0.0, 1.0)
+        # |(p - h) - c d|^2 = |p - h|^2 - 2 c (p - h).d + c^2 |d|^2
+        dist[lo : lo + _BLOCK] = np.sqrt(np.maximum(rel2 - c * (2.0 * rel_dot_d - c * length2), 0.0))
         if with_parameter:
             param[lo : lo + _BLOCK] = s
     return (dist, param) if with_parameter else dist
@@ -61,8 +70,7 @@ def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, marg
     ignored = np.setdiff1d(np.arange(skeleton.num_bones), candidates)
     dist[:, ignored] = np.inf
     rows = np.arange(dist.shape[0])
-    order = np.argsort(dist, axis=1)
-    nearest = order[:, 0]
+    nearest = dist.argmin(axis=1)  # the lowest id among equally near bones
     d_near = dist[rows, nearest]
     s_near = param[rows, nearest]
     inside = (s_near > 0) & (s_near < 1)
@@ -75,7 +83,8 @@ def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, marg
             radius[k] = np.median(d_near[mine])
     chosen = d_near <= factor * radius[nearest]
     if candidates.size > 1 and margin > 1.0:
-        chosen &= dist[rows, order[:, 1]] >= margin * d_near
+        second = np.partition(dist, 1, axis=1)[:, 1]  # the second-nearest distance (a tie: the same)
+        chosen &= second >= margin * d_near
     if within_bone:
         chosen &= inside
     if ensure_every_bone:

@@ -77,19 +77,57 @@ def cotangent_edges(vertices, faces) -> CotangentEdges:
     return CotangentEdges(i, j, 0.5 * cot.reshape(-1), good)
 
 
-def intrinsic_delaunay_edges(vertices, faces, nondegenerate) -> CotangentEdges:
+#: Rings of faces (see rings_around) around the needed rows that intrinsic_delaunay_edges
+#: retriangulates. Its edge flips reach past the first rings: with 2 rings the harmonic
+#: weights moved by up to 8e-3 on the 306k-vertex hand and 7e-4 on Soldier (automatic
+#: handles); 3 rings gave the whole mesh's weights exactly on hand, its 306k upsampling,
+#: Fox and Soldier; one more ring for margin.
+INTRINSIC_RINGS = 4
+
+
+def rings_around(faces, seed, rings: int) -> np.ndarray:
+    """(m,) bool the faces within ``rings`` rings of the vertices ``seed`` (n,) bool:
+    ring 1 is the faces touching a seed vertex, ring k + 1 those touching ring k."""
+    F = np.asarray(faces, dtype=np.int64)
+    reached = np.asarray(seed, dtype=bool).copy()
+    for _ in range(rings - 1):
+        reached[F[reached[F].any(axis=1)]] = True
+    return reached[F].any(axis=1)
+
+
+def intrinsic_delaunay_edges(vertices, faces, nondegenerate, *, rows=None) -> CotangentEdges:
     """The off-diagonal entries of the intrinsic Delaunay Laplacian (Sharp and Crane
     2020, the robust-laplacian package): cotangent weights on an intrinsic Delaunay
     retriangulation of the same surface, never negative, so harmonic functions keep
     the maximum principle (weights stay in [0, 1]); the cotangent Laplacian loses it
     at obtuse triangles. ``nondegenerate`` (m,) is passed through from
-    :func:`cotangent_edges` (which faces count for the pieces of the mesh)."""
+    :func:`cotangent_edges` (which faces count for the pieces of the mesh).
+
+    rows : None (every entry), or (n,) bool the vertices whose rows are needed (the
+        free vertices of a harmonic solve): only the faces within INTRINSIC_RINGS rings
+        of them are retriangulated (on the 306k-vertex hand with automatic handles,
+        30% of the faces: 0.88 s instead of 3.2 s on the 2-core CPU); entries between two vertices outside
+        ``rows`` may then be missing or differ.
+    """
     import robust_laplacian
 
-    L, _ = robust_laplacian.mesh_laplacian(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
-    upper = sp.triu(L, k=1).tocoo()
-    # robust_laplacian's L is positive semi-definite: its off-diagonals are -w_ij
-    return CotangentEdges(upper.row.astype(np.int64), upper.col.astype(np.int64), -upper.data, np.asarray(nondegenerate, dtype=bool))
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    used = None
+    if rows is not None:
+        F = F[rings_around(F, rows, INTRINSIC_RINGS)]
+        used, F = np.unique(F, return_inverse=True)
+        F, V = F.reshape(-1, 3), V[used]
+    i, j, w = [], [], []
+    if F.size:
+        L, _ = robust_laplacian.mesh_laplacian(V, F)
+        upper = sp.triu(L, k=1).tocoo()
+        # robust_laplacian's L is positive semi-definite: its off-diagonals are -w_ij
+        i, j, w = upper.row.astype(np.int64), upper.col.astype(np.int64), -upper.data
+        if used is not None:
+            i, j = used[i], used[j]
+    return CotangentEdges(np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64), np.asarray(w, dtype=np.float64),
+                          np.asarray(nondegenerate, dtype=bool))
 
 
 def cotangent_laplacian(vertices, faces, *, edges: CotangentEdges | None = None) -> sp.csr_matrix:

@@ -137,7 +137,9 @@ class HarmonicSolver:
         self.free = np.flatnonzero(bone_of < 0)
         self._bone_of = bone_of
         if laplacian == "intrinsic":
-            edges = intrinsic_delaunay_edges(mesh.vertices, mesh.faces, edges.nondegenerate)
+            # a harmonic solve reads only the free vertices' rows (biharmonic: all of L)
+            rows = bone_of < 0 if order == 1 else None
+            edges = intrinsic_delaunay_edges(mesh.vertices, mesh.faces, edges.nondegenerate, rows=rows)
         Q_ff, self._Q_fc = self._free_system(edges)
         # factored once, solved once: sparse Cholesky beats SuperLU here (sparse_solve.py)
         factor = cholesky if engine == "cholesky" else superlu_spd
