@@ -2,6 +2,7 @@
 bone's fully owned vertices, measured against DQS over each character's animation:
 mean and max vertex distance as a share of the size, and the p99 of edge-length
 distortion |l / l0 - 1| (per-face should be at least as smooth as DQS in the bands).
+An LBS row per character gives the same distances between two standard blends.
 
     python bench/anchoring.py [--frames 24] [--out NAME]
 """
@@ -52,8 +53,15 @@ def main():
         W = default_weights(c)
         k = influence_count(W) if c.weights is not None else 4
         pose = bone_pose(c, clip, times, device="cpu")
-        dqs = ws.Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=k, device="cpu").dqs(pose)
+        blends = ws.Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=k, device="cpu")
+        dqs = blends.dqs(pose)
         dqs_edges = np.percentile(edge_distortion(dqs, c.mesh), 99)
+        # how far two standard blends lie apart: a scale for the per-face rows' distances to DQS
+        lbs = blends.lbs(pose)
+        d = np.linalg.norm(lbs - dqs, axis=-1) / c.mesh.size
+        harness.record(device="cpu", case=label, method="LBS (the spread between two blends)", vertices=c.mesh.num_vertices,
+                       bones=c.skeleton.num_bones, frames=len(times), ratio=np.percentile(edge_distortion(lbs, c.mesh), 99) / dqs_edges,
+                       note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; ratio = edge distortion p99 / DQS's")
         for anchoring in ("root", "bones"):
             sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=k, device="cpu", anchoring=anchoring)
             face = sk.faces(pose)
