@@ -19,36 +19,46 @@ import warp as wp  # noqa: E402
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
 from warpskin import sparse_solve  # noqa: E402
+from warpskin.skinning import screening_strengths  # noqa: E402
 
 
 def bench_faces(device, label, sk, pose):
     """Per-face: rotation kernel, rhs kernel, and the solve, against one back-substitution."""
-    st = sk.stitcher
+    st = sk.face_stitcher
     m, n = sk.mesh.num_faces, sk.mesh.num_vertices
     face_q = wp.empty(m, dtype=wp.quat, device=sk.device)
     rot = harness.timeit(lambda: sk.face_rotations_device(pose, face_q), device=sk.device)
-    rhs = harness.timeit(lambda: st.right_hand_side(face_q, 1), device=sk.device)
+    # screening (the default) pulls toward DQS positions: their kernel is timed in the whole-frame rows
+    targets = sk.screening_targets_device(pose) if sk.face_stitcher.screening else None
+    rhs = harness.timeit(lambda: st.right_hand_side(face_q, 1, targets), device=sk.device)
     fixed = sk.anchor_positions(pose)
-    rhs_host = st.right_hand_side(face_q, 1).numpy().reshape(1, n, 3).astype(np.float64)
+    rhs_host = st.right_hand_side(face_q, 1, targets).numpy().reshape(1, n, 3).astype(np.float64)
     solve = harness.host_time(lambda: st.solve(rhs_host, fixed))
     B = np.random.default_rng(0).normal(size=(st.free.size, 3))
     superlu = sparse_solve.superlu_spd(st.free_system)
     backsub = harness.host_time(lambda: superlu.solve(B))
     whole = harness.host_time(lambda: sk.faces(pose))
     harness.record(device=str(device), case=label, method="face: rotations kernel", vertices=n, frames=1, ms_per_frame=1e3 * rot, note=f"{m} faces")
-    harness.record(device=str(device), case=label, method="face: rhs kernel", vertices=n, frames=1, ms_per_frame=1e3 * rhs)
+    harness.record(device=str(device), case=label, method="face: rhs kernel", vertices=n, frames=1, ms_per_frame=1e3 * rhs,
+                   note=f"with the screening term (mu = {sk.screening:g})" if sk.screening else "")
     harness.record(device=str(device), case=label, method="face: solve", vertices=n, frames=1, ms_per_frame=1e3 * solve, ratio=solve / backsub,
            note=f"ratio = solve / one back-substitution ({1e3 * backsub:.3g} ms)")
     harness.record(device=str(device), case=label, method="face: whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole, ratio=whole / backsub,
-           note=f"kernels + transfers + solve ({st.engine}), host float64 result; ratio vs one SuperLU back-substitution")
+           note=f"kernels (DQS targets included) + transfers + solve ({st.engine}), host float64 result; ratio vs one SuperLU back-substitution")
     if st.engine == "cholespy":
         resident = harness.timeit(lambda: sk.faces_device(pose), device=sk.device)
         harness.record(device=str(device), case=label, method="face: whole frame, result on the device", vertices=n, frames=1,
                ms_per_frame=1e3 * resident, ratio=whole / resident,
                note="faces_device: rotations, anchors, rhs, solve, all on the device; ratio = host-result frame / this")
     # the same frame with the host SuperLU engine (the stitch before cholespy)
-    lu_stitcher = ws.PoissonStitcher(sk.mesh, st.constrained, device=sk.device, engine="superlu")
-    whole_lu = harness.host_time(lambda: lu_stitcher.stitch(sk.face_transforms_device(pose), fixed))
+    strengths = screening_strengths(sk.weights[sk.stitch_mesh[2]], sk.screening)
+    lu_stitcher = ws.PoissonStitcher(sk.stitch_mesh[0], st.constrained, device=sk.device, engine="superlu", screening=strengths)
+
+    def superlu_frame():
+        frame_targets = sk.screening_targets_device(pose) if sk.face_stitcher.screening else None
+        return lu_stitcher.stitch(sk.face_transforms_device(pose), fixed, frame_targets)
+
+    whole_lu = harness.host_time(superlu_frame)
     harness.record(device=str(device), case=label, method="face: whole frame, SuperLU engine", vertices=n, frames=1, ms_per_frame=1e3 * whole_lu,
            ratio=whole / whole_lu, note=f"ratio = {st.engine} whole frame / SuperLU whole frame")
     if pose.num_frames == 1 and st.engine == "cholespy":

@@ -199,6 +199,19 @@ def unpack_free_solution(
 
 
 @wp.kernel
+def add_screening(
+    targets: wp.array(dtype=wp.vec3),  # (L*n,) positions each vertex is pulled toward
+    weights: wp.array(dtype=wp.float32),  # (n,) lambda_i (0 at the constrained vertices)
+    start: int,
+    rhs: wp.array(dtype=wp.vec3),  # in/out (L*n,): G^T A T + lambda_i target_i
+):
+    """The screening term of the right-hand side, (K + Lambda) x = G^T A T + Lambda p."""
+    index = wp.tid() + start
+    frame, i = split_index(index, weights.shape[0])
+    rhs[index] = rhs[index] + weights[i] * targets[index]
+
+
+@wp.kernel
 def place_constrained(
     fixed: wp.array(dtype=wp.vec3),  # (L*c,)
     constrained: wp.array(dtype=wp.int32),  # (c,)

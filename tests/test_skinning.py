@@ -241,7 +241,9 @@ def test_face_rotations_exact_ties(device):
     np.testing.assert_allclose(got[0, 0] @ M @ got[0, 0], 0.5, atol=1e-6)
 
 
-def dense_stitch(mesh, face_q, anchors, anchor_pos):
+def dense_stitch(mesh, face_q, anchors, anchor_pos, screening=None, targets=None):
+    """Dense least squares: sum_f A_f |G_f x - G_f v0 R_f^T|^2 (libigl's grad), plus
+    sum_i mu_i K_ii |x_i - p_i|^2 with K = G^T A G when screening mu (n,) is given."""
     igl = pytest.importorskip("igl")
     V0, F = mesh.vertices, mesh.faces
     n, m = len(V0), len(F)
@@ -257,6 +259,11 @@ def dense_stitch(mesh, face_q, anchors, anchor_pos):
     free = np.setdiff1d(np.arange(n), anchors)
     lhs = sqrtA * G[:, free]
     rhs = sqrtA * (T - G[:, anchors] @ anchor_pos)
+    if screening is not None:
+        K_diag = np.einsum("ri,r,ri->i", G, np.tile(A, 3), G)
+        root = np.sqrt(screening[free] * K_diag[free])
+        lhs = np.vstack([lhs, np.diag(root)])
+        rhs = np.vstack([rhs, root[:, None] * targets[free]])
     X = np.zeros((n, 3))
     X[anchors] = anchor_pos
     X[free] = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
@@ -280,6 +287,20 @@ def test_stitch_matches_dense_least_squares(device, rng, engine):
     got = stitcher.stitch(face_q, pos)[0]
     ref = dense_stitch(c.mesh, face_q[0], anchors, pos[0])
     np.testing.assert_allclose(got, ref, atol=1e-5 * c.mesh.size)
+    # screened: free vertices pulled toward random targets, some with strength 0
+    mu = rng.uniform(0, 2, size=c.mesh.num_vertices) * (rng.uniform(size=c.mesh.num_vertices) < 0.7)
+    targets = c.mesh.vertices + rng.normal(size=c.mesh.vertices.shape) * 0.05 * c.mesh.size
+    screened = PoissonStitcher(c.mesh, anchors, device=device, engine=engine, screening=mu)
+    got = screened.stitch(face_q, pos, targets[None])[0]
+    ref = dense_stitch(c.mesh, face_q[0], anchors, pos[0], screening=mu, targets=targets)
+    np.testing.assert_allclose(got, ref, atol=1e-5 * c.mesh.size)
+    assert np.abs(ref - dense_stitch(c.mesh, face_q[0], anchors, pos[0])).max() > 1e-3 * c.mesh.size  # the pull is felt
+    with pytest.raises(ValueError, match="pass targets"):
+        screened.stitch(face_q, pos)
+    with pytest.raises(ValueError, match="without screening"):
+        stitcher.stitch(face_q, pos, targets[None])
+    with pytest.raises(ValueError, match="screening must be finite"):
+        PoissonStitcher(c.mesh, anchors, device=device, engine=engine, screening=-1.0)
 
 
 @pytest.mark.skipif("cholespy" not in ENGINES, reason="cholespy is not installed")
@@ -310,6 +331,29 @@ def test_faces_rigid_motion_and_identity(device, rng):
     err = np.abs(sk.faces(q, t)[0] - rigid).max() / c.mesh.size
     print(f"per-face rigid motion error: {err:.2e} of the mesh size")
     assert err < 1e-6
+
+
+@pytest.mark.parametrize("screening", [0.0, 0.3])
+def test_screened_per_face_against_dense_least_squares(device, rng, screening):
+    """Skinner.faces with screening: the dense least squares of the stitch plus each
+    vertex pulled toward its DQS position (dense reference) with mu_i K_ii, mu_i =
+    screening * clip(2 w_max - 1, 0, 1); screening 0 is the plain stitch."""
+    c = demo_character(segments=8, rings=30)
+    W = harmonic_weights(c.mesh, c.handles, num_bones=3)
+    assert np.sum((W.max(axis=1) < 1) & (W.max(axis=1) > 0.55)) >= 30  # free vertices that feel the pull
+    q = random_quaternions(rng, (1, 3)) * 0.3 + np.array([0, 0, 0, 1.0])
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    t = rng.normal(size=(1, 3, 3)) * 0.05
+    sk = Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=None, device=device, screening=screening)
+    got = sk.faces(q, t)[0]
+    mu = screening * np.clip(2 * W.max(axis=1) - 1, 0, 1)
+    targets = dense_dqs(c.mesh.vertices, W, q, t)[0]
+    ref = dense_stitch(c.mesh, sk.face_rotations(q)[0], sk.anchors, sk.anchor_positions(sk.pose(q, t))[0],
+                       screening=mu if screening else None, targets=targets)
+    np.testing.assert_allclose(got, ref, atol=1e-5 * c.mesh.size)
+    if screening:
+        plain = Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=None, device=device, screening=0.0).faces(q, t)[0]
+        assert np.linalg.norm(got - targets, axis=1).mean() < np.linalg.norm(plain - targets, axis=1).mean()
 
 
 def test_cylinder_fold_faces_connected_fewest_flips(device):

@@ -33,6 +33,13 @@ FRAMES_PER_THREAD = 8
 #: Per-face anchoring (select_anchors): "bones" or "root".
 ANCHORINGS = ("bones", "root")
 DEFAULT_ANCHORING = "bones"
+#: Per-face screening mu (screening_strengths, PoissonStitcher): a free vertex is pulled
+#: toward its DQS position with weight mu_i K_ii, mu_i rising from 0 in the middle of a
+#: joint band to mu where one bone owns it. Swept (bench/results/2026-12-15-anchoring-3):
+#: stronger pulls bring per-face closer to DQS everywhere but import DQS's flipped faces
+#: at a 170-degree fold (44 flipped faces at 0, 47 at 0.03, 74 at 0.1, 200 at 0.3; LBS 67);
+#: 0.03 halves Soldier's mean distance to DQS and keeps the fold's advantage.
+DEFAULT_SCREENING = 0.03
 
 
 class BonePose:
@@ -168,15 +175,20 @@ class Skinner:
     """
 
     def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None, influences=None,
-                 anchoring: str = DEFAULT_ANCHORING, stitch_engine: str = "auto"):
+                 anchoring: str = DEFAULT_ANCHORING, stitch_engine: str = "auto", screening: float = DEFAULT_SCREENING):
         """influences: instead of dense ``weights`` (pass None), pre-pruned
         (bone ids (n, k) int, weights (n, k), heaviest first, K) for meshes whose
         dense (n, K) matrix would not fit; per-face skinning then needs weights.
         anchoring: which vertices per-face stitching fixes (:func:`select_anchors`).
         stitch_engine: the per-face solve's engine, "auto", "cholespy" (on the
-        device) or "superlu" (on the host); see :class:`warpskin.stitching.PoissonStitcher`."""
+        device) or "superlu" (on the host); see :class:`warpskin.stitching.PoissonStitcher`.
+        screening: mu >= 0, how strongly per-face stitching pulls each free vertex toward
+        its DQS position (weight mu K_ii); 0 is the plain Poisson stitch of the handout."""
         if anchoring not in ANCHORINGS:
             raise ValueError(f"anchoring must be one of {ANCHORINGS}, found {anchoring!r}")
+        if not (np.isfinite(screening) and screening >= 0):
+            raise ValueError(f"screening must be a finite number >= 0, found {screening!r}")
+        self.screening = float(screening)
         if stitch_engine not in ("auto", "cholespy", "superlu"):
             raise ValueError(f"stitch_engine must be 'auto', 'cholespy' or 'superlu', found {stitch_engine!r}")
         self.anchoring, self.stitch_engine = anchoring, stitch_engine
@@ -394,6 +406,34 @@ class Skinner:
 
         return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine)
 
+    @cached_property
+    def face_stitcher(self):
+        """The stitcher per-face skinning solves with: :attr:`stitcher` without
+        screening, else one that pulls free vertices toward their DQS positions (its
+        own factorization; context-aware deformation keeps :attr:`stitcher`)."""
+        if not self.screening:
+            return self.stitcher
+        from .stitching import PoissonStitcher
+
+        _, _, representatives = self.stitch_mesh
+        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine,
+                               screening=screening_strengths(self.weights[representatives], self.screening))
+
+    def screening_targets_device(self, pose: BonePose) -> "wp.array":
+        """(L*n',) vec3 DQS positions of :attr:`stitch_mesh`'s n' vertices: where
+        screening pulls them."""
+        dqs = self.dqs_device(pose)
+        welded, _, representatives = self.stitch_mesh
+        if welded.num_vertices == self.mesh.num_vertices:
+            return dqs
+        out = wp.empty(pose.num_frames * welded.num_vertices, dtype=wp.vec3, device=self.device)
+        self.launcher.launch(kf.gather_frame_vertices, out.shape[0], [dqs, self._representatives_device, self.mesh.num_vertices], [out])
+        return out
+
+    @cached_property
+    def _representatives_device(self) -> "wp.array":
+        return dev.to_warp(self.stitch_mesh[2], wp.int32, device=self.device)
+
     def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
         """(L, c, 3) positions of the stitching's fixed vertices, A_b (v0 + o) + t_b
         with b each anchor's bone; rest_offsets o (L, c, 3) default to zero
@@ -434,17 +474,20 @@ class Skinner:
             self.launcher.launch(kf.place_corrected_anchors, fixed.shape[0], [*frames, vertex_ids, displacements, pose_weights, K], [fixed])
         return fixed
 
-    def stitch_device(self, pose: BonePose, face_transforms: "wp.array", fixed: "wp.array") -> "wp.array":
+    def stitch_device(self, pose: BonePose, face_transforms: "wp.array", fixed: "wp.array", targets=None) -> "wp.array":
         """Stitch per-face transforms (L*m,) with the anchors at ``fixed`` (L*c,) vec3,
         both device arrays, into positions (L*n,) vec3 on this Skinner's mesh (the
         welded surface's solution copied to every split vertex). With the SuperLU
-        engine the solve runs on the host and the result is uploaded."""
-        st, L = self.stitcher, pose.num_frames
+        engine the solve runs on the host and the result is uploaded. ``targets``
+        (:meth:`screening_targets_device`) selects :attr:`face_stitcher`'s screened
+        solve; without them :attr:`stitcher` solves (context-aware deformation)."""
+        st, L = (self.stitcher if targets is None else self.face_stitcher), pose.num_frames
         if st.engine == "cholespy":
-            stitched = st.solve_device(st.right_hand_side(face_transforms, L), fixed)
+            stitched = st.solve_device(st.right_hand_side(face_transforms, L, targets), fixed)
         else:
             c = st.constrained.size
-            stitched = dev.to_warp(st.stitch(face_transforms, fixed.numpy().reshape(L, c, 3)).reshape(-1, 3), wp.vec3, device=self.device)
+            stitched = dev.to_warp(st.stitch(face_transforms, fixed.numpy().reshape(L, c, 3), targets).reshape(-1, 3), wp.vec3,
+                                   device=self.device)
         welded_count = self.stitch_mesh[0].num_vertices
         if welded_count == self.mesh.num_vertices:
             return stitched
@@ -461,14 +504,16 @@ class Skinner:
         device: face rotations, anchors, right-hand side, solve (engine cholespy)
         and the copy to split vertices all stay there."""
         pose = self.pose(rotations, translations)
-        return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose))
+        targets = self.screening_targets_device(pose) if self.face_stitcher.screening else None
+        return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose), targets)
 
     def faces(self, rotations, translations=None, *, dtype=np.float64) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3); dtype as for lbs."""
         pose = self.pose(rotations, translations)
-        if self.stitcher.engine == "cholespy":
+        if self.face_stitcher.engine == "cholespy":
             return self._host(self.faces_device(pose), pose.num_frames, dtype)
-        stitched = self.stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose))
+        targets = self.screening_targets_device(pose) if self.face_stitcher.screening else None
+        stitched = self.face_stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), targets)
         vertex_map = self.stitch_mesh[1]
         stitched = stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
         return stitched.astype(_output_dtype(dtype), copy=False)
@@ -514,6 +559,14 @@ class Anchors(NamedTuple):
 
     vertices: np.ndarray
     bones: np.ndarray
+
+
+def screening_strengths(weights, screening: float) -> np.ndarray:
+    """(n,) mu_i = screening * ramp: 0 where a vertex's heaviest weight is 1/2 or less
+    (the middle of a joint band stays free for the per-face rotations), rising
+    linearly to ``screening`` for a vertex one bone owns. weights (n, K)."""
+    heaviest = np.asarray(weights, dtype=np.float64).max(axis=1)
+    return screening * np.clip(2.0 * heaviest - 1.0, 0.0, 1.0)
 
 
 def select_anchors(mesh: Mesh, weights, skeleton, anchoring: str = DEFAULT_ANCHORING) -> Anchors:

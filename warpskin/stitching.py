@@ -7,6 +7,12 @@ the free vertices is factorized once; each frame builds its right-hand side in
 a Warp kernel (a gather over each vertex's corners, no atomics) and
 back-substitutes, frames batched as columns of one matrix right-hand side.
 
+Screening (optional) adds sum_i lambda_i |x_i - p_i|^2 with lambda_i = mu_i K_ii at the
+free vertices, pulling each toward a target p_i given per frame (per-face skinning
+passes its DQS positions): (K + Lambda) V = G^T A T + Lambda p. The gradients still
+set the local shape; the targets hold the low frequencies, so a limb whose blended
+rotations drift along a joint band stays on its bone (bench/anchoring.py).
+
 With cholespy installed (a dependency) the factor is CHOLMOD's and lives on the
 stitcher's device: the right-hand side, the solve and the positions stay device
 arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. Without it,
@@ -42,19 +48,27 @@ class PoissonStitcher:
         2-core CPU, cholespy / SuperLU 1.95 on the 1.9k-vertex arm, 1.25 on the hand,
         1.06 on the 18k context-aware character, 0.53 on the 306k upsampled hand).
     threads : CPU threads for chunked launches (None: every core)
+    screening : mu >= 0, a number or (n,) per vertex; where mu_i > 0 the free vertex i
+        is pulled toward a target position (given with each frame) with weight
+        mu_i K_ii (module docstring)
 
     Attributes: ``constrained`` (c,), ``free`` (f,) vertex ids, ``free_system`` the
     (f, f) scipy matrix factored (K restricted to the free vertices), ``engine``,
-    ``launcher`` (the device and threads its kernels run with).
+    ``launcher`` (the device and threads its kernels run with), ``screening`` (True
+    when any free vertex is pulled toward a target).
     """
 
-    def __init__(self, mesh: Mesh, constrained, *, device=None, engine: str = "auto", threads: int | None = None):
+    def __init__(self, mesh: Mesh, constrained, *, device=None, engine: str = "auto", threads: int | None = None,
+                 screening: float = 0.0):
         if engine not in ("auto", "cholespy", "superlu"):
             raise ValueError(f"engine must be 'auto', 'cholespy' or 'superlu', found {engine!r}")
+        n = mesh.num_vertices
+        mu = np.broadcast_to(np.asarray(screening, dtype=np.float64), (n,)) if np.ndim(screening) == 0 else np.asarray(screening, np.float64)
+        if mu.shape != (n,) or not np.all(np.isfinite(mu)) or np.any(mu < 0):
+            raise ValueError(f"screening must be finite numbers >= 0, one or ({n},), found shape {mu.shape}")
         self.mesh = mesh
         self.launcher = dev.Launcher(device, threads)
         self.device = self.launcher.device
-        n = mesh.num_vertices
         c = np.unique(np.asarray(constrained, dtype=np.int64))
         if c.size == 0:
             raise ValueError("Poisson stitching needs at least one constrained vertex (translation is free otherwise)")
@@ -76,9 +90,15 @@ class PoissonStitcher:
         L_ff, L_fc = cotangent_laplacian_blocks(mesh.vertices, mesh.faces, is_free, edges=edges)
         self._K_fc = sp.csr_matrix(-L_fc)
         d = self.device
+        K_ff = sp.csr_matrix(-L_ff)
+        # screening weights lambda_i = mu_i K_ii on the free rows, 0 on the constrained ones
+        lam = np.zeros(n)
+        lam[self.free] = mu[self.free] * K_ff.diagonal()
+        self.screening = bool(np.any(lam > 0))
+        self._screening_weights = dev.to_warp(lam, wp.float32, device=d, name="screening weights") if self.screening else None
         # factored once, back-substituted every frame (sparse_solve.py): CHOLMOD on the
         # device where cholespy is installed, else SuperLU on the host
-        self.free_system = sp.csr_matrix(-L_ff)
+        self.free_system = (K_ff + sp.diags(lam[self.free])).tocsr() if self.screening else K_ff
         wanted = engine if engine != "auto" else ("cholespy" if (not d.is_cpu or self.free.size >= CHOLESPY_MIN_FREE) else "superlu")
         self._device_factor = device_cholesky(self.free_system, device=d) if (self.free.size and wanted == "cholespy") else None
         if engine == "cholespy" and self.free.size and self._device_factor is None:
@@ -102,12 +122,17 @@ class PoissonStitcher:
         self._corner_faces = dev.to_warp(order // 3, wp.int32, device=d)
         self._corner_vectors = dev.to_warp(corner_vectors.reshape(-1, 3)[order], wp.vec3, device=d)
 
-    def right_hand_side(self, face_transforms: "wp.array", num_frames: int) -> "wp.array":
+    def right_hand_side(self, face_transforms: "wp.array", num_frames: int, targets=None) -> "wp.array":
         """(L*n,) vec3 device array G^T A T for per-face rotations ((L*m,) wp.quat)
-        or general per-face linear maps ((L*m,) wp.mat33), on the device."""
+        or general per-face linear maps ((L*m,) wp.mat33), on the device; with
+        screening, plus Lambda p for the targets p, host (L, n, 3) or device (L*n,) vec3."""
         n, m = self.mesh.num_vertices, self.mesh.num_faces
         if face_transforms.shape != (num_frames * m,):
             raise ValueError(f"stitch: expected {num_frames} x {m} face transforms, found shape {face_transforms.shape}")
+        if self.screening and targets is None:
+            raise ValueError("stitch: this stitcher pulls vertices toward targets (screening); pass targets")
+        if not self.screening and targets is not None:
+            raise ValueError("stitch: targets were given to a stitcher without screening (PoissonStitcher(..., screening=mu))")
         rhs = wp.empty(num_frames * n, dtype=wp.vec3, device=self.device)
         self.launcher.launch(
             kf.gather_poisson_rhs,
@@ -115,7 +140,21 @@ class PoissonStitcher:
             [self._offsets, self._corner_faces, self._corner_vectors, face_transforms, m],
             [rhs],
         )
+        if self.screening:
+            self.launcher.launch(kf.add_screening, num_frames * n, [self._device_targets(targets, num_frames), self._screening_weights], [rhs])
         return rhs
+
+    def _device_targets(self, targets, num_frames: int) -> "wp.array":
+        """Screening targets as a (L*n,) vec3 device array (host (L, n, 3) uploaded)."""
+        n = self.mesh.num_vertices
+        if isinstance(targets, wp.array):
+            if targets.shape != (num_frames * n,) or targets.dtype != wp.vec3:
+                raise ValueError(f"stitch: expected ({num_frames * n},) vec3 screening targets, found {targets.shape}")
+            return targets
+        p = np.asarray(targets, dtype=np.float64)
+        if p.shape != (num_frames, n, 3):
+            raise ValueError(f"stitch: expected screening targets ({num_frames}, {n}, 3), found {p.shape}")
+        return dev.to_warp(p.reshape(-1, 3), wp.vec3, device=self.device, name="screening targets")
 
     def solve(self, rhs, fixed_positions) -> np.ndarray:
         """Back-substitute: rhs (L, n, 3) and fixed positions (L, c, 3) -> (L, n, 3) float64."""
@@ -169,22 +208,23 @@ class PoissonStitcher:
             self.launcher.launch(kf.unpack_free_solution, f * frames, [solution, self._free_ids, n, first], [out])
         return out
 
-    def stitch_device(self, face_transforms, fixed_positions) -> "wp.array":
+    def stitch_device(self, face_transforms, fixed_positions, targets=None) -> "wp.array":
         """Positions (L*n,) vec3 on the device from per-face transforms (see :meth:`stitch`)."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         face_transforms = self._face_transforms(face_transforms, fixed.shape[0])
-        rhs = self.right_hand_side(face_transforms, fixed.shape[0])
+        rhs = self.right_hand_side(face_transforms, fixed.shape[0], targets)
         return self.solve_device(rhs, fixed)
 
-    def stitch(self, face_transforms, fixed_positions) -> np.ndarray:
+    def stitch(self, face_transforms, fixed_positions, targets=None) -> np.ndarray:
         """Positions (L, n, 3) float64 from per-face rotations (L, m, 4) xyzw or linear
-        maps (L, m, 3, 3) on the host, or their flat device arrays (L*m,)."""
+        maps (L, m, 3, 3) on the host, or their flat device arrays (L*m,); targets
+        (L, n, 3) (or (L*n,) vec3 on the device) only with screening."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         L = fixed.shape[0]
         if self.engine == "cholespy":
-            return self.stitch_device(face_transforms, fixed).numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
+            return self.stitch_device(face_transforms, fixed, targets).numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
         face_transforms = self._face_transforms(face_transforms, L)
-        rhs = self.right_hand_side(face_transforms, L).numpy().reshape(L, self.mesh.num_vertices, 3)
+        rhs = self.right_hand_side(face_transforms, L, targets).numpy().reshape(L, self.mesh.num_vertices, 3)
         return self.solve(rhs, fixed)
 
     def _face_transforms(self, face_transforms, L: int) -> "wp.array":
