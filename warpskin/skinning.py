@@ -21,6 +21,7 @@ from .operators import face_pieces
 from .rig import SkinningTransforms
 from .weights import face_weights, prune_influences
 from warpskin.kernels import faces as kf
+from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 
 #: Largest |S - I| (S the scale/shear part of a bone's matrix) still treated as rigid.
@@ -30,6 +31,11 @@ RIGID_TOLERANCE = 1e-5
 #: 1.10x to 1.16x faster than one thread per (frame, vertex) for LBS and DQS at
 #: 1000 frames x 7.4k, 8 x 1M and 64 x 200k vertices.
 FRAMES_PER_THREAD = 8
+#: The same for the 16-byte-row kernels (kernels/packed.py) on a GPU: H100, 4M vertices,
+#: 50 bones (bench/results/2026-12-15-h100-batched-3.md), 16 frames per thread against 8:
+#: equal at 8 frames (LBS 59.9% / 59.6% of copy, DQS 68.4% / 68.4%), faster at 64 frames
+#: (LBS 48.6% / 44.9%, DQS 57.1% / 51.0%); all frames in one thread (64) is slower.
+PACKED_FRAMES_PER_THREAD = 16
 #: Per-face anchoring (select_anchors): "bones" or "root".
 ANCHORINGS = ("bones", "root")
 DEFAULT_ANCHORING = "bones"
@@ -265,12 +271,19 @@ class Skinner:
         out = self._frames(pose, n) if out is None else out
         rest = self._rest if rest is None else rest
         if pose.num_frames > 1:
+            if self.num_influences == 4 and not self.device.is_cpu:
+                # on a GPU, 4 influences (the default) read each bone's [R | t] as three
+                # 16-byte rows (kernels/packed.py): H100, 4M vertices x 8 frames, 59.9% of copy
+                # against 32.8% for skin_lbs_tiled and 56.2% for skin_lbs_tiled4 (-h100-batched-3)
+                T = PACKED_FRAMES_PER_THREAD
+                rows = wp.empty((pose.num_frames, 3 * self.num_bones), dtype=wp.vec4, device=self.device)
+                wp.launch(kp.pack_lbs_rows, (pose.num_frames, self.num_bones), [pose.matrices, pose.translations], [rows], device=self.device)
+                self.launcher.launch(kp.skin_lbs_packed4, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, rows, T], [out])
+                return out
+            # on the CPU, 4 influences keep ids and weights in registers: 1.62x at 1M
+            # vertices x 8 frames (bench/results/2026-12-15-batched-cpu.md)
             T = FRAMES_PER_THREAD
-            # on the CPU, 4 influences (the default) keep ids and weights in registers:
-            # 1.62x at 1M vertices x 8 frames (bench/results/2026-12-15-batched-cpu.md); on a GPU the generic
-            # tiled kernel is the one measured (bench/batched.py times both)
-            registers = self.num_influences == 4 and self.device.is_cpu
-            kernel = ks.skin_lbs_tiled4 if registers else ks.skin_lbs_tiled
+            kernel = ks.skin_lbs_tiled4 if self.num_influences == 4 else ks.skin_lbs_tiled
             self.launcher.launch(kernel, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T], [out])
             return out
         self.launcher.launch(
@@ -319,10 +332,13 @@ class Skinner:
             )
             return out
         if pose.num_frames > 1:
-            T = FRAMES_PER_THREAD
-            self.launcher.launch(ks.skin_dqs_tiled, -(-pose.num_frames // T) * n,
-                       [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
-                       [out])
+            # on a GPU, 4 influences load each dual quaternion in one 16-byte row (kernels/packed.py):
+            # H100, 4M vertices x 8 frames, 68.4% of copy against 34.3% for skin_dqs_tiled (-h100-batched-3)
+            packed = self.num_influences == 4 and not self.device.is_cpu
+            T = PACKED_FRAMES_PER_THREAD if packed else FRAMES_PER_THREAD
+            self.launcher.launch(kp.skin_dqs_packed4 if packed else ks.skin_dqs_tiled, -(-pose.num_frames // T) * n,
+                                 [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
+                                 [out])
             return out
         # on a GPU, 4 influences (the default) take the unrolled kernel, 1.13x to 1.27x
         # faster there; on the CPU the loop is as fast or faster
