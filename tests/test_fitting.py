@@ -207,21 +207,38 @@ def weighted_bones(W):
     return W.max(axis=0) > 0
 
 
+def min_hemisphere_dot(sk, global_rotations):
+    """Smallest |q_j . q_pivot| over every vertex's influences (L = 1 frame): DQS's shape
+    jumps where it crosses 0 (two influences 180 degrees apart)."""
+    _, ids, w = (a.numpy() for a in sk.device_arrays())
+    q = global_rotations[0][ids.astype(int)]  # (n, k, 4)
+    dots = np.abs(np.einsum("nkd,nd->nk", q, q[:, 0]))
+    return float(np.where(w > 0, dots, 1.0).min())
+
+
 @pytest.mark.parametrize("name", ["hand", "context-aware"])
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
 def test_character_pose_recovered_from_rest(device, rng, name, method):
-    """A random pose (every bone up to 90 degrees) of a shared character, recovered from the rest pose.
-    Bones that move no vertex (context-aware 1, 2, 12, 13) are determined only up to
-    a twist about the line to their child's head; the others to 1e-3 rad."""
+    """A random pose (every bone up to 90 degrees) of a shared character, recovered with no
+    start given (fit_pose's Procrustes estimate, then LM). Bones that move no vertex
+    (context-aware 1, 2, 12, 13) are determined only up to a twist about the line to
+    their child's head; the others to 1e-3 rad. For DQS the pose is drawn again while
+    two influences of some vertex are within ~6 degrees of 180 apart (|q_j . q_pivot| <
+    0.05): there the DQS shape jumps with the pose, and of 60 random context-aware poses
+    the one that no start recovered (the rest pose and four Procrustes weightings all
+    stopped at 6e-4 of the size) had |q_j . q_pivot| = 0.003."""
     c = load_shared(name)
     from warpskin.playback import default_weights
 
     W = default_weights(c)
     sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
     K = c.skeleton.num_bones
-    q_true = random_pose(rng, K, np.pi / 2)
-    root_true = c.skeleton.heads[c.skeleton.roots[0]] + 0.05 * c.skeleton.size * rng.normal(size=3)
-    R, t = ws.forward_kinematics(c.skeleton, q_true, root_true, root_motion="root_head")
+    while True:
+        q_true = random_pose(rng, K, np.pi / 2)
+        root_true = c.skeleton.heads[c.skeleton.roots[0]] + 0.05 * c.skeleton.size * rng.normal(size=3)
+        R, t = ws.forward_kinematics(c.skeleton, q_true, root_true, root_motion="root_head")
+        if method == "lbs" or min_hemisphere_dot(sk, R) >= 0.05:
+            break
     target = (sk.lbs(R, t) if method == "lbs" else sk.dqs(R, t))[0]
     fit = fit_pose(sk, target, method=method)
     size = c.skeleton.size
@@ -294,10 +311,47 @@ def test_sequence_warm_start(device, rng):
     R, t = ws.forward_kinematics(c.skeleton, q_true)
     targets = sk.lbs(R, t)
     warm = fit_pose(sk, targets)
-    cold = fit_pose(sk, targets, warm_start=False)
+    cold = fit_pose(sk, targets, init="rest", warm_start=False)
     assert warm.rotations.shape == (4, K, 4)
     assert warm.residual.max() <= 1e-5 * c.skeleton.size and cold.residual.max() <= 1e-5 * c.skeleton.size
     assert warm.iterations[1:].sum() < cold.iterations[1:].sum()
+
+
+def test_procrustes_start_against_scipy_align_vectors(rng):
+    """Each bone's global start rotation is the weighted Kabsch rotation of its vertices
+    (weights w_ik ** PROCRUSTES_POWER), checked with scipy's Rotation.align_vectors; on
+    an LBS target the owning bones' rotations come out near the true ones, and fitting
+    from this start takes fewer steps than from the rest pose."""
+    from warpskin.fitting import PROCRUSTES_POWER, procrustes_start
+    from warpskin.playback import default_weights
+
+    c = load_shared("hand")
+    sk = ws.Skinner(c.mesh, default_weights(c), skeleton=c.skeleton, device="cpu")
+    K = c.skeleton.num_bones
+    q_true = random_pose(rng, K, np.pi / 2)
+    R_true, t_true = ws.forward_kinematics(c.skeleton, q_true)
+    target = sk.lbs(R_true, t_true)
+    local, root = procrustes_start(sk, target)
+    R_start, _ = ws.forward_kinematics(c.skeleton, local, root, root_motion="root_head")
+    rest, ids, w = (a.numpy().astype(np.float64) for a in sk.device_arrays())
+    checked = 0
+    for k in range(K):
+        a = np.where(ids.astype(int) == k, w, 0).sum(axis=1) ** PROCRUSTES_POWER
+        if (a > 1e-12).sum() < 10:
+            continue
+        a = a / a.sum()
+        X, Y = rest - a @ rest, target[0] - a @ target[0]
+        reference, _ = Rotation.align_vectors(Y, X, weights=a)
+        assert (Rotation.from_quat(R_start[0, k]) * reference.inv()).magnitude() <= 1e-6
+        if a.max() < 0.2:  # many vertices decide: the fit is near the bone's true rotation
+            # (blended vertices pull it off a little: over 60 random poses at most 0.087 rad)
+            assert (Rotation.from_quat(R_start[0, k]) * Rotation.from_quat(R_true[0, k]).inv()).magnitude() <= 0.2
+        checked += 1
+    assert checked >= K // 2
+    from_rest = fit_pose(sk, target[0], init="rest")
+    estimated = fit_pose(sk, target[0])
+    assert estimated.residual <= 1e-5 * c.skeleton.size
+    assert estimated.iterations < from_rest.iterations
 
 
 def test_bad_inputs(rng):
@@ -314,6 +368,8 @@ def test_bad_inputs(rng):
         fit_pose(sk, bad)
     with pytest.raises(ValueError, match="zero length"):
         fit_pose(sk, c.mesh.vertices, init=np.zeros((c.skeleton.num_bones, 4)))
+    with pytest.raises(ValueError, match="init must be None, 'rest' or rotations"):
+        fit_pose(sk, c.mesh.vertices, init="zero")
     with pytest.raises(ValueError, match="method must be one of"):
         fit_pose(sk, c.mesh.vertices, method="faces")
     no_skeleton = ws.Skinner(c.mesh, default_weights(c), device="cpu")

@@ -11,7 +11,10 @@ or DQS shape. Each Levenberg-Marquardt step takes
   residual kernel of the method (the same numbers; a step with the taped pass
   costs 1.2x to 1.8x, bench/results/*-fitting.md);
 
-and solves the (3K + 3)-unknown system per frame on the host. All frames of a
+and solves the (3K + 3)-unknown system per frame on the host. Without a given start,
+each frame starts from a per-bone Procrustes estimate (:func:`procrustes_start`): the
+rigid motion that best carries the vertices a bone owns onto the target, which puts
+LM in the right basin where a start at rest can end in a local minimum. All frames of a
 batch share every launch. A step costs one trial (FK in one launch, residuals,
 objective) and, where the trial is taken, the normal equations at the trial
 point itself; a rejected frame keeps its J^T J and gradient (only the damping
@@ -36,6 +39,11 @@ METHODS = ("lbs", "dqs")
 BATCH_BYTES = 256 * 2**20
 #: A frame stops after this many rejected steps in a row (each multiplies the damping by 4).
 MAX_REJECTIONS = 12
+#: procrustes_start weighs vertex i for bone k by w_ik ** PROCRUSTES_POWER, so that the
+#: vertices the bone owns decide. Random poses (every bone up to 90 degrees) of
+#: context-aware, fitted with DQS: 5 of 34 stopped in a local minimum from the rest pose,
+#: 2 of 34 from this start with power 2, none with power 8 (and LBS: 2, 0, 0).
+PROCRUSTES_POWER = 8.0
 
 
 @dataclass
@@ -359,8 +367,11 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
         Skinner to fit many times with the same weights; 4 influences per vertex)
     target_vertices : (n, 3) one target, or (L, n, 3) a sequence, in the rest mesh's
         vertex order
-    init : None (the rest pose), (K, 4) or (L, K, 4) relative rotations xyzw to start from
-    init_root_position : None (the rest position), (3,) or (L, 3), as PoseFit.root_position
+    init : None (the default: a per-bone Procrustes estimate from the target, see
+        :func:`procrustes_start`; for a warm-started sequence, of its first frame),
+        "rest" (the rest pose), or (K, 4) / (L, K, 4) relative rotations xyzw
+    init_root_position : None (with init=None the estimate's, else the rest position),
+        (3,) or (L, 3), as PoseFit.root_position
     root_translation : also fit the root translation (else it stays at its start)
     iterations : most Levenberg-Marquardt steps per frame
     warm_start : a sequence starts each frame from the last frame's fit (default when
@@ -384,11 +395,20 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
         bad = np.argwhere(~np.isfinite(targets))[0]
         raise ValueError(f"target_vertices: NaN or infinite value at {tuple(int(i) for i in bad)}")
     L = targets.shape[0]
-    local = _start_rotations(init, L, K)
-    head = fitter.skeleton.heads[fitter.root_bone]
-    offsets = _start_offsets(init_root_position, L) - head if init_root_position is not None else np.zeros((L, 3))
     if warm_start is None:
-        warm_start = L > 1 and (init is None or np.ndim(init) == 2)
+        warm_start = L > 1 and (init is None or isinstance(init, str) or np.ndim(init) == 2)
+    head = fitter.skeleton.heads[fitter.root_bone]
+    if init is None:
+        # estimated from the targets: all of them, or the first of a warm-started sequence
+        local, root = procrustes_start(skinner, targets[:1] if warm_start else targets)
+        if warm_start:  # only the first frame's start is used
+            local, root = np.repeat(local, L, axis=0), np.repeat(root, L, axis=0)
+        if init_root_position is not None:
+            root = _start_offsets(init_root_position, L)
+        offsets = root - head
+    else:
+        local = _start_rotations(init, L, K)
+        offsets = _start_offsets(init_root_position, L) - head if init_root_position is not None else np.zeros((L, 3))
     if warm_start:
         results = []
         start_local, start_offset = local[:1], offsets[:1]
@@ -431,11 +451,61 @@ def _skinner(source, device) -> Skinner:
     return Skinner(source.mesh, default_weights(source), skeleton=source.skeleton, device=device)
 
 
+def procrustes_start(skinner: Skinner, targets) -> tuple[np.ndarray, np.ndarray]:
+    """A start for fitting: relative rotations (L, K, 4) xyzw and the first root's head
+    position (L, 3) from targets (L, n, 3).
+
+    Each bone's global rotation is the weighted Procrustes (Kabsch) rotation from the
+    rest points to the target points, vertex i weighing w_ik ** PROCRUSTES_POWER (w from
+    the Skinner's influences); a bone without vertices takes its parent's (a root: the
+    identity). The root's head goes where its fit carries it (rest head where the root
+    has no vertices).
+    """
+    skeleton = skinner.skeleton
+    rest, ids, w = (a.numpy() for a in skinner.device_arrays())
+    rest, ids, w = rest.astype(np.float64), ids.astype(np.int64), w.astype(np.float64)
+    Y = np.asarray(targets, dtype=np.float64)
+    L, K = Y.shape[0], skeleton.num_bones
+    G = np.tile(np.eye(3), (L, K, 1, 1))
+    root = int(skeleton.roots[0])
+    root_position = np.repeat(skeleton.heads[root][None], L, axis=0)
+    owned = np.zeros(K, dtype=bool)
+    for k in range(K):
+        weight = np.where(ids == k, w, 0.0).sum(axis=1) ** PROCRUSTES_POWER
+        mine = np.flatnonzero(weight > 1e-12)
+        if mine.size < 3:
+            continue
+        a = weight[mine] / weight[mine].sum()
+        x_mean = a @ rest[mine]
+        y_mean = np.einsum("i,lid->ld", a, Y[:, mine])
+        H = np.einsum("i,id,lie->lde", a, rest[mine] - x_mean, Y[:, mine] - y_mean[:, None])  # (L, 3, 3)
+        U, _, Vt = np.linalg.svd(H)
+        flip = np.sign(np.linalg.det(np.matmul(np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2))))
+        D = np.zeros((L, 3, 3))
+        D[:, 0, 0] = D[:, 1, 1] = 1.0
+        D[:, 2, 2] = np.where(flip == 0, 1.0, flip)
+        G[:, k] = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)  # R = V D U^T
+        owned[k] = True
+        if k == root:
+            root_position = np.einsum("lde,e->ld", G[:, k], skeleton.heads[root] - x_mean) + y_mean
+    local = np.empty((L, K, 3, 3))
+    for k in skeleton.order:  # parents first
+        p = skeleton.parents[k]
+        if p >= 0 and not owned[k]:
+            G[:, k] = G[:, p]
+        local[:, k] = G[:, k] if p < 0 else np.swapaxes(G[:, p], 1, 2) @ G[:, k]
+    from .rotations import matrix_to_quaternion
+
+    return matrix_to_quaternion(local), root_position
+
+
 def _start_rotations(init, L: int, K: int) -> np.ndarray:
-    if init is None:
+    if isinstance(init, str) and init == "rest":
         q = np.zeros((L, K, 4))
         q[..., 3] = 1.0
         return q
+    if isinstance(init, str):
+        raise ValueError(f"init must be None, 'rest' or rotations (K, 4) / (L, K, 4), found {init!r}")
     q = validate_quaternions(init, name="init")
     if q.shape == (K, 4):
         return np.repeat(q[None], L, axis=0)
