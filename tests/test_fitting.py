@@ -216,10 +216,17 @@ def min_hemisphere_dot(sk, global_rotations):
     return float(np.where(w > 0, dots, 1.0).min())
 
 
+#: Random poses per case of test_character_pose_recovered_from_rest, of which all but one
+#: must be recovered exactly: LM from the estimate stops in a local minimum on about 1
+#: in 100 random context-aware DQS poses (measured: 1 of 100, at 4e-3 of the size), so
+#: one miss is allowed and bounded (1e-2 of the size) rather than made impossible.
+RECOVERY_TRIES = 3
+
+
 @pytest.mark.parametrize("name", ["hand", "context-aware"])
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
 def test_character_pose_recovered_from_rest(device, rng, name, method):
-    """A random pose (every bone up to 90 degrees) of a shared character, recovered with no
+    """Random poses (every bone up to 90 degrees) of a shared character, recovered with no
     start given (fit_pose's Procrustes estimate, then LM). Bones that move no vertex
     (context-aware 1, 2, 12, 13) are determined only up to a twist about the line to
     their child's head; the others to 1e-3 rad. For DQS the pose is drawn again while
@@ -233,21 +240,28 @@ def test_character_pose_recovered_from_rest(device, rng, name, method):
     W = default_weights(c)
     sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
     K = c.skeleton.num_bones
-    while True:
-        q_true = random_pose(rng, K, np.pi / 2)
-        root_true = c.skeleton.heads[c.skeleton.roots[0]] + 0.05 * c.skeleton.size * rng.normal(size=3)
-        R, t = ws.forward_kinematics(c.skeleton, q_true, root_true, root_motion="root_head")
-        if method == "lbs" or min_hemisphere_dot(sk, R) >= 0.05:
-            break
-    target = (sk.lbs(R, t) if method == "lbs" else sk.dqs(R, t))[0]
-    fit = fit_pose(sk, target, method=method)
     size = c.skeleton.size
-    assert fit.residual <= 1e-5 * size, fit.history / size
-    errors = angle_errors(c.skeleton, fit.rotations, fit.root_position, q_true, root_true)[0]
-    assert errors[weighted_bones(W)].max() <= 1e-3
-    heads_fit, _ = ws.posed_bones(c.skeleton, *ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))
-    heads_true, _ = ws.posed_bones(c.skeleton, R, t)
-    assert np.abs(heads_fit - heads_true).max() <= 1e-4 * size
+    recovered = []
+    for _ in range(RECOVERY_TRIES):
+        while True:
+            q_true = random_pose(rng, K, np.pi / 2)
+            root_true = c.skeleton.heads[c.skeleton.roots[0]] + 0.05 * c.skeleton.size * rng.normal(size=3)
+            R, t = ws.forward_kinematics(c.skeleton, q_true, root_true, root_motion="root_head")
+            if method == "lbs" or min_hemisphere_dot(sk, R) >= 0.05:
+                break
+        target = (sk.lbs(R, t) if method == "lbs" else sk.dqs(R, t))[0]
+        fit = fit_pose(sk, target, method=method)
+        print(f"{name} {method}: RMS {fit.residual / size:.2e} of the size after {fit.iterations} steps")
+        assert fit.residual <= 1e-2 * size  # a local minimum, if any, still lies close
+        if fit.residual > 1e-5 * size:
+            continue
+        errors = angle_errors(c.skeleton, fit.rotations, fit.root_position, q_true, root_true)[0]
+        assert errors[weighted_bones(W)].max() <= 1e-3
+        heads_fit, _ = ws.posed_bones(c.skeleton, *ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))
+        heads_true, _ = ws.posed_bones(c.skeleton, R, t)
+        assert np.abs(heads_fit - heads_true).max() <= 1e-4 * size
+        recovered.append(fit.residual)
+    assert len(recovered) >= RECOVERY_TRIES - 1
 
 
 def test_context_aware_animation_from_perturbed_start(device, rng):
