@@ -189,7 +189,9 @@ class Skinner:
         stitch_engine: the per-face solve's engine, "auto", "cholespy" (on the
         device) or "superlu" (on the host); see :class:`warpskin.stitching.PoissonStitcher`.
         screening: mu >= 0, how strongly per-face stitching pulls each free vertex toward
-        its DQS position (weight mu K_ii); 0 is the plain Poisson stitch of the handout."""
+        its DQS position: weight mu_i K_ii with mu_i from :func:`screening_strengths` (mu
+        where one bone owns the vertex, 0 in the middle of a joint band); 0 is the plain
+        Poisson stitch of the handout."""
         if anchoring not in ANCHORINGS:
             raise ValueError(f"anchoring must be one of {ANCHORINGS}, found {anchoring!r}")
         if not (np.isfinite(screening) and screening >= 0):
@@ -516,9 +518,10 @@ class Skinner:
         return dev.to_warp(self.stitch_mesh[1], wp.int32, device=self.device)
 
     def faces_device(self, rotations, translations=None) -> "wp.array":
-        """Per-face rotation blending, then Poisson stitching, into (L*n,) vec3 on the
-        device: face rotations, anchors, right-hand side, solve (engine cholespy)
-        and the copy to split vertices all stay there."""
+        """Per-face rotation blending, then Poisson stitching (screened toward DQS, see
+        ``screening``), into (L*n,) vec3 on the device: face rotations, anchors, DQS
+        targets, right-hand side, solve (engine cholespy) and the copy to split
+        vertices all stay there."""
         pose = self.pose(rotations, translations)
         targets = self.screening_targets_device(pose) if self.face_stitcher.screening else None
         return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose), targets)
