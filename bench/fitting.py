@@ -173,12 +173,26 @@ def bench_case(device, name, c, adam_steps):
             wp.synchronize_device(device)
             times.append(time.perf_counter() - start)
         per_step[gradient] = min(times) / int(steps[0])
+        if gradient == "closed-form":
+            from_rest_steps = int(steps[0])
         rms = history[:, 0] / size
         harness.record(device=str(device), case=name, method=f"fit LBS: warpskin LM step ({gradient} gradient)", vertices=n, bones=K, frames=1,
                        ms_per_frame=1e3 * per_step[gradient], ratio=per_step[gradient] / per_step["closed-form"],
                        note=f"ratio = this / closed-form per step; {int(steps[0])} steps to {100 * rms[-1]:.2g}% of the size RMS "
                             f"(from {100 * rms[0]:.3g}%), whole fit {1e3 * min(times):.1f} ms")
     ours = per_step["closed-form"]
+    # fit_pose's default: LM from the per-bone Procrustes estimate of the target (above: from rest)
+    ws.fit_pose(sk, target)  # compile
+    times = []
+    for _ in range(3):
+        start = time.perf_counter()
+        estimated = ws.fit_pose(sk, target)
+        wp.synchronize_device(device)
+        times.append(time.perf_counter() - start)
+    harness.record(device=str(device), case=name, method="fit LBS: fit_pose (LM from its Procrustes start)", vertices=n, bones=K, frames=1,
+                   ms_per_frame=1e3 * min(times) / estimated.iterations, ratio=min(times) / (ours * from_rest_steps),
+                   note=f"{estimated.iterations} steps (from rest: {from_rest_steps}) to {100 * estimated.residual / size:.2g}% of the size RMS; "
+                        f"whole fit with the start {1e3 * min(times):.1f} ms; ratio = this whole fit / the closed-form fit from rest")
     torch = harness.torch_or_none()
     if torch is None:
         return
