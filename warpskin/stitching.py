@@ -65,7 +65,8 @@ class PoissonStitcher:
         n = mesh.num_vertices
         mu = np.broadcast_to(np.asarray(screening, dtype=np.float64), (n,)) if np.ndim(screening) == 0 else np.asarray(screening, np.float64)
         if mu.shape != (n,) or not np.all(np.isfinite(mu)) or np.any(mu < 0):
-            raise ValueError(f"screening must be finite numbers >= 0, one or ({n},), found shape {mu.shape}")
+            raise ValueError(f"screening must be finite numbers >= 0, one or one per vertex ({n},); found shape {mu.shape}, "
+                             f"min {np.min(mu) if mu.size else 'none'}")
         self.mesh = mesh
         self.launcher = dev.Launcher(device, threads)
         self.device = self.launcher.device
