@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import harness  # noqa: E402
@@ -41,18 +42,16 @@ def fold_flips(screenings):
     W = harness.character_weights(c)
     pose = bone_pose(c, c.clip(), c.clip().times[1:2], device="cpu")
     V0, F = c.mesh.vertices, c.mesh.faces
+    blends = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device="cpu")
+    # each face's rest normal turned by its blended rotation: what a posed face should face
+    expected = Rotation.from_quat(blends.face_rotations(pose)[0]).apply(face_normals_and_areas(V0, F)[0])
 
-    def flips(sk, posed):
-        face_q = sk.face_rotations(pose)[0]
-        from scipy.spatial.transform import Rotation
-
-        expected = Rotation.from_quat(face_q).apply(face_normals_and_areas(V0, F)[0])
+    def flips(posed):
         return int(np.sum(np.sum(face_normals_and_areas(posed, F)[0] * expected, axis=1) < 0))
 
-    plain = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device="cpu")
-    counts = {f"per-face mu={mu:g}": flips(plain, ws.Skinner(c.mesh, W, skeleton=c.skeleton, device="cpu", screening=mu).faces(pose)[0])
+    counts = {f"per-face mu={mu:g}": flips(ws.Skinner(c.mesh, W, skeleton=c.skeleton, device="cpu", screening=mu).faces(pose)[0])
               for mu in screenings}
-    counts["LBS"], counts["DQS"] = flips(plain, plain.lbs(pose)[0]), flips(plain, plain.dqs(pose)[0])
+    counts["LBS"], counts["DQS"] = flips(blends.lbs(pose)[0]), flips(blends.dqs(pose)[0])
     harness.record(device="cpu", case="cylinder fold (frame 1)", method="flipped faces by screening", vertices=c.mesh.num_vertices,
                    bones=c.skeleton.num_bones, frames=1, note="; ".join(f"{k}: {v}" for k, v in counts.items()) + f" of {len(F)} faces")
 

@@ -19,7 +19,6 @@ import warp as wp  # noqa: E402
 import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
 from warpskin import sparse_solve  # noqa: E402
-from warpskin.skinning import screening_strengths  # noqa: E402
 
 
 def bench_faces(device, label, sk, pose):
@@ -29,7 +28,7 @@ def bench_faces(device, label, sk, pose):
     face_q = wp.empty(m, dtype=wp.quat, device=sk.device)
     rot = harness.timeit(lambda: sk.face_rotations_device(pose, face_q), device=sk.device)
     # screening (the default) pulls toward DQS positions: their kernel is timed in the whole-frame rows
-    targets = sk.screening_targets_device(pose) if sk.face_stitcher.screening else None
+    targets = sk.screening_targets_device(pose)
     rhs = harness.timeit(lambda: st.right_hand_side(face_q, 1, targets), device=sk.device)
     fixed = sk.anchor_positions(pose)
     rhs_host = st.right_hand_side(face_q, 1, targets).numpy().reshape(1, n, 3).astype(np.float64)
@@ -51,12 +50,11 @@ def bench_faces(device, label, sk, pose):
                ms_per_frame=1e3 * resident, ratio=whole / resident,
                note="faces_device: rotations, anchors, rhs, solve, all on the device; ratio = host-result frame / this")
     # the same frame with the host SuperLU engine (the stitch before cholespy)
-    strengths = screening_strengths(sk.weights[sk.stitch_mesh[2]], sk.screening)
-    lu_stitcher = ws.PoissonStitcher(sk.stitch_mesh[0], st.constrained, device=sk.device, engine="superlu", screening=strengths)
+    lu_stitcher = ws.Skinner(sk.mesh, sk.weights, skeleton=sk.skeleton, device=sk.device, anchoring=sk.anchoring, stitch_engine="superlu",
+                             screening=sk.screening).face_stitcher
 
     def superlu_frame():
-        frame_targets = sk.screening_targets_device(pose) if sk.face_stitcher.screening else None
-        return lu_stitcher.stitch(sk.face_transforms_device(pose), fixed, frame_targets)
+        return lu_stitcher.stitch(sk.face_transforms_device(pose), fixed, sk.screening_targets_device(pose))
 
     whole_lu = harness.host_time(superlu_frame)
     harness.record(device=str(device), case=label, method="face: whole frame, SuperLU engine", vertices=n, frames=1, ms_per_frame=1e3 * whole_lu,

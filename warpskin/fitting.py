@@ -29,7 +29,7 @@ import numpy as np
 import warp as wp
 
 from . import device as dev
-from .rotations import validate_quaternions
+from .rotations import matrix_to_quaternion, validate_quaternions
 from .skinning import Skinner
 from warpskin.kernels import fitting as kf
 
@@ -494,8 +494,6 @@ def procrustes_start(skinner: Skinner, targets) -> tuple[np.ndarray, np.ndarray]
         if p >= 0 and not owned[k]:
             G[:, k] = G[:, p]
         local[:, k] = G[:, k] if p < 0 else np.swapaxes(G[:, p], 1, 2) @ G[:, k]
-    from .rotations import matrix_to_quaternion
-
     return matrix_to_quaternion(local), root_position
 
 

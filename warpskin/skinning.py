@@ -437,9 +437,11 @@ class Skinner:
         return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine,
                                screening=screening_strengths(self.weights[representatives], self.screening))
 
-    def screening_targets_device(self, pose: BonePose) -> "wp.array":
-        """(L*n',) vec3 DQS positions of :attr:`stitch_mesh`'s n' vertices: where
-        screening pulls them."""
+    def screening_targets_device(self, pose: BonePose) -> "wp.array | None":
+        """(L*n',) vec3 DQS positions of :attr:`stitch_mesh`'s n' vertices, where
+        screening pulls them; None when :attr:`face_stitcher` does not screen."""
+        if not self.face_stitcher.screening:
+            return None
         dqs = self.dqs_device(pose)
         welded, _, representatives = self.stitch_mesh
         if welded.num_vertices == self.mesh.num_vertices:
@@ -523,7 +525,7 @@ class Skinner:
         targets, right-hand side, solve (engine cholespy) and the copy to split
         vertices all stay there."""
         pose = self.pose(rotations, translations)
-        targets = self.screening_targets_device(pose) if self.face_stitcher.screening else None
+        targets = self.screening_targets_device(pose)
         return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose), targets)
 
     def faces(self, rotations, translations=None, *, dtype=np.float64) -> np.ndarray:
@@ -531,7 +533,7 @@ class Skinner:
         pose = self.pose(rotations, translations)
         if self.face_stitcher.engine == "cholespy":
             return self._host(self.faces_device(pose), pose.num_frames, dtype)
-        targets = self.screening_targets_device(pose) if self.face_stitcher.screening else None
+        targets = self.screening_targets_device(pose)
         stitched = self.face_stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), targets)
         vertex_map = self.stitch_mesh[1]
         stitched = stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
