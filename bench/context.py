@@ -55,5 +55,12 @@ def bench_context(device, c):
                note=f"{c.mesh.num_faces} faces")
         harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole,
                note="FK + weights + kernels + transfers + solve")
+        if cd.skinner.stitcher.solves_on_device:
+            pose1, a_dev1 = cd.skinner.pose(R[:1], t[:1]), wp.array(a[:1].astype(np.float32), dtype=wp.float32, device=device)
+            on_device = harness.timeit(lambda: cd.faces_device(pose1, a_dev1, face_blend=blend), device=device)
+            harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, result on the device", vertices=n, frames=1,
+                           ms_per_frame=1e3 * on_device, ratio=whole / on_device,
+                           note="faces_device: face rotations, blend, anchors, rhs, solve on the device from the frame's pose and pose weights; "
+                                "ratio = the host-result frame (FK, weights, float64 result) / this")
 
 

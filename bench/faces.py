@@ -1,7 +1,8 @@
 """Per-face blending with Poisson stitching on the hand (4.8k vertices) and the hand
 upsampled to 306k: rotation and right-hand-side kernels, the solve, the whole frame
-with the current engine (CHOLMOD through cholespy, on the device) against the host
-SuperLU engine, and 32 frames in one call.
+with the current engine (on a GPU the dense inverse for small systems, else CHOLMOD
+through cholespy, on the device) against the host SuperLU engine and the other device
+engine, and 32 frames in one call.
 
     python bench/faces.py [--devices cpu,cuda:0] [--vertices 300000] [--out NAME]
 """
@@ -44,7 +45,7 @@ def bench_faces(device, label, sk, pose):
            note=f"ratio = solve / one back-substitution ({1e3 * backsub:.3g} ms)")
     harness.record(device=str(device), case=label, method="face: whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole, ratio=whole / backsub,
            note=f"kernels (DQS targets included) + transfers + solve ({st.engine}), host float64 result; ratio vs one SuperLU back-substitution")
-    if st.engine == "cholespy":
+    if st.solves_on_device:
         resident = harness.timeit(lambda: sk.faces_device(pose), device=sk.device)
         harness.record(device=str(device), case=label, method="face: whole frame, result on the device", vertices=n, frames=1,
                ms_per_frame=1e3 * resident, ratio=whole / resident,
@@ -59,7 +60,7 @@ def bench_faces(device, label, sk, pose):
     whole_lu = harness.host_time(superlu_frame)
     harness.record(device=str(device), case=label, method="face: whole frame, SuperLU engine", vertices=n, frames=1, ms_per_frame=1e3 * whole_lu,
            ratio=whole / whole_lu, note=f"ratio = {st.engine} whole frame / SuperLU whole frame")
-    if pose.num_frames == 1 and st.engine == "cholespy":
+    if pose.num_frames == 1 and st.solves_on_device:
         batch = 32
         R = np.repeat(pose.host_rotations, batch, axis=0)
         t = np.repeat(pose.host_translations, batch, axis=0)
@@ -71,6 +72,19 @@ def bench_faces(device, label, sk, pose):
         harness.record(device=str(device), case=label, method="face: 32 frames in one call, result on the device", vertices=n, frames=batch,
                ms_per_frame=1e3 * resident32 / batch, ratio=whole32 / resident32,
                note=f"{1e3 * resident32:.4g} ms for all {batch} frames (faces_device); ratio = host-result call / this")
+        # the other device engine where it applies, on the same frames: what "auto" chose against
+        for other in {"dense", "cholespy"} - {st.engine}:
+            if other == "dense" and st.free.size > sparse_solve.DENSE_MAX_FREE:
+                continue
+            twin = ws.Skinner(sk.mesh, sk.weights, skeleton=sk.skeleton, device=sk.device, anchoring=sk.anchoring, stitch_engine=other,
+                              screening=sk.screening)
+            for frames, p in ((1, pose), (batch, pose32)):
+                sec = harness.timeit(lambda p=p: twin.faces_device(p), device=sk.device, repeats=5)
+                mine = resident if frames == 1 else resident32
+                diff = np.abs(twin.faces_device(p).numpy() - sk.faces_device(p).numpy()).max() / sk.mesh.size
+                harness.record(device=str(device), case=label, method=f"face: {frames} frame{'s' * (frames > 1)}, result on the device, {other} engine",
+                               vertices=n, frames=frames, ms_per_frame=1e3 * sec / frames, ratio=sec / mine,
+                               note=f"ratio = {other} / {st.engine} (the auto choice, {st.free.size} free vertices); max difference {diff:.1e} of the size")
 
 
 def main():

@@ -344,19 +344,30 @@ def test_context_on_a_multi_piece_character(device, rng):
     np.testing.assert_allclose(got, np.stack([e.mesh.vertices for e in examples]), atol=1e-4 * mesh.size)
 
 
-def test_face_context_device_path_matches_host_path(device, rng):
-    """Context-aware per-face with the cholespy engine (corrected anchors placed by a
+@pytest.mark.parametrize("engine", ["dense", "cholespy"])
+def test_face_context_device_path_matches_host_path(device, rng, engine):
+    """Context-aware per-face with a device engine (corrected anchors placed by a
     kernel, solve on the device) against the SuperLU engine (anchors in NumPy, host
-    solve), at the examples' poses and at random ones."""
+    solve), at the examples' poses and at random ones; faces_device gives the same
+    frames as a device array."""
     import importlib.util
 
-    if importlib.util.find_spec("cholespy") is None:
+    import warp as wp
+
+    if engine == "cholespy" and importlib.util.find_spec("cholespy") is None:
         pytest.skip("cholespy is not installed")
     c, W, examples = arm_with_examples(rng)
     poses = np.concatenate([np.stack([e.rotations for e in examples]), np.stack([random_pose(rng, 3) for _ in range(2)])])
     got = {}
-    for engine in ("cholespy", "superlu"):
-        cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device, stitch_engine=engine)
-        assert cd.skinner.stitcher.engine == engine
-        got[engine] = cd.deform(poses, method="face")
-    np.testing.assert_allclose(got["cholespy"], got["superlu"], atol=1e-5 * c.mesh.size)
+    for name in (engine, "superlu"):
+        cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device, stitch_engine=name)
+        assert cd.skinner.stitcher.engine == name
+        got[name] = cd.deform(poses, method="face")
+    np.testing.assert_allclose(got[engine], got["superlu"], atol=1e-5 * c.mesh.size)
+    with pytest.raises(ValueError, match="device stitch engine"):
+        cd.faces_device(None, None)
+    cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device, stitch_engine=engine)
+    R, t = forward_kinematics(c.skeleton, poses)
+    a = wp.array(cd.weights_for(poses).astype(np.float32), dtype=wp.float32, device=cd.device)
+    on_device = cd.faces_device(cd.skinner.pose(R, t), a).numpy().reshape(len(poses), -1, 3)
+    np.testing.assert_allclose(on_device, got["superlu"], atol=1e-5 * c.mesh.size)

@@ -270,7 +270,8 @@ def dense_stitch(mesh, face_q, anchors, anchor_pos, screening=None, targets=None
     return X
 
 
-ENGINES = ["superlu"] + (["cholespy"] if importlib.util.find_spec("cholespy") else [])
+ENGINES = ["superlu", "dense"] + (["cholespy"] if importlib.util.find_spec("cholespy") else [])
+DEVICE_ENGINES = [e for e in ENGINES if e != "superlu"]
 
 
 @pytest.mark.parametrize("engine", ENGINES)
@@ -303,10 +304,11 @@ def test_stitch_matches_dense_least_squares(device, rng, engine):
         PoissonStitcher(c.mesh, anchors, device=device, engine=engine, screening=-1.0)
 
 
-@pytest.mark.skipif("cholespy" not in ENGINES, reason="cholespy is not installed")
-def test_device_stitch_engines_agree_on_batches(device, rng):
-    """CHOLMOD on the device against SuperLU on the host: 50 frames (past one solve
-    call's column limit) on the hand, per-face transforms as matrices."""
+@pytest.mark.parametrize("engine", DEVICE_ENGINES)
+def test_device_stitch_engines_agree_on_batches(device, rng, engine):
+    """CHOLMOD or the dense inverse on the device against SuperLU on the host: 50
+    frames (past one cholespy call's column limit) on the hand, per-face transforms as
+    matrices."""
     from warpskin.stitching import PoissonStitcher
 
     c = load_shared("hand")
@@ -314,7 +316,7 @@ def test_device_stitch_engines_agree_on_batches(device, rng):
     anchors = np.flatnonzero(c.handles == c.skeleton.roots[0])
     maps = Rotation.from_quat(random_quaternions(rng, (L * c.mesh.num_faces,)) * 0.05 + [0, 0, 0, 1]).as_matrix().reshape(L, -1, 3, 3)
     pos = c.mesh.vertices[anchors][None] + rng.normal(size=(L, 1, 3)) * 0.1
-    a = PoissonStitcher(c.mesh, anchors, device=device, engine="cholespy").stitch(maps, pos)
+    a = PoissonStitcher(c.mesh, anchors, device=device, engine=engine).stitch(maps, pos)
     b = PoissonStitcher(c.mesh, anchors, device=device, engine="superlu").stitch(maps, pos)
     np.testing.assert_allclose(a, b, atol=1e-5 * c.mesh.size)
     np.testing.assert_allclose(a[:, anchors], pos, atol=1e-6 * c.mesh.size)
@@ -501,19 +503,19 @@ def test_chunked_cpu_launch_aligns_to_whole_frames(monkeypatch):
         assert all(start % align == 0 for start, _ in spans)
 
 
-@pytest.mark.skipif("cholespy" not in ENGINES, reason="cholespy is not installed")
+@pytest.mark.parametrize("engine", DEVICE_ENGINES)
 @pytest.mark.parametrize("anchoring", ["bones", "root"])
-def test_device_per_face_path_matches_host_path(device, rng, anchoring):
-    """Skinner.faces with the cholespy engine (anchors placed by a kernel; solve and
+def test_device_per_face_path_matches_host_path(device, rng, anchoring, engine):
+    """Skinner.faces with a device engine (anchors placed by a kernel; solve and
     result stay on the device) against the SuperLU engine (anchors in float64 NumPy,
     host solve), 3 random frames of the hand."""
     c = load_shared("hand")
     W = harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton)
     q = random_quaternions(rng, (3, c.skeleton.num_bones)) * 0.3 + [0, 0, 0, 1]
     R, t = forward_kinematics(c.skeleton, q / np.linalg.norm(q, axis=-1, keepdims=True))
-    on_device = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring, stitch_engine="cholespy")
+    on_device = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring, stitch_engine=engine)
     on_host = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring, stitch_engine="superlu")
-    assert on_device.stitcher.engine == "cholespy" and on_host.stitcher.engine == "superlu"
+    assert on_device.stitcher.engine == engine and on_host.stitcher.engine == "superlu"
     a, b = on_device.faces(R, t), on_host.faces(R, t)
     assert a.shape == b.shape == (3, c.mesh.num_vertices, 3)
     np.testing.assert_allclose(a, b, atol=1e-5 * c.mesh.size)
@@ -549,8 +551,8 @@ def test_anchor_positions_device_against_numpy(device, rng):
                                    atol=1e-9 * c.mesh.size)
 
 
-@pytest.mark.skipif("cholespy" not in ENGINES, reason="cholespy is not installed")
-def test_device_per_face_on_a_welded_gltf_mesh(device):
+@pytest.mark.parametrize("engine", DEVICE_ENGINES)
+def test_device_per_face_on_a_welded_gltf_mesh(device, engine):
     """Fox is split at its seams: the device path solves on the welded surface and
     copies each welded vertex to its split copies in a kernel; the host path indexes
     in NumPy. Both agree, with the file's own skinning matrices (from_matrices poses)."""
@@ -566,8 +568,8 @@ def test_device_per_face_on_a_welded_gltf_mesh(device):
     clip = c.clip()
     W = c.weights
     out = []
-    for engine in ("cholespy", "superlu"):
-        sk = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, stitch_engine=engine)
+    for name in (engine, "superlu"):
+        sk = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, stitch_engine=name)
         out.append(sk.faces(bone_pose(c, clip, [0.5, 1.5], device=sk.device)))
     assert sk.stitch_mesh[0].num_vertices < c.mesh.num_vertices
     np.testing.assert_allclose(out[0], out[1], atol=1e-5 * c.mesh.size)

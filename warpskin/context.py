@@ -380,16 +380,26 @@ class ContextDeformer:
             self.skinner.launcher.launch(kc.blend_face_polar, L * m, [face_rotations, a_dev, rv_dev, S_dev], [out])
         return out
 
+    def faces_device(self, pose, pose_weights: "wp.array", *, face_blend: str = "polar") -> "wp.array":
+        """Per-face context-aware frames into a (L*n,) vec3 device array: pose a BonePose
+        of global transforms (L frames), pose_weights (L, J) float32 on the device. Face
+        rotations, blended example maps, anchors, right-hand side and solve all stay
+        on the device (the stitcher's engine must be cholespy or dense)."""
+        sk = self.skinner
+        if not sk.stitcher.solves_on_device:
+            raise ValueError("faces_device needs a device stitch engine (cholespy or dense); this stitcher solves with SuperLU on the host")
+        matrices = self.face_matrices_device(sk.face_rotations_device(pose), pose_weights, face_blend=face_blend)
+        # the anchors move with their own per-vertex correction, so examples stay reproduced there
+        return sk.stitch_device(pose, matrices, sk.anchor_positions_device(pose, self.displacements_device, pose_weights))
+
     def _deform_faces(self, pose, a, face_blend) -> np.ndarray:
         sk = self.skinner
         if not self.num_examples:
             return sk.faces(pose)
         a_dev = dev.to_warp(a, wp.float32, device=self.device, name="pose weights")
+        if sk.stitcher.solves_on_device:
+            return self.faces_device(pose, a_dev, face_blend=face_blend).numpy().astype(np.float64).reshape(pose.num_frames, -1, 3)
         matrices = self.face_matrices_device(sk.face_rotations_device(pose), a_dev, face_blend=face_blend)
-        # the anchors move with their own per-vertex correction, so examples stay reproduced there
-        if sk.stitcher.engine == "cholespy":
-            fixed = sk.anchor_positions_device(pose, self.displacements_device, a_dev)
-            return sk.stitch_device(pose, matrices, fixed).numpy().astype(np.float64).reshape(pose.num_frames, -1, 3)
         corrections = np.einsum("lj,jcd->lcd", a, self.displacements[:, sk.anchors])
         return sk.stitcher.stitch(matrices, sk.anchor_positions(pose, corrections))
 

@@ -19,6 +19,13 @@ upsampled to 306k (bench/run.py, 20 right-hand sides):
   the GPU) and takes Warp arrays through DLPack, so frames never leave the device.
   :func:`device_cholesky`; SuperLU where cholespy is not installed.
 
+- A dense inverse on the device, for the small systems of per-face skinning on a GPU
+  (a character's free vertices with every bone's handle fixed: 1.4k on the hand, 4.2k
+  on the context-aware character): cholespy's CUDA solve is a chain of triangular
+  solves, latency-bound at about half a millisecond whatever the size, while A^-1 b
+  reads f^2 float32 once (8 MB on the hand). :class:`DenseInverse`, up to
+  DENSE_MAX_FREE free vertices.
+
 superlu_spd and cholesky return an object with ``solve(rhs)`` for rhs (f,) or
 (f, k) float64.
 """
@@ -103,3 +110,41 @@ def device_cholesky(A: sp.spmatrix, *, device):
         )
     except (RuntimeError, ValueError) as error:
         raise ValueError(f"sparse Cholesky failed on a {A.shape[0]}x{A.shape[0]} system: it is not positive definite ({error})") from None
+
+
+#: The dense engine's largest system: its float32 inverse takes 4 f^2 bytes (144 MB).
+DENSE_MAX_FREE = 6000
+#: Rows summed per thread in the dense multiply (kernels/dense.py).
+DENSE_CHUNK = 32
+
+
+class DenseInverse:
+    """A^-1 of a symmetric positive definite (f, f) matrix, held on a Warp device as
+    float32 (f, f), for ``solve(B, X)``: X += A^-1 B on (f, k) float64 Warp arrays
+    there, k a multiple of 3, X zeroed by the caller. Factored on the host (LAPACK
+    potrf, then potri for the inverse)."""
+
+    def __init__(self, A: sp.spmatrix, *, device):
+        from scipy.linalg import lapack
+
+        f = A.shape[0]
+        if f > DENSE_MAX_FREE:
+            raise ValueError(f"the dense engine takes at most {DENSE_MAX_FREE} free vertices, found {f}")
+        upper, info = lapack.dpotrf(sp.csr_matrix(A).toarray(), lower=False)
+        if info != 0:
+            raise ValueError(f"dense Cholesky failed on a {f}x{f} system: it is not positive definite (leading minor {info})")
+        inverse, info = lapack.dpotri(upper, lower=False)  # the upper triangle of A^-1
+        inverse = np.triu(inverse) + np.triu(inverse, 1).T
+        import warp as wp
+
+        self.device = wp.get_device(device)
+        self.inverse = wp.array(inverse.astype(np.float32), dtype=wp.float32, device=self.device)
+
+    def solve(self, B, X) -> None:
+        import warp as wp
+
+        from warpskin.kernels import dense as kd
+
+        f = self.inverse.shape[0]
+        # one launch, also on the CPU: the chunks of a row meet in atomics
+        wp.launch(kd.multiply_symmetric_chunks, dim=-(-f // DENSE_CHUNK) * f, inputs=[self.inverse, B, DENSE_CHUNK, 0], outputs=[X], device=self.device)

@@ -15,8 +15,9 @@ rotations drift along a joint band stays on its bone (bench/anchoring.py).
 
 With cholespy installed (a dependency) the factor is CHOLMOD's and lives on the
 stitcher's device: the right-hand side, the solve and the positions stay device
-arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. Without it,
-SuperLU back-substitutes on the host.
+arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. On a GPU a
+small system (up to DENSE_MAX_FREE free vertices) keeps its inverse there instead and
+solves by one dense multiply. Without either, SuperLU back-substitutes on the host.
 """
 from __future__ import annotations
 
@@ -27,12 +28,14 @@ import warp as wp
 from . import device as dev
 from .mesh import Mesh
 from .operators import cotangent_edges, cotangent_laplacian_blocks, face_pieces, hat_gradients
-from .sparse_solve import CHOLESPY_MAX_COLUMNS, device_cholesky, superlu_spd
+from .sparse_solve import CHOLESPY_MAX_COLUMNS, DENSE_MAX_FREE, DenseInverse, device_cholesky, superlu_spd
 from warpskin.kernels import faces as kf
 
 
 #: On the CPU, "auto" uses cholespy from this many free vertices on (see PoissonStitcher).
 CHOLESPY_MIN_FREE = 50_000
+#: The solve engines; "cholespy" and "dense" solve on the stitcher's device.
+STITCH_ENGINES = ("auto", "cholespy", "dense", "superlu")
 
 
 class PoissonStitcher:
@@ -41,9 +44,12 @@ class PoissonStitcher:
     mesh : Mesh (n vertices, m faces)
     constrained : (c,) int vertex ids whose positions each frame prescribes;
         every connected piece must hold at least one (else ValueError).
-    device : Warp device for the right-hand-side kernel (and the solve, engine "cholespy").
-    engine : "auto", "cholespy" or "superlu". "auto" takes cholespy (where installed)
-        on CUDA, and on the CPU from CHOLESPY_MIN_FREE free vertices; below that
+    device : Warp device for the right-hand-side kernel (and the solve, engines
+        "cholespy" and "dense").
+    engine : "auto", "cholespy", "dense" (the inverse of the free system on the device,
+        up to DENSE_MAX_FREE free vertices) or "superlu". "auto" takes "dense" on CUDA up
+        to DENSE_MAX_FREE free vertices, cholespy (where installed) on CUDA above that,
+        and on the CPU cholespy from CHOLESPY_MIN_FREE free vertices; below that
         SuperLU's host solve is faster (bench/results: whole per-face frame on the
         2-core CPU, cholespy / SuperLU 1.95 on the 1.9k-vertex arm, 1.25 on the hand,
         1.06 on the 18k context-aware character, 0.53 on the 306k upsampled hand).
@@ -60,8 +66,8 @@ class PoissonStitcher:
 
     def __init__(self, mesh: Mesh, constrained, *, device=None, engine: str = "auto", threads: int | None = None,
                  screening: float = 0.0):
-        if engine not in ("auto", "cholespy", "superlu"):
-            raise ValueError(f"engine must be 'auto', 'cholespy' or 'superlu', found {engine!r}")
+        if engine not in STITCH_ENGINES:
+            raise ValueError(f"engine must be one of {STITCH_ENGINES}, found {engine!r}")
         n = mesh.num_vertices
         mu = np.broadcast_to(np.asarray(screening, dtype=np.float64), (n,)) if np.ndim(screening) == 0 else np.asarray(screening, np.float64)
         if mu.shape != (n,) or not np.all(np.isfinite(mu)) or np.any(mu < 0):
@@ -97,15 +103,21 @@ class PoissonStitcher:
         lam[self.free] = mu[self.free] * K_ff.diagonal()
         self.screening = bool(np.any(lam > 0))
         self._screening_weights = dev.to_warp(lam, wp.float32, device=d, name="screening weights") if self.screening else None
-        # factored once, back-substituted every frame (sparse_solve.py): CHOLMOD on the
-        # device where cholespy is installed, else SuperLU on the host
+        # factored once, back-substituted every frame (sparse_solve.py): on a GPU the dense
+        # inverse (small systems) or CHOLMOD, on the CPU CHOLMOD (large) or SuperLU
         self.free_system = (K_ff + sp.diags(lam[self.free])).tocsr() if self.screening else K_ff
-        wanted = engine if engine != "auto" else ("cholespy" if (not d.is_cpu or self.free.size >= CHOLESPY_MIN_FREE) else "superlu")
-        self._device_factor = device_cholesky(self.free_system, device=d) if (self.free.size and wanted == "cholespy") else None
-        if engine == "cholespy" and self.free.size and self._device_factor is None:
-            raise ValueError("engine='cholespy' needs cholespy (pip install cholespy)")
-        self._factor = superlu_spd(self.free_system) if (self.free.size and self._device_factor is None) else None
-        self.engine = "cholespy" if self._device_factor is not None else "superlu"
+        f = self.free.size
+        wanted = engine if engine != "auto" else (
+            "dense" if (not d.is_cpu and f <= DENSE_MAX_FREE) else "cholespy" if (not d.is_cpu or f >= CHOLESPY_MIN_FREE) else "superlu")
+        self._device_factor = None
+        if f and wanted == "dense":
+            self._device_factor = DenseInverse(self.free_system, device=d)
+        elif f and wanted == "cholespy":
+            self._device_factor = device_cholesky(self.free_system, device=d)
+            if engine == "cholespy" and self._device_factor is None:
+                raise ValueError("engine='cholespy' needs cholespy (pip install cholespy)")
+        self._factor = superlu_spd(self.free_system) if (f and self._device_factor is None) else None
+        self.engine = wanted if self._device_factor is not None else "superlu"
         self._free_ids = dev.to_warp(self.free, wp.int32, device=d)
         self._constrained_ids = dev.to_warp(c, wp.int32, device=d)
         self._coupling = (dev.to_warp(self._K_fc.indptr, wp.int32, device=d), dev.to_warp(self._K_fc.indices, wp.int32, device=d),
@@ -122,6 +134,11 @@ class PoissonStitcher:
         self._offsets = dev.to_warp(offsets, wp.int32, device=d)
         self._corner_faces = dev.to_warp(order // 3, wp.int32, device=d)
         self._corner_vectors = dev.to_warp(corner_vectors.reshape(-1, 3)[order], wp.vec3, device=d)
+
+    @property
+    def solves_on_device(self) -> bool:
+        """True when the solve runs on the stitcher's device (engines cholespy and dense)."""
+        return self.engine in ("cholespy", "dense")
 
     def right_hand_side(self, face_transforms: "wp.array", num_frames: int, targets=None) -> "wp.array":
         """(L*n,) vec3 device array G^T A T for per-face rotations ((L*m,) wp.quat)
@@ -164,7 +181,7 @@ class PoissonStitcher:
         L, n = rhs.shape[0], self.mesh.num_vertices
         if rhs.shape != (L, n, 3) or fixed.shape != (L, self.constrained.size, 3):
             raise ValueError(f"stitch: expected rhs ({L}, {n}, 3) and fixed ({L}, {self.constrained.size}, 3), found {rhs.shape}, {fixed.shape}")
-        if self.engine == "cholespy":
+        if self.solves_on_device:
             return self.solve_device(dev.to_warp(rhs.reshape(-1, 3), wp.vec3, device=self.device, name="rhs"), fixed).numpy().astype(np.float64).reshape(L, n, 3)
         out = np.empty((L, n, 3))
         out[:, self.constrained] = fixed
@@ -177,11 +194,11 @@ class PoissonStitcher:
         return out
 
     def solve_device(self, rhs: "wp.array", fixed_positions) -> "wp.array":
-        """Back-substitute on the device (engine "cholespy"): rhs (L*n,) vec3 device array
+        """Back-substitute on the device (engines "cholespy", "dense"): rhs (L*n,) vec3 device array
         and fixed positions, host (L, c, 3) or a (L*c,) vec3 device array -> positions
         (L*n,) vec3 device array."""
-        if self.engine != "cholespy":
-            raise ValueError("solve_device needs cholespy (pip install cholespy); this stitcher solves with SuperLU on the host")
+        if not self.solves_on_device:
+            raise ValueError("solve_device needs a device engine (cholespy or dense); this stitcher solves with SuperLU on the host")
         n, c, f = self.mesh.num_vertices, self.constrained.size, self.free.size
         d = self.device
         if isinstance(fixed_positions, wp.array):
@@ -222,7 +239,7 @@ class PoissonStitcher:
         (L, n, 3) (or (L*n,) vec3 on the device) only with screening."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         L = fixed.shape[0]
-        if self.engine == "cholespy":
+        if self.solves_on_device:
             return self.stitch_device(face_transforms, fixed, targets).numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
         face_transforms = self._face_transforms(face_transforms, L)
         rhs = self.right_hand_side(face_transforms, L, targets).numpy().reshape(L, self.mesh.num_vertices, 3)

@@ -1,0 +1,150 @@
+"""Where batched skinning's bandwidth ends: the memory traffic of the frame-tiled
+kernels without their arithmetic, and the packed4 kernels with either store.
+
+Rows, each as a share of the copy bandwidth counting the same minimal bytes as
+bench/batched.py (per-vertex inputs once, outputs every frame, bone transforms once per
+frame):
+- "traffic only": each thread reads one vertex's rest point, ids and weights once and
+  writes a point in each of T frames (no bone transforms, no blending): the ceiling of
+  the (L, n) vec3 output layout, with plain vec3 stores (three 4-byte stores, 12-byte
+  stride across a warp) and with kernels/packed.store_vec3_coalesced (a warp's 32
+  points as 24 128-bit stores).
+- packed4 LBS and DQS as dispatched (coalesced store) and a copy of each with the
+  plain store, from the same inputs; their outputs are compared.
+
+    python bench/store_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import harness  # noqa: E402
+import skinning  # noqa: E402
+import warp as wp  # noqa: E402
+
+import warpskin as ws  # noqa: E402
+from warpskin import device as dev  # noqa: E402
+from warpskin.kernels import packed as kp  # noqa: E402
+from warpskin.kernels.indexing import frame_tile  # noqa: E402
+from warpskin.kernels.quaternion import blended_dual_quat_transform_point  # noqa: E402
+from warpskin.kernels.skinning import four_influences  # noqa: E402
+from warpskin.skinning import PACKED_FRAMES_PER_THREAD  # noqa: E402
+
+
+@wp.kernel(enable_backward=False)
+def traffic_only(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                 frames_per_thread: int, num_frames: int, coalesced: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """The loads and stores of a frame tile: inputs once, a point per frame."""
+    n = bone_ids.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, num_frames)
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i] * (w[0] + w[1] + w[2] + w[3]) + wp.vec3(float(b[0] + b[1] + b[2] + b[3]) * 1e-9)
+    for frame in range(first, last):
+        p = v + wp.vec3(float(frame))
+        if coalesced != 0:
+            kp.store_vec3_coalesced(posed, frame * n + i, p)
+        else:
+            posed[frame * n + i] = p
+
+
+@wp.kernel(enable_backward=False)
+def lbs_packed4_plain_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                            rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_lbs_packed4 (shared rest points) with a plain vec3 store."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i]
+    p = wp.vec4(v[0], v[1], v[2], 1.0)
+    for frame in range(first, last):
+        posed[frame * n + i] = wp.vec3(wp.dot(kp.blend_row(rows, frame, 0, b, w), p), wp.dot(kp.blend_row(rows, frame, 1, b, w), p),
+                                       wp.dot(kp.blend_row(rows, frame, 2, b, w), p))
+
+
+@wp.kernel(enable_backward=False)
+def dqs_packed4_plain_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                            dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int,
+                            frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_dqs_packed4 (shared rest points) with a plain vec3 store."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i]
+    for frame in range(first, last):
+        r0 = kp.load_quat(dual_real, frame, b[0])
+        r1 = kp.load_quat(dual_real, frame, b[1])
+        r2 = kp.load_quat(dual_real, frame, b[2])
+        r3 = kp.load_quat(dual_real, frame, b[3])
+        s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
+        s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
+        s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
+        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
+        dual = (w[0] * kp.load_quat(dual_dual, frame, b[0]) + s1 * kp.load_quat(dual_dual, frame, b[1])
+                + s2 * kp.load_quat(dual_dual, frame, b[2]) + s3 * kp.load_quat(dual_dual, frame, b[3]))
+        posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)
+
+
+def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
+    V, influences, q, t = skinning.synthetic_rig(n, K, L, k=4, coherent=True)
+    sk = ws.Skinner(ws.Mesh(V, np.zeros((0, 3), dtype=np.int64)), None, influences=influences, device=device)
+    pose = sk.pose(q, t)
+    rest, ids, w = sk.device_arrays()
+    out = wp.empty(L * n, dtype=wp.vec3, device=device)
+    nbytes = skinning.lbs_bytes(n, 4, L, K)
+    packed = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
+    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device)
+    tiles = -(-L // T) * n
+    rows = [
+        ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
+        ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
+        ("lbs packed4, plain store", lambda: dev.launch(lbs_packed4_plain_store, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+        ("lbs packed4, coalesced store", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+        ("dqs packed4, plain store", lambda: dev.launch(dqs_packed4_plain_store, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
+                                                        device=device), "dqs"),
+        ("dqs packed4, coalesced store", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
+                                                            device=device), "dqs"),
+    ]
+    reference = {}
+    for label, fn, method in rows:
+        sec = harness.timeit(fn, device=device, inner=harness.STREAMED_LAUNCHES)
+        result = out.numpy()
+        note = f"{1e3 * sec:.3g} ms for all {L} frames, {T} frames per thread"
+        key = method or label.split(",")[0]
+        if key in reference:
+            note += f"; max diff from the plain store {np.abs(result - reference[key]).max():.1e}"
+        else:
+            reference[key] = result
+        gbs = nbytes / sec / 1e9
+        harness.record(device=str(device), case="synthetic, coherent bones", method=label, vertices=n, bones=K, frames=L,
+                       ms_per_frame=1e3 * sec / L, gb_per_s=gbs, pct_copy=harness.RESULTS.pct_copy(device, gbs), note=note)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--devices", default=None)
+    parser.add_argument("--sizes", default="1000000,4000000")
+    parser.add_argument("--frames", default="8,64")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    dev.init()
+    devices = harness.devices_from(args.devices)
+    args.out = args.out or harness.default_out("store-probe")
+    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    for device in devices:
+        if not wp.get_device(device).is_cpu:
+            harness.bench_copy(device)
+        for n in (int(s) for s in args.sizes.split(",")):
+            for L in (int(f) for f in args.frames.split(",")):
+                if wp.get_device(device).is_cpu and n * L > 16e6:
+                    continue
+                bench(device, n, L)
+        harness.write(args, devices)
+
+
+if __name__ == "__main__":
+    main()
