@@ -313,7 +313,8 @@ def test_device_stitch_engines_agree_on_batches(device, rng, engine):
 
     c = load_shared("hand")
     L = 50
-    anchors = np.flatnonzero(c.handles == c.skeleton.roots[0])
+    # every bone's handle held (as per-face anchoring does): 1.4k free vertices, a quick dense inverse on the CPU
+    anchors = np.flatnonzero(c.handles >= 0)
     maps = Rotation.from_quat(random_quaternions(rng, (L * c.mesh.num_faces,)) * 0.05 + [0, 0, 0, 1]).as_matrix().reshape(L, -1, 3, 3)
     pos = c.mesh.vertices[anchors][None] + rng.normal(size=(L, 1, 3)) * 0.1
     a = PoissonStitcher(c.mesh, anchors, device=device, engine=engine).stitch(maps, pos)
