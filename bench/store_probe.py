@@ -7,10 +7,11 @@ frame):
 - "traffic only": each thread reads one vertex's rest point, ids and weights once and
   writes a point in each of T frames (no bone transforms, no blending): the ceiling of
   the (L, n) vec3 output layout, with plain vec3 stores (three 4-byte stores, 12-byte
-  stride across a warp) and with kernels/packed.store_vec3_coalesced (a warp's 32
-  points as 24 128-bit stores).
-- packed4 LBS and DQS as dispatched (coalesced store) and a copy of each with the
-  plain store, from the same inputs; their outputs are compared.
+  stride across a warp) and with store_vec3_coalesced below (a warp's 32 points as
+  24 128-bit stores, gathered by shuffles).
+- packed4 LBS and DQS as dispatched (plain store) and a copy of each with the
+  coalesced store, from the same inputs; their outputs are compared. The coalesced
+  store lives here, not in kernels/packed.py, until a GPU run shows it compiles and wins.
 
     python bench/store_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
 """
@@ -36,6 +37,49 @@ from warpskin.kernels.skinning import four_influences  # noqa: E402
 from warpskin.skinning import PACKED_FRAMES_PER_THREAD  # noqa: E402
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    // A warp whose 32 lanes store consecutive, 16-byte-aligned vectors writes its 384
+    // bytes as 24 128-bit stores (lane l: floats 4l..4l+3, gathered by shuffles) instead
+    // of 96 scattered 4-byte stores; any other warp (a tail, a tile boundary) stores plainly.
+    const unsigned full = 0xffffffffu;
+    const int lane = threadIdx.x & 31;
+    bool coalesce = false;
+    int base = 0;
+    if (__activemask() == full) {
+        base = __shfl_sync(full, index, 0);
+        coalesce = __all_sync(full, index == base + lane) && (base & 3) == 0;
+    }
+    if (coalesce) {
+        float gathered[4];
+        for (int j = 0; j < 4; ++j) {
+            const int k = 4 * lane + j;  // float k of the warp's 96 is component k % 3 of lane k / 3
+            const int source = min(k / 3, 31);
+            const float x = __shfl_sync(full, value[0], source);
+            const float y = __shfl_sync(full, value[1], source);
+            const float z = __shfl_sync(full, value[2], source);
+            const int component = k % 3;
+            gathered[j] = component == 0 ? x : (component == 1 ? y : z);
+        }
+        if (lane < 24) {
+            struct alignas(16) Packed4 { float x, y, z, w; };
+            reinterpret_cast<Packed4*>(reinterpret_cast<float*>(out.data) + 3 * (size_t)base)[lane] =
+                Packed4{gathered[0], gathered[1], gathered[2], gathered[3]};
+        }
+    } else {
+        out.data[index] = value;
+    }
+#else
+    out.data[index] = value;
+#endif
+""")
+def store_vec3_coalesced(out: wp.array(dtype=wp.vec3), index: int, value: wp.vec3):
+    """out[index] = value; on CUDA a full warp storing 32 consecutive vec3 (the first
+    16-byte aligned) writes them as 24 128-bit stores. Every lane of a warp must call it
+    in the same place (it shuffles); out must be contiguous."""
+    ...
+
+
 @wp.kernel(enable_backward=False)
 def traffic_only(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
                  frames_per_thread: int, num_frames: int, coalesced: int, start: int, posed: wp.array(dtype=wp.vec3)):
@@ -47,30 +91,30 @@ def traffic_only(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.in
     for frame in range(first, last):
         p = v + wp.vec3(float(frame))
         if coalesced != 0:
-            kp.store_vec3_coalesced(posed, frame * n + i, p)
+            store_vec3_coalesced(posed, frame * n + i, p)
         else:
             posed[frame * n + i] = p
 
 
 @wp.kernel(enable_backward=False)
-def lbs_packed4_plain_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+def lbs_packed4_coalesced_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
                             rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) with a plain vec3 store."""
+    """kernels/packed.skin_lbs_packed4 (shared rest points) with the coalesced store."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
     v = rest[i]
     p = wp.vec4(v[0], v[1], v[2], 1.0)
     for frame in range(first, last):
-        posed[frame * n + i] = wp.vec3(wp.dot(kp.blend_row(rows, frame, 0, b, w), p), wp.dot(kp.blend_row(rows, frame, 1, b, w), p),
-                                       wp.dot(kp.blend_row(rows, frame, 2, b, w), p))
+        store_vec3_coalesced(posed, frame * n + i, wp.vec3(wp.dot(kp.blend_row(rows, frame, 0, b, w), p), wp.dot(kp.blend_row(rows, frame, 1, b, w), p),
+                                                           wp.dot(kp.blend_row(rows, frame, 2, b, w), p)))
 
 
 @wp.kernel(enable_backward=False)
-def dqs_packed4_plain_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+def dqs_packed4_coalesced_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
                             dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int,
                             frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_dqs_packed4 (shared rest points) with a plain vec3 store."""
+    """kernels/packed.skin_dqs_packed4 (shared rest points) with the coalesced store."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
@@ -86,7 +130,7 @@ def dqs_packed4_plain_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(
         real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
         dual = (w[0] * kp.load_quat(dual_dual, frame, b[0]) + s1 * kp.load_quat(dual_dual, frame, b[1])
                 + s2 * kp.load_quat(dual_dual, frame, b[2]) + s3 * kp.load_quat(dual_dual, frame, b[3]))
-        posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)
+        store_vec3_coalesced(posed, frame * n + i, blended_dual_quat_transform_point(real, dual, v))
 
 
 def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
@@ -102,11 +146,11 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     rows = [
         ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
         ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
-        ("lbs packed4, plain store", lambda: dev.launch(lbs_packed4_plain_store, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-        ("lbs packed4, coalesced store", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-        ("dqs packed4, plain store", lambda: dev.launch(dqs_packed4_plain_store, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
+        ("lbs packed4, plain store", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+        ("lbs packed4, coalesced store", lambda: dev.launch(lbs_packed4_coalesced_store, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+        ("dqs packed4, plain store", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
                                                         device=device), "dqs"),
-        ("dqs packed4, coalesced store", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
+        ("dqs packed4, coalesced store", lambda: dev.launch(dqs_packed4_coalesced_store, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
                                                             device=device), "dqs"),
     ]
     reference = {}

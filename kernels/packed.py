@@ -49,49 +49,6 @@ def load_quat(quats: wp.array2d(dtype=wp.quat), row: int, col: int) -> wp.quat:
     ...
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    // A warp whose 32 lanes store consecutive, 16-byte-aligned vectors writes its 384
-    // bytes as 24 128-bit stores (lane l: floats 4l..4l+3, gathered by shuffles) instead
-    // of 96 scattered 4-byte stores; any other warp (a tail, a tile boundary) stores plainly.
-    const unsigned full = 0xffffffffu;
-    const int lane = threadIdx.x & 31;
-    bool coalesce = false;
-    int base = 0;
-    if (__activemask() == full) {
-        base = __shfl_sync(full, index, 0);
-        coalesce = __all_sync(full, index == base + lane) && (base & 3) == 0;
-    }
-    if (coalesce) {
-        float gathered[4];
-        for (int j = 0; j < 4; ++j) {
-            const int k = 4 * lane + j;  // float k of the warp's 96 is component k % 3 of lane k / 3
-            const int source = min(k / 3, 31);
-            const float x = __shfl_sync(full, value[0], source);
-            const float y = __shfl_sync(full, value[1], source);
-            const float z = __shfl_sync(full, value[2], source);
-            const int component = k % 3;
-            gathered[j] = component == 0 ? x : (component == 1 ? y : z);
-        }
-        if (lane < 24) {
-            struct alignas(16) Packed4 { float x, y, z, w; };
-            reinterpret_cast<Packed4*>(reinterpret_cast<float*>(out.data) + 3 * (size_t)base)[lane] =
-                Packed4{gathered[0], gathered[1], gathered[2], gathered[3]};
-        }
-    } else {
-        out.data[index] = value;
-    }
-#else
-    out.data[index] = value;
-#endif
-""")
-def store_vec3_coalesced(out: wp.array(dtype=wp.vec3), index: int, value: wp.vec3):
-    """out[index] = value; on CUDA a full warp storing 32 consecutive vec3 (the first
-    16-byte aligned) writes them as 24 128-bit stores. Every lane of a warp must call it
-    in the same place (it shuffles); out must be contiguous."""
-    ...
-
-
 @wp.kernel(enable_backward=False)
 def pack_lbs_rows(
     matrices: wp.array2d(dtype=wp.mat33),  # (L, K) linear parts
@@ -137,7 +94,7 @@ def skin_lbs_packed4(
         x = wp.dot(blend_row(rows, frame, 0, b, w), p)
         y = wp.dot(blend_row(rows, frame, 1, b, w), p)
         z = wp.dot(blend_row(rows, frame, 2, b, w), p)
-        store_vec3_coalesced(posed, frame * n + i, wp.vec3(x, y, z))
+        posed[frame * n + i] = wp.vec3(x, y, z)
 
 
 @wp.func
@@ -180,4 +137,4 @@ def skin_dqs_packed4(
         real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
         dual = (w[0] * load_quat(dual_dual, frame, b[0]) + s1 * load_quat(dual_dual, frame, b[1])
                 + s2 * load_quat(dual_dual, frame, b[2]) + s3 * load_quat(dual_dual, frame, b[3]))
-        store_vec3_coalesced(posed, frame * n + i, blended_dual_quat_transform_point(real, dual, v))
+        posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)

@@ -15,9 +15,10 @@ rotations drift along a joint band stays on its bone (bench/anchoring.py).
 
 With cholespy installed (a dependency) the factor is CHOLMOD's and lives on the
 stitcher's device: the right-hand side, the solve and the positions stay device
-arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. On a GPU a
-small system (up to DENSE_MAX_FREE free vertices) keeps its inverse there instead and
-solves by one dense multiply. Without either, SuperLU back-substitutes on the host.
+arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. engine="dense"
+keeps a small system's inverse (up to DENSE_MAX_FREE free vertices) on the device
+instead and solves by one dense multiply. Without either, SuperLU back-substitutes on
+the host.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ import warp as wp
 from . import device as dev
 from .mesh import Mesh
 from .operators import cotangent_edges, cotangent_laplacian_blocks, face_pieces, hat_gradients
-from .sparse_solve import CHOLESPY_MAX_COLUMNS, DENSE_MAX_FREE, DenseInverse, device_cholesky, superlu_spd
+from .sparse_solve import CHOLESPY_MAX_COLUMNS, DenseInverse, device_cholesky, superlu_spd
 from warpskin.kernels import faces as kf
 
 
@@ -47,9 +48,9 @@ class PoissonStitcher:
     device : Warp device for the right-hand-side kernel (and the solve, engines
         "cholespy" and "dense").
     engine : "auto", "cholespy", "dense" (the inverse of the free system on the device,
-        up to DENSE_MAX_FREE free vertices) or "superlu". "auto" takes "dense" on CUDA up
-        to DENSE_MAX_FREE free vertices, cholespy (where installed) on CUDA above that,
-        and on the CPU cholespy from CHOLESPY_MIN_FREE free vertices; below that
+        up to DENSE_MAX_FREE free vertices; by name only until a GPU run measures it
+        against cholespy) or "superlu". "auto" takes cholespy (where installed) on CUDA,
+        and on the CPU from CHOLESPY_MIN_FREE free vertices; below that
         SuperLU's host solve is faster (bench/results: whole per-face frame on the
         2-core CPU, cholespy / SuperLU 1.95 on the 1.9k-vertex arm, 1.25 on the hand,
         1.06 on the 18k context-aware character, 0.53 on the 306k upsampled hand).
@@ -103,12 +104,12 @@ class PoissonStitcher:
         lam[self.free] = mu[self.free] * K_ff.diagonal()
         self.screening = bool(np.any(lam > 0))
         self._screening_weights = dev.to_warp(lam, wp.float32, device=d, name="screening weights") if self.screening else None
-        # factored once, back-substituted every frame (sparse_solve.py): on a GPU the dense
-        # inverse (small systems) or CHOLMOD, on the CPU CHOLMOD (large) or SuperLU
+        # factored once, back-substituted every frame (sparse_solve.py): CHOLMOD on the
+        # device (a GPU, or a large system on the CPU), a dense inverse by name, else SuperLU
         self.free_system = (K_ff + sp.diags(lam[self.free])).tocsr() if self.screening else K_ff
         f = self.free.size
         wanted = engine if engine != "auto" else (
-            "dense" if (not d.is_cpu and f <= DENSE_MAX_FREE) else "cholespy" if (not d.is_cpu or f >= CHOLESPY_MIN_FREE) else "superlu")
+            "cholespy" if (not d.is_cpu or f >= CHOLESPY_MIN_FREE) else "superlu")
         self._device_factor = None
         if f and wanted == "dense":
             self._device_factor = DenseInverse(self.free_system, device=d)
