@@ -88,8 +88,11 @@ def packed_rows(method, device, L, n, rest, ids, w, pose, out):
     return rows
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(bench_rows=None, name="batched", doc=__doc__):
+    """Run bench_rows(device, n, L) (default: this module's bench) over --sizes x --frames
+    on each device, after the copy row; results to --out (default bench/results/<date>-name)."""
+    bench_rows = bench_rows or bench
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--devices", default=None)
     parser.add_argument("--sizes", default="1000000,4000000")
     parser.add_argument("--frames", default="8,64")
@@ -97,7 +100,7 @@ def main():
     args = parser.parse_args()
     dev.init()
     devices = harness.devices_from(args.devices)
-    args.out = args.out or harness.default_out("batched")
+    args.out = args.out or harness.default_out(name)
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for device in devices:
         if not wp.get_device(device).is_cpu:
@@ -106,7 +109,7 @@ def main():
             for L in (int(f) for f in args.frames.split(",")):
                 if wp.get_device(device).is_cpu and n * L > 16e6:
                     continue
-                bench(device, n, L)
+                bench_rows(device, n, L)
             harness.write(args, devices)
 
 

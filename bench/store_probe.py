@@ -17,13 +17,13 @@ frame):
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import batched  # noqa: E402
 import harness  # noqa: E402
 import skinning  # noqa: E402
 import warp as wp  # noqa: E402
@@ -168,27 +168,5 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
                        ms_per_frame=1e3 * sec / L, gb_per_s=gbs, pct_copy=harness.RESULTS.pct_copy(device, gbs), note=note)
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--devices", default=None)
-    parser.add_argument("--sizes", default="1000000,4000000")
-    parser.add_argument("--frames", default="8,64")
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args()
-    dev.init()
-    devices = harness.devices_from(args.devices)
-    args.out = args.out or harness.default_out("store-probe")
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
-    for device in devices:
-        if not wp.get_device(device).is_cpu:
-            harness.bench_copy(device)
-        for n in (int(s) for s in args.sizes.split(",")):
-            for L in (int(f) for f in args.frames.split(",")):
-                if wp.get_device(device).is_cpu and n * L > 16e6:
-                    continue
-                bench(device, n, L)
-        harness.write(args, devices)
-
-
 if __name__ == "__main__":
-    main()
+    batched.main(bench, "store-probe", __doc__)

@@ -22,8 +22,9 @@ upsampled to 306k (bench/run.py, 20 right-hand sides):
 - A dense inverse on the device, for the small systems of per-face skinning on a GPU
   (a character's free vertices with every bone's handle fixed: 1.4k on the hand, 4.2k
   on the context-aware character): cholespy's CUDA solve is a chain of triangular
-  solves, latency-bound at about half a millisecond whatever the size, while A^-1 b
-  reads f^2 float32 once (8 MB on the hand). :class:`DenseInverse`, up to
+  solves, 0.56 ms on the hand and 0.71 ms on the context-aware character (H100 solve
+  rows of bench/results/2026-12-15-h100-faces-3 and -run-3, host transfers included),
+  while A^-1 b reads f^2 float32 once (8 MB on the hand). Not yet timed on a GPU. :class:`DenseInverse`, up to
   DENSE_MAX_FREE free vertices.
 
 superlu_spd and cholesky return an object with ``solve(rhs)`` for rhs (f,) or
