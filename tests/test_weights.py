@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from conftest import load_shared
+from conftest import SHARED_DATA, load_shared
 from warpskin import Mesh, demo_character, face_weights, harmonic_weights, load_weights, prune_influences, save_weights, select_handles
 from warpskin.handles import jaccard_per_bone
 from warpskin.operators import barycentric_mass, cotangent_laplacian, cotangent_laplacian_blocks
@@ -389,3 +389,26 @@ def test_intrinsic_laplacian_keeps_weights_in_unit_interval(name):
     np.testing.assert_allclose(intrinsic.sum(1), 1.0, atol=1e-9)
     with pytest.raises(ValueError, match="laplacian must be one of"):
         harmonic_weights(c.mesh, handles, skeleton=c.skeleton, laplacian="belkin")
+
+
+def test_weld_equals_numpy_unique_rows(rng):
+    """weld's sort against np.unique(axis=0): the same welded vertices, map and first
+    occurrences, on random duplicates (with -0.0 next to 0.0) and on a split glTF mesh."""
+    from warpskin.mesh import weld
+
+    base = rng.integers(-3, 4, size=(60, 3)).astype(np.float64)
+    base[0] = (0.0, 0.0, 0.0)
+    V = base[rng.integers(0, 60, size=400)]
+    V[rng.random(V.shape) < 0.05] *= -1.0  # -0.0 must weld with 0.0
+    meshes = [Mesh(V, rng.integers(0, 400, size=(300, 3)))]
+    if (SHARED_DATA / "gltf" / "Fox.glb").exists():
+        meshes.append(load_shared("gltf/Fox.glb").mesh)
+    for mesh in meshes:
+        unique, first, inverse = np.unique(mesh.vertices, axis=0, return_index=True, return_inverse=True)
+        welded, vertex_map, representatives = weld(mesh)
+        np.testing.assert_array_equal(welded.vertices, unique)
+        np.testing.assert_array_equal(vertex_map, inverse.reshape(-1))
+        np.testing.assert_array_equal(representatives, first)
+        np.testing.assert_array_equal(welded.faces, inverse.reshape(-1)[mesh.faces])
+    distinct = Mesh(base[:4] + np.arange(4)[:, None] * 10.0, np.array([[0, 1, 2], [0, 2, 3]]))
+    assert weld(distinct)[0] is distinct
