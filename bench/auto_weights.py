@@ -4,7 +4,9 @@ glTF files, the handles of the course characters, and today's harmonic weights' 
 Per glTF file: LBS with automatic weights against LBS with the file's artist weights,
 every frame of every animation at 30 fps, vertex distance as a share of the size
 (mean, p99, max), for the "inside" rule (default) and the "nearest" rule (today's
-select_handles on the same welded surface and Laplacian). Per course character: mean
+select_handles on the same welded surface and Laplacian), and harmonic weights whose
+handles come from the artist weights themselves (what a perfect handle rule could
+reach with harmonic interpolation). Per course character: mean
 per-bone Jaccard of the handles with the reference handles. Time: Soldier, and the
 hand upsampled to 306k vertices against today's select_handles + harmonic_weights.
 
@@ -26,6 +28,7 @@ import harness  # noqa: E402
 import warpskin as ws  # noqa: E402
 from warpskin.automatic_weights import auto_handles  # noqa: E402
 from warpskin.handles import jaccard_per_bone  # noqa: E402
+from warpskin.mesh import weld  # noqa: E402
 from warpskin.playback import frame_times  # noqa: E402
 
 
@@ -51,6 +54,24 @@ def bench_gltf(name):
                        bones=c.skeleton.num_bones, frames=frames, ms_per_frame=None,
                        note=f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
                             f"of the size; weights in [{W.min():.3g}, {W.max():.12g}]; {seconds:.3g} s")
+
+
+def bench_artist_handles(name, thresholds=(0.99, 0.9)):
+    """The limit of any handle rule followed by harmonic weights: handles taken from the
+    artist weights themselves (each vertex whose largest artist weight is >= t, held at
+    that bone), the same welded intrinsic solve as auto_weights."""
+    c = ws.load_character(harness.SHARED / "gltf" / name)
+    welded, vertex_map, representatives = weld(c.mesh)
+    artist = c.weights[representatives]
+    for t in thresholds:
+        h = np.where(artist.max(axis=1) >= t, artist.argmax(axis=1), -1)
+        W = ws.harmonic_weights(welded, h, num_bones=c.skeleton.num_bones, skeleton=c.skeleton, unhandled="nearest",
+                                laplacian="intrinsic")[vertex_map]
+        d = distances_to_artist(c, W)
+        harness.record(device="cpu", case=f"{name}, all animations", method=f"harmonic weights, artist handles (w >= {t})",
+                       vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones, ms_per_frame=None,
+                       note=f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
+                            f"of the size; {100 * np.mean(h >= 0):.3g}% of the welded vertices held")
 
 
 def bench_jaccard(name):
@@ -85,6 +106,7 @@ def main():
     print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for name in ("Fox.glb", "Soldier.glb"):
         bench_gltf(name)
+        bench_artist_handles(name)
     for name in ("hand", "context-aware", "cylinder"):
         bench_jaccard(name)
     soldier = ws.load_character(harness.SHARED / "gltf" / "Soldier.glb")
