@@ -1,14 +1,26 @@
 """Context-aware deformation benchmarks: per vertex against LBS, the pose-space
-weights, and per face (unposing the examples once, the blend kernel, whole frames)."""
+weights, and per face (unposing the examples once, the blend kernel, whole frames).
+
+bench/run.py runs these among its cases; alone, on the context-aware character only:
+
+    python bench/context.py [--devices cuda:0] [--out NAME]
+"""
 from __future__ import annotations
 
-import harness
+import argparse
+import sys
+from pathlib import Path
+
 import numpy as np
 import warp as wp
 
-import warpskin as ws
-from warpskin.kernels import context as kc
-from warpskin.skinning import FRAMES_PER_THREAD
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import harness  # noqa: E402
+
+import warpskin as ws  # noqa: E402
+from warpskin import device as dev  # noqa: E402
+from warpskin.kernels import context as kc  # noqa: E402
+from warpskin.skinning import FRAMES_PER_THREAD  # noqa: E402
 
 
 def bench_context(device, c):
@@ -45,6 +57,18 @@ def bench_context(device, c):
     build = harness.host_time(cd.unpose_examples_per_face, repeats=1, warmup=0)
     harness.record(device=str(device), case=c.name, method="context per face: unpose examples", ms_per_frame=1e3 * build,
            note="once per character: face rotations, J Poisson stitches, gradients, polar factors")
+    per_face_rows(device, c, cd, R, t, rot, rootpos, a)
+    if not wp.get_device(device).is_cpu and cd.skinner.stitcher.engine != "dense":
+        # the other device engine on the same frames: what "auto" chose against
+        dense = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples, device=device, stitch_engine="dense")
+        per_face_rows(device, c, dense, R, t, rot, rootpos, a)
+
+
+def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
+    """Context per face, one frame: the blend kernel, the whole frame with a host result,
+    and (device stitch engines) the whole frame with everything on the device."""
+    n = c.mesh.num_vertices
+    engine = cd.skinner.stitcher.engine
     pose = cd.skinner.pose(R[:1], t[:1])
     face_q = cd.skinner.face_rotations_device(pose)
     a1 = a[:1]
@@ -53,14 +77,32 @@ def bench_context(device, c):
         whole = harness.host_time(lambda: cd.deform(rot[:1], rootpos[:1], method="face", face_blend=blend))
         harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): blend kernel", vertices=n, frames=1, ms_per_frame=1e3 * blend_t,
                note=f"{c.mesh.num_faces} faces")
-        harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame", vertices=n, frames=1, ms_per_frame=1e3 * whole,
-               note="FK + weights + kernels + transfers + solve")
+        harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, {engine} engine", vertices=n, frames=1,
+                       ms_per_frame=1e3 * whole, note=f"FK + weights + kernels + transfers + solve; {cd.skinner.stitcher.free.size} free vertices")
         if cd.skinner.stitcher.solves_on_device:
-            pose1, a_dev1 = cd.skinner.pose(R[:1], t[:1]), wp.array(a[:1].astype(np.float32), dtype=wp.float32, device=device)
-            on_device = harness.timeit(lambda: cd.faces_device(pose1, a_dev1, face_blend=blend), device=device)
-            harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, result on the device", vertices=n, frames=1,
-                           ms_per_frame=1e3 * on_device, ratio=whole / on_device,
+            a_dev1 = wp.array(a1.astype(np.float32), dtype=wp.float32, device=device)
+            on_device = harness.timeit(lambda: cd.faces_device(pose, a_dev1, face_blend=blend), device=device)
+            harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, result on the device, {engine} engine",
+                           vertices=n, frames=1, ms_per_frame=1e3 * on_device, ratio=whole / on_device,
                            note="faces_device: face rotations, blend, anchors, rhs, solve on the device from the frame's pose and pose weights; "
                                 "ratio = the host-result frame (FK, weights, float64 result) / this")
 
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--devices", default=None)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    dev.init()
+    devices = harness.devices_from(args.devices)
+    args.out = args.out or harness.default_out("context")
+    c = harness.load("context-aware")
+    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    for device in devices:
+        if not wp.get_device(device).is_cpu:
+            harness.bench_copy(device)
+        bench_context(device, c)
+        harness.write(args, devices)
 
+
+if __name__ == "__main__":
+    main()
