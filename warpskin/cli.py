@@ -335,7 +335,7 @@ def _baked_frames(character, method, args, chunk=16):
     return chunks(), anim.num_frames
 
 
-BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights")
+BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe")
 
 
 def cmd_fit(args):
