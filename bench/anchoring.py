@@ -73,7 +73,7 @@ def main():
     args = parser.parse_args()
     screenings = [float(x) for x in args.screening.split(",")]
     args.out = args.out or harness.default_out("anchoring")
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    print(harness.TABLE_HEADER)
     for label, c in characters():
         clip = c.clip()
         # a folder's reference frames (2 for hand and cylinder), else frames spread over the clip

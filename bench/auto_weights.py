@@ -103,7 +103,7 @@ def main():
     args = parser.parse_args()
     args.out = args.out or harness.default_out("auto-weights")
     warnings.simplefilter("ignore")  # bones without weight are reported by the rows
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    print(harness.TABLE_HEADER)
     for name in ("Fox.glb", "Soldier.glb"):
         bench_gltf(name)
         bench_artist_handles(name)

@@ -10,7 +10,6 @@ back to back, as there).
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -92,16 +91,11 @@ def main(bench_rows=None, name="batched", doc=__doc__):
     """Run bench_rows(device, n, L) (default: this module's bench) over --sizes x --frames
     on each device, after the copy row; results to --out (default bench/results/<date>-name)."""
     bench_rows = bench_rows or bench
-    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--devices", default=None)
-    parser.add_argument("--sizes", default="1000000,4000000")
-    parser.add_argument("--frames", default="8,64")
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args()
-    dev.init()
-    devices = harness.devices_from(args.devices)
-    args.out = args.out or harness.default_out(name)
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    def sizes_and_frames(parser):
+        parser.add_argument("--sizes", default="1000000,4000000")
+        parser.add_argument("--frames", default="8,64")
+
+    args, devices = harness.command_line(doc, name, sizes_and_frames)
     for device in devices:
         if not wp.get_device(device).is_cpu:
             harness.bench_copy(device)

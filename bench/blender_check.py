@@ -76,7 +76,7 @@ def main():
         cases.append((f"{name} (course folder)", c, W))
     for name in ("Fox.glb", "Soldier.glb"):
         cases.append((f"{name} (re-exported)", ws.load_character(harness.SHARED / "gltf" / name), None))
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    print(harness.TABLE_HEADER)
     with tempfile.TemporaryDirectory() as tmp:
         for label, c, W in cases:
             path = ws.save_gltf(Path(tmp) / "export.glb", c, weights=W)

@@ -7,7 +7,6 @@ bench/run.py runs these among its cases; alone, on the context-aware character o
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -18,7 +17,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import harness  # noqa: E402
 
 import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
 from warpskin.kernels import context as kc  # noqa: E402
 from warpskin.skinning import FRAMES_PER_THREAD  # noqa: E402
 
@@ -88,15 +86,8 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
                                 "ratio = the host-result frame (FK, weights, float64 result) / this")
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--devices", default=None)
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args()
-    dev.init()
-    devices = harness.devices_from(args.devices)
-    args.out = args.out or harness.default_out("context")
+    args, devices = harness.command_line(__doc__, "context")
     c = harness.load("context-aware")
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for device in devices:
         if not wp.get_device(device).is_cpu:
             harness.bench_copy(device)

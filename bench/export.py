@@ -82,7 +82,7 @@ def main():
     args = parser.parse_args()
     dev.init()
     args.out = args.out or harness.default_out("export-cpu")
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    print(harness.TABLE_HEADER)
     for name in ("hand", "context-aware"):
         c = harness.load(name)
         W = ws.harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest")

@@ -8,7 +8,6 @@ engine, and 32 frames in one call.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -18,7 +17,6 @@ import numpy as np  # noqa: E402
 import warp as wp  # noqa: E402
 
 import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
 from warpskin import sparse_solve  # noqa: E402
 
 
@@ -88,19 +86,11 @@ def bench_faces(device, label, sk, pose):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--devices", default=None)
-    parser.add_argument("--vertices", type=int, default=300000)
-    parser.add_argument("--out", default=None)
-    args = parser.parse_args()
-    dev.init()
-    devices = harness.devices_from(args.devices)
-    args.out = args.out or harness.default_out("faces")
+    args, devices = harness.command_line(__doc__, "faces", lambda p: p.add_argument("--vertices", type=int, default=300000))
     hand = harness.load("hand")
     W = ws.harmonic_weights(hand.mesh, hand.handles, skeleton=hand.skeleton, unhandled="nearest")
     big = ws.Mesh(*ws.mesh.upsample(hand.mesh.vertices, hand.mesh.faces, args.vertices))
     W_big = ws.harmonic_weights(big, ws.select_handles(big, hand.skeleton), num_bones=hand.skeleton.num_bones)
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
     for device in devices:
         R, t = ws.forward_kinematics(hand.skeleton, hand.animation.rotations[1:2], device=device)
         for label, mesh, weights in (("hand", hand.mesh, W), ("hand upsampled", big, W_big)):

@@ -153,7 +153,7 @@ def main():
     if why:
         print(f"note: {why}", file=sys.stderr)
     args.out = args.out or harness.default_out(f"gltf-{'gpu' if any(d != 'cpu' for d in devices) else 'cpu'}")
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    print(harness.TABLE_HEADER)
     bench_load(soldier)
     for device in devices:
         bench_fk(device)

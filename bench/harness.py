@@ -7,6 +7,7 @@ machine whose speed drifts affects both sides of a ratio alike. Rows go to
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -39,6 +40,26 @@ def devices_from(option: str | None) -> list[str]:
 def default_out(name: str) -> str:
     """Results path without suffix for a benchmark: bench/results/<date>-<name>."""
     return str(results_dir() / f"{time.strftime('%Y-%m-%d')}-{name}")
+
+
+#: The header line of every table a benchmark prints.
+TABLE_HEADER = "device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note"
+
+
+def command_line(doc: str, name: str, configure=None):
+    """A device benchmark's command line: --devices and --out, plus what configure(parser)
+    adds. Returns (args, devices) with args.out defaulting to bench/results/<date>-<name>,
+    Warp initialized and the table header printed."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)")
+    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/<date>-<name>)")
+    if configure is not None:
+        configure(parser)
+    args = parser.parse_args()
+    dev.init()
+    args.out = args.out or default_out(name)
+    print(TABLE_HEADER)
+    return args, devices_from(args.devices)
 
 
 def results_dir() -> Path:

@@ -42,7 +42,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     args.out = args.out or harness.default_out("memory")
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    print(harness.TABLE_HEADER)
     for case, label in (("prune", "prune_influences(W, 4)"), ("skinner", "Skinner(mesh, W)")):
         r = subprocess.run([sys.executable, "-c", CASE, str(args.vertices), str(args.bones), case], capture_output=True, text=True)
         if r.returncode:

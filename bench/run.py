@@ -51,7 +51,7 @@ def main():
     have_shared = harness.SHARED.is_dir()
     chars = [harness.load(n) for n in ("hand", "cylinder", "context-aware")] if have_shared else []
     chars.append(ws.demo_character(examples=True))
-    print("device | case | method | vertices | bones | frames | ms/frame | Mvert/s | GB/s | %copy | ratio | note")
+    print(harness.TABLE_HEADER)
     for device in devices:
         is_cpu = wp.get_device(device).is_cpu
         if not is_cpu:
