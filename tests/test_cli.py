@@ -283,3 +283,28 @@ def test_fit_command_recovers_a_pose(demo_folder, tmp_path):
     ws.write_obj(tmp_path / "small.obj", c.mesh.vertices[:10], np.array([[0, 1, 2]]))
     r = run("fit", str(demo_folder), str(tmp_path / "small.obj"), "--out", str(out))
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "10 vertices" in r.stderr
+
+
+def test_ctrl_c_inside_deferred_interrupt_waits_for_the_block_end():
+    """The command line's SIGINT handler: inside deferred_interrupt (VTK's imports) a
+    Ctrl-C only sets the flag, and the block raises KeyboardInterrupt when it ends."""
+    import os
+    import signal
+
+    from warpskin import cli, progress
+
+    previous = signal.signal(signal.SIGINT, cli._on_sigint)
+    reached_end = False
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with progress.deferred_interrupt():
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):  # the handler runs between bytecodes of this loop
+                    pass
+                assert progress.interrupted.is_set()
+                reached_end = True
+        assert reached_end
+        assert progress.interrupt_now()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        progress.interrupted.clear()

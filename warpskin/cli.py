@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .progress import check_interrupt, interrupted
+from .progress import check_interrupt, interrupt_now, interrupted
 
 METHODS = ("skeleton", "lbs", "dqs", "face", "context", "context-face")
 MIN_DEFAULT_DURATION = 2.0
@@ -472,7 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _on_sigint(signum, frame):
     interrupted.set()
-    raise KeyboardInterrupt
+    if interrupt_now():
+        raise KeyboardInterrupt
 
 
 def main(argv=None) -> int:

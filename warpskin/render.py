@@ -16,7 +16,7 @@ import numpy as np
 
 from .mesh import vertex_normals
 from .progress import bar as progress_bar
-from .progress import check_interrupt
+from .progress import check_interrupt, deferred_interrupt
 
 #: A vertical gradient, dark at the bottom: light and dark meshes both stand out.
 BACKGROUND, BACKGROUND_TOP = "#2e3440", "#aab4c3"
@@ -49,15 +49,19 @@ class Panel:
 
 
 def _pv():
-    import pyvista as pv
+    # VTK's extension modules crash (SIGSEGV) when a Ctrl-C interrupts their import;
+    # pyvista.plotting (which pyvista would import on first use of pv.Plotter) loads most of them
+    with deferred_interrupt():
+        import pyvista as pv
+        import pyvista.plotting  # noqa: F401
 
-    pv.OFF_SCREEN = True
-    try:  # offscreen VTK logs "bad X server connection" at WARN level; keep stderr for real errors
-        from vtkmodules.vtkCommonCore import vtkLogger
+        pv.OFF_SCREEN = True
+        try:  # offscreen VTK logs "bad X server connection" at WARN level; keep stderr for real errors
+            from vtkmodules.vtkCommonCore import vtkLogger
 
-        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
-    except (ImportError, AttributeError):
-        pass
+            vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
+        except (ImportError, AttributeError):
+            pass
     return pv
 
 
