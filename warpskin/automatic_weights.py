@@ -9,8 +9,13 @@ weights you would rather not use), in three steps:
    segment that lies inside the mesh (generalized winding number, libigl): a root
    bone from the floor to the hips then competes only inside the body, and a bone
    wholly outside the mesh gets no handle (a zero column: it deforms nothing).
-2. **Handles** from :func:`warpskin.select_handles` on those segments, every bone
-   inside the mesh getting at least its nearest vertices (``ensure_every_bone``).
+2. **Handles** by the rule of :func:`warpskin.select_handles` on those segments, with
+   distances that know the joints (:func:`joint_aware_distances`): the body around a
+   branching joint (pelvis, chest) is the parent's, the outside of a bent joint the child's;
+   a leaf bone's handle reaches to the end of its extremity; a vertex about as near two
+   sibling bones (the crotch between the legs) stays free; a root joint outside the mesh
+   (a glTF rig's root at the floor) hands its vertices to its only child; and every bone
+   inside the mesh gets at least its nearest vertices (``ensure_every_bone``).
 3. **Harmonic weights** on the welded surface (glTF meshes are split at seams, which
    would cut the solve into pieces) with the intrinsic Delaunay Laplacian, whose
    weights stay in [0, 1]; pieces without a handle are attached to their nearest bone.
@@ -20,10 +25,11 @@ Measured against the artist weights of the shared glTF files (bench/auto_weights
 from __future__ import annotations
 
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
-from .handles import select_handles
+from .handles import handles_by_distance, segment_distances, select_handles
 from .mesh import Mesh, weld
 from .skeleton import Skeleton
 from .weights import harmonic_weights
@@ -41,6 +47,27 @@ AUTO_MARGIN = 1.05
 #: a short bone between two others fails the margin test everywhere; give it its
 #: nearest vertices anyway (Fox's hip and paws had no handle without it: mean 0.66% -> 0.55%)
 ENSURE_EVERY_BONE = True
+#: Step 2's rules, measured together on Fox and Soldier (LBS against the artist weights,
+#: mean / p99 / max of the size) and hand and context-aware (Jaccard with the reference
+#: handles); all rules: Fox 0.304 / 3.86 / 10.9, Soldier 0.243 / 1.93 / 4.99, Jaccard
+#: 0.649 and 0.482; without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 /
+#: 4.12 / 8.50. Each constant says what leaving its rule out (or changing it) gives.
+#:
+#: a vertex whose two nearest bones are siblings (children of one bone: the legs at the
+#: hips) joins neither handle unless the second is this much farther. Soldier's crotch
+#: vertices sit 1.06-1.08 apart between the legs; without the rule Soldier's max is 10.7%
+SIBLING_MARGIN = 1.1
+#: at a branching joint the parent's body reaches this share of each child's length past
+#: the child's head (pelvis below the hip joints, chest around the shoulders). At 0:
+#: Fox 0.303 / 3.63 / 9.86, Soldier 0.265 / 2.17 / 8.19; 0.05: Soldier max 7.26; 0.15:
+#: 5.18 (Fox as at 0.1)
+BRANCH_REACH = 0.1
+#: a joint with one child counts as bent when its two bones meet at this angle or more
+#: (degrees); Fox's knees, ankles and neck bend by 43-156, Soldier's shoulders by 13 and
+#: its spine not at all. With every joint treated as bent Soldier's chest loses its
+#: armpits to the arms (0.266 / 2.27 / 6.02); with none, Fox loses its knees and snout
+#: (0.453 / 4.11 / 13.1); 20 and 30 give the same rows, 45 loses Fox's 43-degree joints
+BEND_MIN_DEGREES = 30.0
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
 
@@ -61,9 +88,18 @@ def extend_stub_bones(skeleton: Skeleton, *, ratio: float = STUB_RATIO) -> np.nd
     return tails
 
 
-def inside_segments(mesh: Mesh, heads, tails, *, samples: int = SEGMENT_SAMPLES):
-    """Each segment [head, tail] (K of them) clipped to its samples inside the mesh:
-    (heads (K, 3), tails (K, 3), inside (K,) bool: False where no sample is inside)."""
+class InsideSegments(NamedTuple):
+    """Bones clipped to the inside of a mesh (K bones): ``heads``, ``tails`` (K, 3) the
+    first and last inside samples, ``inside`` (K,) whether any sample is inside,
+    ``head_inside`` (K,) whether the bone's own head (its joint) is."""
+    heads: np.ndarray
+    tails: np.ndarray
+    inside: np.ndarray
+    head_inside: np.ndarray
+
+
+def inside_segments(mesh: Mesh, heads, tails, *, samples: int = SEGMENT_SAMPLES) -> InsideSegments:
+    """Each segment [head, tail] (K of them) clipped to its samples inside the mesh."""
     import igl  # libigl: generalized winding number (robust to holes and several pieces)
 
     H, T = np.asarray(heads, dtype=np.float64), np.asarray(tails, dtype=np.float64)
@@ -79,20 +115,94 @@ def inside_segments(mesh: Mesh, heads, tails, *, samples: int = SEGMENT_SAMPLES)
     first = np.where(any_inside, inside.argmax(axis=1), 0)
     last = np.where(any_inside, samples - 1 - inside[:, ::-1].argmax(axis=1), samples - 1)
     D = T - H
-    return H + s[first, None] * D, H + s[last, None] * D, any_inside
+    return InsideSegments(H + s[first, None] * D, H + s[last, None] * D, any_inside, inside[:, 0])
+
+
+def joint_aware_distances(dist, param, skeleton: Skeleton) -> np.ndarray:
+    """(n, K) distances to the bones for handle selection, changed at the joints.
+
+    dist, param : (n, K) from :func:`warpskin.handles.segment_distances` (with_parameter)
+        to the bones of ``skeleton``
+    skeleton : Skeleton (K bones), the segments measured to
+
+    Plain distances tie at a joint: a point near it is as near the parent's tail as
+    the child's head. Two rules decide who carries it:
+    - at a branching joint (a bone p with two or more children), a vertex that projects
+      onto child k before BRANCH_REACH of its length (param_k <= BRANCH_REACH) lies in
+      the body around the joint (the pelvis around the hips, the chest around the
+      shoulders): it counts for p, at its distance to k, and not for k;
+    - at a bent joint with one child (the bones meet at BEND_MIN_DEGREES or more), a
+      vertex past p's tail (param_p >= 1) and behind k's head (the outside of the bend:
+      a knee's front, the snout beyond the neck) is not p's.
+    Measured on Fox and Soldier (bench/auto_weights.py) against their artist weights.
+    """
+    P = skeleton.parents
+    out = np.array(dist, dtype=np.float64)
+    children = np.bincount(P[P >= 0], minlength=skeleton.num_bones)
+    direction = skeleton.tails - skeleton.heads
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    # children before parents (deepest first), so a vertex near two nested joints ends at the outer parent
+    for k in np.argsort(-skeleton.depths(), kind="stable"):
+        p = P[k]
+        if p < 0:
+            continue
+        if children[p] >= 2:
+            near_joint = param[:, k] <= BRANCH_REACH
+            out[near_joint, p] = np.minimum(out[near_joint, p], dist[near_joint, k])
+            out[near_joint, k] = np.inf
+        elif np.degrees(np.arccos(np.clip(direction[p] @ direction[k], -1.0, 1.0))) >= BEND_MIN_DEGREES:
+            out[(param[:, k] <= 0) & (param[:, p] >= 1), p] = np.inf
+    return out
+
+
+def free_between_siblings(handles, dist, parents, margin: float = SIBLING_MARGIN) -> np.ndarray:
+    """(n,) handles with -1 where a vertex's two nearest bones (by ``dist``, (n, K)) are
+    siblings and the second is less than ``margin`` times as far."""
+    P = np.asarray(parents)
+    out = np.array(handles, dtype=np.int64)
+    held = np.flatnonzero(out >= 0)
+    if dist.shape[1] < 2 or held.size == 0:
+        return out
+    d = np.array(dist[held], dtype=np.float64)
+    rows = np.arange(held.size)
+    first = d.argmin(axis=1)
+    d_first = d[rows, first]
+    d[rows, first] = np.inf
+    second = d.argmin(axis=1)
+    siblings = (P[first] == P[second]) & (P[first] >= 0)
+    close = d[rows, second] < margin * d_first
+    out[held[siblings & close & (out[held] == first)]] = -1
+    return out
 
 
 def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUTO_FACTOR, margin: float = AUTO_MARGIN) -> np.ndarray:
-    """(n,) int64 bone handle per vertex (-1 free) from the bones of step 1 (module
-    docstring); falls back to the plain segments when no bone reaches inside the mesh
-    (an open sheet, say)."""
+    """(n,) int64 bone handle per vertex (-1 free) by the rules of steps 1 and 2
+    (module docstring); falls back to the plain segments when no bone reaches inside
+    the mesh (an open sheet, say)."""
     extended = extend_stub_bones(skeleton)
-    heads, tails, inside = inside_segments(mesh, skeleton.heads, extended)
+    clipped = inside_segments(mesh, skeleton.heads, extended)
+    heads, tails, inside = clipped.heads, clipped.tails, clipped.inside
     if not inside.any():
         warnings.warn(f"{skeleton.source}: no bone lies inside the mesh (is it closed?); handles use the whole bones", stacklevel=2)
         heads, tails, inside = skeleton.heads, extended, np.ones(skeleton.num_bones, dtype=bool)
-    return select_handles(mesh, Skeleton(heads, tails, skeleton.parents, source=skeleton.source), factor=factor, margin=margin,
-                          bones=np.flatnonzero(inside), ensure_every_bone=ENSURE_EVERY_BONE)
+    parents = skeleton.parents
+    segments = Skeleton(heads, tails, parents, source=skeleton.source)
+    dist, param = segment_distances(mesh.vertices, heads, tails, with_parameter=True)
+    dist = joint_aware_distances(dist, param, segments)
+    # a leaf's handle reaches to the end of its extremity (context-aware's Jaccard without it: 0.457)
+    leaf = np.ones(skeleton.num_bones, dtype=bool)
+    leaf[parents[parents >= 0]] = False
+    handles = handles_by_distance(dist, param, factor=factor, margin=margin, bones=np.flatnonzero(inside),
+                                  ensure_every_bone=ENSURE_EVERY_BONE, unlimited=leaf)
+    dist[:, ~inside] = np.inf
+    handles = free_between_siblings(handles, dist, parents)
+    # a root joint outside the mesh places the rig (glTF roots at the floor); artists weight
+    # nothing to it: the body it reaches into is its child's (Fox without this: 0.342 / 4.28 / 9.89)
+    for root in np.flatnonzero((parents < 0) & ~clipped.head_inside & inside):
+        children = np.flatnonzero(parents == root)
+        if children.size == 1:
+            handles[handles == root] = children[0]
+    return handles
 
 
 def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin) -> np.ndarray:
@@ -137,5 +247,5 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     unused = np.flatnonzero(~W.any(axis=0))
     if unused.size:
         warnings.warn(f"{skeleton.source}: {unused.size} of {skeleton.num_bones} bones get no weight (no vertex near them inside "
-                      f"the mesh): {unused[:8].tolist()}{' ...' if unused.size > 8 else ''}", stacklevel=2)
+                      f"the mesh, or a root joint outside it): {unused[:8].tolist()}{' ...' if unused.size > 8 else ''}", stacklevel=2)
     return W[vertex_map]

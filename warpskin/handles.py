@@ -59,29 +59,49 @@ def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, marg
     by construction. The defaults are compared with the reference
     handles of the shared characters in tests/test_weights.py.
     """
+    dist, param = segment_distances(mesh.vertices, skeleton.heads, skeleton.tails, with_parameter=True)
+    return handles_by_distance(dist, param, factor=factor, margin=margin, within_bone=within_bone, bones=bones,
+                               ensure_every_bone=ensure_every_bone)
+
+
+def handles_by_distance(dist, param, *, factor: float = 1.25, margin: float = 1.1, within_bone: bool = False, bones=None,
+                        ensure_every_bone: bool = False, unlimited=None) -> np.ndarray:
+    """The rule of :func:`select_handles` on given distances: (n,) int64 bone id per
+    vertex, -1 for free.
+
+    dist, param : (n, K) distances from each vertex to each bone and the projection
+        parameters (:func:`segment_distances` with ``with_parameter=True``, or
+        distances changed by a rule of its own, as automatic weights do)
+    unlimited : None or (K,) bool, bones whose handle has no radius limit (every
+        vertex nearest to them that passes the margin test)
+    the other arguments as for :func:`select_handles`.
+    """
     if not factor > 0:
         raise ValueError(f"factor must be positive, found {factor}")
     if not margin >= 1.0:
         raise ValueError(f"margin must be >= 1, found {margin}")
-    dist, param = segment_distances(mesh.vertices, skeleton.heads, skeleton.tails, with_parameter=True)
-    candidates = np.arange(skeleton.num_bones) if bones is None else np.unique(np.asarray(bones, dtype=np.int64))
-    if candidates.size == 0 or candidates.min() < 0 or candidates.max() >= skeleton.num_bones:
-        raise ValueError(f"bones must be a non-empty list of bone ids in [0, {skeleton.num_bones}), found {candidates.tolist()[:8]}")
-    ignored = np.setdiff1d(np.arange(skeleton.num_bones), candidates)
+    num_bones = dist.shape[1]
+    candidates = np.arange(num_bones) if bones is None else np.unique(np.asarray(bones, dtype=np.int64))
+    if candidates.size == 0 or candidates.min() < 0 or candidates.max() >= num_bones:
+        raise ValueError(f"bones must be a non-empty list of bone ids in [0, {num_bones}), found {candidates.tolist()[:8]}")
+    ignored = np.setdiff1d(np.arange(num_bones), candidates)
+    dist = np.array(dist, dtype=np.float64)  # a copy: the ignored bones' columns are overwritten
     dist[:, ignored] = np.inf
     rows = np.arange(dist.shape[0])
     nearest = dist.argmin(axis=1)  # the lowest id among equally near bones
     d_near = dist[rows, nearest]
     s_near = param[rows, nearest]
     inside = (s_near > 0) & (s_near < 1)
-    radius = np.zeros(skeleton.num_bones)
-    for k in range(skeleton.num_bones):
-        mine = nearest == k
+    radius = np.zeros(num_bones)
+    for k in range(num_bones):
+        mine = (nearest == k) & np.isfinite(d_near)
         if np.any(mine & inside):
             radius[k] = np.median(d_near[mine & inside])
         elif np.any(mine):
             radius[k] = np.median(d_near[mine])
     chosen = d_near <= factor * radius[nearest]
+    if unlimited is not None:
+        chosen |= np.asarray(unlimited, dtype=bool)[nearest] & np.isfinite(d_near)
     if candidates.size > 1 and margin > 1.0:
         second = np.partition(dist, 1, axis=1)[:, 1]  # the second-nearest distance (a tie: the same)
         chosen &= second >= margin * d_near
