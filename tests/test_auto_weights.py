@@ -150,7 +150,7 @@ def test_a_root_outside_the_mesh_hands_its_vertices_to_its_child():
     low = V[:, 1] < 0.3
     assert np.all(h[low & (h >= 0)] == 1)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("error")  # the root's zero column is by design: no warning
         W = auto_weights(mesh, skel)
     assert np.all(W[:, 0] == 0)
     np.testing.assert_allclose(W.sum(axis=1), 1, atol=1e-9)

@@ -179,6 +179,12 @@ def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUT
     """(n,) int64 bone handle per vertex (-1 free) by the rules of steps 1 and 2
     (module docstring); falls back to the plain segments when no bone reaches inside
     the mesh (an open sheet, say)."""
+    return _surface_aware_handles(mesh, skeleton, factor, margin)[0]
+
+
+def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin: float):
+    """(handles (n,), placement roots: ids of the roots outside the mesh that handed
+    their vertices to their child), for surface_aware_handles."""
     extended = extend_stub_bones(skeleton)
     clipped = inside_segments(mesh, skeleton.heads, extended)
     heads, tails, inside = clipped.heads, clipped.tails, clipped.inside
@@ -198,22 +204,24 @@ def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUT
     handles = free_between_siblings(handles, dist, parents)
     # a root joint outside the mesh places the rig (glTF roots at the floor); artists weight
     # nothing to it: the body it reaches into is its child's (Fox without this: 0.342 / 4.28 / 9.89)
+    placed = []
     for root in np.flatnonzero((parents < 0) & ~clipped.head_inside & inside):
         children = np.flatnonzero(parents == root)
         if children.size == 1:
             handles[handles == root] = children[0]
-    return handles
+            placed.append(int(root))
+    return handles, placed
 
 
-def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin) -> np.ndarray:
-    """(n',) handles of a welded mesh by ``rule`` (see auto_weights)."""
+def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin):
+    """(handles (n',) of a welded mesh by ``rule`` (see auto_weights), placement roots)."""
     if rule not in HANDLE_RULES:
         raise ValueError(f"handles must be one of {HANDLE_RULES}, found {rule!r}")
     if rule == "inside":
-        return surface_aware_handles(welded, skeleton, factor=AUTO_FACTOR if factor is None else factor,
-                                     margin=AUTO_MARGIN if margin is None else margin)
+        return _surface_aware_handles(welded, skeleton, AUTO_FACTOR if factor is None else factor,
+                                      AUTO_MARGIN if margin is None else margin)
     given = {"factor": factor, "margin": margin}
-    return select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None})
+    return select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None}), []
 
 
 def auto_handles(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", factor: float | None = None,
@@ -221,7 +229,7 @@ def auto_handles(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", fac
     """(n,) int64 the handles auto_weights solves with (-1 free), per vertex of ``mesh``;
     arguments as for auto_weights (to draw them, say)."""
     welded, vertex_map, _ = weld(mesh)
-    return _welded_handles(welded, skeleton, handles, factor, margin)[vertex_map]
+    return _welded_handles(welded, skeleton, handles, factor, margin)[0][vertex_map]
 
 
 def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", laplacian: str = "intrinsic", factor: float | None = None,
@@ -238,14 +246,15 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     progress : called with the number of bones solved, as for harmonic_weights
     """
     welded, vertex_map, _ = weld(mesh)
-    h = _welded_handles(welded, skeleton, handles, factor, margin)
+    h, placement_roots = _welded_handles(welded, skeleton, handles, factor, margin)
     with warnings.catch_warnings():
         # bones outside the mesh get no handle by design; say it once, below, in our words
         warnings.filterwarnings("ignore", message="bones without handle vertices")
         W = harmonic_weights(welded, h, num_bones=skeleton.num_bones, skeleton=skeleton, unhandled="nearest",
                              laplacian=laplacian, progress=progress)
-    unused = np.flatnonzero(~W.any(axis=0))
+    # a placement root's zero column is by design (step 2), not worth a warning
+    unused = np.setdiff1d(np.flatnonzero(~W.any(axis=0)), placement_roots)
     if unused.size:
         warnings.warn(f"{skeleton.source}: {unused.size} of {skeleton.num_bones} bones get no weight (no vertex near them inside "
-                      f"the mesh, or a root joint outside it): {unused[:8].tolist()}{' ...' if unused.size > 8 else ''}", stacklevel=2)
+                      f"the mesh): {unused[:8].tolist()}{' ...' if unused.size > 8 else ''}", stacklevel=2)
     return W[vertex_map]
