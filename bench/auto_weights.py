@@ -5,8 +5,9 @@ Per glTF file: LBS with automatic weights against LBS with the file's artist wei
 every frame of every animation at 30 fps, vertex distance as a share of the size
 (mean, p99, max), for the "inside" rule (default) and the "nearest" rule (today's
 select_handles on the same welded surface and Laplacian), and harmonic weights whose
-handles come from the artist weights themselves (what a perfect handle rule could
-reach with harmonic interpolation). Per course character: mean
+handles come from the artist weights themselves (every vertex the artist gives one
+bone almost fully; not a bound on handle rules: which vertices a rule leaves free
+matters as much, and auto_weights' joint rules beat these rows). Per course character: mean
 per-bone Jaccard of the handles with the reference handles. Time: Soldier, and the
 hand upsampled to 306k vertices against today's select_handles + harmonic_weights.
 
@@ -57,9 +58,9 @@ def bench_gltf(name):
 
 
 def bench_artist_handles(name, thresholds=(0.99, 0.9)):
-    """The limit of any handle rule followed by harmonic weights: handles taken from the
-    artist weights themselves (each vertex whose largest artist weight is >= t, held at
-    that bone), the same welded intrinsic solve as auto_weights."""
+    """Harmonic weights with handles taken from the artist weights themselves (each vertex
+    whose largest artist weight is >= t, held at that bone), the same welded intrinsic
+    solve as auto_weights: the artist's own cores as handles, for comparison."""
     c = ws.load_character(harness.SHARED / "gltf" / name)
     welded, vertex_map, representatives = weld(c.mesh)
     artist = c.weights[representatives]
