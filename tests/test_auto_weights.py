@@ -228,3 +228,9 @@ def test_auto_weights_rejects_unknown_rule():
     c = load_shared("cylinder")
     with pytest.raises(ValueError, match="handles must be one of"):
         auto_weights(c.mesh, c.skeleton, handles="heat")
+
+
+def test_child_counts_against_a_loop(rng):
+    skel = random_forest(rng, 12, num_roots=3)
+    expected = [sum(1 for c in range(12) if skel.parents[c] == b) for b in range(12)]
+    np.testing.assert_array_equal(skel.child_counts(), expected)

@@ -77,9 +77,7 @@ def extend_stub_bones(skeleton: Skeleton, *, ratio: float = STUB_RATIO) -> np.nd
     on along the parent's direction (parent head -> its head) by the parent's length."""
     heads, tails, parents = skeleton.heads, skeleton.tails.copy(), skeleton.parents
     length = np.linalg.norm(skeleton.tails - heads, axis=1)
-    has_child = np.zeros(skeleton.num_bones, dtype=bool)
-    has_child[parents[parents >= 0]] = True
-    for k in np.flatnonzero(~has_child & (parents >= 0)):
+    for k in np.flatnonzero((skeleton.child_counts() == 0) & (parents >= 0)):
         p = parents[k]
         direction = heads[k] - heads[p]
         norm = np.linalg.norm(direction)
@@ -138,7 +136,7 @@ def joint_aware_distances(dist, param, skeleton: Skeleton) -> np.ndarray:
     """
     P = skeleton.parents
     out = np.array(dist, dtype=np.float64)
-    children = np.bincount(P[P >= 0], minlength=skeleton.num_bones)
+    children = skeleton.child_counts()
     direction = skeleton.tails - skeleton.heads
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
     # children before parents (deepest first), so a vertex near two nested joints ends at the outer parent
@@ -195,12 +193,10 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     segments = Skeleton(heads, tails, parents, source=skeleton.source)
     dist, param = segment_distances(mesh.vertices, heads, tails, with_parameter=True)
     dist = joint_aware_distances(dist, param, segments)
+    dist[:, ~inside] = np.inf  # bones wholly outside the mesh compete for nothing
     # a leaf's handle reaches to the end of its extremity (context-aware's Jaccard without it: 0.457)
-    leaf = np.ones(skeleton.num_bones, dtype=bool)
-    leaf[parents[parents >= 0]] = False
     handles = handles_by_distance(dist, param, factor=factor, margin=margin, bones=np.flatnonzero(inside),
-                                  ensure_every_bone=ENSURE_EVERY_BONE, unlimited=leaf)
-    dist[:, ~inside] = np.inf
+                                  ensure_every_bone=ENSURE_EVERY_BONE, unlimited=segments.child_counts() == 0)
     handles = free_between_siblings(handles, dist, parents)
     # a root joint outside the mesh places the rig (glTF roots at the floor); artists weight
     # nothing to it: the body it reaches into is its child's (Fox without this: 0.342 / 4.28 / 9.89)

@@ -60,6 +60,10 @@ class Skeleton:
         pts = np.vstack([self.heads, self.tails])
         return float(np.linalg.norm(pts.max(0) - pts.min(0)))
 
+    def child_counts(self) -> np.ndarray:
+        """(K,) int64 number of children of each bone (0 for leaves)."""
+        return np.bincount(self.parents[self.parents >= 0], minlength=self.num_bones).astype(np.int64)
+
     def depths(self) -> np.ndarray:
         """(K,) int64 number of ancestors of each bone (0 for roots)."""
         depth = np.zeros(self.num_bones, dtype=np.int64)
