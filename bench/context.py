@@ -56,10 +56,11 @@ def bench_context(device, c):
     harness.record(device=str(device), case=c.name, method="context per face: unpose examples", ms_per_frame=1e3 * build,
            note="once per character: face rotations, J Poisson stitches, gradients, polar factors")
     per_face_rows(device, c, cd, R, t, rot, rootpos, a)
-    if not wp.get_device(device).is_cpu and cd.skinner.stitcher.engine != "dense":
+    if not wp.get_device(device).is_cpu and cd.skinner.stitcher.solves_on_device:
         # the other device engine on the same frames: what "auto" chose against
-        dense = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples, device=device, stitch_engine="dense")
-        per_face_rows(device, c, dense, R, t, rot, rootpos, a)
+        other = "cholespy" if cd.skinner.stitcher.engine == "dense" else "dense"
+        twin = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples, device=device, stitch_engine=other)
+        per_face_rows(device, c, twin, R, t, rot, rootpos, a)
 
 
 def per_face_rows(device, c, cd, R, t, rot, rootpos, a):

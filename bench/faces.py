@@ -20,6 +20,36 @@ import warpskin as ws  # noqa: E402
 from warpskin import sparse_solve  # noqa: E402
 
 
+@wp.kernel(enable_backward=False)
+def do_nothing(x: wp.array(dtype=float)):
+    """An empty kernel: what one launch costs before any work (the launch floor row)."""
+    pass
+
+
+def launch_floor(device, label, sk, pose):
+    """How many kernels one faces_device frame launches, and how long that many empty
+    launches take: the frame's floor without CUDA graphs, whatever the kernels do."""
+    count = [0]
+    real_launch = wp.launch
+
+    def counting_launch(*args, **kwargs):
+        count[0] += 1
+        return real_launch(*args, **kwargs)
+
+    wp.launch = counting_launch
+    try:
+        sk.faces_device(pose)
+        wp.synchronize_device(device)
+    finally:
+        wp.launch = real_launch
+    dummy = wp.zeros(1, dtype=float, device=device)
+    empty = harness.timeit(lambda: [wp.launch(do_nothing, 1, inputs=[dummy], device=device) for _ in range(count[0])], device=device)
+    harness.record(device=str(device), case=label, method="face: launch floor of one frame", vertices=sk.mesh.num_vertices, frames=1,
+                   ms_per_frame=1e3 * empty,
+                   note=f"faces_device launches {count[0]} kernels per frame ({sk.face_stitcher.engine} engine; "
+                        f"an external solver's own launches not counted); as many empty launches take this long")
+
+
 def bench_faces(device, label, sk, pose):
     """Per-face: rotation kernel, rhs kernel, and the solve, against one back-substitution."""
     st = sk.face_stitcher
@@ -48,6 +78,7 @@ def bench_faces(device, label, sk, pose):
         harness.record(device=str(device), case=label, method="face: whole frame, result on the device", vertices=n, frames=1,
                ms_per_frame=1e3 * resident, ratio=whole / resident,
                note="faces_device: rotations, anchors, rhs, solve, all on the device; ratio = host-result frame / this")
+        launch_floor(device, label, sk, pose)
     # the same frame with the host SuperLU engine (the stitch before cholespy)
     lu_stitcher = ws.Skinner(sk.mesh, sk.weights, skeleton=sk.skeleton, device=sk.device, anchoring=sk.anchoring, stitch_engine="superlu",
                              screening=sk.screening).face_stitcher

@@ -274,6 +274,24 @@ ENGINES = ["superlu", "dense"] + (["cholespy"] if importlib.util.find_spec("chol
 DEVICE_ENGINES = [e for e in ENGINES if e != "superlu"]
 
 
+def test_auto_stitch_engine_by_device_and_size(device):
+    """"auto": SuperLU for small systems on the CPU, cholespy from CHOLESPY_MIN_FREE on;
+    on CUDA the dense inverse up to DENSE_AUTO_MAX_FREE free vertices, then cholespy."""
+    import types
+
+    import warpskin.stitching as stitching
+    from warpskin.stitching import PoissonStitcher
+
+    cpu, cuda = types.SimpleNamespace(is_cpu=True), types.SimpleNamespace(is_cpu=False)
+    assert stitching._auto_engine(cpu, stitching.CHOLESPY_MIN_FREE - 1) == "superlu"
+    assert stitching._auto_engine(cpu, stitching.CHOLESPY_MIN_FREE) == "cholespy"
+    assert stitching._auto_engine(cuda, stitching.DENSE_AUTO_MAX_FREE) == "dense"
+    assert stitching._auto_engine(cuda, stitching.DENSE_AUTO_MAX_FREE + 1) == "cholespy"
+    c = demo_character(segments=8, rings=8)
+    stitcher = PoissonStitcher(c.mesh, np.array([0, 5, 40]), device=device)
+    assert stitcher.engine == ("superlu" if device == "cpu" else "dense")
+
+
 @pytest.mark.parametrize("engine", ENGINES)
 def test_stitch_matches_dense_least_squares(device, rng, engine):
     from warpskin.stitching import PoissonStitcher

@@ -24,8 +24,11 @@ upsampled to 306k (bench/run.py, 20 right-hand sides):
   on the context-aware character): cholespy's CUDA solve is a chain of triangular
   solves, 0.56 ms on the hand and 0.71 ms on the context-aware character (H100 solve
   rows of bench/results/2026-12-15-h100-faces-3 and -run-3, host transfers included),
-  while A^-1 b reads f^2 float32 once (8 MB on the hand). Not yet timed on a GPU. :class:`DenseInverse`, up to
-  DENSE_MAX_FREE free vertices.
+  while A^-1 b reads f^2 float32 once (8 MB on the hand). On an H200 the whole per-face
+  frame with the dense inverse takes 0.73x cholespy's time on the hand and 0.56-0.70x on
+  the context-aware character (bench/results/2026-12-17-h200-faces, -context), so it is
+  the "auto" choice on CUDA for small systems (warpskin.stitching.DENSE_AUTO_MAX_FREE).
+  :class:`DenseInverse`, up to DENSE_MAX_FREE free vertices.
 
 superlu_spd and cholesky return an object with ``solve(rhs)`` for rhs (f,) or
 (f, k) float64.

@@ -17,8 +17,9 @@ With cholespy installed (a dependency) the factor is CHOLMOD's and lives on the
 stitcher's device: the right-hand side, the solve and the positions stay device
 arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. engine="dense"
 keeps a small system's inverse (up to DENSE_MAX_FREE free vertices) on the device
-instead and solves by one dense multiply. Without either, SuperLU back-substitutes on
-the host.
+instead and solves by one dense multiply; on CUDA "auto" takes it up to
+DENSE_AUTO_MAX_FREE free vertices, where it beats cholespy's triangular solves. Without
+either, SuperLU back-substitutes on the host.
 """
 from __future__ import annotations
 
@@ -35,8 +36,22 @@ from warpskin.kernels import faces as kf
 
 #: On the CPU, "auto" uses cholespy from this many free vertices on (see PoissonStitcher).
 CHOLESPY_MIN_FREE = 50_000
+#: On CUDA, "auto" uses the dense inverse up to this many free vertices. Measured on an
+#: H200 (bench/results/2026-12-17-h200-faces, -context), whole frame with the result on the
+#: device, dense / cholespy: 0.73 on the hand (1,424 free), 0.70 and 0.56 on the
+#: context-aware character (4,210 free, polar and linear); above the measured sizes
+#: cholespy stays the choice (the dense factor's host setup grows as f^3).
+DENSE_AUTO_MAX_FREE = 4500
 #: The solve engines; "cholespy" and "dense" solve on the stitcher's device.
 STITCH_ENGINES = ("auto", "cholespy", "dense", "superlu")
+
+
+def _auto_engine(device, free: int) -> str:
+    """The engine "auto" picks for ``free`` free vertices on a Warp device (measured:
+    CHOLESPY_MIN_FREE, DENSE_AUTO_MAX_FREE)."""
+    if device.is_cpu:
+        return "cholespy" if free >= CHOLESPY_MIN_FREE else "superlu"
+    return "dense" if free <= DENSE_AUTO_MAX_FREE else "cholespy"
 
 
 class PoissonStitcher:
@@ -48,9 +63,9 @@ class PoissonStitcher:
     device : Warp device for the right-hand-side kernel (and the solve, engines
         "cholespy" and "dense").
     engine : "auto", "cholespy", "dense" (the inverse of the free system on the device,
-        up to DENSE_MAX_FREE free vertices; by name only until a GPU run measures it
-        against cholespy) or "superlu". "auto" takes cholespy (where installed) on CUDA,
-        and on the CPU from CHOLESPY_MIN_FREE free vertices; below that
+        up to DENSE_MAX_FREE free vertices) or "superlu". "auto" takes the dense inverse
+        on CUDA up to DENSE_AUTO_MAX_FREE free vertices, cholespy (where installed) on
+        CUDA above that and on the CPU from CHOLESPY_MIN_FREE free vertices; below that
         SuperLU's host solve is faster (bench/results: whole per-face frame on the
         2-core CPU, cholespy / SuperLU 1.95 on the 1.9k-vertex arm, 1.25 on the hand,
         1.06 on the 18k context-aware character, 0.53 on the 306k upsampled hand).
@@ -105,11 +120,11 @@ class PoissonStitcher:
         self.screening = bool(np.any(lam > 0))
         self._screening_weights = dev.to_warp(lam, wp.float32, device=d, name="screening weights") if self.screening else None
         # factored once, back-substituted every frame (sparse_solve.py): CHOLMOD on the
-        # device (a GPU, or a large system on the CPU), a dense inverse by name, else SuperLU
+        # device (a GPU, or a large system on the CPU), a dense inverse for a small system
+        # on a GPU, else SuperLU
         self.free_system = (K_ff + sp.diags(lam[self.free])).tocsr() if self.screening else K_ff
         f = self.free.size
-        wanted = engine if engine != "auto" else (
-            "cholespy" if (not d.is_cpu or f >= CHOLESPY_MIN_FREE) else "superlu")
+        wanted = engine if engine != "auto" else _auto_engine(d, f)
         self._device_factor = None
         if f and wanted == "dense":
             self._device_factor = DenseInverse(self.free_system, device=d)
