@@ -50,6 +50,28 @@ def launch_floor(device, label, sk, pose):
                         f"an external solver's own launches not counted); as many empty launches take this long")
 
 
+def replay_rows(device, label, sk, pose, resident):
+    """The frame of faces_device as a FrameReplay (one CUDA graph with the dense engine):
+    the replay alone, and a new pose uploaded (BonePose.update) before it."""
+    own = sk.pose(pose.host_rotations, pose.host_translations)  # updated in place below; the caller's pose stays
+    replay = sk.faces_replay(own)
+    diff = np.abs(replay.launch().numpy() - sk.faces_device(pose).numpy()).max() / sk.mesh.size
+    how = "one CUDA graph" if replay.recorded else "not recorded: faces_device each launch"
+    replayed = harness.timeit(replay.launch, device=device)
+    harness.record(device=str(device), case=label, method="face: whole frame, replayed", vertices=sk.mesh.num_vertices, frames=pose.num_frames,
+                   ms_per_frame=1e3 * replayed / pose.num_frames, ratio=resident / replayed,
+                   note=f"Skinner.faces_replay, {how}; ratio = faces_device / replay; max difference {diff:.1e} of the size")
+
+    def new_pose_then_replay():
+        own.update(pose.host_rotations, pose.host_translations)
+        return replay.launch()
+
+    uploaded = harness.timeit(new_pose_then_replay, device=device)
+    harness.record(device=str(device), case=label, method="face: whole frame, new pose + replayed", vertices=sk.mesh.num_vertices,
+                   frames=pose.num_frames, ms_per_frame=1e3 * uploaded / pose.num_frames, ratio=resident / uploaded,
+                   note=f"BonePose.update (host transforms uploaded, converted) + the replay ({how}); ratio = faces_device / this")
+
+
 def bench_faces(device, label, sk, pose):
     """Per-face: rotation kernel, rhs kernel, and the solve, against one back-substitution."""
     st = sk.face_stitcher
@@ -79,6 +101,7 @@ def bench_faces(device, label, sk, pose):
                ms_per_frame=1e3 * resident, ratio=whole / resident,
                note="faces_device: rotations, anchors, rhs, solve, all on the device; ratio = host-result frame / this")
         launch_floor(device, label, sk, pose)
+        replay_rows(device, label, sk, pose, resident)
     # the same frame with the host SuperLU engine (the stitch before cholespy)
     lu_stitcher = ws.Skinner(sk.mesh, sk.weights, skeleton=sk.skeleton, device=sk.device, anchoring=sk.anchoring, stitch_engine="superlu",
                              screening=sk.screening).face_stitcher

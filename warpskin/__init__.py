@@ -73,6 +73,7 @@ _EXPORTS = {
     "save_weights": "weights",
     "load_weights": "weights",
     "Skinner": "skinning",
+    "FrameReplay": "replay",
     "skin_lbs": "skinning",
     "skin_dqs": "skinning",
     "skin_faces": "skinning",

@@ -48,6 +48,23 @@ DEFAULT_ANCHORING = "bones"
 DEFAULT_SCREENING = 0.03
 
 
+def _checked_rigid_transforms(rotations, translations):
+    """(L, K, 4) unit quaternions and (L, K, 3) translations, float64, from (L, K, .) or
+    one frame's (K, .); ValueError for other shapes, NaN/inf, or a zero quaternion."""
+    q = np.asarray(rotations, dtype=np.float64)
+    t = np.asarray(translations, dtype=np.float64)
+    if q.ndim == 2:
+        q, t = q[None], t[None]
+    if q.ndim != 3 or q.shape[2] != 4 or t.shape != q.shape[:2] + (3,):
+        raise ValueError(f"bone transforms: expected rotations (L, K, 4) and translations (L, K, 3), found {q.shape} and {t.shape}")
+    norm = np.linalg.norm(q, axis=-1)
+    if not np.all(np.isfinite(q)) or not np.all(np.isfinite(t)):
+        raise ValueError("bone transforms contain NaN or infinite values")
+    if np.any(norm < 1e-12):
+        raise ValueError(f"bone rotation {tuple(int(i) for i in np.argwhere(norm < 1e-12)[0])} has zero length")
+    return q / norm[..., None], t
+
+
 class BonePose:
     """Per-frame bone transforms on a device, in every form the kernels use.
 
@@ -60,18 +77,8 @@ class BonePose:
     """
 
     def __init__(self, rotations, translations, *, device):
-        q = np.asarray(rotations, dtype=np.float64)
-        t = np.asarray(translations, dtype=np.float64)
-        if q.ndim == 2:
-            q, t = q[None], t[None]
-        if q.ndim != 3 or q.shape[2] != 4 or t.shape != q.shape[:2] + (3,):
-            raise ValueError(f"bone transforms: expected rotations (L, K, 4) and translations (L, K, 3), found {q.shape} and {t.shape}")
-        norm = np.linalg.norm(q, axis=-1)
-        if not np.all(np.isfinite(q)) or not np.all(np.isfinite(t)):
-            raise ValueError("bone transforms contain NaN or infinite values")
-        if np.any(norm < 1e-12):
-            raise ValueError(f"bone rotation {tuple(int(i) for i in np.argwhere(norm < 1e-12)[0])} has zero length")
-        self._host_rotations = q / norm[..., None]
+        q, t = _checked_rigid_transforms(rotations, translations)
+        self._host_rotations = q
         self._host_translations = t
         self._host_linear = None
         self._linear_from_rotations = True  # the host rotations are exact (float64); the device matrices are their float32 images
@@ -84,14 +91,32 @@ class BonePose:
         self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
         self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
         self.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
-        if L * K:
+        self._convert()
+
+    def _convert(self) -> None:
+        """matrices and dual quaternions from quats and translations, on the device."""
+        if self.num_frames * self.num_bones:
             wp.launch(
                 ks.convert_bone_transforms,
-                dim=L * K,
+                dim=self.num_frames * self.num_bones,
                 inputs=[self.quats.flatten(), self.translations.flatten()],
                 outputs=[self.matrices.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
-                device=device,
+                device=self.quats.device,
             )
+
+    def update(self, rotations, translations) -> None:
+        """Overwrite this pose in place with new transforms of the same shape, (L, K, 4)
+        and (L, K, 3) (the device arrays keep their addresses, so work recorded on them,
+        a :class:`warpskin.replay.FrameReplay`, reads the new frame). Rigid poses only."""
+        if self.scaled or not self._linear_from_rotations:
+            raise ValueError("BonePose.update: this pose was built from matrices; build a new one (BonePose.from_matrices)")
+        q, t = _checked_rigid_transforms(rotations, translations)
+        if q.shape[:2] != (self.num_frames, self.num_bones):
+            raise ValueError(f"BonePose.update: expected {self.num_frames} frames x {self.num_bones} bones, found {q.shape[0]} x {q.shape[1]}")
+        self._host_rotations, self._host_translations, self._host_linear = q, t, None
+        self.quats.assign(q.astype(np.float32))
+        self.translations.assign(t.astype(np.float32))
+        self._convert()
 
     @classmethod
     def from_matrices(cls, transforms, pivots, *, device, rigid_tolerance: float = RIGID_TOLERANCE) -> "BonePose":
@@ -529,6 +554,18 @@ class Skinner:
         pose = self.pose(rotations, translations)
         targets = self.screening_targets_device(pose)
         return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose), targets)
+
+    def faces_replay(self, pose: BonePose):
+        """:meth:`faces_device` for ``pose`` as a :class:`warpskin.replay.FrameReplay`:
+        change the frame with ``pose.update(rotations, translations)``, then
+        ``replay.launch()`` returns (L*n,) vec3 positions (``replay.output``). On CUDA
+        with the dense stitch engine the chain is one CUDA graph; otherwise each
+        launch runs faces_device again."""
+        from .replay import FrameReplay
+
+        if not isinstance(pose, BonePose):
+            raise ValueError("faces_replay needs a BonePose (Skinner.pose(R, t)), whose update() changes the frame in place")
+        return FrameReplay(lambda: self.faces_device(pose), device=self.device, record=self.face_stitcher.engine == "dense")
 
     def faces(self, rotations, translations=None, *, dtype=np.float64) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3); dtype as for lbs."""
