@@ -61,6 +61,11 @@ def bench_context(device, c):
         other = "cholespy" if cd.skinner.stitcher.engine == "dense" else "dense"
         twin = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples, device=device, stitch_engine=other)
         per_face_rows(device, c, twin, R, t, rot, rootpos, a)
+        # the two engines on the same 8 frames: one result to float32 rounding
+        frames = slice(0, 8)
+        ours, theirs = (d.deform(rot[frames], rootpos[frames], method="face") for d in (cd, twin))
+        harness.record(device=str(device), case=c.name, method=f"context per face: {cd.skinner.stitcher.engine} against {other}", vertices=n,
+                       frames=ours.shape[0], note=f"max difference {np.abs(ours - theirs).max() / c.mesh.size:.1e} of the size")
 
 
 def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
