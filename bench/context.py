@@ -91,10 +91,15 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
                            note="faces_device: face rotations, blend, anchors, rhs, solve on the device from the frame's pose and pose weights; "
                                 "ratio = the host-result frame (FK, weights, float64 result) / this")
             # the same frame recorded once and replayed (one CUDA graph where every kernel is warp's own)
-            replay = ws.FrameReplay(lambda blend=blend: cd.faces_device(pose, a_dev1, face_blend=blend), device=device,
-                                    record=engine == "dense")
-            replayed = harness.timeit(replay.launch, device=device)
-            diff = np.abs(replay.launch().numpy() - cd.faces_device(pose, a_dev1, face_blend=blend).numpy()).max() / c.mesh.size
+            try:
+                replay = ws.FrameReplay(lambda blend=blend: cd.faces_device(pose, a_dev1, face_blend=blend), device=device,
+                                        record=engine == "dense")
+                replayed = harness.timeit(replay.launch, device=device)
+                diff = np.abs(replay.launch().numpy() - cd.faces_device(pose, a_dev1, face_blend=blend).numpy()).max() / c.mesh.size
+            except Exception as error:  # a row that says why, and the other rows still written
+                harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, replayed, {engine} engine",
+                               vertices=n, frames=1, note=f"failed: {type(error).__name__}: {str(error).splitlines()[0][:160] if str(error) else ''}")
+                continue
             harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, replayed, {engine} engine",
                            vertices=n, frames=1, ms_per_frame=1e3 * replayed, ratio=on_device / replayed,
                            note=f"FrameReplay of faces_device, {'one CUDA graph' if replay.recorded else 'not recorded'}; "
