@@ -14,6 +14,7 @@ graph); elsewhere :meth:`FrameReplay.launch` runs the work again, with the same 
 """
 from __future__ import annotations
 
+import warnings
 from typing import Callable
 
 import warp as wp
@@ -42,9 +43,13 @@ class FrameReplay:
         del first
         self._graph = None
         if record and self.device.is_cuda and wp.is_mempool_enabled(self.device):
-            with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
-                self._record_once()
-            self._graph = capture.graph
+            try:
+                with wp.ScopedCapture(device=self.device, force_module_load=False) as capture:
+                    self._record_once()
+                self._graph = capture.graph
+            except RuntimeError as error:  # the capture ended on exit; launches run the work again
+                warnings.warn(f"FrameReplay: recording a CUDA graph on {self.device} failed ({str(error).splitlines()[0][:200]}); "
+                              "each launch runs the work again", stacklevel=2)
 
     def _record_once(self) -> None:
         # the result is copied out and dropped inside the capture, so every allocation
