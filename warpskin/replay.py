@@ -11,6 +11,8 @@ changed with :meth:`~warpskin.BonePose.update`, pose weights written with
 with Warp's memory pool (the chain allocates its temporaries) and only where every
 kernel is Warp's own (an external solver's launches, cholespy's, cannot join a
 graph); elsewhere :meth:`FrameReplay.launch` runs the work again, with the same result.
+Not yet run on a GPU: the tests (tests/test_replay.py) and the bench rows (bench/faces.py,
+bench/context.py, "replayed") wait for the next GPU machine; on the CPU they pass.
 """
 from __future__ import annotations
 
