@@ -63,3 +63,5 @@ def test_frame_replay_without_recording_recomputes(device, rng):
     assert not replay.recorded
     source.assign(np.arange(16, dtype=np.float32))
     np.testing.assert_array_equal(replay.launch().numpy(), np.arange(16, dtype=np.float32))
+    with pytest.raises(ValueError, match="compute must return a Warp array"):
+        FrameReplay(lambda: source.numpy(), device=device)

@@ -40,6 +40,9 @@ class FrameReplay:
         self.device = wp.get_device(device)
         self._compute = compute
         first = compute()
+        if not isinstance(first, wp.array) or first.device != self.device:
+            raise ValueError(f"FrameReplay: compute must return a Warp array on {self.device}, found {type(first).__name__}"
+                             f"{' on ' + str(first.device) if isinstance(first, wp.array) else ''}")
         self.output = wp.empty_like(first)
         wp.copy(self.output, first)
         del first
