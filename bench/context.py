@@ -93,12 +93,12 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
             # the same frame recorded once and replayed (one CUDA graph where every kernel is warp's own)
             try:
                 replay = ws.FrameReplay(lambda blend=blend: cd.faces_device(pose, a_dev1, face_blend=blend), device=device,
-                                        record=engine == "dense")
+                                        record=cd.skinner.stitcher.graph_capturable)
                 replayed = harness.timeit(replay.launch, device=device)
                 diff = np.abs(replay.launch().numpy() - cd.faces_device(pose, a_dev1, face_blend=blend).numpy()).max() / c.mesh.size
             except Exception as error:  # a row that says why, and the other rows still written
                 harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, replayed, {engine} engine",
-                               vertices=n, frames=1, note=f"failed: {type(error).__name__}: {str(error).splitlines()[0][:160] if str(error) else ''}")
+                               vertices=n, frames=1, note=harness.failure_note(error))
                 continue
             harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, replayed, {engine} engine",
                            vertices=n, frames=1, ms_per_frame=1e3 * replayed, ratio=on_device / replayed,

@@ -105,7 +105,7 @@ def bench_faces(device, label, sk, pose):
             replay_rows(device, label, sk, pose, resident)
         except Exception as error:  # a row that says why, and the other rows still written
             harness.record(device=str(device), case=label, method="face: whole frame, replayed", vertices=n, frames=1,
-                           note=f"failed: {type(error).__name__}: {str(error).splitlines()[0][:160] if str(error) else ''}")
+                           note=harness.failure_note(error))
     # the same frame with the host SuperLU engine (the stitch before cholespy)
     lu_stitcher = ws.Skinner(sk.mesh, sk.weights, skeleton=sk.skeleton, device=sk.device, anchoring=sk.anchoring, stitch_engine="superlu",
                              screening=sk.screening).face_stitcher

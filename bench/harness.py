@@ -119,6 +119,12 @@ def host_time(fn, repeats=5, warmup=1):
     return statistics.median(samples)
 
 
+def failure_note(error: BaseException) -> str:
+    """The note of a row whose measurement raised: "failed: Type: first line of the message"."""
+    message = str(error).splitlines()[0][:160] if str(error) else ""
+    return f"failed: {type(error).__name__}: {message}"
+
+
 @dataclass
 class Row:
     """One line of a results table (None: the column is blank)."""

@@ -159,7 +159,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
             sec = harness.timeit(fn, device=device, inner=harness.STREAMED_LAUNCHES)
         except Exception as error:  # a kernel that does not build on this warp-lang: say so, time the others
             harness.record(device=str(device), case="synthetic, coherent bones", method=label, vertices=n, bones=K, frames=L,
-                           note=f"failed: {type(error).__name__}: {str(error).splitlines()[0][:160] if str(error) else ''}")
+                           note=harness.failure_note(error))
             continue
         result = out.numpy()
         note = f"{1e3 * sec:.3g} ms for all {L} frames, {T} frames per thread"

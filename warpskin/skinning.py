@@ -565,7 +565,7 @@ class Skinner:
 
         if not isinstance(pose, BonePose):
             raise ValueError("faces_replay needs a BonePose (Skinner.pose(R, t)), whose update() changes the frame in place")
-        return FrameReplay(lambda: self.faces_device(pose), device=self.device, record=self.face_stitcher.engine == "dense")
+        return FrameReplay(lambda: self.faces_device(pose), device=self.device, record=self.face_stitcher.graph_capturable)
 
     def faces(self, rotations, translations=None, *, dtype=np.float64) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3); dtype as for lbs."""

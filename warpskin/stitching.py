@@ -156,6 +156,13 @@ class PoissonStitcher:
         """True when the solve runs on the stitcher's device (engines cholespy and dense)."""
         return self.engine in ("cholespy", "dense")
 
+    @property
+    def graph_capturable(self) -> bool:
+        """True when a stitch is Warp launches only (engine dense), so a CUDA graph can
+        record it (warpskin.replay); cholespy's solve launches kernels of its own and
+        SuperLU's runs on the host."""
+        return self.engine == "dense"
+
     def right_hand_side(self, face_transforms: "wp.array", num_frames: int, targets=None) -> "wp.array":
         """(L*n,) vec3 device array G^T A T for per-face rotations ((L*m,) wp.quat)
         or general per-face linear maps ((L*m,) wp.mat33), on the device; with
