@@ -9,7 +9,9 @@ handles come from the artist weights themselves (every vertex the artist gives o
 bone almost fully; not a bound on handle rules: which vertices a rule leaves free
 matters as much, and auto_weights' joint rules beat these rows). Per course character: mean
 per-bone Jaccard of the handles with the reference handles. Time: Soldier, and the
-hand upsampled to 306k vertices against today's select_handles + harmonic_weights.
+hand upsampled to 306k vertices against today's select_handles + harmonic_weights,
+and the intrinsic Delaunay Laplacian (warpskin.intrinsic) against robust-laplacian's
+on whole meshes.
 
     python bench/auto_weights.py [--upsampled 306000] [--out NAME]
 """
@@ -97,6 +99,30 @@ def bench_time(label, mesh, skeleton):
                    note=f"{ours:.3g} s; ratio = select_handles + harmonic_weights (cotan, {ref:.3g} s) / auto_weights, median of paired runs")
 
 
+def bench_intrinsic_laplacian(label, mesh):
+    """warpskin.intrinsic against robust_laplacian.mesh_laplacian on a whole mesh: time
+    and the largest weight difference (robust-laplacian stops flipping at -1e-6)."""
+    import robust_laplacian
+    import scipy.sparse as sp
+
+    from warpskin.intrinsic import intrinsic_delaunay_weights
+
+    V, F = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    ours, ref, ratio = harness.paired(lambda: intrinsic_delaunay_weights(V, F), lambda: robust_laplacian.mesh_laplacian(V, F),
+                                      device="cpu", repeats=3, warmup=1)
+    i, j, w = intrinsic_delaunay_weights(V, F)
+    n = len(V)
+    A = sp.coo_matrix((w, (i, j)), shape=(n, n)).tocsr()
+    L_ours = A + A.T
+    L_ref = -robust_laplacian.mesh_laplacian(V, F)[0].tocsr()
+    used = np.unique(F)
+    off = (L_ref - sp.diags(L_ref.diagonal()))[used][:, used]
+    difference = abs(L_ours[used][:, used] - off).max()
+    harness.record(device="cpu", case=label, method="intrinsic Delaunay Laplacian", vertices=n, ms_per_frame=1e3 * ours, ratio=ratio,
+                   note=f"{ours:.3g} s; ratio = robust_laplacian.mesh_laplacian ({ref:.3g} s) / warpskin.intrinsic, median of paired runs; "
+                        f"largest weight difference {difference:.2g}")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--upsampled", type=int, default=300000, help="upsample the hand to at least this many vertices for the time row (300000: 305,794; 0: skip)")
@@ -112,10 +138,12 @@ def main():
         bench_jaccard(name)
     soldier = ws.load_character(harness.SHARED / "gltf" / "Soldier.glb")
     bench_time("Soldier.glb", soldier.mesh, soldier.skeleton)
+    bench_intrinsic_laplacian("Soldier.glb, welded", weld(soldier.mesh)[0])
     if args.upsampled:
         hand = harness.load("hand")
         V, F = ws.mesh.upsample(hand.mesh.vertices, hand.mesh.faces, args.upsampled)
         bench_time("hand upsampled", ws.Mesh(V, F), hand.skeleton)
+        bench_intrinsic_laplacian("hand upsampled", ws.Mesh(V, F))
     harness.write(args, ["cpu"])
 
 

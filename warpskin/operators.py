@@ -97,33 +97,45 @@ def rings_around(faces, seed, rings: int) -> np.ndarray:
 
 def intrinsic_delaunay_edges(vertices, faces, nondegenerate, *, rows=None) -> CotangentEdges:
     """The off-diagonal entries of the intrinsic Delaunay Laplacian (Sharp and Crane
-    2020, the robust-laplacian package): cotangent weights on an intrinsic Delaunay
-    retriangulation of the same surface, never negative, so harmonic functions keep
-    the maximum principle (weights stay in [0, 1]); the cotangent Laplacian loses it
-    at obtuse triangles. ``nondegenerate`` (m,) is passed through from
-    :func:`cotangent_edges` (which faces count for the pieces of the mesh).
+    2020): cotangent weights on an intrinsic Delaunay retriangulation of the same
+    surface, never negative, so harmonic functions keep the maximum principle (weights
+    stay in [0, 1]); the cotangent Laplacian loses it at obtuse triangles. Built by
+    :mod:`warpskin.intrinsic` (the robust-laplacian package's construction, faster), or
+    by robust-laplacian itself where an edge has three or more faces. Faces that repeat
+    a vertex are left out (they have no area). ``nondegenerate`` (m,) is passed through
+    from :func:`cotangent_edges` (which faces count for the pieces of the mesh).
 
     rows : None (every entry), or (n,) bool the vertices whose rows are needed (the
         free vertices of a harmonic solve): only the faces within INTRINSIC_RINGS rings
         of them are retriangulated (on the 306k-vertex hand with automatic handles,
-        30% of the faces: 0.88 s instead of 3.2 s on the 2-core CPU); entries between two vertices outside
+        30% of the faces); entries between two vertices outside
         ``rows`` may then be missing or differ.
     """
-    import robust_laplacian
+    from .intrinsic import intrinsic_delaunay_weights
 
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
     used = None
     if rows is not None:
         F = F[rings_around(F, rows, INTRINSIC_RINGS)]
-        used, F = np.unique(F, return_inverse=True)
-        F, V = F.reshape(-1, 3), V[used]
+        # renumber the vertices these faces use (a lookup: np.unique would sort 3m ids)
+        in_faces = np.zeros(len(V), dtype=bool)
+        in_faces[F] = True
+        used = np.flatnonzero(in_faces)
+        renumbered = np.empty(len(V), dtype=np.int64)
+        renumbered[used] = np.arange(used.size)
+        F, V = renumbered[F], V[used]
     i, j, w = [], [], []
     if F.size:
-        L, _ = robust_laplacian.mesh_laplacian(V, F)
-        upper = sp.triu(L, k=1).tocoo()
-        # robust_laplacian's L is positive semi-definite: its off-diagonals are -w_ij
-        i, j, w = upper.row.astype(np.int64), upper.col.astype(np.int64), -upper.data
+        entries = intrinsic_delaunay_weights(V, F)
+        if entries is None:
+            import robust_laplacian  # the tufted cover around edges of three or more faces
+
+            upper = sp.triu(robust_laplacian.mesh_laplacian(V, F)[0], k=1).tocoo()
+            # robust_laplacian's L is positive semi-definite: its off-diagonals are -w_ij
+            entries = upper.row, upper.col, -upper.data
+        i, j, w = (np.asarray(a) for a in entries)
         if used is not None:
             i, j = used[i], used[j]
     return CotangentEdges(np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64), np.asarray(w, dtype=np.float64),

@@ -72,7 +72,7 @@ def attach_orphan_pieces(mesh: Mesh, bone_of: np.ndarray, edges, unhandled: str,
 #: Factorizations HarmonicSolver can use.
 ENGINES = ("cholesky", "superlu")
 #: "cotan": the cotangent Laplacian (agrees with igl.harmonic); "intrinsic": the
-#: intrinsic Delaunay Laplacian (robust-laplacian), whose harmonic weights stay in [0, 1].
+#: intrinsic Delaunay Laplacian (warpskin.intrinsic), whose harmonic weights stay in [0, 1].
 LAPLACIANS = ("cotan", "intrinsic")
 
 
