@@ -6,7 +6,7 @@ weights you would rather not use), in three steps:
 1. **Bones as the mesh sees them.** A leaf bone much shorter than its parent (the
    stub at a hand, a foot or the head of many rigs) is extended along its parent's
    direction by the parent's length, and every bone is clipped to the part of its
-   segment that lies inside the mesh (generalized winding number, libigl): a root
+   segment that lies inside the mesh (generalized winding number, warpskin.winding): a root
    bone from the floor to the hips then competes only inside the body, and a bone
    wholly outside the mesh gets no handle (a zero column: it deforms nothing).
 2. **Handles** by the rule of :func:`warpskin.select_handles` on those segments, with
@@ -33,6 +33,7 @@ from .handles import handles_by_distance, segment_distances, select_handles
 from .mesh import Mesh, weld
 from .skeleton import Skeleton
 from .weights import harmonic_weights
+from .winding import winding_numbers
 
 #: A leaf bone shorter than this share of its parent is a stub to extend (step 1).
 STUB_RATIO = 0.25
@@ -98,16 +99,13 @@ class InsideSegments(NamedTuple):
 
 def inside_segments(mesh: Mesh, heads, tails, *, samples: int = SEGMENT_SAMPLES) -> InsideSegments:
     """Each segment [head, tail] (K of them) clipped to its samples inside the mesh."""
-    import igl  # libigl: generalized winding number (robust to holes and several pieces)
-
     H, T = np.asarray(heads, dtype=np.float64), np.asarray(tails, dtype=np.float64)
     s = np.linspace(0.0, 1.0, samples)
     points = H[:, None] + s[None, :, None] * (T - H)[:, None]
-    # the fast (Barnes-Hut) winding number: 7x faster at 306k vertices, the same inside/outside
-    # decisions on the upsampled hand and Fox (2,000 random points each); older libigl lacks it
-    winding_number = getattr(igl, "fast_winding_number", igl.winding_number)
-    winding = winding_number(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64),
-                             points.reshape(-1, 3)).reshape(points.shape[:2])
+    # the generalized winding number (robust to holes and several pieces), far triangles
+    # clustered: the same inside/outside decisions as libigl's (tests/test_winding.py), 3x
+    # faster than its fast winding number at 306k vertices
+    winding = winding_numbers(mesh.vertices, mesh.faces, points.reshape(-1, 3)).reshape(points.shape[:2])
     inside = np.abs(winding) > 0.5
     any_inside = inside.any(axis=1)
     first = np.where(any_inside, inside.argmax(axis=1), 0)
