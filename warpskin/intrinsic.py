@@ -35,8 +35,9 @@ MOLLIFY_FACTOR = 1e-5
 #: an edge is flipped while its cotangent weight is below -DELAUNAY_TOLERANCE
 #: (weights are dimensionless: 1/2 (cot alpha + cot beta))
 DELAUNAY_TOLERANCE = 1e-12
-#: flips allowed per halfedge before the kernel gives up (Lawson's flips terminate;
-#: the 306k-vertex hand needs 0.1 per halfedge)
+#: flips allowed per halfedge of the cover before the kernel gives up (Lawson's flips
+#: terminate; the shared meshes need 0.0015 (context-aware) to 0.11 (Fox), the 306k-vertex
+#: hand 0.09)
 MAX_FLIPS_PER_HALFEDGE = 20
 
 
@@ -86,11 +87,12 @@ def _tufted_cover(F: np.ndarray, twins: np.ndarray, same_way: np.ndarray, length
     # a boundary edge glues the face to its own back
     cover_twins[front[boundary]] = back[boundary]
     cover_twins[back[boundary]] = front[boundary]
-    # two faces the same way round: the front of one meets the back of the other
+    # two faces oriented alike (they run the edge opposite ways): front meets front, back meets back
     inner = ~boundary
     opposite = inner & ~same_way
     cover_twins[front[opposite]] = twins[opposite]
     cover_twins[back[opposite]] = back[twins[opposite]]
+    # two faces run the edge the same way (an orientation flip): the front of one meets the back of the other
     crossed = inner & same_way
     cover_twins[front[crossed]] = back[twins[crossed]]
     cover_twins[back[crossed]] = twins[crossed]
@@ -149,7 +151,8 @@ def intrinsic_delaunay_weights(vertices, faces, *, mollify_factor: float = MOLLI
     if counts[1]:
         raise RuntimeError(f"intrinsic Delaunay flips did not finish after {counts[0]} flips on a mesh of "
                            f"{F.shape[0]} faces (degenerate triangles?)")
-    # 1/2 cot of the corner opposite each halfedge, halved again: each edge is in both sheets
+    # cot of the corner opposite each halfedge; an edge's weight 1/2 (cot alpha + cot beta)
+    # is halved again below, since the cover holds each edge of the surface twice
     L = lengths.reshape(-1, 3)
     cot = np.empty_like(L)
     for c in range(3):
