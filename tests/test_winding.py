@@ -75,7 +75,9 @@ def test_two_spheres_one_with_a_hole(rng):
     np.testing.assert_allclose(winding_numbers(V1, F1[:, ::-1], [[0.1, 0.2, 0.0]]), -1.0, atol=TOLERANCE)
 
 
-def test_no_faces_or_no_points():
+def test_no_faces_no_points_or_no_area():
     V = np.eye(3)
     assert winding_numbers(V, np.zeros((0, 3), dtype=int), [[0, 0, 0]]).tolist() == [0.0]
     assert winding_numbers(V, [[0, 1, 2]], np.zeros((0, 3))).shape == (0,)
+    flat = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])  # one triangle of zero area subtends nothing
+    assert winding_numbers(flat, [[0, 1, 2]], [[0.5, 1.0, 0.0], [3.0, 0.0, 0.0]]).tolist() == [0.0, 0.0]
