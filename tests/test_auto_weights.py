@@ -8,8 +8,8 @@ import pytest
 
 from conftest import SHARED_DATA, load_shared, random_forest
 from warpskin import Mesh, Skeleton, auto_weights, select_handles
-from warpskin.automatic_weights import (BEND_MIN_DEGREES, BRANCH_REACH, auto_handles, extend_stub_bones, free_between_siblings, inside_segments,
-                                        joint_aware_distances, surface_aware_handles)
+from warpskin.automatic_weights import (BEND_MIN_DEGREES, BRANCH_REACH, JOINT_REACH, auto_handles, extend_stub_bones, free_between_siblings,
+                                        inside_segments, joint_aware_distances, joint_vertices, surface_aware_handles)
 from warpskin.handles import handles_by_distance, jaccard_per_bone, segment_distances
 
 
@@ -86,6 +86,62 @@ def test_joint_aware_distances_against_loops(rng):
         dist, param = segment_distances(P, skel.heads, skel.tails, with_parameter=True)
         np.testing.assert_array_equal(joint_aware_distances(dist, param, skel),
                                       joint_rule_by_loops(dist, param, skel))
+
+
+def connected_forest(rng, num_bones, num_roots=2):
+    """A random forest whose children start at their parent's tail (joints), parents in
+    shuffled order."""
+    skel = random_forest(rng, num_bones, num_roots=num_roots)
+    heads, tails, P = skel.heads.copy(), skel.tails.copy(), skel.parents
+    for k in np.argsort(skel.depths(), kind="stable"):  # parents before children
+        if P[k] >= 0:
+            heads[k] = tails[P[k]]
+            tails[k] = heads[k] + rng.normal(size=3)
+    return Skeleton(heads, tails, P)
+
+
+def test_joint_vertices_against_a_loop(rng):
+    """joint_vertices against its docstring read point by point: points scattered around
+    the joints of random connected forests, some of them already handles."""
+    for _ in range(5):
+        skel = connected_forest(rng, 8)
+        joints = skel.heads[skel.parents >= 0]
+        P = np.concatenate([joints[rng.integers(0, len(joints), 400)] + 0.05 * rng.normal(size=(400, 3)), rng.normal(size=(100, 3))])
+        dist, param = segment_distances(P, skel.heads, skel.tails, with_parameter=True)
+        handles = np.where(rng.random(len(P)) < 0.3, rng.integers(0, 8, len(P)), -1)
+        expected = []
+        for i in range(len(P)):
+            a, b = np.argsort(dist[i])[:2]
+            if handles[i] >= 0:
+                continue
+            for parent, child in ((a, b), (b, a)):
+                if skel.parents[child] == parent and param[i, child] <= JOINT_REACH and param[i, parent] >= 1 - JOINT_REACH:
+                    expected.append((i, parent, child))
+        got = joint_vertices(handles, dist, param, skel.parents)
+        assert len(expected) > 0
+        assert list(zip(got.vertices.tolist(), got.parents.tolist(), got.children.tolist())) == [(int(i), int(p), int(c)) for i, p, c in expected]
+
+
+def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
+    """An L-shaped tube of two bones: the free vertices at the bend are held at exactly
+    1/2 and 1/2; every weight stays in [0, 1] and rows sum to 1."""
+    import warpskin as ws
+
+    arm = box_mesh([-0.3, -0.3, -0.3], [2.0, 0.3, 0.3])
+    fore = box_mesh([1.4, -0.3, -0.3], [2.0, 2.3, 0.3])
+    V = np.vstack([arm.vertices, fore.vertices])
+    F = np.vstack([arm.faces, fore.faces + len(arm.vertices)])
+    V, F = ws.mesh.upsample(V, F, 3000)
+    mesh = Mesh(V, F)
+    skel = Skeleton(np.array([[0, 0, 0], [1.7, 0, 0]], float), np.array([[1.7, 0, 0], [1.7, 2.0, 0]], float), np.array([-1, 0]))
+    W = auto_weights(mesh, skel)
+    # both bones lie wholly inside the tubes, so the joint rule reads the plain distances
+    dist, param = segment_distances(mesh.vertices, skel.heads, skel.tails, with_parameter=True)
+    joints = joint_vertices(auto_handles(mesh, skel), dist, param, skel.parents)
+    assert joints.vertices.size > 0
+    np.testing.assert_allclose(W[joints.vertices], 0.5, atol=1e-12)
+    assert W.min() >= -1e-12 and W.max() <= 1 + 1e-12
+    np.testing.assert_allclose(W.sum(axis=1), 1, atol=1e-9)
 
 
 def y_skeleton():

@@ -18,7 +18,9 @@ weights you would rather not use), in three steps:
    inside the mesh gets at least its nearest vertices (``ensure_every_bone``).
 3. **Harmonic weights** on the welded surface (glTF meshes are split at seams, which
    would cut the solve into pieces) with the intrinsic Delaunay Laplacian, whose
-   weights stay in [0, 1]; pieces without a handle are attached to their nearest bone.
+   weights stay in [0, 1]; pieces without a handle are attached to their nearest bone,
+   and a free vertex right at a joint between a bone and its child (both nearest points
+   within JOINT_REACH of it) is held at half of each (:func:`joint_vertices`).
 
 Measured against the artist weights of the shared glTF files (bench/auto_weights.py).
 """
@@ -32,7 +34,7 @@ import numpy as np
 from .handles import handles_by_distance, segment_distances, select_handles
 from .mesh import Mesh, weld
 from .skeleton import Skeleton
-from .weights import harmonic_weights
+from .weights import HarmonicSolver
 from .winding import winding_numbers
 
 #: A leaf bone shorter than this share of its parent is a stub to extend (step 1).
@@ -52,7 +54,9 @@ ENSURE_EVERY_BONE = True
 #: mean / p99 / max of the size) and hand and context-aware (Jaccard with the reference
 #: handles); all rules: Fox 0.304 / 3.86 / 10.9, Soldier 0.243 / 1.93 / 4.99, Jaccard
 #: 0.649 and 0.482; without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 /
-#: 4.12 / 8.50. Each constant says what leaving its rule out (or changing it) gives.
+#: 4.12 / 8.50; with step 3's joint vertices as well (JOINT_REACH, the default): Fox
+#: 0.307 / 3.56 / 7.06, Soldier 0.234 / 1.95 / 5.87, Jaccard unchanged (they are not
+#: handles). Each constant says what leaving its rule out (or changing it) gives.
 #:
 #: a vertex whose two nearest bones are siblings (children of one bone: the legs at the
 #: hips) joins neither handle unless the second is this much farther. Soldier's crotch
@@ -69,6 +73,15 @@ BRANCH_REACH = 0.1
 #: armpits to the arms (0.266 / 2.27 / 6.02); with none, Fox loses its knees and snout
 #: (0.453 / 4.11 / 13.1); 20 and 30 give the same rows, 45 loses Fox's 43-degree joints
 BEND_MIN_DEGREES = 30.0
+#: a free vertex whose two nearest bones are a bone and its child, and whose nearest
+#: points on both lie within this share of their lengths from the joint between them, is
+#: held at half of each (step 3): the artist's split at Fox's knees, elbows and tail (0.4 /
+#: 0.6, 0.8 / 0.2, 0.5 / 0.5) that a free harmonic vertex there missed, giving its weight
+#: to the hip (Fox's max 10.9% -> 7.06%). Fox / Soldier mean / p99 / max at 0.02: 0.337 /
+#: 4.04 / 10.9 and 0.248 / 2.18 / 5.87; 0.05: 0.307 / 3.56 / 7.06 and 0.234 / 1.95 / 5.87;
+#: 0.1: 0.325 / 3.68 / 7.06 and 0.228 / 1.93 / 5.87; without the rule 0.304 / 3.86 / 10.9
+#: and 0.243 / 1.93 / 4.99
+JOINT_REACH = 0.05
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
 
@@ -171,6 +184,36 @@ def free_between_siblings(handles, dist, parents, margin: float = SIBLING_MARGIN
     return out
 
 
+class JointVertices(NamedTuple):
+    """Free vertices held at half of each bone of a joint (step 3): ``vertices`` (j,)
+    ids, ``parents`` and ``children`` (j,) the two bones."""
+    vertices: np.ndarray
+    parents: np.ndarray
+    children: np.ndarray
+
+
+def joint_vertices(handles, dist, param, parents, *, reach: float = JOINT_REACH) -> JointVertices:
+    """The free vertices (``handles`` (n,) < 0) whose two nearest bones by ``dist`` (n, K)
+    are a bone and its child, both nearest points within ``reach`` of the joint between
+    them (``param`` (n, K): the child's <= reach, the parent's >= 1 - reach)."""
+    P = np.asarray(parents)
+    free = np.flatnonzero(np.asarray(handles) < 0)
+    if dist.shape[1] < 2 or free.size == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return JointVertices(empty, empty, empty)
+    d, t = dist[free], param[free]
+    two = np.argpartition(d, 1, axis=1)[:, :2]  # the nearest, then the second
+    a, b = two[:, 0], two[:, 1]
+    rows = np.arange(free.size)
+    a_is_child = P[a] == b
+    related = a_is_child | (P[b] == a)
+    child = np.where(a_is_child, a, b)
+    parent = np.where(a_is_child, b, a)
+    at_joint = (t[rows, child] <= reach) & (t[rows, parent] >= 1.0 - reach)
+    chosen = np.flatnonzero(related & at_joint & np.isfinite(d[rows, b]))
+    return JointVertices(free[chosen], parent[chosen], child[chosen])
+
+
 def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUTO_FACTOR, margin: float = AUTO_MARGIN) -> np.ndarray:
     """(n,) int64 bone handle per vertex (-1 free) by the rules of steps 1 and 2
     (module docstring); falls back to the plain segments when no bone reaches inside
@@ -180,7 +223,7 @@ def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUT
 
 def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin: float):
     """(handles (n,), placement roots: ids of the roots outside the mesh that handed
-    their vertices to their child), for surface_aware_handles."""
+    their vertices to their child, JointVertices), for surface_aware_handles."""
     extended = extend_stub_bones(skeleton)
     clipped = inside_segments(mesh, skeleton.heads, extended)
     heads, tails, inside = clipped.heads, clipped.tails, clipped.inside
@@ -189,9 +232,11 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
         heads, tails, inside = skeleton.heads, extended, np.ones(skeleton.num_bones, dtype=bool)
     parents = skeleton.parents
     segments = Skeleton(heads, tails, parents, source=skeleton.source)
-    dist, param = segment_distances(mesh.vertices, heads, tails, with_parameter=True)
-    dist = joint_aware_distances(dist, param, segments)
-    dist[:, ~inside] = np.inf  # bones wholly outside the mesh compete for nothing
+    plain, param = segment_distances(mesh.vertices, heads, tails, with_parameter=True)
+    dist = joint_aware_distances(plain, param, segments)
+    # bones wholly outside the mesh compete for nothing
+    dist[:, ~inside] = np.inf
+    plain[:, ~inside] = np.inf
     # a leaf's handle reaches to the end of its extremity (context-aware's Jaccard without it: 0.457)
     handles = handles_by_distance(dist, param, factor=factor, margin=margin, bones=np.flatnonzero(inside),
                                   ensure_every_bone=ENSURE_EVERY_BONE, unlimited=segments.child_counts() == 0)
@@ -204,24 +249,31 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
         if children.size == 1:
             handles[handles == root] = children[0]
             placed.append(int(root))
-    return handles, placed
+    joints = joint_vertices(handles, plain, param, parents)
+    # a placement root carries nothing, so its joint with its child is no joint
+    keep = ~np.isin(joints.parents, placed)
+    return handles, placed, JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep])
 
 
 def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin):
-    """(handles (n',) of a welded mesh by ``rule`` (see auto_weights), placement roots)."""
+    """(handles (n',) of a welded mesh by ``rule`` (see auto_weights), placement roots,
+    JointVertices: none for "nearest")."""
     if rule not in HANDLE_RULES:
         raise ValueError(f"handles must be one of {HANDLE_RULES}, found {rule!r}")
     if rule == "inside":
         return _surface_aware_handles(welded, skeleton, AUTO_FACTOR if factor is None else factor,
                                       AUTO_MARGIN if margin is None else margin)
     given = {"factor": factor, "margin": margin}
-    return select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None}), []
+    none = np.zeros(0, dtype=np.int64)
+    return (select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None}), [],
+            JointVertices(none, none, none))
 
 
 def auto_handles(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", factor: float | None = None,
                  margin: float | None = None) -> np.ndarray:
     """(n,) int64 the handles auto_weights solves with (-1 free), per vertex of ``mesh``;
-    arguments as for auto_weights (to draw them, say)."""
+    arguments as for auto_weights (to draw them, say). The joint vertices that step 3
+    holds at half of two bones are not handles: they stay -1 here."""
     welded, vertex_map, _ = weld(mesh)
     return _welded_handles(welded, skeleton, handles, factor, margin)[0][vertex_map]
 
@@ -240,12 +292,21 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     progress : called with the number of bones solved, as for harmonic_weights
     """
     welded, vertex_map, _ = weld(mesh)
-    h, placement_roots = _welded_handles(welded, skeleton, handles, factor, margin)
+    h, placement_roots, joints = _welded_handles(welded, skeleton, handles, factor, margin)
+    held = h.copy()
+    held[joints.vertices] = joints.parents  # constrained; their values are set below
     with warnings.catch_warnings():
         # bones outside the mesh get no handle by design; say it once, below, in our words
         warnings.filterwarnings("ignore", message="bones without handle vertices")
-        W = harmonic_weights(welded, h, num_bones=skeleton.num_bones, skeleton=skeleton, unhandled="nearest",
-                             laplacian=laplacian, progress=progress)
+        solver = HarmonicSolver(welded, held, num_bones=skeleton.num_bones, skeleton=skeleton, unhandled="nearest",
+                                laplacian=laplacian)
+    boundary = solver.boundary_values()
+    # a joint vertex is held at half of each of its two bones
+    rows = np.searchsorted(solver.constrained, joints.vertices)
+    boundary[rows] = 0.0
+    boundary[rows, joints.parents] = 0.5
+    boundary[rows, joints.children] = 0.5
+    W = solver.solve(boundary, progress=progress)
     # a placement root's zero column is by design (step 2), not worth a warning
     unused = np.setdiff1d(np.flatnonzero(~W.any(axis=0)), placement_roots)
     if unused.size:
