@@ -115,7 +115,8 @@ def test_joint_vertices_against_a_loop(rng):
             if handles[i] >= 0:
                 continue
             for parent, child in ((a, b), (b, a)):
-                if skel.parents[child] == parent and param[i, child] <= JOINT_REACH and param[i, parent] >= 1 - JOINT_REACH:
+                leaf = not np.any(skel.parents == child)
+                if skel.parents[child] == parent and not leaf and param[i, child] <= JOINT_REACH and param[i, parent] >= 1 - JOINT_REACH:
                     expected.append((i, parent, child))
         got = joint_vertices(handles, dist, param, skel.parents)
         assert len(expected) > 0
@@ -123,23 +124,26 @@ def test_joint_vertices_against_a_loop(rng):
 
 
 def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
-    """An L-shaped tube of two bones: the free vertices at the bend are held at exactly
-    1/2 and 1/2; every weight stays in [0, 1] and rows sum to 1."""
+    """An L-shaped tube of an arm, a forearm and a hand: the free vertices at the elbow
+    are held at exactly 1/2 and 1/2; every weight stays in [0, 1] and rows sum to 1."""
     import warpskin as ws
 
     arm = box_mesh([-0.3, -0.3, -0.3], [2.0, 0.3, 0.3])
-    fore = box_mesh([1.4, -0.3, -0.3], [2.0, 2.3, 0.3])
+    fore = box_mesh([1.4, -0.3, -0.3], [2.0, 2.9, 0.3])
     V = np.vstack([arm.vertices, fore.vertices])
     F = np.vstack([arm.faces, fore.faces + len(arm.vertices)])
     V, F = ws.mesh.upsample(V, F, 3000)
     mesh = Mesh(V, F)
-    skel = Skeleton(np.array([[0, 0, 0], [1.7, 0, 0]], float), np.array([[1.7, 0, 0], [1.7, 2.0, 0]], float), np.array([-1, 0]))
+    # a hand (2) at the end of the forearm (1): the elbow's child is no leaf
+    skel = Skeleton(np.array([[0, 0, 0], [1.7, 0, 0], [1.7, 2.0, 0]], float), np.array([[1.7, 0, 0], [1.7, 2.0, 0], [1.7, 2.6, 0]], float),
+                    np.array([-1, 0, 1]))
     W = auto_weights(mesh, skel)
-    # both bones lie wholly inside the tubes, so the joint rule reads the plain distances
+    # every bone lies wholly inside the tubes (none is a stub), so the joint rule reads the plain distances
     dist, param = segment_distances(mesh.vertices, skel.heads, skel.tails, with_parameter=True)
     joints = joint_vertices(auto_handles(mesh, skel), dist, param, skel.parents)
-    assert joints.vertices.size > 0
-    np.testing.assert_allclose(W[joints.vertices], 0.5, atol=1e-12)
+    assert joints.vertices.size > 0 and set(zip(joints.parents.tolist(), joints.children.tolist())) == {(0, 1)}
+    np.testing.assert_allclose(W[joints.vertices, 0], 0.5, atol=1e-12)
+    np.testing.assert_allclose(W[joints.vertices, 1], 0.5, atol=1e-12)
     assert W.min() >= -1e-12 and W.max() <= 1 + 1e-12
     np.testing.assert_allclose(W.sum(axis=1), 1, atol=1e-9)
 

@@ -20,7 +20,8 @@ weights you would rather not use), in three steps:
    would cut the solve into pieces) with the intrinsic Delaunay Laplacian, whose
    weights stay in [0, 1]; pieces without a handle are attached to their nearest bone,
    and a free vertex right at a joint between a bone and its child (both nearest points
-   within JOINT_REACH of it) is held at half of each (:func:`joint_vertices`).
+   within JOINT_REACH of it; the child not a leaf) is held at half of each
+   (:func:`joint_vertices`).
 
 Measured against the artist weights of the shared glTF files (bench/auto_weights.py).
 """
@@ -55,7 +56,7 @@ ENSURE_EVERY_BONE = True
 #: handles); all rules: Fox 0.304 / 3.86 / 10.9, Soldier 0.243 / 1.93 / 4.99, Jaccard
 #: 0.649 and 0.482; without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 /
 #: 4.12 / 8.50; with step 3's joint vertices as well (JOINT_REACH, the default): Fox
-#: 0.307 / 3.56 / 7.06, Soldier 0.234 / 1.95 / 5.87, Jaccard unchanged (they are not
+#: 0.274 / 3.23 / 6.82, Soldier 0.220 / 1.93 / 5.87, Jaccard unchanged (they are not
 #: handles). Each constant says what leaving its rule out (or changing it) gives.
 #:
 #: a vertex whose two nearest bones are siblings (children of one bone: the legs at the
@@ -73,15 +74,17 @@ BRANCH_REACH = 0.1
 #: armpits to the arms (0.266 / 2.27 / 6.02); with none, Fox loses its knees and snout
 #: (0.453 / 4.11 / 13.1); 20 and 30 give the same rows, 45 loses Fox's 43-degree joints
 BEND_MIN_DEGREES = 30.0
-#: a free vertex whose two nearest bones are a bone and its child, and whose nearest
-#: points on both lie within this share of their lengths from the joint between them, is
-#: held at half of each (step 3): the artist's split at Fox's knees, elbows and tail (0.4 /
-#: 0.6, 0.8 / 0.2, 0.5 / 0.5) that a free harmonic vertex there missed, giving its weight
-#: to the hip (Fox's max 10.9% -> 7.06%). Fox / Soldier mean / p99 / max at 0.02: 0.337 /
-#: 4.04 / 10.9 and 0.248 / 2.18 / 5.87; 0.05: 0.307 / 3.56 / 7.06 and 0.234 / 1.95 / 5.87;
-#: 0.1: 0.325 / 3.68 / 7.06 and 0.228 / 1.93 / 5.87; without the rule 0.304 / 3.86 / 10.9
-#: and 0.243 / 1.93 / 4.99
-JOINT_REACH = 0.05
+#: a free vertex whose two nearest bones are a bone and its child (not a leaf), and whose
+#: nearest points on both lie within this share of their lengths from the joint between
+#: them, is held at half of each (step 3): the artist's split at Fox's knees, elbows and
+#: tail (0.4 / 0.6, 0.8 / 0.2, 0.5 / 0.5) that a free harmonic vertex there missed, giving
+#: its weight to the hip. A leaf child (head, paw) is left out: the artist gives Fox's
+#: vertex at the neck-head joint all to the head, and holding it at half spread the neck
+#: into the head (p99 3.23% -> 3.56%). Fox / Soldier mean / p99 / max at 0.03: 0.304 /
+#: 3.86 / 10.9 and 0.233 / 2.04 / 5.87; 0.05: 0.273 / 3.23 / 6.82 and 0.226 / 1.95 / 5.87;
+#: 0.1: 0.274 / 3.23 / 6.82 and 0.220 / 1.93 / 5.87; 0.15: 0.265 / 3.23 / 6.82 and 0.218 /
+#: 1.96 / 5.87; without the rule 0.304 / 3.86 / 10.9 and 0.243 / 1.93 / 4.99
+JOINT_REACH = 0.1
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
 
@@ -194,8 +197,9 @@ class JointVertices(NamedTuple):
 
 def joint_vertices(handles, dist, param, parents, *, reach: float = JOINT_REACH) -> JointVertices:
     """The free vertices (``handles`` (n,) < 0) whose two nearest bones by ``dist`` (n, K)
-    are a bone and its child, both nearest points within ``reach`` of the joint between
-    them (``param`` (n, K): the child's <= reach, the parent's >= 1 - reach)."""
+    are a bone and its child, the child not a leaf, both nearest points within ``reach``
+    of the joint between them (``param`` (n, K): the child's <= reach, the parent's
+    >= 1 - reach)."""
     P = np.asarray(parents)
     free = np.flatnonzero(np.asarray(handles) < 0)
     if dist.shape[1] < 2 or free.size == 0:
@@ -210,7 +214,8 @@ def joint_vertices(handles, dist, param, parents, *, reach: float = JOINT_REACH)
     child = np.where(a_is_child, a, b)
     parent = np.where(a_is_child, b, a)
     at_joint = (t[rows, child] <= reach) & (t[rows, parent] >= 1.0 - reach)
-    chosen = np.flatnonzero(related & at_joint & np.isfinite(d[rows, b]))
+    has_children = np.bincount(P[P >= 0], minlength=len(P)) > 0  # leaf extremities move rigidly
+    chosen = np.flatnonzero(related & at_joint & np.isfinite(d[rows, b]) & has_children[child])
     return JointVertices(free[chosen], parent[chosen], child[chosen])
 
 
