@@ -145,7 +145,8 @@ def intrinsic_delaunay_weights(vertices, faces, *, mollify_factor: float = MOLLI
     arrays = [wp.array(a, dtype=dtype, device=device) for a, dtype in
               ((corners.astype(np.int32), wp.int32), (twins.astype(np.int32), wp.int32), (lengths, wp.float64),
                (stack, wp.int32), (queued, wp.int32), (np.array([start.size, 0], dtype=np.int32), wp.int32))]
-    wp.launch(ki.flip_to_delaunay, dim=1, inputs=[wp.float64(DELAUNAY_TOLERANCE), MAX_FLIPS_PER_HALFEDGE * count],
+    max_flips = min(MAX_FLIPS_PER_HALFEDGE * count, 2**31 - 1)  # the kernel counts in int32
+    wp.launch(ki.flip_to_delaunay, dim=1, inputs=[wp.float64(DELAUNAY_TOLERANCE), max_flips],
               outputs=arrays, device=device)
     corners, twins, lengths, _, _, counts = (a.numpy() for a in arrays)
     if counts[1]:
