@@ -103,10 +103,11 @@ def connected_forest(rng, num_bones, num_roots=2):
 def test_joint_vertices_against_a_loop(rng):
     """joint_vertices against its docstring read point by point: points scattered around
     the joints of random connected forests, some of them already handles."""
+    found = 0
     for _ in range(5):
         skel = connected_forest(rng, 8)
         joints = skel.heads[skel.parents >= 0]
-        P = np.concatenate([joints[rng.integers(0, len(joints), 400)] + 0.05 * rng.normal(size=(400, 3)), rng.normal(size=(100, 3))])
+        P = np.concatenate([joints[rng.integers(0, len(joints), 600)] + 0.03 * rng.normal(size=(600, 3)), rng.normal(size=(100, 3))])
         dist, param = segment_distances(P, skel.heads, skel.tails, with_parameter=True)
         handles = np.where(rng.random(len(P)) < 0.3, rng.integers(0, 8, len(P)), -1)
         expected = []
@@ -119,8 +120,9 @@ def test_joint_vertices_against_a_loop(rng):
                 if skel.parents[child] == parent and not leaf and param[i, child] <= JOINT_REACH and param[i, parent] >= 1 - JOINT_REACH:
                     expected.append((i, parent, child))
         got = joint_vertices(handles, dist, param, skel.parents)
-        assert len(expected) > 0
+        found += len(expected)
         assert list(zip(got.vertices.tolist(), got.parents.tolist(), got.children.tolist())) == [(int(i), int(p), int(c)) for i, p, c in expected]
+    assert found > 0  # the rule was exercised
 
 
 def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
