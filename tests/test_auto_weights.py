@@ -119,7 +119,7 @@ def test_joint_vertices_against_a_loop(rng):
                 leaf = not np.any(skel.parents == child)
                 if skel.parents[child] == parent and not leaf and param[i, child] <= JOINT_REACH and param[i, parent] >= 1 - JOINT_REACH:
                     expected.append((i, parent, child))
-        got = joint_vertices(handles, dist, param, skel.parents)
+        got = joint_vertices(handles, dist, param, skel)
         found += len(expected)
         assert list(zip(got.vertices.tolist(), got.parents.tolist(), got.children.tolist())) == [(int(i), int(p), int(c)) for i, p, c in expected]
     assert found > 0  # the rule was exercised
@@ -142,7 +142,7 @@ def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
     W = auto_weights(mesh, skel)
     # every bone lies wholly inside the tubes (none is a stub), so the joint rule reads the plain distances
     dist, param = segment_distances(mesh.vertices, skel.heads, skel.tails, with_parameter=True)
-    joints = joint_vertices(auto_handles(mesh, skel), dist, param, skel.parents)
+    joints = joint_vertices(auto_handles(mesh, skel), dist, param, skel)
     assert joints.vertices.size > 0 and set(zip(joints.parents.tolist(), joints.children.tolist())) == {(0, 1)}
     np.testing.assert_allclose(W[joints.vertices, 0], 0.5, atol=1e-12)
     np.testing.assert_allclose(W[joints.vertices, 1], 0.5, atol=1e-12)

@@ -195,12 +195,12 @@ class JointVertices(NamedTuple):
     children: np.ndarray
 
 
-def joint_vertices(handles, dist, param, parents, *, reach: float = JOINT_REACH) -> JointVertices:
+def joint_vertices(handles, dist, param, skeleton: Skeleton, *, reach: float = JOINT_REACH) -> JointVertices:
     """The free vertices (``handles`` (n,) < 0) whose two nearest bones by ``dist`` (n, K)
     are a bone and its child, the child not a leaf, both nearest points within ``reach``
     of the joint between them (``param`` (n, K): the child's <= reach, the parent's
-    >= 1 - reach)."""
-    P = np.asarray(parents)
+    >= 1 - reach); ``skeleton`` (K bones) gives the parents."""
+    P = skeleton.parents
     free = np.flatnonzero(np.asarray(handles) < 0)
     if dist.shape[1] < 2 or free.size == 0:
         empty = np.zeros(0, dtype=np.int64)
@@ -214,7 +214,7 @@ def joint_vertices(handles, dist, param, parents, *, reach: float = JOINT_REACH)
     child = np.where(a_is_child, a, b)
     parent = np.where(a_is_child, b, a)
     at_joint = (t[rows, child] <= reach) & (t[rows, parent] >= 1.0 - reach)
-    has_children = np.bincount(P[P >= 0], minlength=len(P)) > 0  # leaf extremities move rigidly
+    has_children = skeleton.child_counts() > 0  # leaf extremities move rigidly
     chosen = np.flatnonzero(related & at_joint & np.isfinite(d[rows, b]) & has_children[child])
     return JointVertices(free[chosen], parent[chosen], child[chosen])
 
@@ -254,7 +254,7 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
         if children.size == 1:
             handles[handles == root] = children[0]
             placed.append(int(root))
-    joints = joint_vertices(handles, plain, param, parents)
+    joints = joint_vertices(handles, plain, param, segments)
     # a placement root carries nothing, so its joint with its child is no joint
     keep = ~np.isin(joints.parents, placed)
     return handles, placed, JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep])
