@@ -8,8 +8,9 @@ import pytest
 
 from conftest import SHARED_DATA, load_shared, random_forest
 from warpskin import Mesh, Skeleton, auto_weights, select_handles
-from warpskin.automatic_weights import (BEND_MIN_DEGREES, BRANCH_REACH, JOINT_REACH, auto_handles, extend_stub_bones, free_between_siblings,
-                                        inside_segments, joint_aware_distances, joint_vertices, surface_aware_handles)
+from warpskin.automatic_weights import (BEND_MIN_DEGREES, BRANCH_REACH, CO_HEADED_RADII, JOINT_REACH, auto_handles, co_headed_groups,
+                                        extend_stub_bones, free_between_siblings, inside_segments, joint_aware_distances,
+                                        joint_vertices, merge_co_headed, surface_aware_handles)
 from warpskin.handles import handles_by_distance, jaccard_per_bone, segment_distances
 
 
@@ -232,7 +233,7 @@ def test_select_handles_ignores_bones_left_out():
 @pytest.mark.parametrize("name", ["hand", "context-aware", "cylinder"])
 def test_auto_weights_course_characters(name):
     """In [0, 1] to 1e-9, rows summing to 1, and handles closer to the reference
-    handles than select_handles' (measured: hand 0.564 -> 0.649, context-aware 0.254 -> 0.482)."""
+    handles than select_handles' (measured: hand 0.564 -> 0.649, context-aware 0.254 -> 0.601)."""
     c = load_shared(name)
     K = c.skeleton.num_bones
     W = auto_weights(c.mesh, c.skeleton)
@@ -242,10 +243,60 @@ def test_auto_weights_course_characters(name):
     ours = np.nanmean(jaccard_per_bone(auto_handles(c.mesh, c.skeleton), c.handles, K))
     today = np.nanmean(jaccard_per_bone(select_handles(c.mesh, c.skeleton), c.handles, K))
     assert ours >= today - 0.01  # cylinder: 0.995 vs 0.996
-    if name == "hand":
-        assert ours >= 0.6  # the issue's target (context-aware's 0.6 is not reached)
-    if name == "context-aware":
-        assert ours >= 0.4
+    if name in ("hand", "context-aware"):
+        assert ours >= 0.6  # the issue's target (measured 0.649 and 0.601)
+
+
+def test_co_headed_groups_against_a_loop(rng):
+    """Bones sharing a head join a group only when each is no longer than CO_HEADED_RADII
+    times the head's distance to the surface; checked against a pairwise loop."""
+    V = rng.normal(size=(300, 3))
+    V *= 2.0 / np.linalg.norm(V, axis=1, keepdims=True)  # a sphere of radius 2 about the origin
+    for _ in range(20):
+        K = 7
+        centres = np.array([[0.0, 0, 0], [0.5, 0, 0], [0, 0.7, 0]])
+        heads = centres[rng.integers(0, 3, size=K)]
+        directions = rng.normal(size=(K, 3))
+        directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+        tails = heads + directions * rng.uniform(0.5, 7.0, size=(K, 1))
+        skel = Skeleton(heads, tails, np.full(K, -1))
+        expected = []
+        for k in range(K):
+            same = [j for j in range(K) if np.allclose(heads[j], heads[k], atol=0, rtol=0)]
+            radius = min(np.linalg.norm(v - heads[k]) for v in V)
+            if same[0] == k and len(same) >= 2 and all(np.linalg.norm(tails[j] - heads[j]) <= CO_HEADED_RADII * radius for j in same):
+                expected.append(same)
+        assert [g.tolist() for g in co_headed_groups(skel, V)] == expected
+
+
+def test_merge_co_headed_against_a_loop(rng):
+    n, K = 50, 6
+    plain, param = rng.uniform(0.1, 2.0, size=(n, K)), rng.uniform(-0.5, 1.5, size=(n, K))
+    skel = Skeleton(np.zeros((K, 3)), rng.normal(size=(K, 3)), np.array([-1, -1, -1, 1, 2, 3]))
+    groups = [np.array([0, 1, 2])]
+    merged_plain, merged_param, merged = merge_co_headed(plain, param, skel, groups)
+    for i in range(n):
+        j = min((0, 1, 2), key=lambda b: plain[i, b])
+        assert merged_plain[i, 0] == plain[i, j] and merged_param[i, 0] == param[i, j]
+        assert np.all(np.isinf(merged_plain[i, [1, 2]]))
+        np.testing.assert_array_equal(merged_plain[i, 3:], plain[i, 3:])
+    np.testing.assert_array_equal(merged.parents, [-1, -1, -1, 0, 0, 3])
+
+
+@pytest.mark.skipif(SHARED_DATA is None, reason="needs ../shared/data")
+def test_co_headed_groups_of_the_course_characters():
+    """Context-aware's pelvis (three roots out of one point) and chest (neck and both
+    clavicles) are groups; the hand's five metacarpals out of the wrist, long beside the
+    wrist's thickness, are not; auto_weights gives the later members no weight, silently."""
+    c = load_shared("context-aware")
+    groups = co_headed_groups(c.skeleton, c.mesh.vertices)
+    assert [g.tolist() for g in groups] == [[0, 1, 2], [11, 12, 13]]
+    assert co_headed_groups(load_shared("hand").skeleton, load_shared("hand").mesh.vertices) == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        W = auto_weights(c.mesh, c.skeleton)
+    assert np.all(W[:, [1, 2, 12, 13]] == 0)
+    assert np.all(W[:, [0, 11]].max(axis=0) > 0.99)  # the first of each group carries the blob
 
 
 def lbs_distance_to_artist(character, W):

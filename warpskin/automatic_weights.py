@@ -12,7 +12,9 @@ weights you would rather not use), in three steps:
 2. **Handles** by the rule of :func:`warpskin.select_handles` on those segments, with
    distances that know the joints (:func:`joint_aware_distances`): the body around a
    branching joint (pelvis, chest) is the parent's, the outside of a bent joint the child's;
-   a leaf bone's handle reaches to the end of its extremity; a vertex about as near two
+   a leaf bone's handle reaches to the end of its extremity; bones that share a head
+   inside one blob of the body (a course skeleton's three roots at the pelvis) act as
+   the first of them (:func:`co_headed_groups`), the others carrying nothing; a vertex about as near two
    sibling bones (the crotch between the legs) stays free; a root joint outside the mesh
    (a glTF rig's root at the floor) hands its vertices to its only child; and every bone
    inside the mesh gets at least its nearest vertices (``ensure_every_bone``).
@@ -54,7 +56,7 @@ ENSURE_EVERY_BONE = True
 #: Step 2's rules, measured together on Fox and Soldier (LBS against the artist weights,
 #: mean / p99 / max of the size) and hand and context-aware (Jaccard with the reference
 #: handles); all rules: Fox 0.304 / 3.86 / 10.9, Soldier 0.243 / 1.93 / 4.99, Jaccard
-#: 0.649 and 0.482; without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 /
+#: 0.649 and 0.482 (0.601 with CO_HEADED_RADII's rule, which leaves Fox and Soldier as they are); without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 /
 #: 4.12 / 8.50; with step 3's joint vertices as well (JOINT_REACH, the default): Fox
 #: 0.274 / 3.23 / 6.82, Soldier 0.220 / 1.93 / 5.87, Jaccard unchanged (they are not
 #: handles). Each constant says what leaving its rule out (or changing it) gives.
@@ -85,6 +87,14 @@ BEND_MIN_DEGREES = 30.0
 #: 0.1: 0.274 / 3.23 / 6.82 and 0.220 / 1.93 / 5.87; 0.15: 0.265 / 3.23 / 6.82 and 0.218 /
 #: 1.96 / 5.87; without the rule 0.304 / 3.86 / 10.9 and 0.243 / 1.93 / 4.99
 JOINT_REACH = 0.1
+#: bones that share a head (a joint with several bones out of it, as a course skeleton
+#: draws the pelvis and the chest) and are all no longer than this many times the
+#: distance from that head to the surface lie inside one blob of the body that the surface
+#: cannot split between them: they act as one bone (:func:`co_headed_groups`). Context-aware's
+#: pelvis (three roots, 1.2 radii) and chest (neck and clavicles, 2.4 radii) are such
+#: groups; the hand's five metacarpals out of the wrist (2.6-4.4 radii) are not. Without
+#: the rule context-aware's Jaccard is 0.482
+CO_HEADED_RADII = 3.0
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
 
@@ -101,6 +111,43 @@ def extend_stub_bones(skeleton: Skeleton, *, ratio: float = STUB_RATIO) -> np.nd
         if length[k] < ratio * length[p] and norm > 0:
             tails[k] = heads[k] + length[p] * direction / norm
     return tails
+
+
+def co_headed_groups(skeleton: Skeleton, vertices, *, radii: float = CO_HEADED_RADII) -> list[np.ndarray]:
+    """The groups (each an int64 array of >= 2 bone ids, lowest first) of bones of
+    ``skeleton`` that share a head and are each no longer than ``radii`` times the
+    distance from that head to the nearest of ``vertices`` (n, 3)."""
+    heads = skeleton.heads
+    length = np.linalg.norm(skeleton.tails - heads, axis=1)
+    V = np.asarray(vertices, dtype=np.float64)
+    groups, grouped = [], np.zeros(skeleton.num_bones, dtype=bool)
+    for k in range(skeleton.num_bones):
+        if grouped[k]:
+            continue
+        same = np.flatnonzero(np.linalg.norm(heads - heads[k], axis=1) <= 1e-9 * skeleton.size)
+        grouped[same] = True
+        if same.size < 2 or V.size == 0:
+            continue
+        radius = np.min(np.linalg.norm(V - heads[k], axis=1))
+        if np.all(length[same] <= radii * radius):
+            groups.append(same)
+    return groups
+
+
+def merge_co_headed(plain, param, skeleton: Skeleton, groups) -> tuple[np.ndarray, np.ndarray, Skeleton]:
+    """Each group of :func:`co_headed_groups` as its first bone: (plain, param) (n, K)
+    with the first's columns the nearest member's and the others' at infinity, and a
+    Skeleton whose bones hanging from any member hang from the first."""
+    plain, param = np.array(plain, dtype=np.float64), np.array(param, dtype=np.float64)
+    parents = skeleton.parents.copy()
+    rows = np.arange(plain.shape[0])
+    for group in groups:
+        first, others = group[0], group[1:]
+        nearest = group[plain[:, group].argmin(axis=1)]
+        plain[:, first], param[:, first] = plain[rows, nearest], param[rows, nearest]
+        plain[:, others] = np.inf
+        parents[np.isin(parents, others)] = first
+    return plain, param, Skeleton(skeleton.heads, skeleton.tails, parents, source=skeleton.source)
 
 
 class InsideSegments(NamedTuple):
@@ -227,17 +274,23 @@ def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUT
 
 
 def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin: float):
-    """(handles (n,), placement roots: ids of the roots outside the mesh that handed
-    their vertices to their child, JointVertices), for surface_aware_handles."""
+    """(handles (n,), ids of the bones that carry nothing by design (the roots outside the
+    mesh that handed their vertices to their child, the later members of co-headed
+    groups), JointVertices), for surface_aware_handles."""
     extended = extend_stub_bones(skeleton)
     clipped = inside_segments(mesh, skeleton.heads, extended)
     heads, tails, inside = clipped.heads, clipped.tails, clipped.inside
     if not inside.any():
         warnings.warn(f"{skeleton.source}: no bone lies inside the mesh (is it closed?); handles use the whole bones", stacklevel=2)
         heads, tails, inside = skeleton.heads, extended, np.ones(skeleton.num_bones, dtype=bool)
-    parents = skeleton.parents
-    segments = Skeleton(heads, tails, parents, source=skeleton.source)
     plain, param = segment_distances(mesh.vertices, heads, tails, with_parameter=True)
+    # bones that share a head inside one blob of the body act as the first of them
+    groups = co_headed_groups(skeleton, mesh.vertices)
+    plain, param, segments = merge_co_headed(plain, param, Skeleton(heads, tails, skeleton.parents, source=skeleton.source),
+                                             groups)
+    merged = np.concatenate([group[1:] for group in groups]) if groups else np.zeros(0, dtype=np.int64)
+    inside = inside & ~np.isin(np.arange(skeleton.num_bones), merged)
+    parents = segments.parents
     dist = joint_aware_distances(plain, param, segments)
     # bones wholly outside the mesh compete for nothing
     dist[:, ~inside] = np.inf
@@ -257,12 +310,12 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     joints = joint_vertices(handles, plain, param, segments)
     # a placement root carries nothing, so its joint with its child is no joint
     keep = ~np.isin(joints.parents, placed)
-    return handles, placed, JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep])
+    return handles, placed + merged.tolist(), JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep])
 
 
 def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin):
-    """(handles (n',) of a welded mesh by ``rule`` (see auto_weights), placement roots,
-    JointVertices: none for "nearest")."""
+    """(handles (n',) of a welded mesh by ``rule`` (see auto_weights), the bones that
+    carry nothing by design, JointVertices: none for "nearest")."""
     if rule not in HANDLE_RULES:
         raise ValueError(f"handles must be one of {HANDLE_RULES}, found {rule!r}")
     if rule == "inside":
@@ -297,7 +350,7 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     progress : called with the number of bones solved, as for harmonic_weights
     """
     welded, vertex_map, _ = weld(mesh)
-    h, placement_roots, joints = _welded_handles(welded, skeleton, handles, factor, margin)
+    h, weightless_by_design, joints = _welded_handles(welded, skeleton, handles, factor, margin)
     held = h.copy()
     held[joints.vertices] = joints.parents  # constrained; their values are set below
     with warnings.catch_warnings():
@@ -312,8 +365,8 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     boundary[rows, joints.parents] = 0.5
     boundary[rows, joints.children] = 0.5
     W = solver.solve(boundary, progress=progress)
-    # a placement root's zero column is by design (step 2), not worth a warning
-    unused = np.setdiff1d(np.flatnonzero(~W.any(axis=0)), placement_roots)
+    # a placement root's or a merged co-headed bone's zero column is by design (step 2), not worth a warning
+    unused = np.setdiff1d(np.flatnonzero(~W.any(axis=0)), weightless_by_design)
     if unused.size:
         warnings.warn(f"{skeleton.source}: {unused.size} of {skeleton.num_bones} bones get no weight (no vertex near them inside "
                       f"the mesh): {unused[:8].tolist()}{' ...' if unused.size > 8 else ''}", stacklevel=2)
