@@ -286,12 +286,14 @@ def test_merge_co_headed_against_a_loop(rng):
 @pytest.mark.skipif(SHARED_DATA is None, reason="needs ../shared/data")
 def test_co_headed_groups_of_the_course_characters():
     """Context-aware's pelvis (three roots out of one point) and chest (neck and both
-    clavicles) are groups; the hand's five metacarpals out of the wrist, long beside the
-    wrist's thickness, are not; auto_weights gives the later members no weight, silently."""
+    clavicles) are groups; the hand's five metacarpals out of the wrist and the cylinder's
+    two roots, long beside the body's thickness there, are not; auto_weights gives the
+    later members no weight, silently."""
     c = load_shared("context-aware")
     groups = co_headed_groups(c.skeleton, c.mesh.vertices)
     assert [g.tolist() for g in groups] == [[0, 1, 2], [11, 12, 13]]
-    assert co_headed_groups(load_shared("hand").skeleton, load_shared("hand").mesh.vertices) == []
+    for name in ("hand", "cylinder"):
+        assert co_headed_groups(load_shared(name).skeleton, load_shared(name).mesh.vertices) == []
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         W = auto_weights(c.mesh, c.skeleton)

@@ -92,8 +92,10 @@ JOINT_REACH = 0.1
 #: distance from that head to the surface lie inside one blob of the body that the surface
 #: cannot split between them: they act as one bone (:func:`co_headed_groups`). Context-aware's
 #: pelvis (three roots, 1.2 radii) and chest (neck and clavicles, 2.4 radii) are such
-#: groups; the hand's five metacarpals out of the wrist (2.6-4.4 radii) are not. Without
-#: the rule context-aware's Jaccard is 0.482
+#: groups; the hand's five metacarpals out of the wrist (2.6-4.5 radii) and the cylinder's
+#: two roots (8.0) are not, as their reference handles have it (one handle per bone). Without
+#: the rule context-aware's Jaccard is 0.482; merged without the children (no branching rule
+#: at the merged bone), 0.583
 CO_HEADED_RADII = 3.0
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
