@@ -14,10 +14,10 @@ weights you would rather not use), in three steps:
    branching joint (pelvis, chest) is the parent's, the outside of a bent joint the child's;
    a leaf bone's handle reaches to the end of its extremity; bones that share a head
    inside one blob of the body (a course skeleton's three roots at the pelvis) act as
-   the first of them (:func:`co_headed_groups`), the others carrying nothing; a vertex about as near two
-   sibling bones (the crotch between the legs) stays free; a root joint outside the mesh
-   (a glTF rig's root at the floor) hands its vertices to its only child; and every bone
-   inside the mesh gets at least its nearest vertices (``ensure_every_bone``).
+   the first of them (:func:`co_headed_groups`), the others carrying nothing; a vertex
+   about as near two sibling bones (the crotch between the legs) stays free; a root joint
+   outside the mesh (a glTF rig's root at the floor) hands its vertices to its only child;
+   and every bone inside the mesh gets at least its nearest vertices (``ensure_every_bone``).
 3. **Harmonic weights** on the welded surface (glTF meshes are split at seams, which
    would cut the solve into pieces) with the intrinsic Delaunay Laplacian, whose
    weights stay in [0, 1]; pieces without a handle are attached to their nearest bone,
@@ -56,10 +56,11 @@ ENSURE_EVERY_BONE = True
 #: Step 2's rules, measured together on Fox and Soldier (LBS against the artist weights,
 #: mean / p99 / max of the size) and hand and context-aware (Jaccard with the reference
 #: handles); all rules: Fox 0.304 / 3.86 / 10.9, Soldier 0.243 / 1.93 / 4.99, Jaccard
-#: 0.649 and 0.482 (0.601 with CO_HEADED_RADII's rule, which leaves Fox and Soldier as they are); without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 /
-#: 4.12 / 8.50; with step 3's joint vertices as well (JOINT_REACH, the default): Fox
-#: 0.274 / 3.23 / 6.82, Soldier 0.220 / 1.93 / 5.87, Jaccard unchanged (they are not
-#: handles). Each constant says what leaving its rule out (or changing it) gives.
+#: 0.649 and 0.482 (0.601 with CO_HEADED_RADII's rule, which leaves Fox and Soldier as
+#: they are); without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 / 4.12 /
+#: 8.50; with step 3's joint vertices as well (JOINT_REACH, the default): Fox 0.274 /
+#: 3.23 / 6.82, Soldier 0.220 / 1.93 / 5.87, Jaccard unchanged (they are not handles).
+#: Each constant says what leaving its rule out (or changing it) gives.
 #:
 #: a vertex whose two nearest bones are siblings (children of one bone: the legs at the
 #: hips) joins neither handle unless the second is this much farther. Soldier's crotch
