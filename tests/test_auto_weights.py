@@ -252,6 +252,7 @@ def test_co_headed_groups_against_a_loop(rng):
     times the head's distance to the surface; checked against a pairwise loop."""
     V = rng.normal(size=(300, 3))
     V *= 2.0 / np.linalg.norm(V, axis=1, keepdims=True)  # a sphere of radius 2 about the origin
+    found = rejected = 0
     for _ in range(20):
         K = 7
         centres = np.array([[0.0, 0, 0], [0.5, 0, 0], [0, 0.7, 0]])
@@ -264,9 +265,14 @@ def test_co_headed_groups_against_a_loop(rng):
         for k in range(K):
             same = [j for j in range(K) if np.allclose(heads[j], heads[k], atol=0, rtol=0)]
             radius = min(np.linalg.norm(v - heads[k]) for v in V)
-            if same[0] == k and len(same) >= 2 and all(np.linalg.norm(tails[j] - heads[j]) <= CO_HEADED_RADII * radius for j in same):
-                expected.append(same)
+            if same[0] == k and len(same) >= 2:
+                if all(np.linalg.norm(tails[j] - heads[j]) <= CO_HEADED_RADII * radius for j in same):
+                    expected.append(same)
+                else:
+                    rejected += 1
+        found += len(expected)
         assert [g.tolist() for g in co_headed_groups(skel, V)] == expected
+    assert found and rejected  # both outcomes exercised
 
 
 def test_merge_co_headed_against_a_loop(rng):
