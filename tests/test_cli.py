@@ -73,6 +73,17 @@ def test_weights_command_auto(demo_folder, tmp_path):
     assert r.returncode != 0 and "not both" in r.stderr and not (tmp_path / "wb.npz").exists()
 
 
+def test_weights_command_auto_names_merged_bones(tmp_path):
+    """On context-aware, --auto says which co-headed bones weigh nothing, and they do."""
+    from warpskin import load_weights
+
+    r = run("weights", str(shared_folder("context-aware")), "--auto", "--no-progress", "--out", str(tmp_path / "w.npz"))
+    assert r.returncode == 0, r.stderr
+    assert "bones 1, 2 share bone 0's head" in r.stdout and "bones 12, 13 share bone 11's head" in r.stdout
+    W = load_weights(tmp_path / "w.npz")
+    assert np.all(W[:, [1, 2, 12, 13]] == 0) and W[:, 0].max() > 0.99
+
+
 def test_render_compare(demo_folder, tmp_path):
     from test_render import _read_video
 

@@ -250,6 +250,14 @@ def cmd_weights(args):
     finally:
         solving.close()
     save_weights(args.out, W)
+    if args.auto:
+        from .automatic_weights import co_headed_groups
+
+        # their zero columns are by design: say so, lest they look like a failed solve
+        for group in co_headed_groups(c.skeleton, c.mesh.vertices):
+            others = ", ".join(str(int(b)) for b in group[1:])
+            print(f"bones {others} share bone {int(group[0])}'s head inside the body: they weigh nothing, bone {int(group[0])} "
+                  "carries that part of the body")
     if args.png:
         from .render import render_weights
 
