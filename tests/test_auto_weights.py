@@ -8,8 +8,8 @@ import pytest
 
 from conftest import SHARED_DATA, load_shared, random_forest
 from warpskin import Mesh, Skeleton, auto_weights, select_handles
-from warpskin.automatic_weights import (BEND_MIN_DEGREES, BRANCH_REACH, CO_HEADED_RADII, JOINT_REACH, auto_handles, co_headed_groups,
-                                        extend_stub_bones, free_between_siblings, inside_segments, joint_aware_distances,
+from warpskin.automatic_weights import (BEND_MIN_DEGREES, BRANCH_REACH, CO_HEADED_RADII, JOINT_REACH, NEIGHBOUR_BLEND, auto_handles,
+                                        blend_with_neighbours, co_headed_groups, extend_stub_bones, free_between_siblings, inside_segments, joint_aware_distances,
                                         joint_vertices, merge_co_headed, surface_aware_handles)
 from warpskin.handles import handles_by_distance, jaccard_per_bone, segment_distances
 
@@ -126,9 +126,56 @@ def test_joint_vertices_against_a_loop(rng):
     assert found > 0  # the rule was exercised
 
 
+def clamped_cotangent_average(V, F, W):
+    """(n, K) each row of W replaced by the average of its neighbours' rows, an edge
+    weighing 1/2 cot of each corner facing it, clamped at 0; computed face by face with
+    angles from arccos (rows without such a neighbour: unchanged)."""
+    n = len(V)
+    A = np.zeros((n, n))
+    for face in F:
+        for c in range(3):
+            o, a, b = face[c], face[(c + 1) % 3], face[(c + 2) % 3]
+            u, v = V[a] - V[o], V[b] - V[o]
+            angle = np.arccos(np.clip(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)), -1, 1))
+            w = max(0.5 / np.tan(angle), 0.0) if 0 < angle < np.pi else 0.0
+            A[a, b] += w
+            A[b, a] += w
+    total = A.sum(axis=1)
+    out = W.copy()
+    out[total > 0] = (A @ W)[total > 0] / total[total > 0, None]
+    return out
+
+
+def test_blend_with_neighbours_against_a_dense_loop(rng):
+    """Random bumpy sphere (obtuse corners included) and random weights, some rows alike:
+    (1 - s) W + s * (clamped-cotangent neighbour average) by a dense loop, for several s;
+    rows stay in [0, 1] and keep their sums; bad shares and shapes are refused."""
+    import warpskin as ws
+
+    V, F = ws.mesh.upsample(box_mesh([-1, -1, -1], [1, 1, 1]).vertices, box_mesh([-1, -1, -1], [1, 1, 1]).faces, 300)
+    V = V + rng.normal(scale=0.15, size=V.shape)
+    mesh = Mesh(V, F)
+    K = 5
+    W = rng.dirichlet(np.ones(K), size=len(V))
+    alike = rng.random(len(V)) < 0.6  # patches of identical one-hot rows: vertices that need not move
+    W[alike] = np.eye(K)[0]
+    average = clamped_cotangent_average(V, F, W)
+    assert np.any(np.abs(average - W).max(axis=1) > 0.1)  # the average moves rows
+    for share in (0.0, 0.3, NEIGHBOUR_BLEND, 1.0):
+        got = blend_with_neighbours(mesh, W, share=share)
+        np.testing.assert_allclose(got, (1 - share) * W + share * average, atol=1e-12)
+        assert got.min() >= 0 and got.max() <= 1 + 1e-12
+        np.testing.assert_allclose(got.sum(axis=1), 1, atol=1e-12)
+    with pytest.raises(ValueError, match="share must lie in"):
+        blend_with_neighbours(mesh, W, share=1.5)
+    with pytest.raises(ValueError, match="expected"):
+        blend_with_neighbours(mesh, W[:-1])
+
+
 def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
     """An L-shaped tube of an arm, a forearm and a hand: the free vertices at the elbow
-    are held at exactly 1/2 and 1/2; every weight stays in [0, 1] and rows sum to 1."""
+    are held at exactly 1/2 and 1/2 by the harmonic solve (blend=0); every weight stays in
+    [0, 1] and rows sum to 1; the default adds step 4's blend (a dense loop) to those weights."""
     import warpskin as ws
 
     arm = box_mesh([-0.3, -0.3, -0.3], [2.0, 0.3, 0.3])
@@ -140,7 +187,12 @@ def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
     # a hand (2) at the end of the forearm (1): the elbow's child is no leaf
     skel = Skeleton(np.array([[0, 0, 0], [1.7, 0, 0], [1.7, 2.0, 0]], float), np.array([[1.7, 0, 0], [1.7, 2.0, 0], [1.7, 2.6, 0]], float),
                     np.array([-1, 0, 1]))
-    W = auto_weights(mesh, skel)
+    W = auto_weights(mesh, skel, blend=0)
+    # the blend acts on the welded surface (the two tubes share vertices where they meet)
+    welded, vertex_map, representatives = ws.mesh.weld(mesh)
+    harmonic = W[representatives]
+    blended = (1 - NEIGHBOUR_BLEND) * harmonic + NEIGHBOUR_BLEND * clamped_cotangent_average(welded.vertices, welded.faces, harmonic)
+    np.testing.assert_allclose(auto_weights(mesh, skel), blended[vertex_map], atol=1e-12)
     # every bone lies wholly inside the tubes (none is a stub), so the joint rule reads the plain distances
     dist, param = segment_distances(mesh.vertices, skel.heads, skel.tails, with_parameter=True)
     joints = joint_vertices(auto_handles(mesh, skel), dist, param, skel)
@@ -319,8 +371,8 @@ def lbs_distance_to_artist(character, W):
     return np.concatenate(out)
 
 
-# measured (bench/auto_weights.py): mean Fox 0.304%, Soldier 0.243% (the issue's target: 0.4%); p99
-# Fox 3.86%, Soldier 1.93% (target 3%), max Fox 10.9%, Soldier 4.99% (target 8%): asserted where met
+# measured (bench/auto_weights.py): mean Fox 0.278%, Soldier 0.208% (the issue's target: 0.4%); p99
+# Fox 2.77%, Soldier 1.85% (target 3%), max Fox 6.77%, Soldier 4.28% (target 8%)
 @pytest.mark.parametrize("name, mean_bound", [("Fox", 0.004), ("Soldier", 0.004)])
 def test_auto_weights_follow_the_artist_weights_of_gltf_rigs(name, mean_bound):
     from warpskin.character import load_gltf_character
@@ -336,11 +388,10 @@ def test_auto_weights_follow_the_artist_weights_of_gltf_rigs(name, mean_bound):
     np.testing.assert_allclose(W.sum(axis=1), 1, atol=1e-9)  # no vertex left unweighted
     d = lbs_distance_to_artist(c, W)
     assert d.mean() <= mean_bound
-    if name == "Soldier":
-        assert np.percentile(d, 99) <= 0.03 and d.max() <= 0.08
+    assert np.percentile(d, 99) <= 0.03 and d.max() <= 0.08
     if name == "Fox":
-        # the surface-aware rule beats the nearest-bone rule on the same solve (Fox 0.304% vs 0.80%;
-        # Soldier 0.243% vs 0.526%, left out here for time)
+        # the surface-aware rule beats the nearest-bone rule on the same solve (Fox 0.278% vs 0.790%;
+        # Soldier 0.208% vs 0.521%, left out here for time)
         plain = lbs_distance_to_artist(c, auto_weights(c.mesh, c.skeleton, handles="nearest"))
         assert d.mean() < plain.mean()
 

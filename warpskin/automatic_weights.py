@@ -1,7 +1,7 @@
 """Automatic skinning weights: surface-aware bone handles plus harmonic weights.
 
 For a rig without weights (a course skeleton without handles, a glTF file whose
-weights you would rather not use), in three steps:
+weights you would rather not use), in four steps:
 
 1. **Bones as the mesh sees them.** A leaf bone much shorter than its parent (the
    stub at a hand, a foot or the head of many rigs) is extended along its parent's
@@ -24,6 +24,10 @@ weights you would rather not use), in three steps:
    and a free vertex right at a joint between a bone and its child (both nearest points
    within JOINT_REACH of it; the child not a leaf) is held at half of each
    (:func:`joint_vertices`).
+4. **Blending across the handles' edges.** A handle ends between two vertices, so
+   harmonic weights step from 1 to their falloff across one edge, where an artist's
+   weights spread over the ring; each vertex's weights move NEIGHBOUR_BLEND of the way
+   to the average of its neighbours' (:func:`blend_with_neighbours`).
 
 Measured against the artist weights of the shared glTF files (bench/auto_weights.py).
 """
@@ -33,9 +37,11 @@ import warnings
 from typing import NamedTuple
 
 import numpy as np
+import scipy.sparse as sp
 
 from .handles import handles_by_distance, segment_distances, select_handles
 from .mesh import Mesh, weld
+from .operators import cotangent_edges
 from .skeleton import Skeleton
 from .weights import HarmonicSolver
 from .winding import winding_numbers
@@ -60,7 +66,8 @@ ENSURE_EVERY_BONE = True
 #: they are); without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 / 4.12 /
 #: 8.50; with step 3's joint vertices as well (JOINT_REACH, the default): Fox 0.274 /
 #: 3.23 / 6.82, Soldier 0.220 / 1.93 / 5.87, Jaccard unchanged (they are not handles).
-#: Each constant says what leaving its rule out (or changing it) gives.
+#: Each constant says what leaving its rule out (or changing it) gives. These figures are
+#: of the harmonic weights before step 4 (NEIGHBOUR_BLEND = 0).
 #:
 #: a vertex whose two nearest bones are siblings (children of one bone: the legs at the
 #: hips) joins neither handle unless the second is this much farther. Soldier's crotch
@@ -98,6 +105,17 @@ JOINT_REACH = 0.1
 #: the rule context-aware's Jaccard is 0.482; merged without the children (no branching rule
 #: at the merged bone), 0.583
 CO_HEADED_RADII = 3.0
+#: step 4: each vertex's weights move this share of the way to its neighbours' average.
+#: Swept on Fox / Soldier (mean / p99 / max of the size, LBS against the artist weights), the
+#: neighbours weighted by clamped cotangents: 0 (harmonic weights alone): 0.274 / 3.23 / 6.82
+#: and 0.220 / 1.93 / 5.87; 0.5: 0.278 / 2.77 / 6.77 and 0.208 / 1.85 / 4.28; 0.75: 0.293 /
+#: 2.72 / 6.75 and 0.204 / 1.83 / 4.06; 1: 0.315 / 2.81 / 6.72 and 0.202 / 1.79 / 4.00. The
+#: intrinsic Delaunay Laplacian's weights gave the same rows within 0.1% of the size (0.5:
+#: Fox p99 2.86) at twice the cost (0.67 s vs 0.26 s on the 306k-vertex hand); uniform
+#: weights spread Fox's coarse, uneven triangles (0.5: 0.367 / 3.09 / 7.91); an implicit heat
+#: step at a fixed share of the size (0.02: Fox 0.309 / 2.87 / 6.81, Soldier 0.248 / 1.51 /
+#: 3.38) factors the whole mesh (12 s on the 306k-vertex hand, against 2 s for the weights)
+NEIGHBOUR_BLEND = 0.5
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
 
@@ -316,6 +334,42 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     return handles, placed + merged.tolist(), JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep])
 
 
+def blend_with_neighbours(mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND) -> np.ndarray:
+    """(n, K) float64 ``weights`` (n, K) of ``mesh`` (n vertices) with each row moved
+    ``share`` (in [0, 1]) of the way to the average of its neighbours' rows, an edge
+    weighing the cotangents of the corners facing it, each clamped at zero (a corner over
+    90 degrees gives none). No weight is negative, so each new row is a convex combination
+    of rows: weights stay in [0, 1] and rows keep their sums. A vertex without a neighbour
+    of positive weight keeps its row."""
+    W = np.array(weights, dtype=np.float64)
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"share must lie in [0, 1], found {share}")
+    n = mesh.num_vertices
+    if W.ndim != 2 or W.shape[0] != n:
+        raise ValueError(f"weights: expected ({n}, K) rows, one per vertex, found {W.shape}")
+    if share == 0.0 or W.size == 0 or mesh.faces.size == 0:
+        return W
+    i, j, half_cotangents, _ = cotangent_edges(mesh.vertices, mesh.faces)
+    w = np.maximum(half_cotangents, 0.0)
+    # only a vertex next to a different row moves (most of a handle keeps its 1). Rows are
+    # compared by their projection on a fixed direction: equal rows project equally,
+    # different ones (almost surely) do not
+    signature = W @ (1.0 + np.sqrt(np.arange(2, W.shape[1] + 2)) % 1.0)
+    differs = (signature[i] != signature[j]) & (w > 0)
+    moving = np.zeros(n, dtype=bool)
+    moving[i[differs]] = True
+    moving[j[differs]] = True
+    # each entry in the rows of its moving ends
+    from_i, from_j = moving[i], moving[j]
+    neighbours = sp.csr_matrix((np.concatenate([w[from_i], w[from_j]]),
+                                (np.concatenate([i[from_i], j[from_j]]), np.concatenate([j[from_i], i[from_j]]))), shape=(n, n))
+    total = np.asarray(neighbours.sum(axis=1)).ravel()
+    ids = np.flatnonzero(total > 0)
+    average = (neighbours[ids] @ W) / total[ids, None]
+    W[ids] = (1.0 - share) * W[ids] + share * average
+    return W
+
+
 def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin):
     """(handles (n',) of a welded mesh by ``rule`` (see auto_weights), the bones that
     carry nothing by design, JointVertices: none for "nearest")."""
@@ -340,7 +394,7 @@ def auto_handles(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", fac
 
 
 def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", laplacian: str = "intrinsic", factor: float | None = None,
-                 margin: float | None = None, progress=None) -> np.ndarray:
+                 margin: float | None = None, blend: float = NEIGHBOUR_BLEND, progress=None) -> np.ndarray:
     """(n, K) float64 automatic weights (module docstring), rows summing to 1.
 
     mesh : Mesh (n vertices), in the skeleton's rest (bind) space
@@ -350,6 +404,7 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     laplacian : "intrinsic" (default: weights in [0, 1]) or "cotan" (as igl.harmonic)
     factor, margin : of :func:`warpskin.select_handles` (defaults: AUTO_FACTOR and
         AUTO_MARGIN for "inside", select_handles' own for "nearest")
+    blend : step 4's share (:func:`blend_with_neighbours`); 0 leaves the harmonic weights
     progress : called with the number of bones solved, as for harmonic_weights
     """
     welded, vertex_map, _ = weld(mesh)
@@ -367,7 +422,7 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     boundary[rows] = 0.0
     boundary[rows, joints.parents] = 0.5
     boundary[rows, joints.children] = 0.5
-    W = solver.solve(boundary, progress=progress)
+    W = blend_with_neighbours(welded, solver.solve(boundary, progress=progress), share=blend)
     # a placement root's or a merged co-headed bone's zero column is by design (step 2), not worth a warning
     unused = np.setdiff1d(np.flatnonzero(~W.any(axis=0)), weightless_by_design)
     if unused.size:
