@@ -9,11 +9,7 @@ Uses the timing harness and table writer of bench/run.py.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -61,19 +57,7 @@ print(json.dumps({"seconds_per_frame": (time.perf_counter() - t0) / frames, "ver
 
 
 def blender_peer(path: Path, action: str, frames: int):
-    python = os.environ.get("WARPSKIN_BPY_PYTHON", sys.executable)
-    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-        f.write(BLENDER_SCRIPT)
-    try:
-        r = subprocess.run([python, f.name, str(path), action, str(frames)], capture_output=True, text=True, timeout=900)
-    except (OSError, subprocess.TimeoutExpired) as err:
-        return None, f"Blender peer did not run: {err}"
-    finally:
-        os.unlink(f.name)
-    lines = [line for line in r.stdout.splitlines() if line.startswith("{")]
-    if r.returncode or not lines:
-        return None, f"Blender peer unavailable ({python}: {(r.stderr.strip().splitlines() or ['no output'])[-1][:120]})"
-    return json.loads(lines[-1]), None
+    return harness.run_blender(BLENDER_SCRIPT, str(path), action, str(frames))
 
 
 def random_chain_rig(num_nodes: int, seed: int = 0):

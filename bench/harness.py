@@ -229,6 +229,29 @@ def torch_or_none():
     return torch
 
 
+def run_blender(script: str, *args: str, timeout: float = 900):
+    """Run ``script`` (Python source using bpy) in Blender's interpreter ($WARPSKIN_BPY_PYTHON,
+    else this one), its arguments last on the command line; returns (the JSON object of its
+    last line that starts with "{", None) or (None, why it did not run). Blender is a peer
+    to measure against, never a dependency."""
+    import subprocess
+    import tempfile
+
+    python = os.environ.get("WARPSKIN_BPY_PYTHON", sys.executable)
+    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
+        f.write(script)
+    try:
+        r = subprocess.run([python, f.name, *args], capture_output=True, text=True, timeout=timeout)
+    except (OSError, subprocess.TimeoutExpired) as err:
+        return None, f"Blender peer did not run: {err}"
+    finally:
+        os.unlink(f.name)
+    lines = [line for line in r.stdout.splitlines() if line.startswith("{")]
+    if r.returncode or not lines:
+        return None, f"Blender peer unavailable ({python}: {(r.stderr.strip().splitlines() or ['no output'])[-1][:120]})"
+    return json.loads(lines[-1]), None
+
+
 def load(name):
     """A shared character by folder or file name, its loading warnings silenced."""
     with warnings.catch_warnings():
