@@ -9,6 +9,9 @@ frame):
   the (L, n) vec3 output layout, with plain vec3 stores (three 4-byte stores, 12-byte
   stride across a warp) and with store_vec3_coalesced below (a warp's 32 points as
   24 128-bit stores, gathered by shuffles).
+- "traffic + row loads": the traffic-only kernel plus packed4 LBS's 12 transform-row loads
+  per vertex and frame, summed without the blend's multiplies: where it lands between the
+  traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back.
 - packed4 LBS and DQS as dispatched (plain store) and a copy of each with the
   coalesced store, from the same inputs; their outputs are compared. The coalesced
   store lives here, not in kernels/packed.py, until a GPU run shows it compiles and wins.
@@ -97,6 +100,22 @@ def traffic_only(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.in
 
 
 @wp.kernel(enable_backward=False)
+def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                          rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """traffic_only's loads and stores plus skin_lbs_packed4's 12 row loads per frame, added up."""
+    n = bone_ids.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, rows.shape[0])
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i] * (w[0] + w[1] + w[2] + w[3])
+    for frame in range(first, last):
+        total = wp.vec4(0.0)
+        for r in range(3):
+            total += (kp.load_vec4(rows, frame, 3 * b[0] + r) + kp.load_vec4(rows, frame, 3 * b[1] + r)
+                      + kp.load_vec4(rows, frame, 3 * b[2] + r) + kp.load_vec4(rows, frame, 3 * b[3] + r))
+        posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
+
+
+@wp.kernel(enable_backward=False)
 def lbs_packed4_coalesced_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
                             rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
     """kernels/packed.skin_lbs_packed4 (shared rest points) with the coalesced store."""
@@ -146,6 +165,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     rows = [
         ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
         ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
+        ("traffic + row loads, plain vec3 stores", lambda: dev.launch(traffic_and_row_loads, tiles, [rest, ids, w, packed, T], [out], device=device), None),
         ("lbs packed4, plain store", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
         ("lbs packed4, coalesced store", lambda: dev.launch(lbs_packed4_coalesced_store, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
         ("dqs packed4, plain store", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
