@@ -172,6 +172,27 @@ def test_blend_with_neighbours_against_a_dense_loop(rng):
         blend_with_neighbours(mesh, W[:-1])
 
 
+def test_blend_with_neighbours_on_fox_against_a_dense_loop():
+    """Fox's welded surface (coarse, with obtuse corners) and its harmonic weights: the
+    default auto_weights equals the dense loop's blend of auto_weights(blend=0)."""
+    import warpskin as ws
+    from warpskin.character import load_gltf_character
+
+    path = SHARED_DATA / "gltf" / "Fox.glb"
+    if not path.is_file():
+        pytest.skip(f"{path} not present")
+    c = load_gltf_character(path)
+    welded, vertex_map, representatives = ws.mesh.weld(c.mesh)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        harmonic = auto_weights(c.mesh, c.skeleton, blend=0)[representatives]
+        blended = auto_weights(c.mesh, c.skeleton)
+    average = clamped_cotangent_average(welded.vertices, welded.faces, harmonic)
+    expected = (1 - NEIGHBOUR_BLEND) * harmonic + NEIGHBOUR_BLEND * average
+    np.testing.assert_allclose(blended, expected[vertex_map], atol=1e-12)
+    assert np.abs(blended - harmonic[vertex_map]).max() > 0.1  # the blend moved weights
+
+
 def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
     """An L-shaped tube of an arm, a forearm and a hand: the free vertices at the elbow
     are held at exactly 1/2 and 1/2 by the harmonic solve (blend=0); every weight stays in
