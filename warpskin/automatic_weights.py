@@ -351,11 +351,14 @@ def blend_with_neighbours(mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND
         return W
     i, j, half_cotangents, _ = cotangent_edges(mesh.vertices, mesh.faces)
     w = np.maximum(half_cotangents, 0.0)
-    # only a vertex next to a different row moves (most of a handle keeps its 1). Rows are
-    # compared by their projection on a fixed direction: equal rows project equally,
-    # different ones (almost surely) do not
-    signature = W @ (1.0 + np.sqrt(np.arange(2, W.shape[1] + 2)) % 1.0)
-    differs = (signature[i] != signature[j]) & (w > 0)
+    # only a vertex next to a different row moves (most of a handle keeps its 1): the average
+    # is computed there alone. Rows of at most one nonzero (a handle's) are compared by that
+    # entry's column and value; any other row counts as different from its neighbours'
+    simple = np.count_nonzero(W, axis=1) <= 1
+    column = np.argmax(W != 0, axis=1)
+    value = W[np.arange(n), column]
+    same = simple[i] & simple[j] & (column[i] == column[j]) & (value[i] == value[j])
+    differs = ~same & (w > 0)
     moving = np.zeros(n, dtype=bool)
     moving[i[differs]] = True
     moving[j[differs]] = True
