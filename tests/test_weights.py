@@ -156,6 +156,21 @@ def test_bone_without_handles_warns():
     np.testing.assert_array_equal(W[:, 2], 0)
 
 
+@pytest.mark.parametrize("laplacian", ["cotan", "intrinsic"])
+def test_solver_takes_the_cotangent_edges_at_hand(laplacian):
+    """Edges passed in (as auto_weights shares them) give the same weights; another
+    mesh's edges are refused."""
+    from warpskin.operators import cotangent_edges
+
+    c = demo_character(segments=10, rings=12)
+    own = HarmonicSolver(c.mesh, c.handles, num_bones=3, laplacian=laplacian).solve()
+    edges = cotangent_edges(c.mesh.vertices, c.mesh.faces)
+    given = HarmonicSolver(c.mesh, c.handles, num_bones=3, laplacian=laplacian, edges=edges).solve()
+    np.testing.assert_array_equal(given, own)
+    with pytest.raises(ValueError, match="cotangent_edges"):
+        HarmonicSolver(c.mesh, c.handles, num_bones=3, edges=cotangent_edges(c.mesh.vertices, c.mesh.faces[:-1]))
+
+
 def test_resolve_with_other_boundary_values():
     c = demo_character(segments=10, rings=12)
     solver = HarmonicSolver(c.mesh, c.handles, num_bones=3)

@@ -41,7 +41,7 @@ import scipy.sparse as sp
 
 from .handles import handles_by_distance, segment_distances, select_handles
 from .mesh import Mesh, weld
-from .operators import cotangent_edges
+from .operators import CotangentEdges, cotangent_edges
 from .skeleton import Skeleton
 from .weights import HarmonicSolver
 from .winding import winding_numbers
@@ -334,13 +334,14 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     return handles, placed + merged.tolist(), JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep])
 
 
-def blend_with_neighbours(mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND) -> np.ndarray:
+def blend_with_neighbours(mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND, edges: CotangentEdges | None = None) -> np.ndarray:
     """(n, K) float64 ``weights`` (n, K) of ``mesh`` (n vertices) with each row moved
     ``share`` (in [0, 1]) of the way to the average of its neighbours' rows, an edge
     weighing the cotangents of the corners facing it, each clamped at zero (a corner over
     90 degrees gives none). No weight is negative, so each new row is a convex combination
     of rows: weights stay in [0, 1] and rows keep their sums. A vertex without a neighbour
-    of positive weight keeps its row."""
+    of positive weight keeps its row. ``edges``: the mesh's :func:`cotangent_edges`, if at
+    hand."""
     W = np.array(weights, dtype=np.float64)
     if not 0.0 <= share <= 1.0:
         raise ValueError(f"share must lie in [0, 1], found {share}")
@@ -349,7 +350,7 @@ def blend_with_neighbours(mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND
         raise ValueError(f"weights: expected ({n}, K) rows, one per vertex, found {W.shape}")
     if share == 0.0 or W.size == 0 or mesh.faces.size == 0:
         return W
-    i, j, half_cotangents, _ = cotangent_edges(mesh.vertices, mesh.faces)
+    i, j, half_cotangents, _ = cotangent_edges(mesh.vertices, mesh.faces) if edges is None else edges
     w = np.maximum(half_cotangents, 0.0)
     # only a vertex next to a different row moves (most of a handle keeps its 1): the average
     # is computed there alone. Rows of at most one nonzero (a handle's) are compared by that
@@ -414,18 +415,19 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     h, weightless_by_design, joints = _welded_handles(welded, skeleton, handles, factor, margin)
     held = h.copy()
     held[joints.vertices] = joints.parents  # constrained; their values are set below
+    edges = cotangent_edges(welded.vertices, welded.faces)  # for the solve and the blend
     with warnings.catch_warnings():
         # bones outside the mesh get no handle by design; say it once, below, in our words
         warnings.filterwarnings("ignore", message="bones without handle vertices")
         solver = HarmonicSolver(welded, held, num_bones=skeleton.num_bones, skeleton=skeleton, unhandled="nearest",
-                                laplacian=laplacian)
+                                laplacian=laplacian, edges=edges)
     boundary = solver.boundary_values()
     # a joint vertex is held at half of each of its two bones
     rows = np.searchsorted(solver.constrained, joints.vertices)
     boundary[rows] = 0.0
     boundary[rows, joints.parents] = 0.5
     boundary[rows, joints.children] = 0.5
-    W = blend_with_neighbours(welded, solver.solve(boundary, progress=progress), share=blend)
+    W = blend_with_neighbours(welded, solver.solve(boundary, progress=progress), share=blend, edges=edges)
     # a placement root's or a merged co-headed bone's zero column is by design (step 2), not worth a warning
     unused = np.setdiff1d(np.flatnonzero(~W.any(axis=0)), weightless_by_design)
     if unused.size:

@@ -14,8 +14,8 @@ import scipy.sparse as sp
 
 from .character import validate_handles
 from .mesh import Mesh
-from .operators import (barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks, face_pieces,
-                        intrinsic_delaunay_edges)
+from .operators import (CotangentEdges, barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks,
+                        face_pieces, intrinsic_delaunay_edges)
 from .sparse_solve import cholesky, superlu_spd
 
 UNHANDLED_CHOICES = ("auto", "error", "nearest")
@@ -93,6 +93,8 @@ class HarmonicSolver:
         "superlu" (warpskin.sparse_solve)
     laplacian : "cotan" (default) or "intrinsic" (see LAPLACIANS and
         :func:`warpskin.operators.intrinsic_delaunay_edges`)
+    edges : the mesh's :func:`warpskin.operators.cotangent_edges`, if already at hand
+        (computed here when None)
 
     Attributes: ``constrained`` (c,) vertex ids with fixed values (handle
     vertices and vertices of attached pieces), ``free`` the rest, and
@@ -100,7 +102,7 @@ class HarmonicSolver:
     """
 
     def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
-                 engine: str = "cholesky", laplacian: str = "cotan"):
+                 engine: str = "cholesky", laplacian: str = "cotan", edges: CotangentEdges | None = None):
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, found {engine!r}")
         if laplacian not in LAPLACIANS:
@@ -124,7 +126,10 @@ class HarmonicSolver:
         # boundary values: bone id per constrained vertex (attached pieces included)
         bone_of = self.handles.copy()
         # one cotangent pass: it also tells the pieces which faces are degenerate
-        edges = cotangent_edges(mesh.vertices, mesh.faces)
+        if edges is None:
+            edges = cotangent_edges(mesh.vertices, mesh.faces)
+        elif edges.rows.shape != (3 * mesh.num_faces,):
+            raise ValueError(f"edges: expected the {3 * mesh.num_faces} entries of this mesh's cotangent_edges, found {edges.rows.shape}")
         self.attachments = attach_orphan_pieces(mesh, bone_of, edges, unhandled, skeleton)
         self.empty_bones = np.setdiff1d(np.arange(K), bone_of[bone_of >= 0])
         if self.empty_bones.size:
