@@ -421,6 +421,8 @@ def test_auto_weights_rejects_unknown_rule():
     c = load_shared("cylinder")
     with pytest.raises(ValueError, match="handles must be one of"):
         auto_weights(c.mesh, c.skeleton, handles="heat")
+    with pytest.raises(ValueError, match="blend must lie in"):
+        auto_weights(c.mesh, c.skeleton, blend=-0.1)
 
 
 def test_child_counts_against_a_loop(rng):

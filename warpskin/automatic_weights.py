@@ -411,6 +411,8 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     blend : step 4's share (:func:`blend_with_neighbours`); 0 leaves the harmonic weights
     progress : called with the number of bones solved, as for harmonic_weights
     """
+    if not 0.0 <= blend <= 1.0:
+        raise ValueError(f"blend must lie in [0, 1], found {blend}")
     welded, vertex_map, _ = weld(mesh)
     h, weightless_by_design, joints = _welded_handles(welded, skeleton, handles, factor, margin)
     held = h.copy()
