@@ -118,8 +118,7 @@ def blender_bone_heat(c, path: Path):
     return (W[match], info["version"]), None
 
 
-def bench_blender_heat(name):
-    c = ws.load_character(harness.SHARED / "gltf" / name)
+def bench_blender_heat(name, c):
     result, why = blender_bone_heat(c, harness.SHARED / "gltf" / name)
     if why:
         print(f"note: Blender bone heat on {name} skipped: {why}", file=sys.stderr)
@@ -129,33 +128,35 @@ def bench_blender_heat(name):
     unweighted = total <= 0
     # Blender's armature modifier normalizes each row and leaves an unweighted vertex at rest
     W = np.where(unweighted[:, None], 0.0, W / np.where(unweighted, 1.0, total)[:, None])
-    W[unweighted, 0] = 1.0  # placeholder rows, put back at rest below
-    out = []
-    for animation in c.animations:
-        a = ws.animate(c, animation=animation, weights=c.weights, dtype=np.float32)
-        b = ws.animate(c, animation=animation, weights=W, dtype=np.float32)
-        b[:, unweighted] = c.mesh.vertices[unweighted]
-        out.append((np.linalg.norm(a - b, axis=-1) / c.mesh.size).ravel())
-    d = np.concatenate(out)
+    W[unweighted, 0] = 1.0  # placeholder rows (LBS needs weights); those vertices are held at rest
+    d = distances_to_artist(c, W, at_rest=unweighted)
     frames = sum(len(frame_times(c.clip(a))) for a in c.animations)
     harness.record(device="cpu", case=f"{name}, all animations", method=f"Blender {version} bone heat (peer)", vertices=c.mesh.num_vertices,
                    bones=c.skeleton.num_bones, frames=frames, ms_per_frame=None,
-                   note=f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
-                        f"of the size; {unweighted.sum()} of {len(W)} vertices unweighted (left at rest, as Blender plays them)")
+                   note=f"{distance_note(d)}; {unweighted.sum()} of {len(W)} vertices unweighted (left at rest, as Blender plays them)")
 
 
-def distances_to_artist(c, W):
-    """(all frames x vertices,) |LBS(W) - LBS(artist)| / size over every animation."""
+def distances_to_artist(c, W, *, at_rest=None):
+    """(all frames x vertices,) |LBS(W) - LBS(artist)| / size over every animation;
+    ``at_rest`` (n,) bool: vertices that stay at their rest position instead (their rows
+    of W are not used)."""
     out = []
     for name in c.animations:
         a = ws.animate(c, animation=name, weights=c.weights, dtype=np.float32)
         b = ws.animate(c, animation=name, weights=W, dtype=np.float32)
+        if at_rest is not None:
+            b[:, at_rest] = c.mesh.vertices[at_rest]
         out.append((np.linalg.norm(a - b, axis=-1) / c.mesh.size).ravel())
     return np.concatenate(out)
 
 
-def bench_gltf(name):
-    c = ws.load_character(harness.SHARED / "gltf" / name)
+def distance_note(d) -> str:
+    """The mean, p99 and max of distances_to_artist, for a row's note."""
+    return (f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
+            f"of the size")
+
+
+def bench_gltf(name, c):
     frames = sum(len(frame_times(c.clip(a))) for a in c.animations)
     for rule in ("inside", "nearest"):
         start = time.perf_counter()
@@ -164,15 +165,13 @@ def bench_gltf(name):
         d = distances_to_artist(c, W)
         harness.record(device="cpu", case=f"{name}, all animations", method=f"auto_weights(handles={rule!r})", vertices=c.mesh.num_vertices,
                        bones=c.skeleton.num_bones, frames=frames, ms_per_frame=None,
-                       note=f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
-                            f"of the size; weights in [{W.min():.3g}, {W.max():.12g}]; {seconds:.3g} s")
+                       note=f"{distance_note(d)}; weights in [{W.min():.3g}, {W.max():.12g}]; {seconds:.3g} s")
 
 
-def bench_artist_handles(name, thresholds=(0.99, 0.9)):
+def bench_artist_handles(name, c, thresholds=(0.99, 0.9)):
     """Harmonic weights with handles taken from the artist weights themselves (each vertex
     whose largest artist weight is >= t, held at that bone), the same welded intrinsic
     solve as auto_weights: the artist's own cores as handles, for comparison."""
-    c = ws.load_character(harness.SHARED / "gltf" / name)
     welded, vertex_map, representatives = weld(c.mesh)
     artist = c.weights[representatives]
     for t in thresholds:
@@ -182,8 +181,7 @@ def bench_artist_handles(name, thresholds=(0.99, 0.9)):
         d = distances_to_artist(c, W)
         harness.record(device="cpu", case=f"{name}, all animations", method=f"harmonic weights, artist handles (w >= {t})",
                        vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones, ms_per_frame=None,
-                       note=f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
-                            f"of the size; {100 * np.mean(h >= 0):.3g}% of the welded vertices held")
+                       note=f"{distance_note(d)}; {100 * np.mean(h >= 0):.3g}% of the welded vertices held")
 
 
 def bench_jaccard(name):
@@ -242,10 +240,11 @@ def main():
     warnings.simplefilter("ignore")  # bones without weight are reported by the rows
     print(harness.TABLE_HEADER)
     for name in ("Fox.glb", "Soldier.glb"):
-        bench_gltf(name)
+        c = ws.load_character(harness.SHARED / "gltf" / name)
+        bench_gltf(name, c)
         if not args.no_blender:
-            bench_blender_heat(name)
-        bench_artist_handles(name)
+            bench_blender_heat(name, c)
+        bench_artist_handles(name, c)
     for name in ("hand", "context-aware", "cylinder"):
         bench_jaccard(name)
     soldier = ws.load_character(harness.SHARED / "gltf" / "Soldier.glb")

@@ -111,10 +111,10 @@ CO_HEADED_RADII = 3.0
 #: and 0.220 / 1.93 / 5.87; 0.5: 0.278 / 2.77 / 6.77 and 0.208 / 1.85 / 4.28; 0.75: 0.293 /
 #: 2.72 / 6.75 and 0.204 / 1.83 / 4.06; 1: 0.315 / 2.81 / 6.72 and 0.202 / 1.79 / 4.00. The
 #: intrinsic Delaunay Laplacian's weights gave the same rows within 0.1% of the size (0.5:
-#: Fox p99 2.86) at twice the cost (0.67 s vs 0.26 s on the 306k-vertex hand); uniform
+#: Fox p99 2.86) at twice the cost (0.67 s vs 0.32 s on the 306k-vertex hand, profiled); uniform
 #: weights spread Fox's coarse, uneven triangles (0.5: 0.367 / 3.09 / 7.91); an implicit heat
 #: step at a fixed share of the size (0.02: Fox 0.309 / 2.87 / 6.81, Soldier 0.248 / 1.51 /
-#: 3.38) factors the whole mesh (12 s on the 306k-vertex hand, against 2 s for the weights)
+#: 3.38) factors the whole mesh (12 s on the 306k-vertex hand, against 2.5 s for the weights)
 NEIGHBOUR_BLEND = 0.5
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
