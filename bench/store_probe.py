@@ -12,14 +12,22 @@ frame):
 - "traffic + row loads": the traffic-only kernel plus packed4 LBS's 12 transform-row loads
   per vertex and frame, summed without the blend's multiplies: where it lands between the
   traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back.
-- packed4 LBS and DQS as dispatched (plain store) and a copy of each with the
-  coalesced store, from the same inputs; their outputs are compared. The coalesced
-  store lives here, not in kernels/packed.py, until a GPU run shows it compiles and wins.
+- packed4 LBS and DQS as dispatched (read-only ld.global.nc row loads), LBS with the
+  plain loads it had before (which the compiler may not hoist above the previous frame's
+  store), and both kernels two frames a step (a frame's loads issued before the other
+  frame's store in program order), from the same inputs; their outputs are compared.
+- "registers": per kernel, the registers per thread and the local (spill) bytes read from
+  the compiled CUDA modules through the driver, and the warps per SM that leaves at
+  Warp's 256-thread blocks: the occupancy behind each row.
+
+The coalesced store (store_vec3_coalesced) made the real kernels slower on an H200
+(bench/results/2026-12-17-h200-store-probe.txt) and stays here, for the traffic rows.
 
     python bench/store_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
 """
 from __future__ import annotations
 
+import ctypes
 import sys
 from pathlib import Path
 
@@ -35,7 +43,6 @@ import warpskin as ws  # noqa: E402
 from warpskin import device as dev  # noqa: E402
 from warpskin.kernels import packed as kp  # noqa: E402
 from warpskin.kernels.indexing import frame_tile  # noqa: E402
-from warpskin.kernels.quaternion import blended_dual_quat_transform_point  # noqa: E402
 from warpskin.kernels.skinning import four_influences  # noqa: E402
 from warpskin.skinning import PACKED_FRAMES_PER_THREAD  # noqa: E402
 
@@ -110,46 +117,123 @@ def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dt
     for frame in range(first, last):
         total = wp.vec4(0.0)
         for r in range(3):
-            total += (kp.load_vec4(rows, frame, 3 * b[0] + r) + kp.load_vec4(rows, frame, 3 * b[1] + r)
-                      + kp.load_vec4(rows, frame, 3 * b[2] + r) + kp.load_vec4(rows, frame, 3 * b[3] + r))
+            total += (kp.load_lbs_row(rows, frame, b[0], r) + kp.load_lbs_row(rows, frame, b[1], r)
+                      + kp.load_lbs_row(rows, frame, b[2], r) + kp.load_lbs_row(rows, frame, b[3], r))
         posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    struct alignas(16) Packed4 { float x, y, z, w; };
+    const Packed4 p = reinterpret_cast<const Packed4*>(rows.data)[frame * rows.shape[1] + 3 * bone + r];
+    return wp::vec4(p.x, p.y, p.z, p.w);
+#else
+    return rows.data[frame * rows.shape[1] + 3 * bone + r];
+#endif
+""")
+def load_lbs_row_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, r: int) -> wp.vec4:
+    """kernels/packed.load_lbs_row as it was before 2026-12-17: a plain (coherent) 128-bit load,
+    which the compiler may not move above an earlier store."""
+    ...
+
+
+@wp.func
+def lbs_point_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, v: wp.vec3):
+    p = wp.vec4(v[0], v[1], v[2], 1.0)
+    out = wp.vec3()
+    for r in range(3):
+        row = (w[0] * load_lbs_row_coherent(rows, frame, b[0], r) + w[1] * load_lbs_row_coherent(rows, frame, b[1], r)
+               + w[2] * load_lbs_row_coherent(rows, frame, b[2], r) + w[3] * load_lbs_row_coherent(rows, frame, b[3], r))
+        out[r] = wp.dot(row, p)
+    return out
+
+
 @wp.kernel(enable_backward=False)
-def lbs_packed4_coalesced_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                            rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) with the coalesced store."""
+def lbs_packed4_coherent_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                               rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_lbs_packed4 (shared rest points) with plain row loads."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
     v = rest[i]
-    p = wp.vec4(v[0], v[1], v[2], 1.0)
     for frame in range(first, last):
-        store_vec3_coalesced(posed, frame * n + i, wp.vec3(wp.dot(kp.blend_row(rows, frame, 0, b, w), p), wp.dot(kp.blend_row(rows, frame, 1, b, w), p),
-                                                           wp.dot(kp.blend_row(rows, frame, 2, b, w), p)))
+        posed[frame * n + i] = lbs_point_coherent(rows, frame, b, w, v)
 
 
 @wp.kernel(enable_backward=False)
-def dqs_packed4_coalesced_store(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                            dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int,
-                            frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_dqs_packed4 (shared rest points) with the coalesced store."""
+def lbs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                           rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_lbs_packed4 (shared rest points) two frames a step: 24 row loads
+    in flight before the two stores."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i]
+    frame = first
+    while frame + 1 < last:
+        a = kp.lbs_point(rows, frame, b, w, v)
+        c = kp.lbs_point(rows, frame + 1, b, w, v)
+        posed[frame * n + i] = a
+        posed[(frame + 1) * n + i] = c
+        frame += 2
+    if frame < last:
+        posed[frame * n + i] = kp.lbs_point(rows, frame, b, w, v)
+
+
+@wp.kernel(enable_backward=False)
+def dqs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                           dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int,
+                           frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_dqs_packed4 (shared rest points) two frames a step."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
     v = rest[i]
-    for frame in range(first, last):
-        r0 = kp.load_quat(dual_real, frame, b[0])
-        r1 = kp.load_quat(dual_real, frame, b[1])
-        r2 = kp.load_quat(dual_real, frame, b[2])
-        r3 = kp.load_quat(dual_real, frame, b[3])
-        s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
-        s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
-        s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
-        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-        dual = (w[0] * kp.load_quat(dual_dual, frame, b[0]) + s1 * kp.load_quat(dual_dual, frame, b[1])
-                + s2 * kp.load_quat(dual_dual, frame, b[2]) + s3 * kp.load_quat(dual_dual, frame, b[3]))
-        store_vec3_coalesced(posed, frame * n + i, blended_dual_quat_transform_point(real, dual, v))
+    frame = first
+    while frame + 1 < last:
+        a = kp.dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, v)
+        c = kp.dqs_point(dual_real, dual_dual, frame + 1, b, w, hemisphere_check, v)
+        posed[frame * n + i] = a
+        posed[(frame + 1) * n + i] = c
+        frame += 2
+    if frame < last:
+        posed[frame * n + i] = kp.dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, v)
+
+
+CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, CU_FUNC_ATTRIBUTE_NUM_REGS = 3, 4  # the driver API's CUfunction_attribute
+REGISTERS_RECORDED: set[str] = set()
+
+
+def record_registers(device, module_names, kernel_names, threads_per_block=256):
+    """A "registers" row per kernel of kernel_names found in the compiled CUDA modules
+    (Warp's kernel cache, PTX or CUBIN) of the named Warp modules, loaded again through
+    the driver: registers per thread, local (spill) bytes, warps per SM they allow."""
+    cuda = ctypes.CDLL("libcuda.so.1")
+    cuda.cuCtxSetCurrent(ctypes.c_void_p(device.context))
+    for module_name in module_names:
+        for path in sorted(Path(wp.config.kernel_cache_dir).glob(f"wp_{module_name}_*/*")):
+            module = ctypes.c_void_p()
+            if path.suffix not in (".ptx", ".cubin") or cuda.cuModuleLoad(ctypes.byref(module), str(path).encode()) != 0:
+                continue
+            count = ctypes.c_uint()
+            cuda.cuModuleGetFunctionCount(ctypes.byref(count), module)
+            functions = (ctypes.c_void_p * count.value)()
+            cuda.cuModuleEnumerateFunctions(functions, count, module)
+            for function in functions:
+                name = ctypes.c_char_p()
+                cuda.cuFuncGetName(ctypes.byref(name), ctypes.c_void_p(function))
+                kernel = next((k for k in kernel_names if name.value.decode().startswith(k + "_") and name.value.decode().endswith("_forward")), None)
+                if kernel is None:
+                    continue
+                registers, local_bytes = ctypes.c_int(), ctypes.c_int()
+                cuda.cuFuncGetAttribute(ctypes.byref(registers), CU_FUNC_ATTRIBUTE_NUM_REGS, ctypes.c_void_p(function))
+                cuda.cuFuncGetAttribute(ctypes.byref(local_bytes), CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, ctypes.c_void_p(function))
+                # registers are allotted 8 per thread at a time; an SM has 65,536 and holds 64 warps at most
+                blocks = min(65536 // (-(-registers.value // 8) * 8 * threads_per_block), 2048 // threads_per_block)
+                harness.record(device=str(device), case="registers", method=kernel,
+                               note=f"{registers.value} registers per thread, {local_bytes.value} local bytes, "
+                                    f"{blocks * threads_per_block // 32} warps per SM at {threads_per_block}-thread blocks ({path.parent.name}/{path.name})")
+            cuda.cuModuleUnload(module)
 
 
 def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
@@ -166,15 +250,18 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
         ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
         ("traffic + row loads, plain vec3 stores", lambda: dev.launch(traffic_and_row_loads, tiles, [rest, ids, w, packed, T], [out], device=device), None),
-        ("lbs packed4, plain store", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-        ("lbs packed4, coalesced store", lambda: dev.launch(lbs_packed4_coalesced_store, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-        ("dqs packed4, plain store", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
-                                                        device=device), "dqs"),
-        ("dqs packed4, coalesced store", lambda: dev.launch(dqs_packed4_coalesced_store, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
-                                                            device=device), "dqs"),
+        ("lbs packed4, as dispatched", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+        ("lbs packed4, coherent row loads (before)", lambda: dev.launch(lbs_packed4_coherent_loads, tiles, [rest, ids, w, packed, T], [out],
+                                                                        device=device), "lbs"),
+        ("lbs packed4, two frames a step", lambda: dev.launch(lbs_packed4_two_frames, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+        ("dqs packed4, as dispatched", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
+                                                          device=device), "dqs"),
+        ("dqs packed4, two frames a step", lambda: dev.launch(dqs_packed4_two_frames, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
+                                                              [out], device=device), "dqs"),
     ]
     reference = {}
     for label, fn, method in rows:
+        out.zero_()  # a kernel that writes nothing must not inherit the previous row's output
         try:
             sec = harness.timeit(fn, device=device, inner=harness.STREAMED_LAUNCHES)
         except Exception as error:  # a kernel that does not build on this warp-lang: say so, time the others
@@ -185,12 +272,20 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         note = f"{1e3 * sec:.3g} ms for all {L} frames, {T} frames per thread"
         key = method or label.split(",")[0]
         if key in reference:
-            note += f"; max diff from the plain store {np.abs(result - reference[key]).max():.1e}"
+            note += f"; max diff from the first {key} row {np.abs(result - reference[key]).max():.1e}"
         else:
             reference[key] = result
         gbs = nbytes / sec / 1e9
         harness.record(device=str(device), case="synthetic, coherent bones", method=label, vertices=n, bones=K, frames=L,
                        ms_per_frame=1e3 * sec / L, gb_per_s=gbs, pct_copy=harness.RESULTS.pct_copy(device, gbs), note=note)
+    if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
+        REGISTERS_RECORDED.add(str(device))
+        try:
+            record_registers(wp.get_device(device), ["store_probe", "warpskin.kernels.packed"],
+                             ["traffic_only", "traffic_and_row_loads", "lbs_packed4_coherent_loads", "lbs_packed4_two_frames",
+                              "dqs_packed4_two_frames", "skin_lbs_packed4", "skin_dqs_packed4"])
+        except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
+            harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 
 
 if __name__ == "__main__":

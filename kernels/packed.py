@@ -5,9 +5,9 @@ are bound by load instructions, not by memory. Per vertex and frame, 4 influence
 gather 4 x 12 floats of bone transform (mat33 + vec3), and Warp's vectors carry no
 16-byte alignment, so each float is its own load: 48 loads to write 12 bytes. Here a
 bone's LBS transform is 3 rows (R_r0, R_r1, R_r2, t_r) of a vec4 array and its dual
-quaternion two quats, read through :func:`load_vec4` / :func:`load_quat`, which issue
-one 128-bit load per row on CUDA (12 loads per vertex and frame for LBS, 8 for DQS)
-and a plain load on the CPU. They are native snippets, so they live apart: were a
+quaternion two quats, read through :func:`load_lbs_row` / :func:`load_quat`, which issue
+one 128-bit read-only load per row on CUDA (12 loads per vertex and frame for LBS, 8
+for DQS) and a plain load on the CPU. They are native snippets, so they live apart: were a
 toolkit to reject them, only this module would fail to build.
 
 Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
@@ -23,29 +23,43 @@ from .skinning import four_influences
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-    struct alignas(16) Packed4 { float x, y, z, w; };
-    const Packed4 p = reinterpret_cast<const Packed4*>(rows.data)[row * rows.shape[1] + col];
-    return wp::vec4(p.x, p.y, p.z, p.w);
+    // ld.global.nc: a read-only load with no memory clobber, so the compiler may issue
+    // the next frame's rows before this frame's store (a plain load may not pass a store
+    // that could alias it). The row offset is an immediate, as a plain load's would be:
+    // r is a constant where blend_row unrolls, so two of the branches fold away.
+    const float* p = reinterpret_cast<const float*>(rows.data + (frame * rows.shape[1] + 3 * bone));
+    float x, y, z, w;
+    if (r == 0) {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    } else if (r == 1) {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4+16];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    } else {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4+32];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    }
+    return wp::vec4(x, y, z, w);
 #else
-    return rows.data[row * rows.shape[1] + col];
+    return rows.data[frame * rows.shape[1] + 3 * bone + r];
 #endif
 """)
-def load_vec4(rows: wp.array2d(dtype=wp.vec4), row: int, col: int) -> wp.vec4:
-    """rows[row, col] of a contiguous (L, m) vec4 array, in one 128-bit load on CUDA."""
+def load_lbs_row(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, r: int) -> wp.vec4:
+    """rows[frame, 3 bone + r] (r in 0..2) of a contiguous (L, 3K) vec4 array, in one
+    128-bit read-only load on CUDA (rows must not change during the kernel)."""
     ...
 
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-    struct alignas(16) Packed4 { float x, y, z, w; };
-    const Packed4 p = reinterpret_cast<const Packed4*>(quats.data)[row * quats.shape[1] + col];
-    return wp::quat(p.x, p.y, p.z, p.w);
+    const float* p = reinterpret_cast<const float*>(quats.data + (row * quats.shape[1] + col));
+    float x, y, z, w;
+    asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    return wp::quat(x, y, z, w);
 #else
     return quats.data[row * quats.shape[1] + col];
 #endif
 """)
 def load_quat(quats: wp.array2d(dtype=wp.quat), row: int, col: int) -> wp.quat:
-    """quats[row, col] of a contiguous (L, K) quat array, in one 128-bit load on CUDA."""
+    """quats[row, col] of a contiguous (L, K) quat array, in one 128-bit read-only load on
+    CUDA (quats must not change during the kernel)."""
     ...
 
 
@@ -66,8 +80,16 @@ def pack_lbs_rows(
 @wp.func
 def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, w: wp.vec4):
     """Row r of sum_j w_j [M_j | t_j] over 4 influences (ids b, weights w)."""
-    return (w[0] * load_vec4(rows, frame, 3 * b[0] + r) + w[1] * load_vec4(rows, frame, 3 * b[1] + r)
-            + w[2] * load_vec4(rows, frame, 3 * b[2] + r) + w[3] * load_vec4(rows, frame, 3 * b[3] + r))
+    return (w[0] * load_lbs_row(rows, frame, b[0], r) + w[1] * load_lbs_row(rows, frame, b[1], r)
+            + w[2] * load_lbs_row(rows, frame, b[2], r) + w[3] * load_lbs_row(rows, frame, b[3], r))
+
+
+@wp.func
+def lbs_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, v: wp.vec3):
+    """LBS of rest point v in one frame: 12 row loads, 60 multiply-adds."""
+    p = wp.vec4(v[0], v[1], v[2], 1.0)
+    return wp.vec3(wp.dot(blend_row(rows, frame, 0, b, w), p), wp.dot(blend_row(rows, frame, 1, b, w), p),
+                   wp.dot(blend_row(rows, frame, 2, b, w), p))
 
 
 @wp.kernel(enable_backward=False)
@@ -84,17 +106,14 @@ def skin_lbs_packed4(
     read once per tile into registers; per frame 12 row loads and one store."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
     n = bone_ids.shape[0]
-    shared_rest = rest.shape[0] == n
     b, w = four_influences(bone_ids, weights, i)
-    v = rest[i]
-    for frame in range(first, last):
-        if not shared_rest:
-            v = rest[frame * n + i]
-        p = wp.vec4(v[0], v[1], v[2], 1.0)
-        x = wp.dot(blend_row(rows, frame, 0, b, w), p)
-        y = wp.dot(blend_row(rows, frame, 1, b, w), p)
-        z = wp.dot(blend_row(rows, frame, 2, b, w), p)
-        posed[frame * n + i] = wp.vec3(x, y, z)
+    if rest.shape[0] == n:  # one rest shape for all frames: no branch inside the frame loop
+        v = rest[i]
+        for frame in range(first, last):
+            posed[frame * n + i] = lbs_point(rows, frame, b, w, v)
+    else:
+        for frame in range(first, last):
+            posed[frame * n + i] = lbs_point(rows, frame, b, w, rest[frame * n + i])
 
 
 @wp.func
@@ -103,6 +122,23 @@ def signed_weight(w: float, r: wp.quat, pivot: wp.quat, hemisphere_check: int):
     if hemisphere_check != 0:
         return w * wp.sign(wp.dot(r, pivot))
     return w
+
+
+@wp.func
+def dqs_point(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, b: wp.vec4i, w: wp.vec4,
+              hemisphere_check: int, v: wp.vec3):
+    """DQS of rest point v in one frame (b[0] the pivot): 8 quaternion loads."""
+    r0 = load_quat(dual_real, frame, b[0])
+    r1 = load_quat(dual_real, frame, b[1])
+    r2 = load_quat(dual_real, frame, b[2])
+    r3 = load_quat(dual_real, frame, b[3])
+    s1 = signed_weight(w[1], r1, r0, hemisphere_check)
+    s2 = signed_weight(w[2], r2, r0, hemisphere_check)
+    s3 = signed_weight(w[3], r3, r0, hemisphere_check)
+    real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
+    dual = (w[0] * load_quat(dual_dual, frame, b[0]) + s1 * load_quat(dual_dual, frame, b[1])
+            + s2 * load_quat(dual_dual, frame, b[2]) + s3 * load_quat(dual_dual, frame, b[3]))
+    return blended_dual_quat_transform_point(real, dual, v)
 
 
 @wp.kernel(enable_backward=False)
@@ -121,20 +157,11 @@ def skin_dqs_packed4(
     frame 8 quaternion loads and one store."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
-    shared_rest = rest.shape[0] == n
     b, w = four_influences(bone_ids, weights, i)
-    v = rest[i]
-    for frame in range(first, last):
-        if not shared_rest:
-            v = rest[frame * n + i]
-        r0 = load_quat(dual_real, frame, b[0])
-        r1 = load_quat(dual_real, frame, b[1])
-        r2 = load_quat(dual_real, frame, b[2])
-        r3 = load_quat(dual_real, frame, b[3])
-        s1 = signed_weight(w[1], r1, r0, hemisphere_check)
-        s2 = signed_weight(w[2], r2, r0, hemisphere_check)
-        s3 = signed_weight(w[3], r3, r0, hemisphere_check)
-        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-        dual = (w[0] * load_quat(dual_dual, frame, b[0]) + s1 * load_quat(dual_dual, frame, b[1])
-                + s2 * load_quat(dual_dual, frame, b[2]) + s3 * load_quat(dual_dual, frame, b[3]))
-        posed[frame * n + i] = blended_dual_quat_transform_point(real, dual, v)
+    if rest.shape[0] == n:
+        v = rest[i]
+        for frame in range(first, last):
+            posed[frame * n + i] = dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, v)
+    else:
+        for frame in range(first, last):
+            posed[frame * n + i] = dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, rest[frame * n + i])
