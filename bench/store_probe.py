@@ -13,8 +13,8 @@ frame):
   per vertex and frame, summed without the blend's multiplies: where it lands between the
   traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back.
 - packed4 LBS and DQS as dispatched (read-only ld.global.nc row loads), LBS with the
-  plain loads it had before (which the compiler may not hoist above the previous frame's
-  store), and both kernels two frames a step (a frame's loads issued before the other
+  plain loads it had before 2026-12-17 (which the compiler may not hoist above the
+  previous frame's store), and both kernels two frames a step, LBS with either load (a frame's loads issued before the other
   frame's store in program order), from the same inputs; their outputs are compared.
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
@@ -139,6 +139,7 @@ def load_lbs_row_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int
 
 @wp.func
 def lbs_point_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, v: wp.vec3):
+    """LBS of v as before 2026-12-17: the weighted rows blended, then applied to (v, 1)."""
     p = wp.vec4(v[0], v[1], v[2], 1.0)
     out = wp.vec3()
     for r in range(3):
@@ -151,7 +152,8 @@ def lbs_point_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i,
 @wp.kernel(enable_backward=False)
 def lbs_packed4_coherent_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
                                rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) with plain row loads."""
+    """kernels/packed.skin_lbs_packed4 (shared rest points) as it was before 2026-12-17, less
+    its per-frame branch on the rest layout."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
@@ -178,6 +180,26 @@ def lbs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
         frame += 2
     if frame < last:
         posed[frame * n + i] = kp.lbs_point(rows, frame, b, w, v)
+
+
+@wp.kernel(enable_backward=False)
+def lbs_packed4_coherent_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                                    rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """lbs_packed4_two_frames with the plain loads: the two frames' loads precede both
+    stores in program order, so no load need pass a store."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i]
+    frame = first
+    while frame + 1 < last:
+        a = lbs_point_coherent(rows, frame, b, w, v)
+        c = lbs_point_coherent(rows, frame + 1, b, w, v)
+        posed[frame * n + i] = a
+        posed[(frame + 1) * n + i] = c
+        frame += 2
+    if frame < last:
+        posed[frame * n + i] = lbs_point_coherent(rows, frame, b, w, v)
 
 
 @wp.kernel(enable_backward=False)
@@ -254,6 +276,8 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         ("lbs packed4, coherent row loads (before)", lambda: dev.launch(lbs_packed4_coherent_loads, tiles, [rest, ids, w, packed, T], [out],
                                                                         device=device), "lbs"),
         ("lbs packed4, two frames a step", lambda: dev.launch(lbs_packed4_two_frames, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+        ("lbs packed4, coherent row loads, two frames a step", lambda: dev.launch(lbs_packed4_coherent_two_frames, tiles, [rest, ids, w, packed, T], [out],
+                                                                                  device=device), "lbs"),
         ("dqs packed4, as dispatched", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
                                                           device=device), "dqs"),
         ("dqs packed4, two frames a step", lambda: dev.launch(dqs_packed4_two_frames, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
@@ -283,7 +307,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         try:
             record_registers(wp.get_device(device), ["store_probe", "warpskin.kernels.packed"],
                              ["traffic_only", "traffic_and_row_loads", "lbs_packed4_coherent_loads", "lbs_packed4_two_frames",
-                              "dqs_packed4_two_frames", "skin_lbs_packed4", "skin_dqs_packed4"])
+                              "lbs_packed4_coherent_two_frames", "dqs_packed4_two_frames", "skin_lbs_packed4", "skin_dqs_packed4"])
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 
