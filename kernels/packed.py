@@ -10,6 +10,12 @@ one 128-bit read-only load per row on CUDA (12 loads per vertex and frame for LB
 for DQS) and a plain load on the CPU. They are native snippets, so they live apart: were a
 toolkit to reject them, only this module would fail to build.
 
+The loads are read-only (ld.global.nc), and the frame loop of a shared rest shape
+carries no branch on the rest layout: counted offline in the sm_90 PTX of warp-lang
+1.5.1's NVRTC, the frame loop went from 111 to 96 instructions for LBS and from 159
+to 144 for DQS. bench/store_probe.py times them against the plain loads they replace;
+the GPU rows in bench/results (-h100-batched-3, -h200-store-probe) predate the change.
+
 Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
 ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
 ``dual_real``/``dual_dual`` (L, K) quat.
