@@ -162,44 +162,31 @@ def lbs_packed4_coherent_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array
         posed[frame * n + i] = lbs_point_coherent(rows, frame, b, w, v)
 
 
-@wp.kernel(enable_backward=False)
-def lbs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                           rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) two frames a step: 24 row loads
-    in flight before the two stores."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    v = rest[i]
-    frame = first
-    while frame + 1 < last:
-        a = kp.lbs_point(rows, frame, b, w, v)
-        c = kp.lbs_point(rows, frame + 1, b, w, v)
-        posed[frame * n + i] = a
-        posed[(frame + 1) * n + i] = c
-        frame += 2
-    if frame < last:
-        posed[frame * n + i] = kp.lbs_point(rows, frame, b, w, v)
+def lbs_two_frames_kernel(lbs_point):
+    """kernels/packed.skin_lbs_packed4 (shared rest points) two frames a step, each point
+    from lbs_point (kp.lbs_point or lbs_point_coherent): both frames' 24 row loads come
+    before the two stores in program order, so no load need pass a store."""
+    @wp.kernel(enable_backward=False)
+    def lbs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                               rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+        i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+        n = bone_ids.shape[0]
+        b, w = four_influences(bone_ids, weights, i)
+        v = rest[i]
+        frame = first
+        while frame + 1 < last:
+            a = lbs_point(rows, frame, b, w, v)
+            c = lbs_point(rows, frame + 1, b, w, v)
+            posed[frame * n + i] = a
+            posed[(frame + 1) * n + i] = c
+            frame += 2
+        if frame < last:
+            posed[frame * n + i] = lbs_point(rows, frame, b, w, v)
+    return lbs_packed4_two_frames
 
 
-@wp.kernel(enable_backward=False)
-def lbs_packed4_coherent_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                                    rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """lbs_packed4_two_frames with the plain loads: the two frames' loads precede both
-    stores in program order, so no load need pass a store."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    v = rest[i]
-    frame = first
-    while frame + 1 < last:
-        a = lbs_point_coherent(rows, frame, b, w, v)
-        c = lbs_point_coherent(rows, frame + 1, b, w, v)
-        posed[frame * n + i] = a
-        posed[(frame + 1) * n + i] = c
-        frame += 2
-    if frame < last:
-        posed[frame * n + i] = lbs_point_coherent(rows, frame, b, w, v)
+lbs_packed4_two_frames = lbs_two_frames_kernel(kp.lbs_point)
+lbs_packed4_coherent_two_frames = lbs_two_frames_kernel(lbs_point_coherent)
 
 
 @wp.kernel(enable_backward=False)
@@ -226,13 +213,16 @@ CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, CU_FUNC_ATTRIBUTE_NUM_REGS = 3, 4  # the dri
 REGISTERS_RECORDED: set[str] = set()
 
 
-def record_registers(device, module_names, kernel_names, threads_per_block=256):
-    """A "registers" row per kernel of kernel_names found in the compiled CUDA modules
-    (Warp's kernel cache, PTX or CUBIN) of the named Warp modules, loaded again through
-    the driver: registers per thread, local (spill) bytes, warps per SM they allow."""
+def record_registers(device, kernels):
+    """A "registers" row per kernel of kernels ({label: Warp kernel}, each launched on
+    device already), read from its compiled CUDA module (Warp's kernel cache, PTX or
+    CUBIN) loaded again through the driver: registers per thread, local (spill) bytes,
+    and the warps per SM they allow at Warp's 256-thread blocks."""
+    threads_per_block = 256
     cuda = ctypes.CDLL("libcuda.so.1")
     cuda.cuCtxSetCurrent(ctypes.c_void_p(device.context))
-    for module_name in module_names:
+    labels = {f"{kernel.get_mangled_name()}_cuda_kernel_forward".encode(): label for label, kernel in kernels.items()}
+    for module_name in sorted({kernel.module.name for kernel in kernels.values()}):
         for path in sorted(Path(wp.config.kernel_cache_dir).glob(f"wp_{module_name}_*/*")):
             module = ctypes.c_void_p()
             if path.suffix not in (".ptx", ".cubin") or cuda.cuModuleLoad(ctypes.byref(module), str(path).encode()) != 0:
@@ -244,17 +234,16 @@ def record_registers(device, module_names, kernel_names, threads_per_block=256):
             for function in functions:
                 name = ctypes.c_char_p()
                 cuda.cuFuncGetName(ctypes.byref(name), ctypes.c_void_p(function))
-                kernel = next((k for k in kernel_names if name.value.decode().startswith(k + "_") and name.value.decode().endswith("_forward")), None)
-                if kernel is None:
+                if name.value not in labels:
                     continue
                 registers, local_bytes = ctypes.c_int(), ctypes.c_int()
                 cuda.cuFuncGetAttribute(ctypes.byref(registers), CU_FUNC_ATTRIBUTE_NUM_REGS, ctypes.c_void_p(function))
                 cuda.cuFuncGetAttribute(ctypes.byref(local_bytes), CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, ctypes.c_void_p(function))
                 # registers are allotted 8 per thread at a time; an SM has 65,536 and holds 64 warps at most
                 blocks = min(65536 // (-(-registers.value // 8) * 8 * threads_per_block), 2048 // threads_per_block)
-                harness.record(device=str(device), case="registers", method=kernel,
+                harness.record(device=str(device), case="registers", method=labels[name.value],
                                note=f"{registers.value} registers per thread, {local_bytes.value} local bytes, "
-                                    f"{blocks * threads_per_block // 32} warps per SM at {threads_per_block}-thread blocks ({path.parent.name}/{path.name})")
+                                    f"{blocks * threads_per_block // 32} warps per SM at {threads_per_block}-thread blocks ({path.parent.name})")
             cuda.cuModuleUnload(module)
 
 
@@ -305,9 +294,11 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
         REGISTERS_RECORDED.add(str(device))
         try:
-            record_registers(wp.get_device(device), ["store_probe", "warpskin.kernels.packed"],
-                             ["traffic_only", "traffic_and_row_loads", "lbs_packed4_coherent_loads", "lbs_packed4_two_frames",
-                              "lbs_packed4_coherent_two_frames", "dqs_packed4_two_frames", "skin_lbs_packed4", "skin_dqs_packed4"])
+            record_registers(wp.get_device(device), {
+                "traffic_only": traffic_only, "traffic_and_row_loads": traffic_and_row_loads, "skin_lbs_packed4": kp.skin_lbs_packed4,
+                "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads, "lbs_packed4_two_frames": lbs_packed4_two_frames,
+                "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
+                "dqs_packed4_two_frames": dqs_packed4_two_frames})
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 
