@@ -20,6 +20,11 @@ frame):
   a bone both vertices hold in the same slot loaded once: fewer floats per vertex and
   frame through L1 (here every pair shares all four bones: 24 floats for LBS, 16 for DQS),
   and, against packed4, their worst case: the rig's influences shuffled over its vertices.
+- packed4 and pairs4 on a real rig's vertex order: Soldier's influences (49 bones) as its
+  glTF file orders them, repeated to n vertices. Each case's name gives its mean distinct
+  bones per warp load of one influence slot (:func:`rows_per_warp_load`): about 1.1 for the
+  coherent rig, 12.8 for Soldier, about 24 shuffled (on the Skinners of the shared
+  characters: hand 3.20, context-aware 1.90, cylinder 1.65, Fox 2.23).
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
@@ -275,6 +280,26 @@ def time_rows(device, case, rows, out, n, K, L, T):
                        ms_per_frame=1e3 * sec / L, gb_per_s=gbs, pct_copy=harness.RESULTS.pct_copy(device, gbs), note=note)
 
 
+def rows_per_warp_load(ids: np.ndarray) -> float:
+    """Mean over warps (32 consecutive vertices) and influence slots of the distinct bones
+    a warp's load of one slot reads: 1 when the warp's vertices agree, up to 32. ids (n, 4)."""
+    warps = ids[: ids.shape[0] // 32 * 32].reshape(-1, 32, ids.shape[1])
+    ordered = np.sort(warps, axis=1)
+    return float((1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)).mean())
+
+
+def repeated_influences(name: str, n: int):
+    """(ids (n, 4) int32, weights (n, 4) float32) of a shared character as its Skinner
+    packs them (heaviest first), the file's vertices repeated in order to n; None
+    without the shared data."""
+    if not (harness.SHARED / name).exists():
+        return None
+    c = harness.load(name)
+    _, ids, w = ws.Skinner(c.mesh, c.weights, skeleton=c.skeleton, device="cpu").device_arrays()
+    repeats = -(-n // ids.shape[0])
+    return np.tile(ids.numpy(), (repeats, 1))[:n], np.tile(w.numpy(), (repeats, 1))[:n]
+
+
 def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     V, influences, q, t = skinning.synthetic_rig(n, K, L, k=4, coherent=True)
     sk = ws.Skinner(ws.Mesh(V, np.zeros((0, 3), dtype=np.int64)), None, influences=influences, device=device)
@@ -310,12 +335,19 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         ("dqs packed4, two frames a step", lambda: dev.launch(dqs_packed4_two_frames, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
                                                               [out], device=device), "dqs"),
     ]
-    time_rows(device, "synthetic, coherent bones", rows, out, n, K, L, T)
+    time_rows(device, f"synthetic, coherent bones ({rows_per_warp_load(ids.numpy()):.2f} rows a warp load)", rows, out, n, K, L, T)
     # the pairs' worst case: the same rig with its vertices' influences shuffled, so that
     # neighbours hold the same bone in a slot 1 time in 50 and a pair loads both vertices' rows
     order = np.random.default_rng(1).permutation(n)
     ids_s, w_s = (dev.to_warp(a.numpy()[order], a.dtype, device=device) for a in (ids, w))
-    time_rows(device, "synthetic, shuffled bones", dispatched_and_pairs(ids_s, w_s), out, n, K, L, T)
+    time_rows(device, f"synthetic, shuffled bones ({rows_per_warp_load(ids_s.numpy()):.2f} rows a warp load)", dispatched_and_pairs(ids_s, w_s),
+              out, n, K, L, T)
+    # a real rig's vertex order, between the two: Soldier's influences (49 of the 50 bones) in its file's order
+    soldier = repeated_influences("gltf/Soldier.glb", n)
+    if soldier is not None:
+        ids_r, w_r = (dev.to_warp(a, wp.int32 if a.dtype == np.int32 else wp.float32, device=device) for a in soldier)
+        time_rows(device, f"Soldier's influences in file order, repeated ({rows_per_warp_load(soldier[0]):.2f} rows a warp load)",
+                  dispatched_and_pairs(ids_r, w_r), out, n, K, L, T)
     if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
         REGISTERS_RECORDED.add(str(device))
         try:
