@@ -345,9 +345,10 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     # a real rig's vertex order, between the two: Soldier's influences (49 of the 50 bones) in its file's order
     soldier = repeated_influences("gltf/Soldier.glb", n)
     if soldier is not None:
-        ids_r, w_r = (dev.to_warp(a, wp.int32 if a.dtype == np.int32 else wp.float32, device=device) for a in soldier)
-        time_rows(device, f"Soldier's influences in file order, repeated ({rows_per_warp_load(soldier[0]):.2f} rows a warp load)",
-                  dispatched_and_pairs(ids_r, w_r), out, n, K, L, T)
+        soldier_ids, soldier_w = soldier
+        time_rows(device, f"Soldier's influences in file order, repeated ({rows_per_warp_load(soldier_ids):.2f} rows a warp load)",
+                  dispatched_and_pairs(dev.to_warp(soldier_ids, wp.int32, device=device), dev.to_warp(soldier_w, wp.float32, device=device)),
+                  out, n, K, L, T)
     if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
         REGISTERS_RECORDED.add(str(device))
         try:
