@@ -42,9 +42,10 @@ MAX_REJECTIONS = 12
 #: A frame stops once its RMS falls below this share of the skeleton's size, a few times
 #: the float32 rounding of the shapes. At 1e-6 it stopped early enough that the root was
 #: off by more than 1e-5 of the size on 10 of 6,000 random-rig fits (tests/test_fitting.py's
-#: recovery rig, seeds 0-2999, LBS and DQS); at 2e-7 on none, for one more step on the hand
-#: and context-aware fits (bench/results/2026-12-18-fitting-cpu).
-RMS_FLOOR = 2e-7
+#: recovery rig, seeds 0-2999, LBS and DQS); at 5e-7 on none. 2e-7 is inside the rounding
+#: (fits of the hand stall at 1.4-1.9e-7 and stop only by rejected steps: 8-13 steps
+#: from the Procrustes start on 6 of 150 random poses, against 3 at 5e-7).
+RMS_FLOOR = 5e-7
 #: procrustes_start weighs vertex i for bone k by w_ik ** PROCRUSTES_POWER, so that the
 #: vertices the bone owns decide. Random poses (every bone up to 90 degrees) of
 #: context-aware, fitted with DQS: 5 of 34 stopped in a local minimum from the rest pose,
