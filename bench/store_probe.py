@@ -24,7 +24,9 @@ frame):
   glTF file orders them, repeated to n vertices. Each case's name gives its mean distinct
   bones per warp load of one influence slot (:func:`rows_per_warp_load`): about 1.1 for the
   coherent rig, 12.8 for Soldier, about 24 shuffled (on the Skinners of the shared
-  characters: hand 3.20, context-aware 1.90, cylinder 1.65, Fox 2.23).
+  characters: hand 3.20, context-aware 1.90, cylinder 1.65, Fox 2.23). Then the same with
+  one copy of Soldier's vertices sorted by their four bones before repeating (1.59): the
+  bandwidth that reordering a real rig's vertices by bone would win back.
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
@@ -288,16 +290,21 @@ def rows_per_warp_load(ids: np.ndarray) -> float:
     return float((1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)).mean())
 
 
-def repeated_influences(name: str, n: int):
+def repeated_influences(name: str, n: int, *, sort_by_bone: bool = False):
     """(ids (n, 4) int32, weights (n, 4) float32) of a shared character as its Skinner
-    packs them (heaviest first), the file's vertices repeated in order to n; None
-    without the shared data."""
+    packs them (heaviest first), the file's vertices repeated in order to n; with
+    sort_by_bone, the file's vertices sorted by their four bone ids (slot 0 first) before
+    repeating. None without the shared data."""
     if not (harness.SHARED / name).exists():
         return None
     c = harness.load(name)
     _, ids, w = ws.Skinner(c.mesh, c.weights, skeleton=c.skeleton, device="cpu").device_arrays()
+    ids, w = ids.numpy(), w.numpy()
+    if sort_by_bone:
+        order = np.lexsort(ids.T[::-1])  # lexsort's last key is its primary one
+        ids, w = ids[order], w[order]
     repeats = -(-n // ids.shape[0])
-    return np.tile(ids.numpy(), (repeats, 1))[:n], np.tile(w.numpy(), (repeats, 1))[:n]
+    return np.tile(ids, (repeats, 1))[:n], np.tile(w, (repeats, 1))[:n]
 
 
 def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
@@ -342,11 +349,14 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     ids_s, w_s = (dev.to_warp(a.numpy()[order], a.dtype, device=device) for a in (ids, w))
     time_rows(device, f"synthetic, shuffled bones ({rows_per_warp_load(ids_s.numpy()):.2f} rows a warp load)", dispatched_and_pairs(ids_s, w_s),
               out, n, K, L, T)
-    # a real rig's vertex order, between the two: Soldier's influences (49 of the 50 bones) in its file's order
-    soldier = repeated_influences("gltf/Soldier.glb", n)
-    if soldier is not None:
+    # a real rig's vertex order, between the two: Soldier's influences (49 of the 50 bones) in its file's order, then
+    # the same vertices sorted by bone: what reordering a real rig's vertices by bone would win back
+    for order, sort_by_bone in (("in file order", False), ("sorted by bone", True)):
+        soldier = repeated_influences("gltf/Soldier.glb", n, sort_by_bone=sort_by_bone)
+        if soldier is None:
+            break
         soldier_ids, soldier_w = soldier
-        time_rows(device, f"Soldier's influences in file order, repeated ({rows_per_warp_load(soldier_ids):.2f} rows a warp load)",
+        time_rows(device, f"Soldier's influences {order}, repeated ({rows_per_warp_load(soldier_ids):.2f} rows a warp load)",
                   dispatched_and_pairs(dev.to_warp(soldier_ids, wp.int32, device=device), dev.to_warp(soldier_w, wp.float32, device=device)),
                   out, n, K, L, T)
     if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
