@@ -26,7 +26,11 @@ frame):
   coherent rig, 12.8 for Soldier, about 24 shuffled (on the Skinners of the shared
   characters: hand 3.20, context-aware 1.90, cylinder 1.65, Fox 2.23). Then the same with
   one copy of Soldier's vertices sorted by their four bones before repeating (1.59): the
-  bandwidth that reordering a real rig's vertices by bone would win back.
+  bandwidth that reordering a real rig's vertices by bone would win back. Each name also
+  gives the 128-byte L1 lines one warp's bone loads touch per frame
+  (:func:`lines_per_warp_frame`; 12 for LBS and 8 for DQS when the warp agrees): the
+  gather's L1 cost, to hold the rows against. At 4M vertices: coherent 12.0 / 8.0,
+  Soldier in file order 105 / 38, sorted 17 / 9.9, shuffled 185 / 54.
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
@@ -290,6 +294,29 @@ def rows_per_warp_load(ids: np.ndarray) -> float:
     return float((1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)).mean())
 
 
+def lines_per_warp_frame(ids: np.ndarray, K: int) -> tuple[float, float]:
+    """(LBS, DQS): mean over warps of the 128-byte L1 lines one warp's bone loads touch
+    in one frame (frame 0's offsets), the count that sets a gather's L1 cost: packed4
+    LBS loads rows[3 b + r] (16-byte rows, 8 a line) for its 4 slots and 3 rows, DQS
+    dual_real[b] and dual_dual[b] (16-byte quaternions, K a frame each) for its 4 slots.
+    A coherent warp needs 12 and 8 lines. ids (n, 4) int, K bones."""
+    warps = ids[: ids.shape[0] // 32 * 32].reshape(-1, 32, ids.shape[1]).astype(np.int64)
+
+    def distinct(lines):  # (warps, 32) line numbers -> distinct lines per warp
+        ordered = np.sort(lines, axis=1)
+        return 1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)
+
+    lbs = sum(distinct((3 * warps[:, :, s] + r) // 8) for s in range(ids.shape[1]) for r in range(3))
+    dqs = 2 * sum(distinct(warps[:, :, s] // 8) for s in range(ids.shape[1]))  # the real and the dual part alike
+    return float(lbs.mean()), float(dqs.mean())
+
+
+def case_name(description: str, ids: np.ndarray, K: int) -> str:
+    """A case's name with its gather counts: distinct bones a warp load, L1 lines a warp and frame."""
+    lbs, dqs = lines_per_warp_frame(ids, K)
+    return f"{description} ({rows_per_warp_load(ids):.2f} rows a warp load; L1 lines a warp and frame: LBS {lbs:.1f}, DQS {dqs:.1f})"
+
+
 def repeated_influences(name: str, n: int, *, sort_by_bone: bool = False):
     """(ids (n, 4) int32, weights (n, 4) float32) of a shared character as its Skinner
     packs them (heaviest first), the file's vertices repeated in order to n; with
@@ -342,12 +369,12 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         ("dqs packed4, two frames a step", lambda: dev.launch(dqs_packed4_two_frames, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
                                                               [out], device=device), "dqs"),
     ]
-    time_rows(device, f"synthetic, coherent bones ({rows_per_warp_load(ids.numpy()):.2f} rows a warp load)", rows, out, n, K, L, T)
+    time_rows(device, case_name("synthetic, coherent bones", ids.numpy(), K), rows, out, n, K, L, T)
     # the pairs' worst case: the same rig with its vertices' influences shuffled, so that
     # neighbours hold the same bone in a slot 1 time in 50 and a pair loads both vertices' rows
     order = np.random.default_rng(1).permutation(n)
     ids_s, w_s = (dev.to_warp(a.numpy()[order], a.dtype, device=device) for a in (ids, w))
-    time_rows(device, f"synthetic, shuffled bones ({rows_per_warp_load(ids_s.numpy()):.2f} rows a warp load)", dispatched_and_pairs(ids_s, w_s),
+    time_rows(device, case_name("synthetic, shuffled bones", ids_s.numpy(), K), dispatched_and_pairs(ids_s, w_s),
               out, n, K, L, T)
     # a real rig's vertex order, between the two: Soldier's influences (49 of the 50 bones) in its file's order, then
     # the same vertices sorted by bone: what reordering a real rig's vertices by bone would win back
@@ -356,7 +383,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         if soldier is None:
             break
         soldier_ids, soldier_w = soldier
-        time_rows(device, f"Soldier's influences {order}, repeated ({rows_per_warp_load(soldier_ids):.2f} rows a warp load)",
+        time_rows(device, case_name(f"Soldier's influences {order}, repeated", soldier_ids, K),
                   dispatched_and_pairs(dev.to_warp(soldier_ids, wp.int32, device=device), dev.to_warp(soldier_w, wp.float32, device=device)),
                   out, n, K, L, T)
     if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
