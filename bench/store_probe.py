@@ -294,12 +294,12 @@ def rows_per_warp_load(ids: np.ndarray) -> float:
     return float((1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)).mean())
 
 
-def lines_per_warp_frame(ids: np.ndarray, K: int) -> tuple[float, float]:
+def lines_per_warp_frame(ids: np.ndarray) -> tuple[float, float]:
     """(LBS, DQS): mean over warps of the 128-byte L1 lines one warp's bone loads touch
     in one frame (frame 0's offsets), the count that sets a gather's L1 cost: packed4
     LBS loads rows[3 b + r] (16-byte rows, 8 a line) for its 4 slots and 3 rows, DQS
-    dual_real[b] and dual_dual[b] (16-byte quaternions, K a frame each) for its 4 slots.
-    A coherent warp needs 12 and 8 lines. ids (n, 4) int, K bones."""
+    dual_real[b] and dual_dual[b] (16-byte quaternions) for its 4 slots. A coherent warp
+    needs 12 and 8 lines. ids (n, 4) int."""
     warps = ids[: ids.shape[0] // 32 * 32].reshape(-1, 32, ids.shape[1]).astype(np.int64)
 
     def distinct(lines):  # (warps, 32) line numbers -> distinct lines per warp
@@ -311,9 +311,9 @@ def lines_per_warp_frame(ids: np.ndarray, K: int) -> tuple[float, float]:
     return float(lbs.mean()), float(dqs.mean())
 
 
-def case_name(description: str, ids: np.ndarray, K: int) -> str:
+def case_name(description: str, ids: np.ndarray) -> str:
     """A case's name with its gather counts: distinct bones a warp load, L1 lines a warp and frame."""
-    lbs, dqs = lines_per_warp_frame(ids, K)
+    lbs, dqs = lines_per_warp_frame(ids)
     return f"{description} ({rows_per_warp_load(ids):.2f} rows a warp load; L1 lines a warp and frame: LBS {lbs:.1f}, DQS {dqs:.1f})"
 
 
@@ -369,21 +369,21 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         ("dqs packed4, two frames a step", lambda: dev.launch(dqs_packed4_two_frames, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
                                                               [out], device=device), "dqs"),
     ]
-    time_rows(device, case_name("synthetic, coherent bones", ids.numpy(), K), rows, out, n, K, L, T)
+    time_rows(device, case_name("synthetic, coherent bones", ids.numpy()), rows, out, n, K, L, T)
     # the pairs' worst case: the same rig with its vertices' influences shuffled, so that
     # neighbours hold the same bone in a slot 1 time in 50 and a pair loads both vertices' rows
     order = np.random.default_rng(1).permutation(n)
     ids_s, w_s = (dev.to_warp(a.numpy()[order], a.dtype, device=device) for a in (ids, w))
-    time_rows(device, case_name("synthetic, shuffled bones", ids_s.numpy(), K), dispatched_and_pairs(ids_s, w_s),
+    time_rows(device, case_name("synthetic, shuffled bones", ids_s.numpy()), dispatched_and_pairs(ids_s, w_s),
               out, n, K, L, T)
     # a real rig's vertex order, between the two: Soldier's influences (49 of the 50 bones) in its file's order, then
     # the same vertices sorted by bone: what reordering a real rig's vertices by bone would win back
-    for order, sort_by_bone in (("in file order", False), ("sorted by bone", True)):
+    for arrangement, sort_by_bone in (("in file order", False), ("sorted by bone", True)):
         soldier = repeated_influences("gltf/Soldier.glb", n, sort_by_bone=sort_by_bone)
         if soldier is None:
             break
         soldier_ids, soldier_w = soldier
-        time_rows(device, case_name(f"Soldier's influences {order}, repeated", soldier_ids, K),
+        time_rows(device, case_name(f"Soldier's influences {arrangement}, repeated", soldier_ids),
                   dispatched_and_pairs(dev.to_warp(soldier_ids, wp.int32, device=device), dev.to_warp(soldier_w, wp.float32, device=device)),
                   out, n, K, L, T)
     if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
