@@ -43,6 +43,7 @@ The coalesced store (store_vec3_coalesced) made the real kernels slower on an H2
 from __future__ import annotations
 
 import ctypes
+import functools
 import sys
 from pathlib import Path
 
@@ -286,12 +287,16 @@ def time_rows(device, case, rows, out, n, K, L, T):
                        ms_per_frame=1e3 * sec / L, gb_per_s=gbs, pct_copy=harness.RESULTS.pct_copy(device, gbs), note=note)
 
 
+def distinct_per_warp(values: np.ndarray) -> np.ndarray:
+    """(warps,) distinct entries of each warp's 32 consecutive values (n,) (a tail warp dropped)."""
+    warps = np.sort(values[: values.shape[0] // 32 * 32].reshape(-1, 32), axis=1)
+    return 1 + (np.diff(warps, axis=1) != 0).sum(axis=1)
+
+
 def rows_per_warp_load(ids: np.ndarray) -> float:
     """Mean over warps (32 consecutive vertices) and influence slots of the distinct bones
     a warp's load of one slot reads: 1 when the warp's vertices agree, up to 32. ids (n, 4)."""
-    warps = ids[: ids.shape[0] // 32 * 32].reshape(-1, 32, ids.shape[1])
-    ordered = np.sort(warps, axis=1)
-    return float((1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)).mean())
+    return float(np.mean([distinct_per_warp(ids[:, s]).mean() for s in range(ids.shape[1])]))
 
 
 def lines_per_warp_frame(ids: np.ndarray) -> tuple[float, float]:
@@ -300,33 +305,47 @@ def lines_per_warp_frame(ids: np.ndarray) -> tuple[float, float]:
     LBS loads rows[3 b + r] (16-byte rows, 8 a line) for its 4 slots and 3 rows, DQS
     dual_real[b] and dual_dual[b] (16-byte quaternions) for its 4 slots. A coherent warp
     needs 12 and 8 lines. ids (n, 4) int."""
-    warps = ids[: ids.shape[0] // 32 * 32].reshape(-1, 32, ids.shape[1]).astype(np.int64)
-
-    def distinct(lines):  # (warps, 32) line numbers -> distinct lines per warp
-        ordered = np.sort(lines, axis=1)
-        return 1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)
-
-    lbs = sum(distinct((3 * warps[:, :, s] + r) // 8) for s in range(ids.shape[1]) for r in range(3))
-    dqs = 2 * sum(distinct(warps[:, :, s] // 8) for s in range(ids.shape[1]))  # the real and the dual part alike
+    bones = ids.astype(np.int64)
+    slots = range(ids.shape[1])
+    lbs = sum(distinct_per_warp((3 * bones[:, s] + r) // 8) for s in slots for r in range(3))
+    dqs = 2 * sum(distinct_per_warp(bones[:, s] // 8) for s in slots)  # the real and the dual part alike
     return float(lbs.mean()), float(dqs.mean())
 
 
+CASE_NAMES: dict[tuple[str, int], str] = {}
+
+
 def case_name(description: str, ids: np.ndarray) -> str:
-    """A case's name with its gather counts: distinct bones a warp load, L1 lines a warp and frame."""
-    lbs, dqs = lines_per_warp_frame(ids)
-    return f"{description} ({rows_per_warp_load(ids):.2f} rows a warp load; L1 lines a warp and frame: LBS {lbs:.1f}, DQS {dqs:.1f})"
+    """A case's name with its gather counts: distinct bones a warp load, L1 lines a warp and
+    frame. Counted once per (description, n): a case's influences do not depend on the frame
+    count (synthetic_rig reuses them across L), and counting 4M vertices takes seconds."""
+    key = (description, ids.shape[0])
+    if key not in CASE_NAMES:
+        lbs, dqs = lines_per_warp_frame(ids)
+        CASE_NAMES[key] = f"{description} ({rows_per_warp_load(ids):.2f} rows a warp load; L1 lines a warp and frame: LBS {lbs:.1f}, DQS {dqs:.1f})"
+    return CASE_NAMES[key]
 
 
-def repeated_influences(name: str, n: int, *, sort_by_bone: bool = False):
-    """(ids (n, 4) int32, weights (n, 4) float32) of a shared character as its Skinner
-    packs them (heaviest first), the file's vertices repeated in order to n; with
-    sort_by_bone, the file's vertices sorted by their four bone ids (slot 0 first) before
-    repeating. None without the shared data."""
+@functools.cache
+def file_influences(name: str):
+    """(ids (n0, 4) int32, weights (n0, 4) float32) of a shared character as its Skinner
+    packs them (heaviest first), in the file's vertex order, read once; None without the
+    shared data."""
     if not (harness.SHARED / name).exists():
         return None
     c = harness.load(name)
     _, ids, w = ws.Skinner(c.mesh, c.weights, skeleton=c.skeleton, device="cpu").device_arrays()
-    ids, w = ids.numpy(), w.numpy()
+    return ids.numpy(), w.numpy()
+
+
+def repeated_influences(name: str, n: int, *, sort_by_bone: bool = False):
+    """:func:`file_influences` repeated in order to n vertices; with sort_by_bone, the
+    file's vertices sorted by their four bone ids (slot 0 first) before repeating. None
+    without the shared data."""
+    influences = file_influences(name)
+    if influences is None:
+        return None
+    ids, w = influences
     if sort_by_bone:
         order = np.lexsort(ids.T[::-1])  # lexsort's last key is its primary one
         ids, w = ids[order], w[order]
