@@ -1,0 +1,107 @@
+"""Prebuild Warp's CUDA kernel cache on a machine without a GPU, for a GPU run elsewhere.
+
+The device machine runs warp-lang 1.5.1 (../shared/tools/device-bundle), which compiles
+every module with NVRTC on first use, and 1.5.1 has no ``wp.compile_aot_module``. This
+runs a workload (a bench script, or pytest) on the CPU with that Warp and, each time a
+module loads, also compiles its CUDA code into the same cache folder: an sm_90 cubin
+(H100, H200) and sm_75 PTX (what 1.5.1 loads when the driver is newer than its
+toolkit). Warp names a cached module by a hash of its kernels and options, not of the
+device, so the GPU run finds each module built. Developer tool: it calls Warp 1.5.1's
+internal module builder (``warp.context.ModuleBuilder``), not a public API.
+
+    tar -xJf .devbundle/warp.tar.xz -C /tmp/w151
+    export PYTHONPATH=/tmp/w151 WARP_CACHE_PATH=/tmp/kc
+    python bench/cuda_cache.py bench/faces.py --devices cpu --vertices 2000
+    python bench/cuda_cache.py pytest -q tests
+    python bench/cuda_cache.py --pack .kcache.tar.xz      # meta, cubin and PTX only
+
+On the device: extract it to a folder and point WARP_CACHE_PATH at the .kcache inside.
+"""
+from __future__ import annotations
+
+import json
+import os
+import runpy
+import sys
+import tarfile
+from pathlib import Path
+
+#: (architecture, output kind) written for every module.
+TARGETS = ((90, "cubin"), (75, "ptx"))
+
+
+def build_cuda(module) -> None:
+    """Write ``module``'s CUDA binaries for TARGETS into its cache folder (Warp 1.5.1 layout)."""
+    import warp as wp
+    import warp.build
+    import warp.context as wc
+
+    if module.hasher is None:
+        module.hasher = wc.ModuleHasher(module)
+    folder = Path(wp.config.kernel_cache_dir) / f"wp_{module.name}_{module.hasher.module_hash.hex()[:7]}"
+    missing = [(arch, folder / f"module_codegen.sm{arch}.{kind}") for arch, kind in TARGETS]
+    missing = [(arch, binary) for arch, binary in missing if not binary.exists()]
+    if not missing:  # Warp calls load before every launch
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    for arch, binary in missing:
+        builder = wc.ModuleBuilder(module, {**module.options, "output_arch": arch}, hasher=module.hasher)
+        source = folder / "module_codegen.cu"
+        source.write_text(builder.codegen("cuda"))
+        warp.build.build_cuda(str(source), arch, str(binary), config=module.options["mode"],
+                              fast_math=module.options["fast_math"], verify_fp=wp.config.verify_fp,
+                              ltoirs=builder.ltoirs.values())
+        meta = folder / "module_codegen.meta"
+        if not meta.exists():
+            meta.write_text(json.dumps(builder.build_meta()))
+    print(f"[cuda_cache] built {folder.name}", file=sys.stderr, flush=True)
+
+
+def run_with_cuda_builds(target: str, args: list[str]) -> int:
+    """Run ``target`` (a script path, or "pytest") with every module load also building CUDA."""
+    import warp as wp
+    import warp.context as wc
+
+    if os.environ.get("WARP_CACHE_PATH") is None:
+        raise SystemExit("set WARP_CACHE_PATH to the cache folder to fill")
+    if hasattr(wp, "compile_aot_module"):
+        print(f"note: warp-lang {wp.config.version} has wp.compile_aot_module; this tool is written for 1.5.1", file=sys.stderr)
+    load = wc.Module.load
+
+    def load_and_build(self, device, block_dim=None):
+        loaded = load(self, device, block_dim)
+        build_cuda(self)
+        return loaded
+
+    wc.Module.load = load_and_build
+    wp.init()
+    if target == "pytest":
+        import pytest
+
+        return int(pytest.main(args))
+    sys.argv = [target, *args]
+    try:
+        runpy.run_path(target, run_name="__main__")
+    except SystemExit as done:
+        return int(done.code or 0)
+    return 0
+
+
+def pack(archive: str) -> None:
+    """Write WARP_CACHE_PATH's folders as ``.kcache/<module>/`` with only what a GPU load reads."""
+    root = Path(os.environ["WARP_CACHE_PATH"])
+    with tarfile.open(archive, "w:xz") as tar:
+        for path in sorted(root.glob("wp_*/module_codegen.*")):
+            # a folder named ..._p<pid> is a build that was never moved into place
+            if path.suffix in (".meta", ".cubin", ".ptx") and not path.parent.name.rsplit("_", 1)[-1].startswith("p"):
+                tar.add(path, arcname=f".kcache/{path.parent.name}/{path.name}")
+    print(f"wrote {archive} ({os.path.getsize(archive) / 2**20:.2f} MiB)")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        raise SystemExit(__doc__)
+    if sys.argv[1] == "--pack":
+        pack(sys.argv[2])
+    else:
+        sys.exit(run_with_cuda_builds(sys.argv[1], sys.argv[2:]))
