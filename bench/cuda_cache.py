@@ -9,7 +9,7 @@ toolkit). Warp names a cached module by a hash of its kernels and options, not o
 device, so the GPU run finds each module built. Developer tool: it calls Warp 1.5.1's
 internal module builder (``warp.context.ModuleBuilder``), not a public API.
 
-    tar -xJf .devbundle/warp.tar.xz -C /tmp/w151
+    mkdir -p /tmp/w151 && tar -xJf .devbundle/warp.tar.xz -C /tmp/w151
     export PYTHONPATH=/tmp/w151 WARP_CACHE_PATH=/tmp/kc
     python bench/cuda_cache.py bench/faces.py --devices cpu --vertices 2000
     python bench/cuda_cache.py pytest -q tests
@@ -28,6 +28,8 @@ from pathlib import Path
 
 #: (architecture, output kind) written for every module.
 TARGETS = ((90, "cubin"), (75, "ptx"))
+#: The first bytes of each output: cubin is ELF, PTX text opens with a comment.
+OUTPUT_STARTS = {".cubin": b"\x7fELF", ".ptx": b"//"}
 
 
 def build_cuda(module) -> None:
@@ -48,9 +50,17 @@ def build_cuda(module) -> None:
         builder = wc.ModuleBuilder(module, {**module.options, "output_arch": arch}, hasher=module.hasher)
         source = folder / "module_codegen.cu"
         source.write_text(builder.codegen("cuda"))
-        warp.build.build_cuda(str(source), arch, str(binary), config=module.options["mode"],
+        # written under a temporary name, renamed once whole; Warp's compiler picks PTX or
+        # cubin by the name's last suffix, so the temporary name keeps it
+        partial = binary.with_name(f"{binary.stem}.partial{os.getpid()}{binary.suffix}")
+        warp.build.build_cuda(str(source), arch, str(partial), config=module.options["mode"],
                               fast_math=module.options["fast_math"], verify_fp=wp.config.verify_fp,
                               ltoirs=builder.ltoirs.values())
+        expected = OUTPUT_STARTS[binary.suffix]
+        start = partial.read_bytes()[:len(expected)]
+        if start != expected:
+            raise RuntimeError(f"{partial} starts with {start!r}, not {expected!r} as {binary.suffix} should")
+        os.replace(partial, binary)
         meta = folder / "module_codegen.meta"
         if not meta.exists():
             meta.write_text(json.dumps(builder.build_meta()))
@@ -67,10 +77,16 @@ def run_with_cuda_builds(target: str, args: list[str]) -> int:
     if hasattr(wp, "compile_aot_module"):
         print(f"note: warp-lang {wp.config.version} has wp.compile_aot_module; this tool is written for 1.5.1", file=sys.stderr)
     load = wc.Module.load
+    failed = {}  # module name -> the build's error: reported at the end, the workload goes on
 
     def load_and_build(self, device, block_dim=None):
         loaded = load(self, device, block_dim)
-        build_cuda(self)
+        if self.name not in failed:
+            try:
+                build_cuda(self)
+            except Exception as error:
+                failed[self.name] = str(error).splitlines()[0] if str(error) else type(error).__name__
+                print(f"[cuda_cache] CUDA build of module {self.name} failed: {failed[self.name]}", file=sys.stderr, flush=True)
         return loaded
 
     wc.Module.load = load_and_build
@@ -78,17 +94,24 @@ def run_with_cuda_builds(target: str, args: list[str]) -> int:
     if target == "pytest":
         import pytest
 
-        return int(pytest.main(args))
-    sys.argv = [target, *args]
-    try:
-        runpy.run_path(target, run_name="__main__")
-    except SystemExit as done:
-        return int(done.code or 0)
-    return 0
+        status = int(pytest.main(args))
+    else:
+        sys.argv = [target, *args]
+        status = 0
+        try:
+            runpy.run_path(target, run_name="__main__")
+        except SystemExit as done:
+            status = done.code if isinstance(done.code, int) else (0 if done.code is None else 1)
+    if failed:
+        print(f"[cuda_cache] {len(failed)} module(s) have no CUDA binaries: {', '.join(sorted(failed))}", file=sys.stderr)
+        return status or 1
+    return status
 
 
 def pack(archive: str) -> None:
     """Write WARP_CACHE_PATH's folders as ``.kcache/<module>/`` with only what a GPU load reads."""
+    if os.environ.get("WARP_CACHE_PATH") is None:
+        raise SystemExit("set WARP_CACHE_PATH to the cache folder to pack")
     root = Path(os.environ["WARP_CACHE_PATH"])
     with tarfile.open(archive, "w:xz") as tar:
         for path in sorted(root.glob("wp_*/module_codegen.*")):
