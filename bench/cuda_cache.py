@@ -32,6 +32,22 @@ TARGETS = ((90, "cubin"), (75, "ptx"))
 OUTPUT_STARTS = {".cubin": b"\x7fELF", ".ptx": b"//"}
 
 
+def binary_name(arch: int, kind: str) -> str:
+    """Warp 1.5.1's file name for a module's binary, e.g. module_codegen.sm90.cubin."""
+    return f"module_codegen.sm{arch}.{kind}"
+
+
+#: The files of a module's cache folder that a GPU load reads.
+GPU_FILES = ("module_codegen.meta", *(binary_name(arch, kind) for arch, kind in TARGETS))
+
+
+def cache_root() -> Path:
+    """The cache folder named by WARP_CACHE_PATH (SystemExit when it is unset)."""
+    if os.environ.get("WARP_CACHE_PATH") is None:
+        raise SystemExit("set WARP_CACHE_PATH to the cache folder to fill or pack")
+    return Path(os.environ["WARP_CACHE_PATH"])
+
+
 def build_cuda(module) -> None:
     """Write ``module``'s CUDA binaries for TARGETS into its cache folder (Warp 1.5.1 layout)."""
     import warp as wp
@@ -41,8 +57,7 @@ def build_cuda(module) -> None:
     if module.hasher is None:
         module.hasher = wc.ModuleHasher(module)
     folder = Path(wp.config.kernel_cache_dir) / f"wp_{module.name}_{module.hasher.module_hash.hex()[:7]}"
-    missing = [(arch, folder / f"module_codegen.sm{arch}.{kind}") for arch, kind in TARGETS]
-    missing = [(arch, binary) for arch, binary in missing if not binary.exists()]
+    missing = [(arch, folder / binary_name(arch, kind)) for arch, kind in TARGETS if not (folder / binary_name(arch, kind)).exists()]
     if not missing:  # Warp calls load before every launch
         return
     folder.mkdir(parents=True, exist_ok=True)
@@ -61,9 +76,9 @@ def build_cuda(module) -> None:
         if start != expected:
             raise RuntimeError(f"{partial} starts with {start!r}, not {expected!r} as {binary.suffix} should")
         os.replace(partial, binary)
-        meta = folder / "module_codegen.meta"
-        if not meta.exists():
-            meta.write_text(json.dumps(builder.build_meta()))
+    meta = folder / GPU_FILES[0]
+    if not meta.exists():  # Warp's own CPU load has written it, unless build_cuda runs alone
+        meta.write_text(json.dumps(builder.build_meta()))
     print(f"[cuda_cache] built {folder.name}", file=sys.stderr, flush=True)
 
 
@@ -72,8 +87,7 @@ def run_with_cuda_builds(target: str, args: list[str]) -> int:
     import warp as wp
     import warp.context as wc
 
-    if os.environ.get("WARP_CACHE_PATH") is None:
-        raise SystemExit("set WARP_CACHE_PATH to the cache folder to fill")
+    cache_root()
     if hasattr(wp, "compile_aot_module"):
         print(f"note: warp-lang {wp.config.version} has wp.compile_aot_module; this tool is written for 1.5.1", file=sys.stderr)
     load = wc.Module.load
@@ -110,14 +124,15 @@ def run_with_cuda_builds(target: str, args: list[str]) -> int:
 
 def pack(archive: str) -> None:
     """Write WARP_CACHE_PATH's folders as ``.kcache/<module>/`` with only what a GPU load reads."""
-    if os.environ.get("WARP_CACHE_PATH") is None:
-        raise SystemExit("set WARP_CACHE_PATH to the cache folder to pack")
-    root = Path(os.environ["WARP_CACHE_PATH"])
     with tarfile.open(archive, "w:xz") as tar:
-        for path in sorted(root.glob("wp_*/module_codegen.*")):
-            # a folder named ..._p<pid> is a build that was never moved into place
-            if path.suffix in (".meta", ".cubin", ".ptx") and not path.parent.name.rsplit("_", 1)[-1].startswith("p"):
-                tar.add(path, arcname=f".kcache/{path.parent.name}/{path.name}")
+        for folder in sorted(cache_root().glob("wp_*")):
+            # a folder named ..._p<pid> is a build Warp never moved into place; only the
+            # exact names are packed, so no interrupted build's .partial file comes along
+            if folder.name.rsplit("_", 1)[-1].startswith("p"):
+                continue
+            for name in GPU_FILES:
+                if (folder / name).exists():
+                    tar.add(folder / name, arcname=f".kcache/{folder.name}/{name}")
     print(f"wrote {archive} ({os.path.getsize(archive) / 2**20:.2f} MiB)")
 
 
@@ -125,6 +140,8 @@ if __name__ == "__main__":
     if len(sys.argv) < 2:
         raise SystemExit(__doc__)
     if sys.argv[1] == "--pack":
+        if len(sys.argv) != 3:
+            raise SystemExit("usage: python bench/cuda_cache.py --pack ARCHIVE.tar.xz")
         pack(sys.argv[2])
     else:
         sys.exit(run_with_cuda_builds(sys.argv[1], sys.argv[2:]))
