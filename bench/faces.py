@@ -8,9 +8,7 @@ engine, and 32 frames in one call.
 """
 from __future__ import annotations
 
-import statistics
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -50,25 +48,6 @@ def launch_floor(device, label, sk, pose):
                    ms_per_frame=1e3 * empty,
                    note=f"faces_device launches {count[0]} kernels per frame ({sk.face_stitcher.engine} engine; "
                         f"an external solver's own launches not counted); as many empty launches take this long")
-    if wp.get_device(device).is_cuda:  # CPU launches run their kernels before returning: no host-only time to take
-        host = host_side_of_frame(device, sk, pose)
-        harness.record(device=str(device), case=label, method="face: host side of one frame", vertices=sk.mesh.num_vertices, frames=1,
-                       ms_per_frame=1e3 * host,
-                       note="faces_device returning, its launches queued and nothing synchronized: the Python and driver time a "
-                            "CUDA graph replaces")
-
-
-def host_side_of_frame(device, sk, pose, repeats=7) -> float:
-    """Median seconds faces_device takes to return on a CUDA device, the GPU idle at each
-    call's start: the host's share of a frame (its launches are queued, not waited for)."""
-    samples = []
-    for _ in range(repeats + 2):
-        wp.synchronize_device(device)
-        start = time.perf_counter()
-        sk.faces_device(pose)
-        samples.append(time.perf_counter() - start)
-    wp.synchronize_device(device)
-    return statistics.median(samples[2:])
 
 
 def replay_rows(device, label, sk, pose, resident):
@@ -122,6 +101,11 @@ def bench_faces(device, label, sk, pose):
                ms_per_frame=1e3 * resident, ratio=whole / resident,
                note="faces_device: rotations, anchors, rhs, solve, all on the device; ratio = host-result frame / this")
         launch_floor(device, label, sk, pose)
+        if wp.get_device(device).is_cuda:  # CPU launches run their kernels before returning: no host-only time to take
+            host = harness.host_time(lambda: sk.faces_device(pose), repeats=7, warmup=2, before=lambda: wp.synchronize_device(device))
+            harness.record(device=str(device), case=label, method="face: host side of one frame", vertices=n, frames=1, ms_per_frame=1e3 * host,
+                           note="faces_device returning on an idle GPU, its launches queued and nothing synchronized: the Python and "
+                                "driver time a CUDA graph replaces")
         try:
             replay_rows(device, label, sk, pose, resident)
         except Exception as error:  # a row that says why, and the other rows still written

@@ -108,14 +108,17 @@ def paired(fn_a, fn_b, *, device, repeats=11, warmup=2, inner=1):
     return statistics.median(a), statistics.median(b), statistics.median([y / x for x, y in zip(a, b)])
 
 
-def host_time(fn, repeats=5, warmup=1):
-    for _ in range(warmup):
-        fn()
+def host_time(fn, repeats=5, warmup=1, before=None):
+    """Median seconds of one call of fn, not synchronized; ``before`` (untimed) runs ahead
+    of every call, e.g. a device synchronize so each call starts on an idle GPU."""
     samples = []
-    for _ in range(repeats):
+    for i in range(warmup + repeats):
+        if before is not None:
+            before()
         start = time.perf_counter()
         fn()
-        samples.append(time.perf_counter() - start)
+        if i >= warmup:
+            samples.append(time.perf_counter() - start)
     return statistics.median(samples)
 
 
