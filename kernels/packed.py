@@ -13,8 +13,9 @@ toolkit to reject them, only this module would fail to build.
 The loads are read-only (ld.global.nc), and the frame loop of a shared rest shape
 carries no branch on the rest layout: counted offline in the sm_90 PTX of warp-lang
 1.5.1's NVRTC, the frame loop went from 111 to 96 instructions for LBS and from 159
-to 144 for DQS. bench/store_probe.py times them against the plain loads they replace;
-the GPU rows in bench/results (-h100-batched-3, -h200-store-probe) predate the change.
+to 144 for DQS. On an H200 (bench/results/2026-12-19-h200-store-probe, 4M vertices x 8
+frames) LBS went from 44.8% of copy with plain loads (2026-12-17) to 49.8%, against
+48.5% for the plain loads in the same run, and DQS from 54.4% to 60.0%.
 
 Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
 ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
@@ -184,8 +185,10 @@ def skin_dqs_packed4(
 # of Soldier), so a thread that skins both loads a bone they share in a slot once.
 # Offline sm_90 PTX (warp-lang 1.5.1): 289 instructions per frame for two LBS points
 # (2 x 96 for skin_lbs_packed4, plus the slot compares and copies), 12 loads plus 12
-# taken only for unshared slots; DQS 338 (2 x 144), 8 + 8 loads. Not dispatched: no GPU
-# has timed them yet (bench/batched.py and bench/store_probe.py have their rows).
+# taken only for unshared slots; DQS 338 (2 x 144), 8 + 8 loads. Not dispatched: on an
+# H200 (bench/results/2026-12-19-h200-batched, -store-probe) they are slower than packed4
+# in every case but one (LBS on Soldier sorted by bone, 64 frames: 44.5% of copy against
+# 44.1%), since their 80-88 registers leave 16 warps per SM against packed4's 32-40.
 
 
 @wp.func
