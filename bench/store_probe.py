@@ -12,6 +12,10 @@ frame):
 - "traffic + row loads": the traffic-only kernel plus packed4 LBS's 12 transform-row loads
   per vertex and frame, summed without the blend's multiplies: where it lands between the
   traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back.
+- "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8 quaternion loads) per vertex and
+  frame with no per-frame store and no rest point, weights or blend: the time the L1 takes
+  to deliver the bone rows by themselves. Its share of copy (the same minimal bytes) is a
+  ceiling for any kernel that gathers each vertex's four bones per frame into registers.
 - packed4 LBS and DQS as dispatched (read-only ld.global.nc row loads), LBS with the
   plain loads it had before 2026-12-17 (which the compiler may not hoist above the
   previous frame's store), and both kernels two frames a step, LBS with either load (a frame's loads issued before the other
@@ -31,6 +35,10 @@ frame):
   (:func:`lines_per_warp_frame`; 12 for LBS and 8 for DQS when the warp agrees): the
   gather's L1 cost, to hold the rows against. At 4M vertices: coherent 12.0 / 8.0,
   Soldier in file order 105 / 38, sorted 17 / 9.9, shuffled 185 / 54.
+- packed4 LBS and DQS with zero-weight slots not loaded (used_slots): a vertex's bones
+  past its last nonzero weight are skipped in every frame, fewer gathers on real rigs
+  (Soldier: 2.46 of 4 slots used on average) and a per-slot test where all four are used
+  (the synthetic rig).
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
@@ -138,6 +146,42 @@ def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dt
         posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
 
 
+@wp.kernel(enable_backward=False)
+def row_loads_only(bone_ids: wp.array2d(dtype=wp.int32), rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int,
+                   sums: wp.array(dtype=wp.vec4)):
+    """skin_lbs_packed4's 12 row loads per vertex and frame, added up, and nothing else per
+    frame, and the sum stored only if it is -1e30 (never, for these rows; the test keeps the
+    loads live), so DRAM traffic is the ids once (16 bytes a vertex and tile). Its time is
+    what delivering the rows through L1 costs on its own."""
+    n = bone_ids.shape[0]
+    index = wp.tid() + start
+    i, first, last = frame_tile(index, n, frames_per_thread, rows.shape[0])
+    b = wp.vec4i(bone_ids[i, 0], bone_ids[i, 1], bone_ids[i, 2], bone_ids[i, 3])
+    total = wp.vec4(0.0)
+    for frame in range(first, last):
+        for r in range(3):
+            total += (kp.load_lbs_row(rows, frame, b[0], r) + kp.load_lbs_row(rows, frame, b[1], r)
+                      + kp.load_lbs_row(rows, frame, b[2], r) + kp.load_lbs_row(rows, frame, b[3], r))
+    if total[0] == -1.0e30:
+        sums[index] = total
+
+
+@wp.kernel(enable_backward=False)
+def quat_loads_only(bone_ids: wp.array2d(dtype=wp.int32), dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat),
+                    frames_per_thread: int, start: int, sums: wp.array(dtype=wp.vec4)):
+    """row_loads_only for skin_dqs_packed4's 8 quaternion loads per vertex and frame."""
+    n = bone_ids.shape[0]
+    index = wp.tid() + start
+    i, first, last = frame_tile(index, n, frames_per_thread, dual_real.shape[0])
+    b = wp.vec4i(bone_ids[i, 0], bone_ids[i, 1], bone_ids[i, 2], bone_ids[i, 3])
+    total = wp.quat(0.0, 0.0, 0.0, 0.0)
+    for frame in range(first, last):
+        for s in range(4):
+            total += kp.load_quat(dual_real, frame, b[s]) + kp.load_quat(dual_dual, frame, b[s])
+    if total[0] == -1.0e30:
+        sums[index] = wp.vec4(total[0], total[1], total[2], total[3])
+
+
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
     struct alignas(16) Packed4 { float x, y, z, w; };
@@ -223,6 +267,82 @@ def dqs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
         frame += 2
     if frame < last:
         posed[frame * n + i] = kp.dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, v)
+
+
+@wp.func
+def used_slots(w: wp.vec4) -> int:
+    """1 + the last slot of w with a nonzero weight (1 when only the first is): the slots
+    whose bones a frame must load. Weights come heaviest first, so a rig's vertices with
+    fewer than 4 bones (Soldier: slot 3 zero at 89% of its vertices, slot 2 at 54%) end in zeros."""
+    if w[3] != 0.0:
+        return 4
+    if w[2] != 0.0:
+        return 3
+    if w[1] != 0.0:
+        return 2
+    return 1
+
+
+@wp.func
+def blend_row_used(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, w: wp.vec4, used: int):
+    """kp.blend_row over the first `used` slots only (the others weigh 0)."""
+    row = w[0] * kp.load_lbs_row(rows, frame, b[0], r)
+    if used > 1:
+        row += w[1] * kp.load_lbs_row(rows, frame, b[1], r)
+    if used > 2:
+        row += w[2] * kp.load_lbs_row(rows, frame, b[2], r)
+    if used > 3:
+        row += w[3] * kp.load_lbs_row(rows, frame, b[3], r)
+    return row
+
+
+@wp.kernel(enable_backward=False)
+def lbs_packed4_used_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                           rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_lbs_packed4 (shared rest points) loading only the bones of a
+    vertex's nonzero weights: 3 row loads per used slot and frame instead of 12 in all."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    used = used_slots(w)
+    v = rest[i]
+    p = wp.vec4(v[0], v[1], v[2], 1.0)
+    for frame in range(first, last):
+        posed[frame * n + i] = wp.vec3(wp.dot(blend_row_used(rows, frame, 0, b, w, used), p), wp.dot(blend_row_used(rows, frame, 1, b, w, used), p),
+                                       wp.dot(blend_row_used(rows, frame, 2, b, w, used), p))
+
+
+@wp.func
+def add_used_slot(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, bone: int, weight: float,
+                  pivot: wp.quat, hemisphere_check: int, real: wp.quat, dual: wp.quat):
+    """(real, dual) plus one slot's dual quaternion, signed against the pivot as kp.dqs_point signs it."""
+    r = kp.load_quat(dual_real, frame, bone)
+    s = kp.signed_weight(weight, r, pivot, hemisphere_check)
+    return real + s * r, dual + s * kp.load_quat(dual_dual, frame, bone)
+
+
+@wp.kernel(enable_backward=False)
+def dqs_packed4_used_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                           dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int,
+                           frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_dqs_packed4 (shared rest points) loading only the bones of a
+    vertex's nonzero weights: 2 quaternion loads per used slot and frame instead of 8."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    used = used_slots(w)
+    v = rest[i]
+    for frame in range(first, last):
+        pivot = kp.load_quat(dual_real, frame, b[0])
+        real = w[0] * pivot
+        dual = w[0] * kp.load_quat(dual_dual, frame, b[0])
+        if used > 1:
+            real, dual = add_used_slot(dual_real, dual_dual, frame, b[1], w[1], pivot, hemisphere_check, real, dual)
+        if used > 2:
+            real, dual = add_used_slot(dual_real, dual_dual, frame, b[2], w[2], pivot, hemisphere_check, real, dual)
+        if used > 3:
+            real, dual = add_used_slot(dual_real, dual_dual, frame, b[3], w[3], pivot, hemisphere_check, real, dual)
+        posed[frame * n + i] = kp.blended_dual_quat_transform_point(real, dual, v)
 
 
 CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, CU_FUNC_ATTRIBUTE_NUM_REGS = 3, 4  # the driver API's CUfunction_attribute
@@ -362,17 +482,26 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     packed = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
     wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device)
     tiles = -(-L // T) * n
+    sums = wp.empty(tiles, dtype=wp.vec4, device=device)  # row_loads_only's output, never written
     pair_tiles = -(-L // T) * ((n + 1) // 2)
 
     def dispatched_and_pairs(ids, w):
-        """packed4 LBS and DQS as dispatched (each method's reference row) and their pairs4 forms, on influences ids, w."""
+        """packed4 LBS and DQS as dispatched (each method's reference row), their pairs4 forms, and their bone loads
+        alone, on influences ids, w."""
         return [
+            ("LBS row loads alone (12 a frame)", lambda: dev.launch(row_loads_only, tiles, [ids, packed, T], [sums], device=device), None),
+            ("DQS quaternion loads alone (8 a frame)", lambda: dev.launch(quat_loads_only, tiles, [ids, pose.dual_real, pose.dual_dual, T], [sums],
+                                                                    device=device), None),
             ("lbs packed4, as dispatched", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
             ("lbs pairs4, two vertices a thread", lambda: dev.launch(kp.skin_lbs_pairs4, pair_tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
             ("dqs packed4, as dispatched", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
                                                               device=device), "dqs"),
             ("dqs pairs4, two vertices a thread", lambda: dev.launch(kp.skin_dqs_pairs4, pair_tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
                                                                      [out], device=device), "dqs"),
+            ("lbs packed4, zero-weight slots not loaded", lambda: dev.launch(lbs_packed4_used_slots, tiles, [rest, ids, w, packed, T], [out],
+                                                                             device=device), "lbs"),
+            ("dqs packed4, zero-weight slots not loaded", lambda: dev.launch(dqs_packed4_used_slots, tiles, [rest, ids, w, pose.dual_real,
+                                                                             pose.dual_dual, 1, T], [out], device=device), "dqs"),
         ]
 
     rows = [
@@ -409,10 +538,12 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         REGISTERS_RECORDED.add(str(device))
         try:
             record_registers(wp.get_device(device), {
-                "traffic_only": traffic_only, "traffic_and_row_loads": traffic_and_row_loads, "skin_lbs_packed4": kp.skin_lbs_packed4,
+                "traffic_only": traffic_only, "traffic_and_row_loads": traffic_and_row_loads, "row_loads_only": row_loads_only,
+                "quat_loads_only": quat_loads_only, "skin_lbs_packed4": kp.skin_lbs_packed4,
                 "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads, "lbs_packed4_two_frames": lbs_packed4_two_frames,
                 "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
-                "dqs_packed4_two_frames": dqs_packed4_two_frames, "skin_lbs_pairs4": kp.skin_lbs_pairs4, "skin_dqs_pairs4": kp.skin_dqs_pairs4})
+                "dqs_packed4_two_frames": dqs_packed4_two_frames, "lbs_packed4_used_slots": lbs_packed4_used_slots,
+                "dqs_packed4_used_slots": dqs_packed4_used_slots, "skin_lbs_pairs4": kp.skin_lbs_pairs4, "skin_dqs_pairs4": kp.skin_dqs_pairs4})
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 
