@@ -11,7 +11,8 @@ frame):
   24 128-bit stores, gathered by shuffles).
 - "traffic + row loads": the traffic-only kernel plus packed4 LBS's 12 transform-row loads
   per vertex and frame, summed without the blend's multiplies: where it lands between the
-  traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back.
+  traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back;
+  "traffic + quaternion loads" the same with packed4 DQS's 8 quaternion loads, for DQS.
 - "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8 quaternion loads) per vertex and
   frame with no per-frame store and no rest point, weights or blend: the time the L1 takes
   to deliver the bone rows by themselves. Its share of copy (the same minimal bytes) is a
@@ -143,6 +144,22 @@ def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dt
         for r in range(3):
             total += (kp.load_lbs_row(rows, frame, b[0], r) + kp.load_lbs_row(rows, frame, b[1], r)
                       + kp.load_lbs_row(rows, frame, b[2], r) + kp.load_lbs_row(rows, frame, b[3], r))
+        posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
+
+
+@wp.kernel(enable_backward=False)
+def traffic_and_quat_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                           dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frames_per_thread: int, start: int,
+                           posed: wp.array(dtype=wp.vec3)):
+    """traffic_only's loads and stores plus skin_dqs_packed4's 8 quaternion loads per frame, added up."""
+    n = bone_ids.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i] * (w[0] + w[1] + w[2] + w[3])
+    for frame in range(first, last):
+        total = wp.quat(0.0, 0.0, 0.0, 0.0)
+        for s in range(4):
+            total += kp.load_quat(dual_real, frame, b[s]) + kp.load_quat(dual_dual, frame, b[s])
         posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
 
 
@@ -508,6 +525,8 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
         ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
         ("traffic + row loads, plain vec3 stores", lambda: dev.launch(traffic_and_row_loads, tiles, [rest, ids, w, packed, T], [out], device=device), None),
+        ("traffic + quaternion loads, plain vec3 stores", lambda: dev.launch(traffic_and_quat_loads, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, T],
+                                                                             [out], device=device), None),
         *dispatched_and_pairs(ids, w),
         ("lbs packed4, coherent row loads (before)", lambda: dev.launch(lbs_packed4_coherent_loads, tiles, [rest, ids, w, packed, T], [out],
                                                                         device=device), "lbs"),
@@ -538,7 +557,8 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         REGISTERS_RECORDED.add(str(device))
         try:
             record_registers(wp.get_device(device), {
-                "traffic_only": traffic_only, "traffic_and_row_loads": traffic_and_row_loads, "row_loads_only": row_loads_only,
+                "traffic_only": traffic_only, "traffic_and_row_loads": traffic_and_row_loads,
+                "traffic_and_quat_loads": traffic_and_quat_loads, "row_loads_only": row_loads_only,
                 "quat_loads_only": quat_loads_only, "skin_lbs_packed4": kp.skin_lbs_packed4,
                 "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads, "lbs_packed4_two_frames": lbs_packed4_two_frames,
                 "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
