@@ -131,6 +131,25 @@ def traffic_only(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.in
             posed[frame * n + i] = p
 
 
+@wp.func
+def summed_rows(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i):
+    """skin_lbs_packed4's 12 row loads of one frame (bones b), added up without weights."""
+    total = wp.vec4(0.0)
+    for r in range(3):
+        total += (kp.load_lbs_row(rows, frame, b[0], r) + kp.load_lbs_row(rows, frame, b[1], r)
+                  + kp.load_lbs_row(rows, frame, b[2], r) + kp.load_lbs_row(rows, frame, b[3], r))
+    return total
+
+
+@wp.func
+def summed_quats(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, b: wp.vec4i):
+    """skin_dqs_packed4's 8 quaternion loads of one frame (bones b), added up without weights."""
+    total = wp.quat(0.0, 0.0, 0.0, 0.0)
+    for s in range(4):
+        total += kp.load_quat(dual_real, frame, b[s]) + kp.load_quat(dual_dual, frame, b[s])
+    return total
+
+
 @wp.kernel(enable_backward=False)
 def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
                           rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
@@ -140,10 +159,7 @@ def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dt
     b, w = four_influences(bone_ids, weights, i)
     v = rest[i] * (w[0] + w[1] + w[2] + w[3])
     for frame in range(first, last):
-        total = wp.vec4(0.0)
-        for r in range(3):
-            total += (kp.load_lbs_row(rows, frame, b[0], r) + kp.load_lbs_row(rows, frame, b[1], r)
-                      + kp.load_lbs_row(rows, frame, b[2], r) + kp.load_lbs_row(rows, frame, b[3], r))
+        total = summed_rows(rows, frame, b)
         posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
 
 
@@ -157,9 +173,7 @@ def traffic_and_quat_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
     b, w = four_influences(bone_ids, weights, i)
     v = rest[i] * (w[0] + w[1] + w[2] + w[3])
     for frame in range(first, last):
-        total = wp.quat(0.0, 0.0, 0.0, 0.0)
-        for s in range(4):
-            total += kp.load_quat(dual_real, frame, b[s]) + kp.load_quat(dual_dual, frame, b[s])
+        total = summed_quats(dual_real, dual_dual, frame, b)
         posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
 
 
@@ -176,9 +190,7 @@ def row_loads_only(bone_ids: wp.array2d(dtype=wp.int32), rows: wp.array2d(dtype=
     b = wp.vec4i(bone_ids[i, 0], bone_ids[i, 1], bone_ids[i, 2], bone_ids[i, 3])
     total = wp.vec4(0.0)
     for frame in range(first, last):
-        for r in range(3):
-            total += (kp.load_lbs_row(rows, frame, b[0], r) + kp.load_lbs_row(rows, frame, b[1], r)
-                      + kp.load_lbs_row(rows, frame, b[2], r) + kp.load_lbs_row(rows, frame, b[3], r))
+        total += summed_rows(rows, frame, b)
     if total[0] == -1.0e30:
         sums[index] = total
 
@@ -193,8 +205,7 @@ def quat_loads_only(bone_ids: wp.array2d(dtype=wp.int32), dual_real: wp.array2d(
     b = wp.vec4i(bone_ids[i, 0], bone_ids[i, 1], bone_ids[i, 2], bone_ids[i, 3])
     total = wp.quat(0.0, 0.0, 0.0, 0.0)
     for frame in range(first, last):
-        for s in range(4):
-            total += kp.load_quat(dual_real, frame, b[s]) + kp.load_quat(dual_dual, frame, b[s])
+        total += summed_quats(dual_real, dual_dual, frame, b)
     if total[0] == -1.0e30:
         sums[index] = wp.vec4(total[0], total[1], total[2], total[3])
 
