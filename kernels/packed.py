@@ -188,7 +188,7 @@ def skin_dqs_packed4(
 # taken only for unshared slots; DQS 338 (2 x 144), 8 + 8 loads. Not dispatched: on an
 # H200 (bench/results/2026-12-19-h200-batched, -store-probe) they are slower than packed4
 # in every case but one (LBS on Soldier sorted by bone, 64 frames: 44.5% of copy against
-# 44.1%), since their 80-88 registers leave 16 warps per SM against packed4's 32-40.
+# 44.1%); at 86-88 registers (sm_90 cubin) they hold 16 warps per SM against packed4's 32-40.
 
 
 @wp.func
