@@ -13,10 +13,11 @@ frame):
   per vertex and frame, summed without the blend's multiplies: where it lands between the
   traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back;
   "traffic + quaternion loads" the same with packed4 DQS's 8 quaternion loads, for DQS.
-- "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8 quaternion loads) per vertex and
-  frame with no per-frame store and no rest point, weights or blend: the time the L1 takes
-  to deliver the bone rows by themselves. Its share of copy (the same minimal bytes) is a
-  ceiling for any kernel that gathers each vertex's four bones per frame into registers.
+- "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8
+  quaternion loads) per vertex and frame with no per-frame store and no rest point,
+  weights or blend: the time the L1 takes to deliver the bone rows by themselves. Its
+  share of copy (the same minimal bytes) is a ceiling for any kernel that gathers each
+  vertex's four bones per frame into registers.
 - packed4 LBS and DQS as dispatched (read-only ld.global.nc row loads), LBS with the
   plain loads it had before 2026-12-17 (which the compiler may not hoist above the
   previous frame's store), and both kernels two frames a step, LBS with either load (a frame's loads issued before the other
@@ -181,9 +182,10 @@ def traffic_and_quat_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
 def row_loads_only(bone_ids: wp.array2d(dtype=wp.int32), rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int,
                    sums: wp.array(dtype=wp.vec4)):
     """skin_lbs_packed4's 12 row loads per vertex and frame, added up, and nothing else per
-    frame, and the sum stored only if it is -1e30 (never, for these rows; the test keeps the
-    loads live), so DRAM traffic is the ids once (16 bytes a vertex and tile). Its time is
-    what delivering the rows through L1 costs on its own."""
+    frame. The sum is stored only if it equals -1e30, which these rows never give; the
+    comparison keeps the loads from being compiled away. DRAM traffic is the ids once
+    (16 bytes a vertex and tile; no weights, so not four_influences). Its time is what
+    delivering the rows through L1 costs on its own."""
     n = bone_ids.shape[0]
     index = wp.tid() + start
     i, first, last = frame_tile(index, n, frames_per_thread, rows.shape[0])
