@@ -25,7 +25,7 @@ import warp as wp
 import warpskin as ws
 from warpskin import device as dev
 
-SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA", Path(__file__).resolve().parent.parent.parent / "shared" / "data"))
+SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA") or Path(__file__).resolve().parent.parent.parent / "shared" / "data")
 #: GPU skinning rows time this many launches back to back, then synchronize
 STREAMED_LAUNCHES = 20
 
