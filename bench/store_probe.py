@@ -512,7 +512,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     packed = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
     wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device)
     tiles = -(-L // T) * n
-    sums = wp.empty(tiles, dtype=wp.vec4, device=device)  # row_loads_only's output, never written
+    sums = wp.empty(tiles, dtype=wp.vec4, device=device)  # row_loads_only and quat_loads_only write it only on a sum of -1e30: never
     pair_tiles = -(-L // T) * ((n + 1) // 2)
 
     def dispatched_and_pairs(ids, w):
