@@ -37,10 +37,10 @@ frame):
   (:func:`lines_per_warp_frame`; 12 for LBS and 8 for DQS when the warp agrees): the
   gather's L1 cost, to hold the rows against. At 4M vertices: coherent 12.0 / 8.0,
   Soldier in file order 105 / 38, sorted 17 / 9.9, shuffled 185 / 54.
-- packed4 LBS and DQS with zero-weight slots not loaded (used_slots): a vertex's bones
-  past its last nonzero weight are skipped in every frame, fewer gathers on real rigs
-  (Soldier: 2.46 of 4 slots used on average) and a per-slot test where all four are used
-  (the synthetic rig).
+- packed4 LBS as dispatched since 2026-12-20 loads only the bones up to a vertex's last
+  nonzero weight (kernels/packed.used_slots; Soldier: 2.46 of 4 slots on average); "all
+  four slots loaded" is the kernel before. DQS with zero-weight slots not loaded is the
+  same idea for DQS, which stays undispatched (2026-12-20-h200-store-probe-8, -64).
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
@@ -254,7 +254,7 @@ def lbs_packed4_coherent_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array
 
 def lbs_two_frames_kernel(lbs_point):
     """kernels/packed.skin_lbs_packed4 (shared rest points) two frames a step, each point
-    from lbs_point (kp.lbs_point or lbs_point_coherent): both frames' 24 row loads come
+    from lbs_point (lbs_point_all_slots or lbs_point_coherent): both frames' 24 row loads come
     before the two stores in program order, so no load need pass a store."""
     @wp.kernel(enable_backward=False)
     def lbs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
@@ -275,7 +275,26 @@ def lbs_two_frames_kernel(lbs_point):
     return lbs_packed4_two_frames
 
 
-lbs_packed4_two_frames = lbs_two_frames_kernel(kp.lbs_point)
+@wp.func
+def lbs_point_all_slots(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, v: wp.vec3):
+    """kp.lbs_point with all four slots loaded, zero weights too (as dispatched before 2026-12-20)."""
+    return kp.lbs_point(rows, frame, b, w, 4, v)
+
+
+@wp.kernel(enable_backward=False)
+def lbs_packed4_all_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                          rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    """kernels/packed.skin_lbs_packed4 (shared rest points) as it was before 2026-12-20:
+    12 row loads per vertex and frame whatever its weights."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    v = rest[i]
+    for frame in range(first, last):
+        posed[frame * n + i] = lbs_point_all_slots(rows, frame, b, w, v)
+
+
+lbs_packed4_two_frames = lbs_two_frames_kernel(lbs_point_all_slots)
 lbs_packed4_coherent_two_frames = lbs_two_frames_kernel(lbs_point_coherent)
 
 
@@ -300,49 +319,6 @@ def dqs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
 
 
 @wp.func
-def used_slots(w: wp.vec4) -> int:
-    """1 + the last slot of w with a nonzero weight (1 when only the first is): the slots
-    whose bones a frame must load. Weights come heaviest first, so a rig's vertices with
-    fewer than 4 bones (Soldier: slot 3 zero at 89% of its vertices, slot 2 at 54%) end in zeros."""
-    if w[3] != 0.0:
-        return 4
-    if w[2] != 0.0:
-        return 3
-    if w[1] != 0.0:
-        return 2
-    return 1
-
-
-@wp.func
-def blend_row_used(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, w: wp.vec4, used: int):
-    """kp.blend_row over the first `used` slots only (the others weigh 0)."""
-    row = w[0] * kp.load_lbs_row(rows, frame, b[0], r)
-    if used > 1:
-        row += w[1] * kp.load_lbs_row(rows, frame, b[1], r)
-    if used > 2:
-        row += w[2] * kp.load_lbs_row(rows, frame, b[2], r)
-    if used > 3:
-        row += w[3] * kp.load_lbs_row(rows, frame, b[3], r)
-    return row
-
-
-@wp.kernel(enable_backward=False)
-def lbs_packed4_used_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                           rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) loading only the bones of a
-    vertex's nonzero weights: 3 row loads per used slot and frame instead of 12 in all."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    used = used_slots(w)
-    v = rest[i]
-    p = wp.vec4(v[0], v[1], v[2], 1.0)
-    for frame in range(first, last):
-        posed[frame * n + i] = wp.vec3(wp.dot(blend_row_used(rows, frame, 0, b, w, used), p), wp.dot(blend_row_used(rows, frame, 1, b, w, used), p),
-                                       wp.dot(blend_row_used(rows, frame, 2, b, w, used), p))
-
-
-@wp.func
 def add_used_slot(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, bone: int, weight: float,
                   pivot: wp.quat, hemisphere_check: int, real: wp.quat, dual: wp.quat):
     """(real, dual) plus one slot's dual quaternion, signed against the pivot as kp.dqs_point signs it."""
@@ -360,7 +336,7 @@ def dqs_packed4_used_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
-    used = used_slots(w)
+    used = kp.used_slots(w)
     v = rest[i]
     for frame in range(first, last):
         pivot = kp.load_quat(dual_real, frame, b[0])
@@ -528,8 +504,8 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
                                                               device=device), "dqs"),
             ("dqs pairs4, two vertices a thread", lambda: dev.launch(kp.skin_dqs_pairs4, pair_tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
                                                                      [out], device=device), "dqs"),
-            ("lbs packed4, zero-weight slots not loaded", lambda: dev.launch(lbs_packed4_used_slots, tiles, [rest, ids, w, packed, T], [out],
-                                                                             device=device), "lbs"),
+            ("lbs packed4, all four slots loaded (before 2026-12-20)", lambda: dev.launch(lbs_packed4_all_slots, tiles, [rest, ids, w, packed, T],
+                                                                                          [out], device=device), "lbs"),
             ("dqs packed4, zero-weight slots not loaded", lambda: dev.launch(dqs_packed4_used_slots, tiles, [rest, ids, w, pose.dual_real,
                                                                              pose.dual_dual, 1, T], [out], device=device), "dqs"),
         ]
@@ -575,7 +551,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
                 "quat_loads_only": quat_loads_only, "skin_lbs_packed4": kp.skin_lbs_packed4,
                 "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads, "lbs_packed4_two_frames": lbs_packed4_two_frames,
                 "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
-                "dqs_packed4_two_frames": dqs_packed4_two_frames, "lbs_packed4_used_slots": lbs_packed4_used_slots,
+                "dqs_packed4_two_frames": dqs_packed4_two_frames, "lbs_packed4_all_slots": lbs_packed4_all_slots,
                 "dqs_packed4_used_slots": dqs_packed4_used_slots, "skin_lbs_pairs4": kp.skin_lbs_pairs4, "skin_dqs_pairs4": kp.skin_dqs_pairs4})
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))

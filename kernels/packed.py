@@ -6,8 +6,8 @@ gather 4 x 12 floats of bone transform (mat33 + vec3), and Warp's vectors carry 
 16-byte alignment, so each float is its own load: 48 loads to write 12 bytes. Here a
 bone's LBS transform is 3 rows (R_r0, R_r1, R_r2, t_r) of a vec4 array and its dual
 quaternion two quats, read through :func:`load_lbs_row` / :func:`load_quat`, which issue
-one 128-bit read-only load per row on CUDA (12 loads per vertex and frame for LBS, 8
-for DQS) and a plain load on the CPU. They are native snippets, so they live apart: were a
+one 128-bit read-only load per row on CUDA (up to 12 loads per vertex and frame for
+LBS, 8 for DQS) and a plain load on the CPU. They are native snippets, so they live apart: were a
 toolkit to reject them, only this module would fail to build.
 
 The loads are read-only (ld.global.nc), and the frame loop of a shared rest shape
@@ -16,6 +16,13 @@ carries no branch on the rest layout: counted offline in the sm_90 PTX of warp-l
 to 144 for DQS. On an H200 (bench/results/2026-12-19-h200-store-probe, 4M vertices x 8
 frames) LBS went from 44.8% of copy with plain loads (2026-12-17) to 49.8%, against
 48.5% for the plain loads in the same run, and DQS from 54.4% to 60.0%.
+
+LBS loads only the slots up to a vertex's last nonzero weight (:func:`used_slots`). On an
+H200 (bench/results/2026-12-20-h200-store-probe-8, -64, 4M vertices x 8 / 64 frames) that
+ran 1.15x faster on Soldier's influences in file order (35.9% -> 41.2% of copy at 8 frames),
+1.22-1.27x on them sorted by bone (55.0% -> 67.3%), and 1.00-1.06x on the synthetic rig, whose
+vertices all use four (44 registers against 54). DQS keeps all four: skipping there was
+slower on the synthetic rig (0.62-0.68x, 60 registers against 48) and mixed on Soldier.
 
 Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
 ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
@@ -85,18 +92,40 @@ def pack_lbs_rows(
 
 
 @wp.func
-def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, w: wp.vec4):
-    """Row r of sum_j w_j [M_j | t_j] over 4 influences (ids b, weights w)."""
-    return (w[0] * load_lbs_row(rows, frame, b[0], r) + w[1] * load_lbs_row(rows, frame, b[1], r)
-            + w[2] * load_lbs_row(rows, frame, b[2], r) + w[3] * load_lbs_row(rows, frame, b[3], r))
+def used_slots(w: wp.vec4) -> int:
+    """1 + the last of the 4 slots with a nonzero weight (1 when only the first has one):
+    the slots whose bones a frame must load. Weights come heaviest first, so a real rig's
+    vertices with fewer than 4 bones end in zeros (Soldier: slot 3 zero at 89% of its
+    vertices, slot 2 at 54%, 2.46 slots used on average)."""
+    if w[3] != 0.0:
+        return 4
+    if w[2] != 0.0:
+        return 3
+    if w[1] != 0.0:
+        return 2
+    return 1
 
 
 @wp.func
-def lbs_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, v: wp.vec3):
-    """LBS of rest point v in one frame: 12 row loads, 60 multiply-adds."""
+def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, w: wp.vec4, used: int):
+    """Row r of sum_j w_j [M_j | t_j] over the first `used` of 4 influences (ids b,
+    weights w; the slots past them weigh 0 and are not loaded)."""
+    row = w[0] * load_lbs_row(rows, frame, b[0], r)
+    if used > 1:
+        row += w[1] * load_lbs_row(rows, frame, b[1], r)
+    if used > 2:
+        row += w[2] * load_lbs_row(rows, frame, b[2], r)
+    if used > 3:
+        row += w[3] * load_lbs_row(rows, frame, b[3], r)
+    return row
+
+
+@wp.func
+def lbs_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, used: int, v: wp.vec3):
+    """LBS of rest point v in one frame: 3 row loads and 15 multiply-adds per used slot."""
     p = wp.vec4(v[0], v[1], v[2], 1.0)
-    return wp.vec3(wp.dot(blend_row(rows, frame, 0, b, w), p), wp.dot(blend_row(rows, frame, 1, b, w), p),
-                   wp.dot(blend_row(rows, frame, 2, b, w), p))
+    return wp.vec3(wp.dot(blend_row(rows, frame, 0, b, w, used), p), wp.dot(blend_row(rows, frame, 1, b, w, used), p),
+                   wp.dot(blend_row(rows, frame, 2, b, w, used), p))
 
 
 @wp.kernel(enable_backward=False)
@@ -110,17 +139,19 @@ def skin_lbs_packed4(
     posed: wp.array(dtype=wp.vec3),  # out (L*n,)
 ):
     """LBS, 4 influences, over (frame tiles x vertices): ids, weights and the rest point
-    read once per tile into registers; per frame 12 row loads and one store."""
+    read once per tile into registers; per frame 3 row loads per used slot (up to the
+    last nonzero weight, :func:`used_slots`) and one store."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
+    used = used_slots(w)
     if rest.shape[0] == n:  # one rest shape for all frames: no branch inside the frame loop
         v = rest[i]
         for frame in range(first, last):
-            posed[frame * n + i] = lbs_point(rows, frame, b, w, v)
+            posed[frame * n + i] = lbs_point(rows, frame, b, w, used, v)
     else:
         for frame in range(first, last):
-            posed[frame * n + i] = lbs_point(rows, frame, b, w, rest[frame * n + i])
+            posed[frame * n + i] = lbs_point(rows, frame, b, w, used, rest[frame * n + i])
 
 
 @wp.func
@@ -184,8 +215,9 @@ def skin_dqs_packed4(
 # of pairs (2p, 2p+1) of the shared hand, cylinder, Fox and context-aware characters, 4%
 # of Soldier), so a thread that skins both loads a bone they share in a slot once.
 # Offline sm_90 PTX (warp-lang 1.5.1): 289 instructions per frame for two LBS points
-# (2 x 96 for skin_lbs_packed4, plus the slot compares and copies), 12 loads plus 12
-# taken only for unshared slots; DQS 338 (2 x 144), 8 + 8 loads. Not dispatched: on an
+# (2 x 96 for skin_lbs_packed4 as it then was, all four slots loaded, plus the slot
+# compares and copies), 12 loads plus 12 taken only for unshared slots; DQS 338
+# (2 x 144), 8 + 8 loads. Not dispatched: on an
 # H200 (bench/results/2026-12-19-h200-batched, -store-probe) they are slower than packed4
 # in every case but one (LBS on Soldier sorted by bone, 64 frames: 44.5% of copy against
 # 44.1%); at 86-88 registers (sm_90 cubin) they hold 16 warps per SM against packed4's 32-40.

@@ -463,6 +463,89 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
 
 
 @pytest.mark.parametrize("per_frame_rest", [False, True])
+def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
+    """kernels/packed.skin_lbs_packed4 loads a vertex's bones only up to its last nonzero
+    weight: against dense LBS on vertices using 1, 2, 3 or 4 slots (and a zero weight
+    between two nonzero ones), over 11 frames. Every padding slot names a bone whose
+    transform is NaN in every frame, so a zero-weight slot that were loaded (0 * NaN)
+    would show as NaN; a zero weight between nonzero ones is loaded and names a finite bone."""
+    import warp as wp
+
+    from warpskin import device as dev
+    from warpskin.kernels import packed as kp
+
+    n, K, L = 203, 8, 11
+    nan_bone = K - 1
+    V = rng.normal(size=(n, 3))
+    ids = np.array([rng.permutation(K - 1)[:4] for _ in range(n)])
+    w = -np.sort(-rng.dirichlet(np.ones(4), size=n), axis=1)
+    used = np.arange(n) % 4 + 1  # 1..4 slots
+    for i in range(n):
+        w[i, used[i]:] = 0
+        ids[i, used[i]:] = nan_bone
+        w[i] /= w[i].sum()
+    gap = np.flatnonzero(used == 4)[::2]  # [w0, 0, w2, w3]: a zero weight before the last nonzero one
+    w[gap, 1] = 0
+    w[gap] /= w[gap].sum(1, keepdims=True)
+    W = np.zeros((n, K))
+    np.put_along_axis(W, ids, w, axis=1)  # padding slots write 0 to column nan_bone
+    q = random_quaternions(rng, (L, K))
+    t = rng.normal(size=(L, K, 3))
+    sk = Skinner(mesh_of(V), None, influences=(ids.astype(np.int32), w.astype(np.float32), K), device=device)
+    pose = sk.pose(q, t)
+    shared_rest, bone_ids, weights = sk.device_arrays()
+    rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, axis=0)
+    rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
+    expected = np.concatenate([dense_lbs(rest_frames[f], W, q[f:f + 1], t[f:f + 1]) for f in range(L)])
+    rows_host = np.empty((L, 3 * K, 4), dtype=np.float32)
+    rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
+    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
+    rows_host[:] = rows.numpy()
+    rows_host[:, 3 * nan_bone:3 * nan_bone + 3] = np.nan
+    rows = wp.array(rows_host, dtype=wp.vec4, device=device)
+    for T in (1, 3, 16):
+        out = wp.zeros(L * n, dtype=wp.vec3, device=device)
+        dev.launch(kp.skin_lbs_packed4, -(-L // T) * n, [rest, bone_ids, weights, rows, T], [out], device=device)
+        np.testing.assert_allclose(out.numpy().reshape(L, n, 3), expected, atol=2e-5 * (1 + np.abs(V).max()))
+
+
+def test_packed_lbs_on_soldier_against_dense(device, rng):
+    """Soldier's own influences (most vertices use fewer than 4 bones) through
+    Skinner.lbs over 5 frames (packed4 on a GPU, the tiled kernel on the CPU) and through
+    skin_lbs_packed4 launched directly, against dense LBS of the file's weights."""
+    import warp as wp
+
+    from conftest import SHARED_DATA
+    from warpskin import device as dev
+    from warpskin.character import load_gltf_character
+    from warpskin.kernels import packed as kp
+
+    path = SHARED_DATA / "gltf" / "Soldier.glb"
+    if not path.is_file():
+        pytest.skip(f"{path} not present")
+    c = load_gltf_character(path)
+    V, K, L = c.mesh.vertices, c.skeleton.num_bones, 5
+    sk = Skinner(c.mesh, c.weights, max_influences=4, device=device)
+    _, ids, w = sk.device_arrays()
+    slots_used = (w.numpy() != 0).sum(1)
+    assert slots_used.mean() < 3.5  # the case this test is for: zero-weight slots
+    W = np.zeros((len(V), K))
+    np.put_along_axis(W, ids.numpy().astype(np.int64), w.numpy().astype(np.float64), axis=1)
+    q = random_quaternions(rng, (L, K))
+    t = rng.normal(size=(L, K, 3)) * c.mesh.size * 0.1
+    expected = dense_lbs(V, W, q, t)
+    tolerance = 2e-6 * (c.mesh.size + np.abs(V).max() + np.abs(t).max())
+    np.testing.assert_allclose(sk.lbs(q, t), expected, atol=tolerance)
+    pose = sk.pose(q, t)
+    rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
+    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
+    out = wp.zeros(L * len(V), dtype=wp.vec3, device=device)
+    T = 3
+    dev.launch(kp.skin_lbs_packed4, -(-L // T) * len(V), [sk.device_arrays()[0], ids, w, rows, T], [out], device=device)
+    np.testing.assert_allclose(out.numpy().reshape(L, -1, 3), expected, atol=tolerance)
+
+
+@pytest.mark.parametrize("per_frame_rest", [False, True])
 def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
     """kernels/packed.skin_*_pairs4 (two consecutive vertices a thread, a shared bone's
     rows loaded once) against the dense references, on an odd vertex count whose pairs
