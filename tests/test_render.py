@@ -118,3 +118,41 @@ def test_weight_views(tmp_path):
     assert _foreground(panel).mean() > 0.02
     with pytest.raises(ValueError, match="give handles"):
         render_weights(c.mesh)
+
+
+def test_ctrl_c_while_the_plotter_is_built_waits_for_the_setup(monkeypatch):
+    """A Ctrl-C that lands while pv.Plotter is being built (it imports VTK's extension
+    modules on first use; an interrupt inside such an import crashed the render command
+    with SIGSEGV) takes effect once the plotter is built, in render_image and
+    render_weights alike: KeyboardInterrupt, with every plotter's construction finished."""
+    import os
+    import signal
+
+    from warpskin import cli, progress
+
+    built = []
+
+    class InterruptedPlotter(pv.Plotter):
+        def __init__(self, *args, **kwargs):
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs between bytecodes of this loop
+                pass
+            super().__init__(*args, **kwargs)
+            built.append(self)
+
+    c, frames, _, _ = _arm_frames()
+    monkeypatch.setattr(pv, "Plotter", InterruptedPlotter)
+    previous = signal.signal(signal.SIGINT, cli._on_sigint)
+    try:
+        for draw in (lambda: render_image(Panel(frames, c.mesh.faces), size=SIZE),
+                     lambda: render_weights(c.mesh, handles=c.handles, size=SIZE)):
+            with pytest.raises(KeyboardInterrupt):
+                draw()
+            assert progress.interrupted.is_set()
+            progress.interrupted.clear()
+        assert len(built) == 2
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        progress.interrupted.clear()
+        for plotter in built:
+            plotter.close()

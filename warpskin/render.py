@@ -152,6 +152,15 @@ def _bounds(panels) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _setup(panels, size, ground: bool, view_up=(0, 1, 0)):
+    """_plotter_with_panels with Ctrl-C deferred to its end: pv.Plotter imports more of
+    VTK's extension modules on first use (the interactor's and renderers'), and a Ctrl-C
+    landing in one of those imports crashes the process (SIGSEGV) as in _pv. Measured
+    on the render command: no VTK module is imported after the setup."""
+    with deferred_interrupt():
+        return _plotter_with_panels(panels, size, ground, view_up)
+
+
+def _plotter_with_panels(panels, size, ground: bool, view_up):
     """The plotter, one subplot per panel: the same camera framing the whole
     animation's extent, a gradient background, VTK's light kit (key, fill, back
     and head lights), and with ``ground`` a grid under the lowest point."""
@@ -273,7 +282,6 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
     """Color the rest mesh by handle bone id (categorical, when ``handles`` is
     given) or by the weights of ``bones`` (one subplot each, with a scalar bar).
     Returns the image; writes a PNG when ``out`` is given."""
-    pv = _pv()
     views = []
     if handles is not None:
         views.append(("handles", np.asarray(handles, dtype=float), "tab20", [-1, max(1, int(np.max(handles)))]))
@@ -281,19 +289,21 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
         views.append((f"bone {b}", np.asarray(weights)[:, b], "viridis", [0, 1]))
     if not views:
         raise ValueError("render_weights: give handles, or weights with a list of bones")
-    plotter = pv.Plotter(off_screen=True, shape=(1, len(views)), window_size=[size[0] * len(views), size[1]], border=False)
-    plotter.set_background(BACKGROUND, top=BACKGROUND_TOP)
-    V, F = mesh.vertices, mesh.faces
-    lo, hi = V.min(0), V.max(0)
-    for i, (title, values, cmap, clim) in enumerate(views):
-        plotter.subplot(0, i)
-        poly = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
-        poly.point_data["value"] = values
-        categorical = title == "handles"
-        # the bar's title stays empty (the panel title names it) so it cannot overlap the tick labels
-        plotter.add_mesh(poly, scalars="value", cmap=cmap, clim=clim, categories=categorical, show_scalar_bar=not categorical,
-                         scalar_bar_args=dict(title="", color="white", n_labels=3, vertical=True, position_x=0.84, position_y=0.15,
-                                              height=0.7, width=0.08, fmt="%.1f") if not categorical else None)
-        plotter.add_text(title, font_size=max(8, size[1] // 26), color="white", shadow=True)
-        plotter.camera_position = frame_camera(lo, hi, view_up, size[0] / size[1], plotter.camera.view_angle)
+    with deferred_interrupt():  # VTK's imports on first use, as in _setup
+        pv = _pv()
+        plotter = pv.Plotter(off_screen=True, shape=(1, len(views)), window_size=[size[0] * len(views), size[1]], border=False)
+        plotter.set_background(BACKGROUND, top=BACKGROUND_TOP)
+        V, F = mesh.vertices, mesh.faces
+        lo, hi = V.min(0), V.max(0)
+        for i, (title, values, cmap, clim) in enumerate(views):
+            plotter.subplot(0, i)
+            poly = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
+            poly.point_data["value"] = values
+            categorical = title == "handles"
+            # the bar's title stays empty (the panel title names it) so it cannot overlap the tick labels
+            plotter.add_mesh(poly, scalars="value", cmap=cmap, clim=clim, categories=categorical, show_scalar_bar=not categorical,
+                             scalar_bar_args=dict(title="", color="white", n_labels=3, vertical=True, position_x=0.84, position_y=0.15,
+                                                  height=0.7, width=0.08, fmt="%.1f") if not categorical else None)
+            plotter.add_text(title, font_size=max(8, size[1] // 26), color="white", shadow=True)
+            plotter.camera_position = frame_camera(lo, hi, view_up, size[0] / size[1], plotter.camera.view_angle)
     return _snapshot(plotter, out)
