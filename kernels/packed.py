@@ -21,8 +21,10 @@ LBS loads only the slots up to a vertex's last nonzero weight (:func:`used_slots
 H200 (bench/results/2026-12-20-h200-store-probe-8, -64, 4M vertices x 8 / 64 frames) that
 ran 1.15x faster on Soldier's influences in file order (35.9% -> 41.2% of copy at 8 frames),
 1.22-1.27x on them sorted by bone (55.0% -> 67.3%), and 1.00-1.06x on the synthetic rig, whose
-vertices all use four (44 registers against 54). DQS keeps all four: skipping there was
-slower on the synthetic rig (0.62-0.68x, 60 registers against 48) and mixed on Soldier.
+vertices all use four (44 registers against 54). Those rows time store_probe's kernel of
+this loop for a shared rest shape; this kernel, with its per-frame-rest branch too, is yet
+to be timed on a GPU. DQS keeps all four: skipping there was slower on the synthetic rig
+(0.62-0.68x, 60 registers against 48) and mixed on Soldier.
 
 Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
 ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
