@@ -6,8 +6,8 @@ destructor (VTK's objects have them) it is printed and dropped, and the render
 went on to exit 0. The command line's handler also sets :data:`interrupted`, which
 long loops test between steps (:func:`check_interrupt`). Inside
 :func:`deferred_interrupt` (the import of VTK's native modules, which segfaults when a
-KeyboardInterrupt lands mid-initialization) the handler only sets the flag, and the
-block raises at its end.
+KeyboardInterrupt lands mid-initialization, and the render's plotter setup, which
+imports more of them) the handler only sets the flag, and the block raises at its end.
 """
 from __future__ import annotations
 
