@@ -239,17 +239,20 @@ def lbs_point_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i,
     return out
 
 
-@wp.kernel(enable_backward=False)
-def lbs_packed4_coherent_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                               rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) as it was before 2026-12-17, less
-    its per-frame branch on the rest layout."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    v = rest[i]
-    for frame in range(first, last):
-        posed[frame * n + i] = lbs_point_coherent(rows, frame, b, w, v)
+def lbs_one_frame_kernel(lbs_point):
+    """kernels/packed.skin_lbs_packed4 for a shared rest shape, one frame a step, each point
+    from lbs_point (lbs_point_coherent: the kernel before 2026-12-17; lbs_point_all_slots:
+    before 2026-12-20)."""
+    @wp.kernel(enable_backward=False)
+    def lbs_packed4_one_frame(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                              rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+        i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+        n = bone_ids.shape[0]
+        b, w = four_influences(bone_ids, weights, i)
+        v = rest[i]
+        for frame in range(first, last):
+            posed[frame * n + i] = lbs_point(rows, frame, b, w, v)
+    return lbs_packed4_one_frame
 
 
 def lbs_two_frames_kernel(lbs_point):
@@ -281,19 +284,8 @@ def lbs_point_all_slots(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i
     return kp.lbs_point(rows, frame, b, w, 4, v)
 
 
-@wp.kernel(enable_backward=False)
-def lbs_packed4_all_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                          rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) as it was before 2026-12-20:
-    12 row loads per vertex and frame whatever its weights."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    v = rest[i]
-    for frame in range(first, last):
-        posed[frame * n + i] = lbs_point_all_slots(rows, frame, b, w, v)
-
-
+lbs_packed4_coherent_loads = lbs_one_frame_kernel(lbs_point_coherent)
+lbs_packed4_all_slots = lbs_one_frame_kernel(lbs_point_all_slots)  # 12 row loads per vertex and frame whatever its weights
 lbs_packed4_two_frames = lbs_two_frames_kernel(lbs_point_all_slots)
 lbs_packed4_coherent_two_frames = lbs_two_frames_kernel(lbs_point_coherent)
 

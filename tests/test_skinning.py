@@ -462,6 +462,30 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
         np.testing.assert_allclose(outs[3].numpy(), outs[1].numpy(), atol=1e-6)
 
 
+def packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest):
+    """What kernels/packed.py's kernels read for influences ids, w (n, 4) over K = q.shape[1]
+    bones, and what dense LBS/DQS compare them with: (pose, rest, bone_ids, weights, rows,
+    rest_frames, W). rest: the Skinner's (n,) rest points, or with per_frame_rest one
+    perturbed rest shape per frame (L*n,); rest_frames (L, n, 3) the same on the host;
+    rows (L, 3K) vec4 from pack_lbs_rows; W (n, K) the dense weights."""
+    import warp as wp
+
+    from warpskin import device as dev
+    from warpskin.kernels import packed as kp
+
+    (L, K), n = q.shape[:2], len(V)
+    W = np.zeros((n, K))
+    np.put_along_axis(W, ids, w, axis=1)
+    sk = Skinner(mesh_of(V), None, influences=(ids.astype(np.int32), w.astype(np.float32), K), device=device)
+    pose = sk.pose(q, t)
+    shared_rest, bone_ids, weights = sk.device_arrays()
+    rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, axis=0)
+    rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
+    rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
+    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
+    return pose, rest, bone_ids, weights, rows, rest_frames, W
+
+
 @pytest.mark.parametrize("per_frame_rest", [False, True])
 def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
     """kernels/packed.skin_lbs_packed4 loads a vertex's bones only up to its last nonzero
@@ -487,20 +511,12 @@ def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
     gap = np.flatnonzero(used == 4)[::2]  # [w0, 0, w2, w3]: a zero weight before the last nonzero one
     w[gap, 1] = 0
     w[gap] /= w[gap].sum(1, keepdims=True)
-    W = np.zeros((n, K))
-    np.put_along_axis(W, ids, w, axis=1)  # padding slots write 0 to column nan_bone
     q = random_quaternions(rng, (L, K))
     t = rng.normal(size=(L, K, 3))
-    sk = Skinner(mesh_of(V), None, influences=(ids.astype(np.int32), w.astype(np.float32), K), device=device)
-    pose = sk.pose(q, t)
-    shared_rest, bone_ids, weights = sk.device_arrays()
-    rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, axis=0)
-    rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
+    # padding slots put weight 0 in W's column nan_bone
+    _, rest, bone_ids, weights, rows, rest_frames, W = packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest)
     expected = np.concatenate([dense_lbs(rest_frames[f], W, q[f:f + 1], t[f:f + 1]) for f in range(L)])
-    rows_host = np.empty((L, 3 * K, 4), dtype=np.float32)
-    rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
-    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
-    rows_host[:] = rows.numpy()
+    rows_host = rows.numpy().copy()
     rows_host[:, 3 * nan_bone:3 * nan_bone + 3] = np.nan
     rows = wp.array(rows_host, dtype=wp.vec4, device=device)
     for T in (1, 3, 16):
@@ -566,20 +582,12 @@ def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
             rest_of = [b for b in rng.permutation(K) if b not in ids[2 * p, :2]]
             ids[2 * p + 1] = [*ids[2 * p, :2], *rest_of[:2]]
     w = -np.sort(-rng.dirichlet(np.ones(4), size=n), axis=1)
-    W = np.zeros((n, K))
-    np.put_along_axis(W, ids, w, axis=1)
     q = random_quaternions(rng, (L, K))
     q[rng.uniform(size=(L, K)) < 0.5] *= -1
     t = rng.normal(size=(L, K, 3))
-    sk = Skinner(mesh_of(V), None, influences=(ids.astype(np.int32), w.astype(np.float32), K), device=device)
-    pose = sk.pose(q, t)
-    shared_rest, bone_ids, weights = sk.device_arrays()
-    rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, axis=0)
-    rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
+    pose, rest, bone_ids, weights, rows, rest_frames, W = packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest)
     expected_lbs = np.concatenate([dense_lbs(rest_frames[f], W, q[f:f + 1], t[f:f + 1]) for f in range(L)])
     expected_dqs = np.concatenate([dense_dqs(rest_frames[f], W, q[f:f + 1], t[f:f + 1]) for f in range(L)])
-    rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
-    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
     for T in (1, 3, 16):
         threads = -(-L // T) * ((n + 1) // 2)
         out = wp.zeros(L * n, dtype=wp.vec3, device=device)
