@@ -4,6 +4,9 @@ kernels without their arithmetic, and the packed4 kernels with either store.
 Rows, each as a share of the copy bandwidth counting the same minimal bytes as
 bench/batched.py (per-vertex inputs once, outputs every frame, bone transforms once per
 frame):
+- "outputs alone, memset": the L frames' output bytes written by the driver's memset, no
+  reads: the DRAM's write ceiling, which bounds every batched kernel as L grows (the
+  outputs are 12 L of the 44 + 12 L minimal bytes a vertex).
 - "traffic only": each thread reads one vertex's rest point, ids and weights once and
   writes a point in each of T frames (no bone transforms, no blending): the ceiling of
   the (L, n) vec3 output layout, with plain vec3 stores (three 4-byte stores, 12-byte
@@ -13,6 +16,9 @@ frame):
   per vertex and frame, summed without the blend's multiplies: where it lands between the
   traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back;
   "traffic + quaternion loads" the same with packed4 DQS's 8 quaternion loads, for DQS.
+  Compiled from Warp, that DQS loop is unrolled two frames a step (56 registers against
+  skin_dqs_packed4's 48, whose loop is not); "one frame a step" writes the loop natively
+  with "#pragma unroll 1" (44 registers), the schedule of skin_dqs_packed4 minus its arithmetic.
 - "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8
   quaternion loads) per vertex and frame with no per-frame store and no rest point,
   weights or blend: the time the L1 takes to deliver the bone rows by themselves. Its
@@ -41,6 +47,9 @@ frame):
   nonzero weight (kernels/packed.used_slots; Soldier: 2.46 of 4 slots on average); "all
   four slots loaded" is the kernel before. DQS with zero-weight slots not loaded is the
   same idea for DQS, which stays undispatched (2026-12-20-h200-store-probe-8, -64).
+- DQS with the real and dual quaternions interleaved ((L, 2K), load_dual_part): one address
+  a bone for both, 142 instructions a frame in the sm_90 loop against 154, at 50 registers
+  against 48; "signs by select" flips a weight instead of multiplying it by a sign.
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
@@ -176,6 +185,49 @@ def traffic_and_quat_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
     for frame in range(first, last):
         total = summed_quats(dual_real, dual_dual, frame, b)
         posed[frame * n + i] = v + wp.vec3(total[0] + total[3], total[1], total[2])
+
+
+@wp.func_native("""
+    // The frame loop of traffic_and_quat_loads written out, so that it can carry
+    // "#pragma unroll 1": compiled from Warp, that small loop body is unrolled twice (24
+    // quaternion loads in its sm_90 code, 56 registers), a different schedule from
+    // skin_dqs_packed4's one frame a step (48 registers), which its time would then not bound.
+#if defined(__CUDA_ARCH__)
+#pragma unroll 1
+#endif
+    for (int frame = first; frame < last; ++frame) {
+        float sum[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+        for (int s = 0; s < 4; ++s) {
+            const float* real = reinterpret_cast<const float*>(dual_real.data + (frame * dual_real.shape[1] + bones.c[s]));
+            const float* dual = reinterpret_cast<const float*>(dual_dual.data + (frame * dual_dual.shape[1] + bones.c[s]));
+            float x[4], y[4];
+#if defined(__CUDA_ARCH__)
+            asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x[0]), "=f"(x[1]), "=f"(x[2]), "=f"(x[3]) : "l"(real));
+            asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(y[0]), "=f"(y[1]), "=f"(y[2]), "=f"(y[3]) : "l"(dual));
+#else
+            for (int c = 0; c < 4; ++c) { x[c] = real[c]; y[c] = dual[c]; }
+#endif
+            for (int c = 0; c < 4; ++c) sum[c] += x[c] + y[c];
+        }
+        posed.data[frame * n + vertex] = wp::vec3(point.c[0] + sum[0] + sum[3], point.c[1] + sum[1], point.c[2] + sum[2]);
+    }
+""")
+def store_summed_quat_frames(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), bones: wp.vec4i, point: wp.vec3,
+                             vertex: int, n: int, first: int, last: int, posed: wp.array(dtype=wp.vec3)):
+    """For frame in first..last-1: posed[frame n + vertex] = point + summed_quats(frame) (its
+    x + w, y, z), one frame a step (the loop not unrolled on CUDA)."""
+    ...
+
+
+@wp.kernel(enable_backward=False)
+def traffic_and_quat_loads_one_frame(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                                     dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frames_per_thread: int,
+                                     start: int, posed: wp.array(dtype=wp.vec3)):
+    """traffic_and_quat_loads with its frame loop kept to one frame a step, as skin_dqs_packed4's is."""
+    n = bone_ids.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
+    b, w = four_influences(bone_ids, weights, i)
+    store_summed_quat_frames(dual_real, dual_dual, b, rest[i] * (w[0] + w[1] + w[2] + w[3]), i, n, first, last, posed)
 
 
 @wp.kernel(enable_backward=False)
@@ -343,6 +395,75 @@ def dqs_packed4_used_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
         posed[frame * n + i] = kp.blended_dual_quat_transform_point(real, dual, v)
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    // One address a bone for both parts: the dual part is the real part's address + 16, an
+    // immediate, so a frame computes 4 addresses instead of kp.load_quat's 8.
+    const float* p = reinterpret_cast<const float*>(duals.data + (frame * duals.shape[1] + 2 * bone));
+    float x, y, z, w;
+    if (part == 0) {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    } else {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4+16];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    }
+    return wp::quat(x, y, z, w);
+#else
+    return duals.data[frame * duals.shape[1] + 2 * bone + part];
+#endif
+""")
+def load_dual_part(duals: wp.array2d(dtype=wp.quat), frame: int, bone: int, part: int) -> wp.quat:
+    """duals[frame, 2 bone + part]: bone's real (part 0) or dual (part 1) quaternion of a contiguous
+    (L, 2K) array that interleaves them, in one 128-bit read-only load on CUDA."""
+    ...
+
+
+@wp.func
+def flipped_weight(w: float, r: wp.quat, pivot: wp.quat, hemisphere_check: int):
+    """kp.signed_weight as a select: -w when r . pivot < 0 (hemisphere_check != 0), else w."""
+    if hemisphere_check != 0:
+        if wp.dot(r, pivot) < 0.0:
+            return -w
+    return w
+
+
+def dqs_interleaved_kernel(weight_sign):
+    """kernels/packed.skin_dqs_packed4 (shared rest points) reading (L, 2K) interleaved dual
+    quaternions (load_dual_part), the hemisphere signs from weight_sign (kp.signed_weight or
+    flipped_weight)."""
+    @wp.kernel(enable_backward=False)
+    def dqs_packed4_interleaved(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
+                                duals: wp.array2d(dtype=wp.quat), hemisphere_check: int, frames_per_thread: int, start: int,
+                                posed: wp.array(dtype=wp.vec3)):
+        i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, duals.shape[0])
+        n = bone_ids.shape[0]
+        b, w = four_influences(bone_ids, weights, i)
+        v = rest[i]
+        for frame in range(first, last):
+            r0 = load_dual_part(duals, frame, b[0], 0)
+            r1 = load_dual_part(duals, frame, b[1], 0)
+            r2 = load_dual_part(duals, frame, b[2], 0)
+            r3 = load_dual_part(duals, frame, b[3], 0)
+            s1 = weight_sign(w[1], r1, r0, hemisphere_check)
+            s2 = weight_sign(w[2], r2, r0, hemisphere_check)
+            s3 = weight_sign(w[3], r3, r0, hemisphere_check)
+            real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
+            dual = (w[0] * load_dual_part(duals, frame, b[0], 1) + s1 * load_dual_part(duals, frame, b[1], 1)
+                    + s2 * load_dual_part(duals, frame, b[2], 1) + s3 * load_dual_part(duals, frame, b[3], 1))
+            posed[frame * n + i] = kp.blended_dual_quat_transform_point(real, dual, v)
+    return dqs_packed4_interleaved
+
+
+dqs_packed4_interleaved = dqs_interleaved_kernel(kp.signed_weight)
+dqs_packed4_interleaved_select = dqs_interleaved_kernel(flipped_weight)
+
+
+def interleaved_duals(pose, device):
+    """(L, 2K) quat: pose.dual_real[f, b] at [f, 2b], pose.dual_dual[f, b] at [f, 2b + 1]."""
+    real, dual = pose.dual_real.numpy(), pose.dual_dual.numpy()
+    both = np.stack([real, dual], axis=2).reshape(real.shape[0], 2 * real.shape[1], 4)
+    return wp.array(both, dtype=wp.quat, device=device)
+
+
 CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, CU_FUNC_ATTRIBUTE_NUM_REGS = 3, 4  # the driver API's CUfunction_attribute
 REGISTERS_RECORDED: set[str] = set()
 
@@ -394,7 +515,8 @@ def time_rows(device, case, rows, out, n, K, L, T):
             harness.record(device=str(device), case=case, method=label, vertices=n, bones=K, frames=L, note=harness.failure_note(error))
             continue
         result = out.numpy()
-        note = f"{1e3 * sec:.3g} ms for all {L} frames, {T} frames per thread"
+        tiling = "" if method == "memset" else f", {T} frames per thread"  # the memset row has no threads of its own
+        note = f"{1e3 * sec:.3g} ms for all {L} frames{tiling}"
         key = method or label.split(",")[0]
         if key in reference:
             note += f"; max diff from the first {key} row {np.abs(result - reference[key]).max():.1e}"
@@ -482,6 +604,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     tiles = -(-L // T) * n
     sums = wp.empty(tiles, dtype=wp.vec4, device=device)  # row_loads_only and quat_loads_only write it only on a sum of -1e30: never
     pair_tiles = -(-L // T) * ((n + 1) // 2)
+    duals = interleaved_duals(pose, device)
 
     def dispatched_and_pairs(ids, w):
         """packed4 LBS and DQS as dispatched (each method's reference row), their pairs4 forms, and their bone loads
@@ -498,16 +621,24 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
                                                                      [out], device=device), "dqs"),
             ("lbs packed4, all four slots loaded (before 2026-12-20)", lambda: dev.launch(lbs_packed4_all_slots, tiles, [rest, ids, w, packed, T],
                                                                                           [out], device=device), "lbs"),
+            ("dqs packed4, real and dual parts interleaved", lambda: dev.launch(dqs_packed4_interleaved, tiles, [rest, ids, w, duals, 1, T], [out],
+                                                                                device=device), "dqs"),
+            ("dqs packed4, interleaved, signs by select", lambda: dev.launch(dqs_packed4_interleaved_select, tiles, [rest, ids, w, duals, 1, T], [out],
+                                                                             device=device), "dqs"),
             ("dqs packed4, zero-weight slots not loaded", lambda: dev.launch(dqs_packed4_used_slots, tiles, [rest, ids, w, pose.dual_real,
                                                                              pose.dual_dual, 1, T], [out], device=device), "dqs"),
         ]
 
     rows = [
+        # the DRAM's write ceiling: the L frames' outputs alone, written by the driver's memset (no reads)
+        ("outputs alone, memset", lambda: out.zero_(), "memset"),
         ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
         ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
         ("traffic + row loads, plain vec3 stores", lambda: dev.launch(traffic_and_row_loads, tiles, [rest, ids, w, packed, T], [out], device=device), None),
         ("traffic + quaternion loads, plain vec3 stores", lambda: dev.launch(traffic_and_quat_loads, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, T],
                                                                              [out], device=device), None),
+        ("traffic + quaternion loads, one frame a step", lambda: dev.launch(traffic_and_quat_loads_one_frame, tiles,
+                                                                            [rest, ids, w, pose.dual_real, pose.dual_dual, T], [out], device=device), None),
         *dispatched_and_pairs(ids, w),
         ("lbs packed4, coherent row loads (before)", lambda: dev.launch(lbs_packed4_coherent_loads, tiles, [rest, ids, w, packed, T], [out],
                                                                         device=device), "lbs"),
@@ -539,12 +670,14 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         try:
             record_registers(wp.get_device(device), {
                 "traffic_only": traffic_only, "traffic_and_row_loads": traffic_and_row_loads,
-                "traffic_and_quat_loads": traffic_and_quat_loads, "row_loads_only": row_loads_only,
+                "traffic_and_quat_loads": traffic_and_quat_loads,
+                "traffic_and_quat_loads_one_frame": traffic_and_quat_loads_one_frame, "row_loads_only": row_loads_only,
                 "quat_loads_only": quat_loads_only, "skin_lbs_packed4": kp.skin_lbs_packed4,
                 "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads, "lbs_packed4_two_frames": lbs_packed4_two_frames,
                 "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
                 "dqs_packed4_two_frames": dqs_packed4_two_frames, "lbs_packed4_all_slots": lbs_packed4_all_slots,
-                "dqs_packed4_used_slots": dqs_packed4_used_slots, "skin_lbs_pairs4": kp.skin_lbs_pairs4, "skin_dqs_pairs4": kp.skin_dqs_pairs4})
+                "dqs_packed4_used_slots": dqs_packed4_used_slots,
+                "dqs_packed4_interleaved": dqs_packed4_interleaved, "dqs_packed4_interleaved_select": dqs_packed4_interleaved_select, "skin_lbs_pairs4": kp.skin_lbs_pairs4, "skin_dqs_pairs4": kp.skin_dqs_pairs4})
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 
