@@ -17,14 +17,16 @@ to 144 for DQS. On an H200 (bench/results/2026-12-19-h200-store-probe, 4M vertic
 frames) LBS went from 44.8% of copy with plain loads (2026-12-17) to 49.8%, against
 48.5% for the plain loads in the same run, and DQS from 54.4% to 60.0%.
 
-LBS loads only the slots up to a vertex's last nonzero weight (:func:`used_slots`). On an
-H200 (bench/results/2026-12-20-h200-store-probe-8, -64, 4M vertices x 8 / 64 frames) that
-ran 1.15x faster on Soldier's influences in file order (35.9% -> 41.2% of copy at 8 frames),
-1.22-1.27x on them sorted by bone (55.0% -> 67.3%), and 1.00-1.06x on the synthetic rig, whose
-vertices all use four (44 registers against 54). Those rows time store_probe's kernel of
-this loop for a shared rest shape; this kernel, with its per-frame-rest branch too, is yet
-to be timed on a GPU. DQS keeps all four: skipping there was slower on the synthetic rig
-(0.62-0.68x, 60 registers against 48) and mixed on Soldier.
+LBS loads only the slots up to a vertex's last nonzero weight (:func:`used_slots`). This
+kernel, against the same loop loading all four slots, on an H200
+(bench/results/2026-12-20-h200-dqs-bound-store-probe-8, 4M vertices x 8 frames): 1.11x on
+Soldier's influences in file order (35.7% -> 39.6% of copy), 1.13x on them sorted by bone
+(55.1% -> 62.3%), 0.99x shuffled, and 0.96x on the synthetic rig, whose vertices all use
+four slots (0.92x at 64 frames, -64-partial.txt): the slot branches lengthen its frame loop
+from 96 to 114 sm_90 instructions (at 48 registers against 52). Real rigs leave slots empty, so it is dispatched.
+(store_probe's shared-rest-only loop of the same idea, 44 registers, ran 1.15x / 1.22x / 1.06x
+on the same cases, 2026-12-20-h200-store-probe-8.) DQS keeps all four: skipping there was
+slower on the synthetic rig (0.62-0.68x, 60 registers against 48) and mixed on Soldier.
 
 Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
 ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
