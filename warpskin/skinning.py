@@ -304,7 +304,8 @@ class Skinner:
                 # on a GPU, 4 influences (the default) read each bone's [R | t] as three
                 # 16-byte rows (kernels/packed.py): H100, 4M vertices x 8 frames, 59.9% of copy
                 # against 32.8% for skin_lbs_tiled and 56.2% for skin_lbs_tiled4 (-h100-batched-3);
-                # loading only the slots with weight, 1.15x on Soldier's influences (H200, 2026-12-20-h200-store-probe-8)
+                # loading only the slots with weight: 1.11-1.13x on Soldier's influences, 0.96x on a rig whose
+                # vertices all use four (H200, 2026-12-20-h200-dqs-bound-store-probe-8)
                 T = PACKED_FRAMES_PER_THREAD
                 rows = wp.empty((pose.num_frames, 3 * self.num_bones), dtype=wp.vec4, device=self.device)
                 wp.launch(kp.pack_lbs_rows, (pose.num_frames, self.num_bones), [pose.matrices, pose.translations], [rows], device=self.device)
