@@ -19,6 +19,8 @@ frame):
   Compiled from Warp, that DQS loop is unrolled two frames a step (56 registers against
   skin_dqs_packed4's 48, whose loop is not); "one frame a step" writes the loop natively
   with "#pragma unroll 1" (44 registers), the schedule of skin_dqs_packed4 minus its arithmetic.
+  On an H200 (bench/results/2026-12-20-h200-dqs-bound-store-probe-8, -64, 4M vertices x 8 / 64
+  frames) that ran at 64.5% / 53.7% of copy and packed4 DQS at 57.7% / 47.1%, 0.90 / 0.88 of it.
 - "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8
   quaternion loads) per vertex and frame with no per-frame store and no rest point,
   weights or blend: the time the L1 takes to deliver the bone rows by themselves. Its
@@ -49,7 +51,9 @@ frame):
   same idea for DQS, which stays undispatched (2026-12-20-h200-store-probe-8, -64).
 - DQS with the real and dual quaternions interleaved ((L, 2K), load_dual_part): one address
   a bone for both, 142 instructions a frame in the sm_90 loop against 154, at 50 registers
-  against 48; "signs by select" flips a weight instead of multiplying it by a sign.
+  against 48; "signs by select" flips a weight instead of multiplying it by a sign. On the
+  H200 runs above: 0.99-1.06x on the coherent and sorted rigs, 0.75-0.81x where the gathers
+  diverge (shuffled, Soldier in file order), so it stays here.
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
