@@ -5,8 +5,10 @@ Rows, each as a share of the copy bandwidth counting the same minimal bytes as
 bench/batched.py (per-vertex inputs once, outputs every frame, bone transforms once per
 frame):
 - "outputs alone, memset": the L frames' output bytes written by the driver's memset, no
-  reads: the DRAM's write ceiling, which bounds every batched kernel as L grows (the
-  outputs are 12 L of the 44 + 12 L minimal bytes a vertex).
+  reads: the DRAM's write rate, against which every batched kernel's stores are measured as
+  L grows (the outputs are 12 L of the 44 + 12 L minimal bytes a vertex). It skips the
+  inputs, so its share of copy may pass 100%: on an H200 160.7% / 116.2% at 8 / 64 frames,
+  far above every kernel row, so the DRAM's write path is not their limit.
 - "traffic only": each thread reads one vertex's rest point, ids and weights once and
   writes a point in each of T frames (no bone transforms, no blending): the ceiling of
   the (L, n) vec3 output layout, with plain vec3 stores (three 4-byte stores, 12-byte
@@ -634,7 +636,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         ]
 
     rows = [
-        # the DRAM's write ceiling: the L frames' outputs alone, written by the driver's memset (no reads)
+        # the DRAM's write rate: the L frames' outputs alone, written by the driver's memset (no reads)
         ("outputs alone, memset", lambda: out.zero_(), "memset"),
         ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
         ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
@@ -680,8 +682,9 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
                 "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads, "lbs_packed4_two_frames": lbs_packed4_two_frames,
                 "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
                 "dqs_packed4_two_frames": dqs_packed4_two_frames, "lbs_packed4_all_slots": lbs_packed4_all_slots,
-                "dqs_packed4_used_slots": dqs_packed4_used_slots,
-                "dqs_packed4_interleaved": dqs_packed4_interleaved, "dqs_packed4_interleaved_select": dqs_packed4_interleaved_select, "skin_lbs_pairs4": kp.skin_lbs_pairs4, "skin_dqs_pairs4": kp.skin_dqs_pairs4})
+                "dqs_packed4_used_slots": dqs_packed4_used_slots, "dqs_packed4_interleaved": dqs_packed4_interleaved,
+                "dqs_packed4_interleaved_select": dqs_packed4_interleaved_select, "skin_lbs_pairs4": kp.skin_lbs_pairs4,
+                "skin_dqs_pairs4": kp.skin_dqs_pairs4})
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 
