@@ -100,7 +100,9 @@ def used_slots(w: wp.vec4) -> int:
     """1 + the last of the 4 slots with a nonzero weight (1 when only the first has one):
     the slots whose bones a frame must load. Weights come heaviest first, so a real rig's
     vertices with fewer than 4 bones end in zeros (Soldier: slot 3 zero at 89% of its
-    vertices, slot 2 at 54%, 2.46 slots used on average)."""
+    vertices, slot 2 at 54%, 2.46 slots used on average; the hand's harmonic weights 1.82
+    with 26% of its vertices using all four, the context-aware character 1.48 / 10%, Fox
+    1.58 / 0.3%)."""
     if w[3] != 0.0:
         return 4
     if w[2] != 0.0:
