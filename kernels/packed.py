@@ -22,8 +22,9 @@ kernel, against the same loop loading all four slots, on an H200
 (bench/results/2026-12-20-h200-dqs-bound-store-probe-8, -64, 4M vertices x 8 / 64 frames):
 1.11x / 1.13x on Soldier's influences in file order (35.7% -> 39.6% of copy at 8 frames),
 1.13x / 1.16x on them sorted by bone (55.1% -> 62.3%), 0.99x shuffled, and 0.96x / 0.92x on
-the synthetic rig, whose vertices all use four slots: the slot branches lengthen its frame loop
-from 96 to 114 sm_90 instructions (at 48 registers against 52). Real rigs leave slots empty, so it is dispatched.
+the synthetic rig, whose vertices all use four slots: the slot branches lengthen its frame
+loop from 96 to 114 sm_90 instructions (at 48 registers against 52). The shared characters'
+vertices use 1.5-2.5 slots on average (:func:`used_slots`), so it is dispatched.
 (store_probe's shared-rest-only loop of the same idea, 44 registers, ran 1.15x / 1.22x / 1.06x
 on the same cases, 2026-12-20-h200-store-probe-8.) DQS keeps all four: skipping there was
 slower on the synthetic rig (0.62-0.68x, 60 registers against 48) and mixed on Soldier.
