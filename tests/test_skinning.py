@@ -542,7 +542,7 @@ def test_packed_lbs_on_soldier_against_dense(device, rng):
     c = load_gltf_character(path)
     V, K, L = c.mesh.vertices, c.skeleton.num_bones, 5
     sk = Skinner(c.mesh, c.weights, max_influences=4, device=device)
-    _, ids, w = sk.device_arrays()
+    rest, ids, w = sk.device_arrays()
     slots_used = (w.numpy() != 0).sum(1)
     assert slots_used.mean() < 3.5  # the case this test is for: zero-weight slots
     W = np.zeros((len(V), K))
@@ -557,7 +557,7 @@ def test_packed_lbs_on_soldier_against_dense(device, rng):
     wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
     out = wp.zeros(L * len(V), dtype=wp.vec3, device=device)
     T = 3
-    dev.launch(kp.skin_lbs_packed4, -(-L // T) * len(V), [sk.device_arrays()[0], ids, w, rows, T], [out], device=device)
+    dev.launch(kp.skin_lbs_packed4, -(-L // T) * len(V), [rest, ids, w, rows, T], [out], device=device)
     np.testing.assert_allclose(out.numpy().reshape(L, -1, 3), expected, atol=tolerance)
 
 
