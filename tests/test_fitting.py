@@ -407,3 +407,12 @@ def test_gltf_rig_frame_recovered(device, name):
     assert fit.residual <= 1e-5 * c.skeleton.size
     fitted = sk.lbs(*ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))[0]
     assert np.abs(fitted - target).max() <= 1e-4 * c.skeleton.size
+
+
+def test_a_fit_that_ends_far_from_its_target_warns():
+    """A target no pose reaches (the rest mesh stretched to twice its size) ends far from it,
+    and fit_pose says so instead of returning quietly."""
+    c = ws.demo_character()
+    with pytest.warns(UserWarning, match="stopped at an RMS distance of"):
+        fit = ws.fit_pose(c, c.mesh.vertices * 2.0, method="lbs", iterations=10, device="cpu")
+    assert fit.residual > 0.01 * c.skeleton.size

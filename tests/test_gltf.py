@@ -190,7 +190,8 @@ def synthetic_rig(tmp_path, rng, *, glb):
     ibm0 = np.stack([np.linalg.inv(world[k]) for k in (1, 2, 3)])
     other_bind = np.eye(4)
     other_bind[:3, 3] = [0.3, -0.2, 0.1]
-    ibm1 = np.stack([np.linalg.inv(world[3]), np.linalg.inv(world[2]) @ other_bind])
+    # the cape's skin binds its joints in the same pose as the body's, its mesh stored in a space moved by other_bind
+    ibm1 = np.stack([np.linalg.inv(world[3]) @ other_bind, np.linalg.inv(world[2]) @ other_bind])
     ibm0_acc = w.accessor(ibm0.transpose(0, 2, 1).reshape(-1, 16), 5126, "MAT4")
     ibm1_acc = w.accessor(ibm1.transpose(0, 2, 1).reshape(-1, 16), 5126, "MAT4")
     doc["skins"] = [{"joints": [1, 2, 3], "inverseBindMatrices": ibm0_acc}, {"joints": [3, 2], "inverseBindMatrices": ibm1_acc}]
@@ -278,7 +279,7 @@ def test_synthetic_rig_against_the_spec_reference(tmp_path, rng, device, glb):
     c = ws.load_character(path)
     ref = SpecGltf(path)
     assert [p.mesh for p in c.primitives] == ["prop", "body", "body", "cape"]  # scene order
-    assert c.skeleton.num_bones == 5  # 3 joints + the cape's other bind of "spine" + the prop
+    assert c.skeleton.num_bones == 4  # 3 joints (the cape's skin carried into the body's bind space) + the prop
     assert c.morph_targets.shape[0] == 1
     size = c.mesh.size
     assert sorted(len(g.nodes) for g in c.clip("move").track_groups) == [1, 1, 2, 2, 2]

@@ -145,9 +145,10 @@ class KeyframeClip:
 
     def local_pose(self, rig: Rig, times) -> LocalPose:
         """Every rig node's local transform at ``times`` (T,) seconds (the file's clock):
-        animated channels from their tracks, the rest from the rig's rest transforms."""
+        animated channels from their tracks, the others from the rig's default transforms
+        (a glTF file's node transforms, as the spec plays them)."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
-        pose = rig.rest_pose(t.size)
+        pose = rig.default_pose(t.size)
         fields = {"translation": pose.translations, "rotation": pose.rotations, "scale": pose.scales}
         for group in self.track_groups:
             fields[group.path][:, group.nodes] = sample_keyframes(group.times, group.values, group.interpolation, group.path == "rotation", t)

@@ -23,6 +23,7 @@ not the arithmetic, set a step's time).
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +52,8 @@ RMS_FLOOR = 5e-7
 #: context-aware, fitted with DQS: 5 of 34 stopped in a local minimum from the rest pose,
 #: 2 of 34 from this start with power 2, none with power 8 (and LBS: 2, 0, 0).
 PROCRUSTES_POWER = 8.0
+#: A fit that ends farther than this share of the skeleton's size from its target is warned about.
+FAR_RESIDUAL = 0.01
 
 
 @dataclass
@@ -442,6 +445,11 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
         steps = np.concatenate([p[3] for p in parts])
     local = local / np.linalg.norm(local, axis=-1, keepdims=True)
     fit = PoseFit(local, offsets + head, history[-1].copy(), history, steps, method)
+    far = np.flatnonzero(fit.residual > FAR_RESIDUAL * fitter.skeleton.size)
+    if far.size:
+        warnings.warn(f"fit_pose: {far.size} of {L} frames (first: frame {int(far[0])}) stopped at an RMS distance of "
+                      f"{100 * fit.residual[far[0]] / fitter.skeleton.size:.3g}% of the skeleton's size or more: the target "
+                      "is not a pose of this rig with these weights, or the fit ended in a local minimum", stacklevel=2)
     if single:
         fit = PoseFit(fit.rotations[0], fit.root_position[0], float(fit.residual[0]), fit.history[:, 0], int(fit.iterations[0]), method)
     return fit

@@ -361,6 +361,7 @@ class _Builder:
             if M.shape != (16,) or not np.all(np.isfinite(M)):
                 self.fail(f"{_name(node, 'node', k)}: matrix must be 16 finite numbers")
             M = M.reshape(4, 4).T  # column-major in the file
+            _check_magnitude(M.reshape(1, 16), lambda msg: self.fail(f"{_name(node, 'node', k)}: {msg}"), "matrix")
             return _decompose_trs(M, lambda msg: self.fail(f"{_name(node, 'node', k)}: {msg}"))
         t = np.asarray(node.translation if node.translation is not None else [0, 0, 0], dtype=np.float64)
         r = np.asarray(node.rotation if node.rotation is not None else [0, 0, 0, 1], dtype=np.float64)
@@ -369,6 +370,7 @@ class _Builder:
             self.fail(f"{_name(node, 'node', k)}: translation/rotation/scale must be 3/4/3 finite numbers")
         if np.linalg.norm(r) < 1e-12:
             self.fail(f"{_name(node, 'node', k)}: rotation has zero length")
+        _check_magnitude(np.concatenate([t, s])[None], lambda msg: self.fail(f"{_name(node, 'node', k)}: {msg}"), "translation/scale")
         return t, r / np.linalg.norm(r), s
 
     # ------------------------------------------------------------ build
@@ -383,46 +385,43 @@ class _Builder:
             if not 0 <= self.nodes[k].skin < len(skins):
                 self.fail(f"{_name(self.nodes[k], 'node', k)} names skin {self.nodes[k].skin}, the file has {len(skins)}")
 
-        # bones: (node, IBM) of every joint of every skin used, equal pairs shared
-        bone_nodes, bone_ibm, skin_bones = [], [], {}
-        for s in sorted({self.nodes[k].skin for k in skinned}):
-            skin = skins[s]
-            joints = list(skin.joints or [])
-            if not joints:
-                self.fail(f"{_name(skin, 'skin', s)} has no joints")
-            for j in joints:
-                if not 0 <= j < len(self.nodes):
-                    self.fail(f"{_name(skin, 'skin', s)} names joint node {j}, the file has {len(self.nodes)} nodes")
-            if skin.inverseBindMatrices is not None:
-                ibm = self.doc.accessor(skin.inverseBindMatrices, f"{_name(skin, 'skin', s)} inverseBindMatrices")
-                if ibm.shape[1:] != (4, 4) or ibm.shape[0] < len(joints):
-                    self.fail(f"{_name(skin, 'skin', s)}: inverseBindMatrices must be {len(joints)} MAT4, found {ibm.shape}")
-                if not np.all(np.isfinite(ibm)):
-                    self.fail(f"{_name(skin, 'skin', s)}: inverseBindMatrices contain NaN or infinite values")
-            else:
-                ibm = np.repeat(np.eye(4)[None], len(joints), axis=0)
-            table = []
-            for j, node in enumerate(joints):
-                match = next((b for b, (bn, bm) in enumerate(zip(bone_nodes, bone_ibm)) if bn == node and np.allclose(bm, ibm[j][:3], rtol=0, atol=1e-9)), None)
-                if match is None:
-                    bone_nodes.append(node)
-                    bone_ibm.append(ibm[j][:3])
-                    match = len(bone_nodes) - 1
-                table.append(match)
-            skin_bones[s] = np.asarray(table, dtype=np.int64)
-
-        # rest world transforms of every node (float64), for rigid attachments
+        # the bind pose: one world transform per node, shared by every skin (see _bind_worlds)
         local = {k: self._local_trs(k) for k in scene_order}
-        world = {}
+        local_matrix = {k: trs_matrices(*local[k]) for k in scene_order}
+        default_world = {}
         for k in scene_order:
-            M = trs_matrices(*local[k])
-            world[k] = world[parent[k]] @ M if parent[k] >= 0 else M
-        for k in rigid:  # a rigid attachment is a bone of its own node
-            inv = np.linalg.inv(world[k]) if abs(np.linalg.det(world[k][:3, :3])) > 1e-300 else None
-            if inv is None:
-                self.fail(f"{_name(self.nodes[k], 'node', k)}: its rest world transform is singular (scale 0); cannot attach its mesh")
-            bone_nodes.append(k)
-            bone_ibm.append(inv[:3])
+            default_world[k] = default_world[parent[k]] @ local_matrix[k] if parent[k] >= 0 else local_matrix[k]
+        used_skins = sorted({self.nodes[k].skin for k in skinned})
+        joint_bind, skin_space, skin_joints = self._bind_worlds(skins, used_skins, default_world)
+        for k, M in default_world.items():
+            _check_magnitude(M.reshape(1, 16), lambda msg: self.fail(f"{_name(self.nodes[k], 'node', k)}: its world transform "
+                                                                    f"(the scales above it multiply): {msg}"), "entry")
+        bind_world = {}
+        for k in scene_order:  # parents first
+            if k in joint_bind:
+                bind_world[k] = joint_bind[k]
+            elif parent[k] >= 0:  # placed from its nearest bound ancestor by its default transforms
+                bind_world[k] = bind_world[parent[k]] @ local_matrix[k]
+            else:
+                bind_world[k] = default_world[k]
+
+        # bones: one per joint node of the skins used, then one per rigid attachment not a joint already
+        bone_nodes = []
+        for s in used_skins:
+            bone_nodes.extend(j for j in skin_joints[s] if j not in bone_nodes)
+        bone_of = {node: b for b, node in enumerate(bone_nodes)}
+        skin_bones = {s: np.array([bone_of[j] for j in skin_joints[s]], dtype=np.int64) for s in used_skins}
+        for k in rigid:
+            if k not in bone_of:
+                bone_of[k] = len(bone_nodes)
+                bone_nodes.append(k)
+        bone_ibm = []
+        for node in bone_nodes:
+            M = bind_world[node]
+            if not _invertible(M):
+                self.fail(f"{_name(self.nodes[node], 'node', node)}: its bind transform is singular (a scale of 0); "
+                          "it cannot move a mesh")
+            bone_ibm.append(np.linalg.inv(M)[:3])
 
         # the rig: the bones' nodes and all their ancestors, in scene order (parents first)
         keep = np.zeros(len(self.nodes), dtype=bool)
@@ -430,16 +429,15 @@ class _Builder:
             while node >= 0 and not keep[node]:
                 keep[node] = True
                 node = parent[node]
-        if not np.all([k in world for k in np.flatnonzero(keep)]):
-            missing = next(int(k) for k in np.flatnonzero(keep) if k not in world)
-            self.fail(f"joint {_name(self.nodes[missing], 'node', missing)} is not in the default scene")
         kept = [k for k in scene_order if keep[k]]
         rig_index = {k: i for i, k in enumerate(kept)}
+        bind_local = [self._bind_local(k, parent[k], bind_world, local, k in joint_bind) for k in kept]
         rig = Rig(
             [rig_index[parent[k]] if parent[k] >= 0 else -1 for k in kept],
-            [local[k][0] for k in kept], [local[k][1] for k in kept], [local[k][2] for k in kept],
+            [b[0] for b in bind_local], [b[1] for b in bind_local], [b[2] for b in bind_local],
             [rig_index[k] for k in bone_nodes], bone_ibm,
             node_names=[self.nodes[k].name or f"node {k}" for k in kept], source=self.source,
+            default_pose=([local[k][0] for k in kept], [local[k][1] for k in kept], [local[k][2] for k in kept]),
         )
         B = len(bone_nodes)
 
@@ -456,14 +454,17 @@ class _Builder:
                 where = f"{_name(mesh, 'mesh', node.mesh)} primitive {p}"
                 piece = self._primitive(prim, where, skin_bones.get(node.skin) if node.skin is not None else None)
                 V = piece["vertices"]
-                if node.skin is None:  # rigid attachment: rest world placement, one bone
-                    M = world[k]
+                # into the bind space: a rigid attachment by its node's bind transform (one bone),
+                # a skinned primitive by its skin's map to the shared bind space (most often none)
+                M = bind_world[k] if node.skin is None else skin_space[node.skin]
+                if M is not None:
                     V = V @ M[:3, :3].T + M[:3, 3]
                     piece["normals"] = None if piece["normals"] is None else piece["normals"] @ np.linalg.inv(M[:3, :3])
                     piece["deltas"] = [d @ M[:3, :3].T for d in piece["deltas"]]
-                    bone = bone_nodes.index(k, len(bone_nodes) - len(rigid))
-                    piece["ids"] = np.full((V.shape[0], 1), bone, dtype=np.int64)
+                if node.skin is None:
+                    piece["ids"] = np.full((V.shape[0], 1), bone_of[k], dtype=np.int64)
                     piece["w"] = np.ones((V.shape[0], 1))
+                _check_magnitude(V, lambda msg: self.fail(f"{where}: {msg}"), "POSITION in the bind pose")
                 piece["vertices"] = V
                 piece["primitive"] = Primitive(node.name or f"node {k}", mesh.name or f"mesh {node.mesh}", p, start, start + V.shape[0], node.skin is not None)
                 piece["node"], piece["mesh_index"] = k, node.mesh
@@ -497,6 +498,8 @@ class _Builder:
                 default = self.nodes[k].weights if self.nodes[k].weights is not None else mesh.weights
                 T = len(pc["deltas"])
                 default = np.zeros(T) if default is None else np.asarray(default, dtype=np.float64)
+                if default.shape == (T,):
+                    _check_magnitude(default[None], lambda msg: self.fail(f"{_name(mesh, 'mesh', pc['mesh_index'])}: default morph weights: {msg}"), "row")
                 if default.shape != (T,):
                     self.fail(f"{_name(mesh, 'mesh', pc['mesh_index'])}: {default.shape[0]} default morph weights for {T} targets")
                 existing = np.arange(len(deltas), len(deltas) + T)
@@ -525,6 +528,87 @@ class _Builder:
         return GltfRig(merged, rig, weights, bone_parents, clips, morph_targets,
                        np.concatenate(defaults) if defaults else np.zeros(0), [pc["primitive"] for pc in pieces])
 
+    def _bind_worlds(self, skins, used, default_world):
+        """Where every joint of the skins used sits at bind time, IBM^-1 (4, 4) per joint
+        node; per skin the 4x4 map of its vertices into that one bind space (None where
+        it is the identity); and each skin's joint nodes.
+
+        The first skin to name a joint places it. A later skin whose inverse bind
+        matrices differ from those by one common transform D (its mesh exported in
+        another space) has its vertices carried over by D; one that binds shared joints
+        in different poses cannot share the bind space, and is refused by name."""
+        bind, owner, space, joints_of = {}, {}, {}, {}
+        for s in used:
+            skin = skins[s]
+            label = _name(skin, "skin", s)
+            joints = list(skin.joints or [])
+            if not joints:
+                self.fail(f"{label} has no joints")
+            for j in joints:
+                if not isinstance(j, int) or not 0 <= j < len(self.nodes):
+                    self.fail(f"{label} names joint node {j!r}, the file has {len(self.nodes)} nodes")
+                if j not in default_world:
+                    self.fail(f"joint {_name(self.nodes[j], 'node', j)} of {label} is not in the default scene")
+            ibm = self._inverse_binds(skin, label, joints)
+            world = np.linalg.inv(ibm)
+            size = max(float(np.abs(world[:, :3, 3]).max()), 1e-30)
+            D, first = None, None
+            for i, j in enumerate(joints):  # the joints earlier skins placed fix D
+                if j in bind:
+                    E = bind[j] @ ibm[i]
+                    if D is None:
+                        D, first = E, j
+                    elif not _same_affine(E, D, size):
+                        self.fail(f"{label} binds joint {_name(self.nodes[j], 'node', j)} in another pose than "
+                                  f"{_name(skins[owner[j]], 'skin', owner[j])} does, relative to joint "
+                                  f"{_name(self.nodes[first], 'node', first)} (their inverse bind matrices differ by more "
+                                  "than one common transform); warpskin needs one bind pose for all skins: export them "
+                                  "bound in the same pose")
+            if D is not None and _same_affine(D, np.eye(4), size):
+                D = None
+            for i, j in enumerate(joints):
+                placed = world[i] if D is None else D @ world[i]
+                if j not in bind:
+                    bind[j], owner[j] = placed, s
+                elif owner[j] == s and not _same_affine(bind[j], placed, size):
+                    self.fail(f"{label} lists joint {_name(self.nodes[j], 'node', j)} twice with different inverse bind matrices")
+            space[s], joints_of[s] = D, joints
+        return bind, space, joints_of
+
+    def _inverse_binds(self, skin, label: str, joints) -> np.ndarray:
+        """(J, 4, 4) float64 inverse bind matrices of a skin (the identity where absent), checked."""
+        J = len(joints)
+        if skin.inverseBindMatrices is None:
+            return np.repeat(np.eye(4)[None], J, axis=0)
+        ibm = self.doc.accessor(skin.inverseBindMatrices, f"{label} inverseBindMatrices")
+        if ibm.shape[1:] != (4, 4) or ibm.shape[0] < J:
+            self.fail(f"{label}: inverseBindMatrices must be {J} MAT4, found {ibm.shape}")
+        ibm = ibm[:J]
+        for i, j in enumerate(joints):
+            what = f"{label}: the inverse bind matrix of joint {_name(self.nodes[j], 'node', j)}"
+            if not np.all(np.isfinite(ibm[i])):
+                self.fail(f"{what} contains NaN or infinite values")
+            if np.abs(ibm[i]).max() > MAX_MAGNITUDE:
+                self.fail(f"{what} holds {np.abs(ibm[i]).max():g}, beyond {MAX_MAGNITUDE:g} (float32 arithmetic on it overflows)")
+            if np.abs(ibm[i][3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
+                self.fail(f"{what} has a projective last row {ibm[i][3].tolist()}; inverse bind matrices are affine")
+            if not _invertible(ibm[i]):
+                self.fail(f"{what} is singular (it maps space onto a plane, a line or a point)")
+        ibm[:, 3] = [0.0, 0.0, 0.0, 1.0]
+        return ibm
+
+    def _bind_local(self, k: int, p: int, bind_world: dict, local: dict, is_joint: bool):
+        """Node k's local (translation, rotation, scale) in the bind pose."""
+        if not is_joint:
+            return local[k]  # placed by its default transform (see build)
+        node = _name(self.nodes[k], "node", k)
+        if p >= 0 and not _invertible(bind_world[p]):
+            self.fail(f"{_name(self.nodes[p], 'node', p)}: its bind transform is singular (a scale of 0); "
+                      f"it cannot carry joint {node}")
+        M = np.linalg.solve(bind_world[p], bind_world[k]) if p >= 0 else bind_world[k]
+        return _decompose_trs(M, lambda msg: self.fail(f"joint {node}: its bind transform relative to its parent "
+                                                       f"(from the inverse bind matrices) {msg.replace('matrix has', 'has')}"))
+
     def _primitive(self, prim, where: str, joint_table):
         mode = 4 if prim.mode is None else prim.mode
         if mode not in (4, 5, 6):
@@ -535,9 +619,7 @@ class _Builder:
         V = self.doc.accessor(attrs["POSITION"], f"{where} POSITION")
         if V.ndim != 2 or V.shape[1] != 3:
             self.fail(f"{where}: POSITION must be VEC3, found {V.shape[1:]}")
-        if not np.all(np.isfinite(V)):
-            bad = int(np.flatnonzero(~np.all(np.isfinite(V), axis=1))[0])
-            self.fail(f"{where}: POSITION of vertex {bad} is NaN or infinite")
+        _check_magnitude(V, lambda msg: self.fail(f"{where}: {msg}"), "POSITION of vertex")
         nv = V.shape[0]
         if prim.indices is not None:
             idx = self.doc.accessor(prim.indices, f"{where} indices")
@@ -594,8 +676,9 @@ class _Builder:
                 deltas.append(np.zeros((nv, 3)))
                 continue
             d = self.doc.accessor(target["POSITION"], f"{where} morph target {t} POSITION")
-            if d.shape != (nv, 3) or not np.all(np.isfinite(d)):
-                self.fail(f"{where}: morph target {t} POSITION must be {nv} finite VEC3, found {d.shape}")
+            if d.shape != (nv, 3):
+                self.fail(f"{where}: morph target {t} POSITION must be {nv} VEC3, found {d.shape}")
+            _check_magnitude(d, lambda msg: self.fail(f"{where}: morph target {t}: {msg}"), "POSITION of vertex")
             deltas.append(d)
         return {"vertices": V, "faces": faces, "ids": ids, "w": w, "normals": normals, "uvs": uvs, "deltas": deltas}
 
@@ -648,8 +731,7 @@ class _Builder:
                     self.fail(f"{where}: {flat.size // width} output values for {times.size} keyframes; "
                               f"{interpolation} needs {times.size * per_key}")
                 values = flat.reshape((times.size, per_key, width) if per_key == 3 else (times.size, width))
-                if not np.all(np.isfinite(values)):
-                    self.fail(f"{where}: output values contain NaN or infinite values")
+                _check_magnitude(values.reshape(times.size, -1), lambda msg: self.fail(f"{where}: output: {msg}"), "keyframe")
                 if path == "rotation":
                     key_values = values[:, 1] if per_key == 3 else values
                     if np.any(np.linalg.norm(key_values, axis=-1) < 1e-12):
@@ -700,3 +782,33 @@ def _decompose_trs(M: np.ndarray, fail):
         fail("matrix has shear; glTF node matrices must decompose into translation, rotation and scale")
     return M[:3, 3].copy(), matrix_to_quaternion(R), scale
 
+
+
+#: Largest magnitude of any geometric value read (positions, translations, matrix entries,
+#: scales, morph deltas and weights): products of three such values stay inside float32.
+MAX_MAGNITUDE = 1e12
+
+
+def _check_magnitude(values: np.ndarray, fail, what: str) -> None:
+    """fail(message) when a value is NaN, infinite or beyond MAX_MAGNITUDE; names the first row."""
+    a = np.asarray(values, dtype=np.float64).reshape(len(values), -1) if np.ndim(values) else np.asarray(values).reshape(1, 1)
+    bad = ~np.isfinite(a) | (np.abs(np.nan_to_num(a, nan=0.0)) > MAX_MAGNITUDE)
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        if not np.isfinite(a[row, col]):
+            fail(f"{what} {row} is NaN or infinite ({a[row, col]:g})")
+        fail(f"{what} {row} is {a[row, col]:g}, beyond {MAX_MAGNITUDE:g} (float32 arithmetic on it overflows)")
+
+
+def _invertible(M: np.ndarray) -> bool:
+    """Whether the linear part of an affine matrix is well away from singular."""
+    sv = np.linalg.svd(np.asarray(M, dtype=np.float64)[:3, :3], compute_uv=False)
+    return bool(np.all(np.isfinite(sv)) and sv[0] > 0 and sv[-1] > 1e-12 * sv[0])
+
+
+def _same_affine(A: np.ndarray, B: np.ndarray, size: float, tolerance: float = 1e-5) -> bool:
+    """Whether two 4x4 affine maps agree within ``tolerance``: linear parts relative to
+    their magnitude, translations relative to ``size`` (the joints' extent)."""
+    scale = max(float(np.abs(A[:3, :3]).max()), float(np.abs(B[:3, :3]).max()), 1e-300)
+    return bool(np.abs(A[:3, :3] - B[:3, :3]).max() <= tolerance * scale
+                and np.abs(A[:3, 3] - B[:3, 3]).max() <= tolerance * size)

@@ -127,7 +127,8 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     nodes = []
     for k_node in range(rig.num_nodes):
         node = {"name": rig.node_names[k_node]}
-        t, r, s = rig.rest_translations[k_node], rig.rest_rotations[k_node], rig.rest_scales[k_node]
+        # the default transforms, so that channels a clip leaves out play as in the source file
+        t, r, s = rig.default_translations[k_node], rig.default_rotations[k_node], rig.default_scales[k_node]
         if np.any(t != 0):
             node["translation"] = [float(x) for x in t]
         if np.any(r != [0, 0, 0, 1]):
@@ -197,7 +198,7 @@ def _animation(buf: _Buffer, name: str, clip, character, mesh_node: int, fps):
         offsets = root_offsets(character.skeleton, clip.root_positions, L)
         if np.any(offsets):
             for r in np.flatnonzero(rig.parents < 0):
-                channel(r, "translation", times, rig.rest_translations[r] + offsets)
+                channel(r, "translation", times, rig.default_translations[r] + offsets)
     else:
         weight_tracks = [tr for tr in clip.tracks if tr.path == "weights"]
         if weight_tracks and (len(weight_tracks) > 1 or weight_tracks[0].targets.size != character.morph_targets.shape[0]):

@@ -70,12 +70,17 @@ class Rig:
 
     parents : (N,) int64 parent node, -1 for a root
     rest_translations, rest_rotations (xyzw), rest_scales : (N, 3), (N, 4), (N, 3) float64
+        the bind pose: at these every bone's skinning matrix is the identity
     bone_nodes : (B,) int64 node that moves each bone
     inverse_bind : (B, 3, 4) float64 inverse bind matrices (their last row is 0 0 0 1)
     node_names : N names (for messages)
+    default_pose : (translations, rotations, scales) of the same shapes, the values a clip
+        keeps for the channels it does not animate (a glTF file's node transforms,
+        which exporters often leave away from the bind pose); None: the rest transforms
     """
 
-    def __init__(self, parents, rest_translations, rest_rotations, rest_scales, bone_nodes, inverse_bind, *, node_names=None, source: str = "rig"):
+    def __init__(self, parents, rest_translations, rest_rotations, rest_scales, bone_nodes, inverse_bind, *, node_names=None,
+                 source: str = "rig", default_pose=None):
         self.parents = np.asarray(parents, dtype=np.int64)
         N = self.parents.shape[0]
         self.rest_translations = np.asarray(rest_translations, dtype=np.float64).reshape(N, 3)
@@ -90,6 +95,10 @@ class Rig:
             raise ValueError(f"{source}: bone nodes must lie in 0..{N - 1}")
         self.node_names = list(node_names) if node_names is not None else [f"node {k}" for k in range(N)]
         self.order = _topological_order(self.parents, source)
+        if default_pose is None:
+            default_pose = (self.rest_translations, self.rest_rotations, self.rest_scales)
+        t, r, s = (np.asarray(a, dtype=np.float64) for a in default_pose)
+        self.default_translations, self.default_rotations, self.default_scales = t.reshape(N, 3), r.reshape(N, 4), s.reshape(N, 3)
 
     @property
     def num_nodes(self) -> int:
@@ -117,11 +126,12 @@ class Rig:
         return cls(parents, local, np.tile([0.0, 0.0, 0.0, 1.0], (K, 1)), np.ones((K, 3)), np.arange(K), ibm, source=skeleton.source)
 
     def rest_pose(self, num_frames: int = 1) -> LocalPose:
-        """The rest transforms repeated over ``num_frames`` frames (copies, safe to edit)."""
-        def rep(a):
-            return np.repeat(a[None], num_frames, axis=0)
+        """The rest (bind) transforms repeated over ``num_frames`` frames (copies, safe to edit)."""
+        return _repeated(num_frames, self.rest_translations, self.rest_rotations, self.rest_scales)
 
-        return LocalPose(rep(self.rest_translations), rep(self.rest_rotations), rep(self.rest_scales))
+    def default_pose(self, num_frames: int = 1) -> LocalPose:
+        """The default transforms (what a clip's unanimated channels keep) over ``num_frames`` frames."""
+        return _repeated(num_frames, self.default_translations, self.default_rotations, self.default_scales)
 
     def relative_pose(self, rotations, root_offsets=None) -> LocalPose:
         """A course animation as local transforms: rotations (L, N, 4) replace the rest
@@ -162,6 +172,13 @@ class Rig:
         # a frame walks every node: heavy enough items to split over CPU threads from 64 frames
         dev.launch(kin.compose_skinning_matrices, L, inputs, [linear, offsets], device=device, threads=threads, min_items=FK_CHUNK_MIN_FRAMES)
         return SkinningTransforms(linear, offsets)
+
+
+def _repeated(num_frames: int, translations, rotations, scales) -> LocalPose:
+    def rep(a):
+        return np.repeat(a[None], num_frames, axis=0)
+
+    return LocalPose(rep(translations), rep(rotations), rep(scales))
 
 
 def trs_matrices(translations, rotations, scales) -> np.ndarray:
