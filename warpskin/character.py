@@ -143,18 +143,19 @@ def _unit(q, name):
     return validate_quaternions(q, name=name), deviation
 
 
-def load_character(folder, *, duration: float | None = None, fps: float = DEFAULT_FPS) -> Character:
+def load_character(folder, *, duration: float | None = None, fps: float = DEFAULT_FPS, allow_outside: bool = False) -> Character:
     """Read a character folder (rest.obj, rest.skel, handles.dmat, pose.dmat,
     rootpos.dmat, and any egN.obj + egN.dmat example pairs) or a glTF 2.0 file
     (.gltf / .glb: mesh, rig, the file's weights and every animation).
 
     handles.dmat and rootpos.dmat may be absent (no handles; no root motion).
     duration/fps: how long a folder's reference frames play (default:
-    (L - 1) / fps seconds). Raises ValueError naming the file for bad input.
+    (L - 1) / fps seconds). allow_outside: a glTF file may name buffer files outside
+    its folder (only for files you trust). Raises ValueError naming the file for bad input.
     """
     folder = Path(folder)
     if folder.suffix.lower() in (".gltf", ".glb") and not folder.is_dir():
-        return load_gltf_character(folder)
+        return load_gltf_character(folder, allow_outside=allow_outside)
     if not folder.is_dir():
         raise ValueError(f"{folder}: not a character folder (no such directory)")
     for required in ("rest.obj", "rest.skel", "pose.dmat"):
@@ -210,7 +211,7 @@ def load_character(folder, *, duration: float | None = None, fps: float = DEFAUL
     return Character(mesh, skeleton, handles, animation, examples, name=folder.name, quaternion_deviation=deviation, texture=texture)
 
 
-def load_gltf_character(path) -> Character:
+def load_gltf_character(path, *, allow_outside: bool = False) -> Character:
     """A Character from a .gltf/.glb (see warpskin.gltf): handles are all free (-1),
     ``weights`` are the file's, ``skeleton`` has a bone per skinning joint (heads at
     the joints' bind positions, tails at the mean of their children's heads or, for
@@ -218,7 +219,7 @@ def load_gltf_character(path) -> Character:
     from .gltf import read_gltf
 
     path = Path(path)
-    g = read_gltf(path)
+    g = read_gltf(path, allow_outside=allow_outside)
     heads = g.rig.bind_positions
     B = heads.shape[0]
     tails = heads.copy()

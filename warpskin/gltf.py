@@ -26,6 +26,9 @@ from __future__ import annotations
 
 import base64
 import json
+import os
+import re
+import stat
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,8 +49,16 @@ UNSUPPORTED_EXTENSIONS = {
     "KHR_draco_mesh_compression": "Draco-compressed geometry",
     "EXT_meshopt_compression": "meshoptimizer-compressed buffers",
     "EXT_mesh_gpu_instancing": "GPU instancing",
-    "KHR_mesh_quantization": None,  # supported: quantized attributes decode like any accessor
 }
+#: Required extensions warpskin reads: quantized attributes decode like any accessor; the
+#: others change how a file looks (textures, lights), not its geometry or motion.
+APPEARANCE_EXTENSIONS = {"KHR_mesh_quantization", "KHR_texture_transform", "KHR_texture_basisu", "EXT_texture_webp",
+                         "EXT_texture_avif", "KHR_lights_punctual"}
+#: Bytes the reader reads or decodes at most for one file (its buffers, and every accessor
+#: decoded to float64 or int64), checked against what the file declares before allocating.
+READ_BUDGET = 2**31
+#: JSON nesting read at most (glTF's own objects nest a few levels).
+MAX_JSON_DEPTH = 64
 
 
 class GltfError(ValueError):
@@ -131,15 +142,19 @@ def _wrap(value):
 
 
 class _Document:
-    """The parsed file: its JSON (as JsonObject views) and the bytes of every buffer."""
+    """The parsed file: its JSON (as JsonObject views) and the bytes of every buffer.
 
-    def __init__(self, path: Path):
+    What the file declares is checked before it is read or allocated: external buffers
+    only as regular files inside the file's folder (unless ``allow_outside``), at most
+    their byteLength read; every decoded accessor counted against READ_BUDGET bytes;
+    the JSON nested at most MAX_JSON_DEPTH deep."""
+
+    def __init__(self, path: Path, *, allow_outside: bool = False):
         self.path = path
         self.source = str(path)
-        try:
-            data = path.read_bytes()
-        except OSError as err:
-            raise GltfError(f"{path}: cannot read: {err.strerror or err}") from None
+        self.allow_outside = allow_outside
+        self.decoded = 0  # bytes of accessor data decoded so far, against READ_BUDGET
+        data = self._read_file(path, None, "the file")
         binary = None
         if data[:4] == GLB_MAGIC or path.suffix.lower() == ".glb":
             text, binary = self._split_glb(data)
@@ -148,21 +163,53 @@ class _Document:
                 text = data.decode("utf-8")
             except UnicodeDecodeError as err:
                 raise GltfError(f"{path}: not UTF-8 JSON (byte {err.start}); a .gltf file is JSON, a .glb starts with 'glTF'") from None
+        depth = _json_depth(text)
+        if depth > MAX_JSON_DEPTH:
+            raise GltfError(f"{path}: the JSON nests {depth} levels deep; glTF needs far fewer (at most {MAX_JSON_DEPTH} are read)")
         try:
             raw = json.loads(text)
         except json.JSONDecodeError as err:
             raise GltfError(f"{path}: broken JSON at line {err.lineno} column {err.colno}: {err.msg}") from None
+        except RecursionError:
+            raise GltfError(f"{path}: the JSON nests too deeply") from None
         if not isinstance(raw, dict):
             raise GltfError(f"{path}: the JSON must be an object, found {type(raw).__name__}")
-        version = str((raw.get("asset") or {}).get("version", ""))
+        version = str((raw.get("asset") or {}).get("version", "")) if isinstance(raw.get("asset") or {}, dict) else ""
         if not version.startswith("2."):
             raise GltfError(f"{path}: asset.version is {version or 'missing'!r}; warpskin reads glTF 2.0")
-        for ext in raw.get("extensionsRequired") or []:
-            if ext in UNSUPPORTED_EXTENSIONS and UNSUPPORTED_EXTENSIONS[ext] is not None:
+        required = raw.get("extensionsRequired") or []
+        if not isinstance(required, list) or not all(isinstance(ext, str) for ext in required):
+            raise GltfError(f"{path}: extensionsRequired must be a list of extension names, found {json.dumps(required)[:80]}")
+        for ext in required:
+            if ext in UNSUPPORTED_EXTENSIONS:
                 raise GltfError(f"{path}: requires {ext} ({UNSUPPORTED_EXTENSIONS[ext]}), which warpskin cannot decode; "
                                 "export without it (e.g. Blender: uncheck Compression)")
+            if not (ext in APPEARANCE_EXTENSIONS or ext.startswith("KHR_materials_")):
+                raise GltfError(f"{path}: requires the extension {ext!r}, which warpskin does not know; it reads "
+                                f"{', '.join(sorted(APPEARANCE_EXTENSIONS))} and KHR_materials_*")
         self.gltf = JsonObject(raw)
         self.buffers = [self._buffer(i, b, binary) for i, b in enumerate(self.gltf.buffers or [])]
+
+    def _read_file(self, file: Path, length, what: str) -> bytes:
+        """The bytes of a regular file (at most ``length`` of them, None: all), refused
+        before opening when it is a device, a FIFO or a folder, or too large."""
+        try:
+            info = os.stat(file)
+        except OSError as err:
+            raise GltfError(f"{self.path}: cannot read {what} {file}: {err.strerror or err}") from None
+        except ValueError as err:  # a NUL byte in the path
+            raise GltfError(f"{self.path}: cannot read {what} {file!r}: {err}") from None
+        if not stat.S_ISREG(info.st_mode):
+            raise GltfError(f"{self.path}: {what} {file} is not a regular file (a device, a FIFO or a folder)")
+        size = info.st_size if length is None else min(info.st_size, length)
+        if size > READ_BUDGET:
+            raise GltfError(f"{self.path}: {what} {file} holds {size} bytes, more than warpskin reads ({READ_BUDGET} bytes: "
+                            "warpskin.gltf.READ_BUDGET)")
+        try:
+            with open(file, "rb") as fh:
+                return fh.read(size)
+        except OSError as err:
+            raise GltfError(f"{self.path}: cannot read {what} {file}: {err.strerror or err}") from None
 
     def _split_glb(self, data: bytes):
         path = self.path
@@ -195,30 +242,54 @@ class _Document:
 
     def _buffer(self, index: int, buffer, binary) -> bytes:
         where = f"{self.path}: buffer {index}"
+        if not isinstance(buffer, JsonObject):
+            raise GltfError(f"{where} must be an object")
+        declared = _count(buffer.byteLength, f"{where}: byteLength", self.path, required=True)
+        if declared > READ_BUDGET:
+            raise GltfError(f"{where}: byteLength {declared} is more than warpskin reads ({READ_BUDGET} bytes: warpskin.gltf.READ_BUDGET)")
         uri = buffer.uri
         if uri is None:
             if binary is None:
                 raise GltfError(f"{where} has no uri and the file has no GLB binary chunk")
             data = binary
+        elif not isinstance(uri, str):
+            raise GltfError(f"{where}: uri must be a string")
         elif uri.startswith("data:"):
             head, _, payload = uri.partition(",")
             if not head.endswith(";base64"):
                 raise GltfError(f"{where}: only base64 data URIs are supported, found {head[:40]!r}")
+            if len(payload) > 4 * (declared // 3 + 1) + 4:  # base64 of byteLength bytes, and no more
+                raise GltfError(f"{where}: its data URI holds {len(payload)} base64 characters, more than its byteLength {declared} needs")
             try:
                 data = base64.b64decode(payload, validate=True)
             except ValueError:
                 raise GltfError(f"{where}: its data URI is not valid base64") from None
         else:
-            from urllib.parse import unquote
+            data = self._read_file(self._resolve(uri, where), declared, f"buffer {index}'s file")
+        if len(data) < declared:
+            raise GltfError(f"{where}: holds {len(data)} bytes, its byteLength says {declared}")
+        return data[:declared] if len(data) > declared else data
 
-            file = self.path.parent / unquote(uri)
-            try:
-                data = file.read_bytes()
-            except OSError:
-                raise GltfError(f"{where}: cannot read its file {file}") from None
-        if buffer.byteLength is not None and len(data) < buffer.byteLength:
-            raise GltfError(f"{where}: holds {len(data)} bytes, its byteLength says {buffer.byteLength}")
-        return data
+    def _resolve(self, uri: str, where: str) -> Path:
+        """The file a relative uri names inside the glTF's folder (glTF 2.0, "URIs");
+        refused when it is absolute, has a scheme, holds a NUL byte or leaves the folder."""
+        from urllib.parse import unquote
+
+        name = unquote(uri)
+        if "\0" in name:
+            raise GltfError(f"{where}: its uri {uri[:80]!r} holds a NUL byte")
+        if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", name) and not re.match(r"^[A-Za-z]:[\\/]", name):
+            raise GltfError(f"{where}: its uri {uri[:80]!r} names a scheme; warpskin reads files beside the glTF and data: uris")
+        folder = self.path.parent.resolve()
+        file = (folder / name).resolve()
+        if not self.allow_outside:
+            if Path(name).is_absolute() or name.startswith(("/", "\\")):
+                raise GltfError(f"{where}: its uri {uri[:80]!r} is an absolute path; a glTF names its files relative to its "
+                                "folder (load_character(..., allow_outside=True) for a file you trust)")
+            if not file.is_relative_to(folder):
+                raise GltfError(f"{where}: its uri {uri[:80]!r} leads outside the folder {folder} "
+                                "(load_character(..., allow_outside=True) for a file you trust)")
+        return file
 
     # ------------------------------------------------------------ accessors
     def _view_bytes(self, view_index: int, where: str):
@@ -226,14 +297,20 @@ class _Document:
         if not 0 <= view_index < len(views):
             raise GltfError(f"{self.source}: {where} names bufferView {view_index}, the file has {len(views)}")
         view = views[view_index]
-        if not 0 <= view.buffer < len(self.buffers):
-            raise GltfError(f"{self.source}: bufferView {view_index} names buffer {view.buffer}, the file has {len(self.buffers)}")
-        start, length = view.byteOffset or 0, view.byteLength
-        buffer = self.buffers[view.buffer]
+        label = f"bufferView {view_index}"
+        buffer_index = _count(view.buffer, f"{label}: buffer", self.source, required=True)
+        if buffer_index >= len(self.buffers):
+            raise GltfError(f"{self.source}: {label} names buffer {view.buffer}, the file has {len(self.buffers)}")
+        start = _count(view.byteOffset, f"{label}: byteOffset", self.source)
+        length = _count(view.byteLength, f"{label}: byteLength", self.source, required=True)
+        stride = _count(view.byteStride, f"{label}: byteStride", self.source) if view.byteStride is not None else None
+        if stride is not None and not (4 <= stride <= 252 and stride % 4 == 0):
+            raise GltfError(f"{self.source}: {label}: byteStride {stride} is not a multiple of 4 in 4..252 (glTF 2.0, bufferView)")
+        buffer = self.buffers[buffer_index]
         if start + length > len(buffer):
-            raise GltfError(f"{self.source}: bufferView {view_index} reaches byte {start + length} of buffer {view.buffer}, "
+            raise GltfError(f"{self.source}: {label} reaches byte {start + length} of buffer {buffer_index}, "
                             f"which has {len(buffer)}")
-        return buffer, start, length, view.byteStride
+        return buffer, start, length, stride
 
     def _strided(self, view_index, byte_offset, count, dtype, shape, where, stride_allowed=True):
         """(count, *shape) array read from a bufferView (columns of small matrices padded to 4 bytes)."""
@@ -247,8 +324,11 @@ class _Document:
         else:
             element = shape[0] * itemsize
             inner_shape, inner_strides = shape, (itemsize,)
+        if stride and stride_allowed and stride < element:
+            raise GltfError(f"{self.source}: {where}: its bufferView's byteStride {stride} is shorter than one element ({element} bytes)")
         step = stride if (stride and stride_allowed) else element
-        offset = byte_offset or 0
+        offset = _count(byte_offset, f"{where}: byteOffset", self.source)
+        count = _count(count, f"{where}: count", self.source)
         needed = offset + step * (count - 1) + element if count else 0
         if needed > length:
             raise GltfError(f"{self.source}: {where} reaches past its bufferView {view_index} "
@@ -262,6 +342,13 @@ class _Document:
             out = out.transpose(0, 2, 1)  # (count, rows, cols): row-major for NumPy
         return out
 
+    def _claim(self, nbytes: int, label: str) -> None:
+        """Count ``nbytes`` of decoded data against READ_BUDGET before allocating them."""
+        self.decoded += nbytes
+        if self.decoded > READ_BUDGET:
+            raise GltfError(f"{self.source}: {label} would take the decoded data to {self.decoded} bytes, more than warpskin "
+                            f"reads for one file ({READ_BUDGET} bytes: warpskin.gltf.READ_BUDGET)")
+
     def accessor(self, index, where: str) -> np.ndarray:
         """Accessor ``index`` as (count, components) float64 (normalized ints mapped to
         [-1, 1] / [0, 1]) or int64, matrices as (count, rows, cols)."""
@@ -274,13 +361,16 @@ class _Document:
         shape = TYPE_SHAPES.get(acc.type)
         if dtype is None or shape is None:
             raise GltfError(f"{self.source}: {label} has componentType {acc.componentType} / type {acc.type!r}, not a glTF 2.0 one")
-        count = acc.count or 0
+        count = _count(acc.count, f"{label}: count", self.source, required=True)
+        self._claim(count * int(np.prod(shape)) * 8, label)
         if acc.bufferView is not None:
             data = self._strided(acc.bufferView, acc.byteOffset, count, dtype, shape, label)
         else:
             data = np.zeros((count,) + shape, dtype=dtype)
         if acc.sparse is not None and acc.sparse.count:
             sparse = acc.sparse
+            if _count(sparse.count, f"{label}: sparse count", self.source) > count:
+                raise GltfError(f"{self.source}: {label}: sparse count {sparse.count} is more than the accessor's count {count}")
             idx_dtype = COMPONENT_TYPES.get(sparse.indices.componentType)
             if idx_dtype not in (np.uint8, np.uint16, np.uint32):
                 raise GltfError(f"{self.source}: {label}: sparse indices need an unsigned integer type")
@@ -302,13 +392,42 @@ class _Document:
         return out.reshape((count,) + ((shape[0],) if len(shape) == 1 else shape))
 
 
-def read_gltf(path) -> GltfRig:
-    """Read a .gltf/.glb into a :class:`GltfRig` (see the module docstring)."""
+def read_gltf(path, *, allow_outside: bool = False) -> GltfRig:
+    """Read a .gltf/.glb into a :class:`GltfRig` (see the module docstring).
+
+    allow_outside : let buffer uris name files outside the file's folder (absolute
+        paths, ``..``): only for files you trust
+    """
     try:
-        return _Builder(_Document(Path(path))).build()
-    except (TypeError, KeyError, AttributeError, IndexError) as err:
+        return _Builder(_Document(Path(path), allow_outside=allow_outside)).build()
+    except (TypeError, KeyError, AttributeError, IndexError, OverflowError) as err:
         # a property of the wrong JSON type (a string where an index belongs, ...)
         raise GltfError(f"{path}: malformed glTF: {type(err).__name__}: {err}") from None
+    except RecursionError:
+        raise GltfError(f"{path}: malformed glTF: nested too deeply") from None
+    except MemoryError:
+        raise GltfError(f"{path}: out of memory while reading it") from None
+
+
+def _count(value, what: str, source: str, *, required: bool = False) -> int:
+    """A non-negative JSON integer (0 when absent and not ``required``), else GltfError naming ``what``."""
+    if value is None:
+        if required:
+            raise GltfError(f"{source}: {what} is missing")
+        return 0
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise GltfError(f"{source}: {what} must be a non-negative integer, found {json.dumps(value)[:40]}")
+    return value
+
+
+def _json_depth(text: str) -> int:
+    """How deeply the JSON's arrays and objects nest (strings skipped), without parsing it."""
+    bare = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text).encode()
+    if not bare:
+        return 0
+    b = np.frombuffer(bare, dtype=np.uint8)
+    steps = np.isin(b, (ord("["), ord("{"))).astype(np.int64) - np.isin(b, (ord("]"), ord("}")))
+    return int(np.cumsum(steps).max(initial=0))
 
 
 class _Builder:
@@ -795,9 +914,10 @@ def _check_magnitude(values: np.ndarray, fail, what: str) -> None:
     bad = ~np.isfinite(a) | (np.abs(np.nan_to_num(a, nan=0.0)) > MAX_MAGNITUDE)
     if bad.any():
         row, col = np.argwhere(bad)[0]
+        label = what if a.shape[0] == 1 else f"{what} {row}"
         if not np.isfinite(a[row, col]):
-            fail(f"{what} {row} is NaN or infinite ({a[row, col]:g})")
-        fail(f"{what} {row} is {a[row, col]:g}, beyond {MAX_MAGNITUDE:g} (float32 arithmetic on it overflows)")
+            fail(f"{label} is NaN or infinite ({a[row, col]:g})")
+        fail(f"{label} is {a[row, col]:g}, beyond {MAX_MAGNITUDE:g} (float32 arithmetic on it overflows)")
 
 
 def _invertible(M: np.ndarray) -> bool:
