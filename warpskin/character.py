@@ -46,6 +46,7 @@ class Character:
     primitives : list of warpskin.gltf.Primitive (glTF), where each vertex came from
     morph_targets : (M, n, 3) float64 position deltas, M >= 0
     morph_default_weights : (M,) float64
+    cache : what is computed once per character and reused (its default weights)
     """
 
     mesh: Mesh
@@ -62,6 +63,7 @@ class Character:
     primitives: list = field(default_factory=list)
     morph_targets: np.ndarray | None = None
     morph_default_weights: np.ndarray | None = None
+    cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
         from .rig import Rig

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .memory import check_frames_fit
 from .progress import check_interrupt, interrupt_now, interrupted
 
 METHODS = ("skeleton", "lbs", "dqs", "face", "context", "context-face")
@@ -44,6 +45,9 @@ def check_output(path, suffixes) -> Path:
     if out.suffix.lower() not in suffixes:
         raise CommandError(f"{out}: the output must end in {' or '.join(suffixes)}, found {out.suffix or 'no extension'!r}")
     folder = out.parent if str(out.parent) else Path(".")
+    if out.is_dir():
+        raise CommandError(f"{out}: is a folder; name the file to write")
+    _outputs.append(out)
     if not folder.is_dir():
         raise CommandError(f"{out}: the folder {folder} does not exist")
     if not os.access(folder, os.W_OK):
@@ -51,17 +55,24 @@ def check_output(path, suffixes) -> Path:
     return out
 
 
-def check_memory(num_frames: int, num_vertices: int, copies: int, what: str) -> None:
-    """CommandError when ``copies`` float64 (frames, vertices, 3) arrays would not fit
-    in this machine's memory (a --duration of 1e9 s, say)."""
-    need = float(num_frames) * num_vertices * 3 * 8 * copies
+def _positive_fps(text: str) -> float:
     try:
-        have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return
-    if need > 0.8 * have:
-        raise CommandError(f"{what}: {num_frames} frames of {num_vertices} vertices would need {need / 2**30:.3g} GiB, "
-                           f"this machine has {have / 2**30:.3g} GiB; shorten --duration or lower --fps")
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of frames per second, found {text!r}")
+    return value
+
+
+def _duration(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a duration in seconds, 0 or more, found {text!r}")
+    return value
 
 
 def _one_line_warnings():
@@ -113,7 +124,7 @@ def render_character(character, methods, out, *, animation=None, duration=None, 
         # characters with a few reference frames (2 for hand and cylinder) still play for 2 s
         duration = max(clip.duration, MIN_DEFAULT_DURATION)
     # the frames' memory, before any of it is allocated
-    check_memory(int(round(duration * fps)) + 1, character.mesh.num_vertices, len(methods) + 1, str(out))
+    check_frames_fit(int(round(duration * fps)) + 1, character.mesh.num_vertices, len(methods) + 1, str(out))
     times = frame_times(clip, fps=fps, duration=duration)
     pose = bone_pose(character, clip, times, device=device)
     heads, tails = posed_joints(character.skeleton, pose)
@@ -301,6 +312,11 @@ def cmd_export(args):
     check_usd_path(out)  # before any work: usd-core present
     method = args.method or "dqs"
     c = load_character(args.source)
+    from .memory import check_file_fits
+    from .playback import frame_count
+
+    planned = frame_count(c.clip(args.animation), fps=args.fps, duration=args.duration)
+    check_file_fits(out, planned * c.mesh.num_vertices * 12.0 * (2 if args.normals else 1), str(out))
     from .progress import bar
 
     frames, count = _baked_frames(c, method, args)
@@ -403,8 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
     def video_options(p, out_default=None):
         p.add_argument("--out", required=out_default is None, default=out_default, help="output video, .mp4 or .gif")
         timing = p.add_mutually_exclusive_group()
-        timing.add_argument("--duration", type=float, help="play the animation over this many seconds (default: its own length, at least 2 s)")
-        p.add_argument("--fps", type=float, default=30.0, help="frames per second of the video (default 30)")
+        timing.add_argument("--duration", type=_duration, help="play the animation over this many seconds (default: its own length, at least 2 s)")
+        p.add_argument("--fps", type=_positive_fps, default=30.0, help="frames per second of the video (default 30)")
         p.add_argument("--size", type=_size, default=(640, 480), help="size of each panel, WIDTHxHEIGHT (default 640x480)")
         p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -451,8 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", help="weights file (.npz/.dmat) instead of the character's own")
     p.add_argument("--max-influences", type=int, default=4, help="glTF: influences kept per vertex, 1..8 (default 4)")
     p.add_argument("--animation", help="USD: which animation, by name or index (default: the first)")
-    p.add_argument("--fps", type=float, default=30.0, help="USD: frames per second (default 30)")
-    p.add_argument("--duration", type=float, help="USD: play the animation over this many seconds (default: its own length)")
+    p.add_argument("--fps", type=_positive_fps, default=30.0, help="USD: frames per second (default 30)")
+    p.add_argument("--duration", type=_duration, help="USD: play the animation over this many seconds (default: its own length)")
     p.add_argument("--normals", action="store_true", help="USD: write per-vertex normals every frame")
     p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
@@ -478,8 +494,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The files this command writes (check_output lists them), removed when it is interrupted.
+_outputs = []
+#: Set once the command's work is done: a Ctrl-C from then to the process's end still
+#: exits 130 and takes back what the command wrote.
+_finishing = False
+
+
+def _remove_new_outputs() -> None:
+    for out in _outputs:
+        try:
+            if out.is_file() and out.stat().st_mtime >= _STARTED:
+                out.unlink()
+        except OSError:
+            pass
+
+
 def _on_sigint(signum, frame):
     interrupted.set()
+    if _finishing:
+        _remove_new_outputs()
+        print("warpskin: interrupted", file=sys.stderr, flush=True)
+        os._exit(130)
     if interrupt_now():
         raise KeyboardInterrupt
 
@@ -490,17 +526,17 @@ def main(argv=None) -> int:
     _one_line_warnings()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _on_sigint)
+    global _finishing
     try:
         args.func(args)
         check_interrupt()  # a Ctrl-C that a destructor swallowed still ends the command
+        _finishing = True
     except (ValueError, OSError) as err:
+        _remove_new_outputs()
         print(f"warpskin: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        # no file left behind, partial or final
-        out = getattr(args, "out", None)
-        if out and interrupted.is_set() and Path(out).is_file() and Path(out).stat().st_mtime >= _STARTED:
-            Path(out).unlink()
+        _remove_new_outputs()  # no file left behind, partial or final
         print("warpskin: interrupted", file=sys.stderr)
         return 130
     return 0

@@ -30,6 +30,7 @@ import os
 import re
 import stat
 import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,6 +58,8 @@ APPEARANCE_EXTENSIONS = {"KHR_mesh_quantization", "KHR_texture_transform", "KHR_
 #: Bytes the reader reads or decodes at most for one file (its buffers, and every accessor
 #: decoded to float64 or int64), checked against what the file declares before allocating.
 READ_BUDGET = 2**31
+#: How far a vertex's float weights may sum from 1 before the reader warns that it normalized them.
+WEIGHT_SUM_TOLERANCE = 1e-3
 #: JSON nesting read at most (glTF's own objects nest a few levels).
 MAX_JSON_DEPTH = 64
 
@@ -436,6 +439,7 @@ class _Builder:
     def __init__(self, doc: _Document):
         self.doc, self.gltf, self.source = doc, doc.gltf, doc.source
         self.nodes = self.gltf.nodes or []
+        self.unnormalized = []  # (rows, the sum farthest from 1) per primitive whose weights do not sum to 1
 
     def fail(self, message: str):
         raise GltfError(f"{self.source}: {message}")
@@ -643,6 +647,11 @@ class _Builder:
             bone_parents[b] = first_bone[a] if a >= 0 else -1
             if bone_parents[b] == b:
                 bone_parents[b] = -1
+        if self.unnormalized:
+            rows = sum(r for r, _ in self.unnormalized)
+            largest = max((x for _, x in self.unnormalized), key=lambda x: abs(x - 1.0))
+            warnings.warn(f"{self.source}: the weights of {rows} vertices do not sum to 1 (the farthest sums to {largest:.4g}); "
+                          "normalized", stacklevel=4)
         clips = self._clips(rig_index, dict(node_targets))
         return GltfRig(merged, rig, weights, bone_parents, clips, morph_targets,
                        np.concatenate(defaults) if defaults else np.zeros(0), [pc["primitive"] for pc in pieces])
@@ -782,6 +791,13 @@ class _Builder:
             total = W.sum(axis=1)
             if np.any(total <= 0):
                 self.fail(f"{where}: the weights of vertex {int(np.flatnonzero(total <= 0)[0])} sum to 0")
+            # normalized integers round each weight by up to half a step; floats should sum to 1
+            steps = [np.iinfo(COMPONENT_TYPES[self.gltf.accessors[attrs[f"WEIGHTS_{k}"]].componentType]).max
+                     for _, _, k in sets if COMPONENT_TYPES.get(self.gltf.accessors[attrs[f"WEIGHTS_{k}"]].componentType) is not np.float32]
+            tolerance = max([WEIGHT_SUM_TOLERANCE] + [2.0 * W.shape[1] / step for step in steps])
+            off = np.abs(total - 1.0) > tolerance
+            if off.any():
+                self.unnormalized.append((int(off.sum()), float(total[np.argmax(np.abs(total - 1.0))])))
             ids = joint_table[np.minimum(J, joint_table.size - 1)]
             w = W / total[:, None]
 
@@ -910,7 +926,10 @@ MAX_MAGNITUDE = 1e12
 
 def _check_magnitude(values: np.ndarray, fail, what: str) -> None:
     """fail(message) when a value is NaN, infinite or beyond MAX_MAGNITUDE; names the first row."""
-    a = np.asarray(values, dtype=np.float64).reshape(len(values), -1) if np.ndim(values) else np.asarray(values).reshape(1, 1)
+    a = np.asarray(values, dtype=np.float64)
+    if a.size == 0:
+        return
+    a = a.reshape(len(a), -1) if a.ndim else a.reshape(1, 1)
     bad = ~np.isfinite(a) | (np.abs(np.nan_to_num(a, nan=0.0)) > MAX_MAGNITUDE)
     if bad.any():
         row, col = np.argwhere(bad)[0]

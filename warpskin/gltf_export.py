@@ -85,6 +85,8 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
         raise ValueError(f"{path}: a glTF export ends in .glb or .gltf, found {suffix or 'no extension'!r}")
     if not path.parent.is_dir():
         raise ValueError(f"{path}: the folder {path.parent} does not exist")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder; name the glTF file to write")
     if not 1 <= int(max_influences) <= 8:
         raise ValueError(f"max_influences must be 1..8 (JOINTS_0 and JOINTS_1), found {max_influences}")
     rig, mesh = character.rig, character.mesh

@@ -133,15 +133,18 @@ class atomic_open:
         self.mode = mode
 
     def __enter__(self):
+        if self.path.is_dir():
+            raise IsADirectoryError(f"{self.path}: is a folder; name the file to write")
         self.fh = open(self.tmp, self.mode)
         return self.fh
 
     def __exit__(self, exc_type, exc, tb):
         self.fh.close()
-        if exc_type is None:
-            os.replace(self.tmp, self.path)
-        else:
-            self.tmp.unlink(missing_ok=True)
+        try:
+            if exc_type is None:
+                os.replace(self.tmp, self.path)
+        finally:
+            self.tmp.unlink(missing_ok=True)  # never left behind, even when the rename fails
         return False
 
 

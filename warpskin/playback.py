@@ -11,7 +11,8 @@ import numpy as np
 
 from .animation import DEFAULT_FPS, Animation
 from .kinematics import root_offsets
-from .skinning import BonePose, Skinner
+from .memory import check_bytes_fit, check_frames_fit
+from .skinning import BonePose, NonFiniteError, Skinner
 
 METHODS = ("lbs", "dqs", "face")
 
@@ -23,15 +24,24 @@ def frame_times(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None
     own length), as round(duration * fps) + 1 frames; a stretched clip is sampled
     at the matching times of its own clock.
     """
+    frames = frame_count(clip, fps=fps, duration=duration)
+    check_bytes_fit(frames * 8.0, f"{frames} frame times")
+    start, end = _time_range(clip)
+    return np.linspace(start, end, frames) if frames > 1 else np.array([start])
+
+
+def frame_count(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None) -> int:
+    """How many frames :func:`frame_times` gives, computed without allocating them."""
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive, found {fps}")
     start, end = _time_range(clip)
-    length = end - start
-    play = length if duration is None else float(duration)
+    play = end - start if duration is None else float(duration)
     if not (np.isfinite(play) and play >= 0):
         raise ValueError(f"duration must be non-negative, found {duration}")
-    frames = int(round(play * fps)) + 1
-    return np.linspace(start, end, frames) if frames > 1 else np.array([start])
+    frames = play * fps + 1
+    if frames > 2**53:
+        check_bytes_fit(frames * 8.0, f"{frames:.3g} frame times")
+    return int(round(play * fps)) + 1
 
 
 def _time_range(clip):
@@ -51,7 +61,28 @@ def bone_pose(character, clip, times, *, device=None) -> BonePose:
     else:
         local = clip.local_pose(rig, t)
     transforms = rig.skinning_transforms(local, device=device)
-    return BonePose.from_matrices(transforms, rig.bind_positions, device=device)
+    try:
+        return BonePose.from_matrices(transforms, rig.bind_positions, device=device)
+    except NonFiniteError as err:
+        raise ValueError(f"{character.name}: the skinning matrix of bone {err.bone} ({bone_name(character, err.bone)}) "
+                         f"is NaN or infinite at t = {t[err.frame]:g} s") from None
+
+
+def bone_name(character, bone: int) -> str:
+    """The name of a bone's node (glTF joint), or "bone k"."""
+    rig = character.rig
+    return repr(rig.node_names[rig.bone_nodes[bone]]) if rig is not None else f"bone {bone}"
+
+
+def check_finite_frames(frames: np.ndarray, times, weights, character, method: str) -> np.ndarray:
+    """``frames`` (L, n, 3) as they are when every value is finite, else ValueError naming
+    the first frame's time, vertex and its heaviest bone, before any file is written."""
+    if np.isfinite(np.sum(frames, dtype=np.float64)):
+        return frames
+    frame, vertex = (int(i) for i in np.argwhere(~np.isfinite(frames).all(axis=-1))[0])
+    bone = int(np.argmax(np.asarray(weights)[vertex]))
+    raise ValueError(f"{character.name}: {method} gives vertex {vertex} a NaN or infinite position at t = {times[frame]:g} s "
+                     f"(its heaviest bone: {bone}, {bone_name(character, bone)})")
 
 
 def rest_shapes(character, clip, times) -> np.ndarray | None:
@@ -72,9 +103,12 @@ def rest_shapes(character, clip, times) -> np.ndarray | None:
 
 def default_weights(character, *, progress=None) -> np.ndarray:
     """The character's own weights: the file's (glTF), or harmonic weights from its
-    handles for a folder (pieces without a handle attached to their nearest bone,
-    as the command line does). A folder without any handle (no handles.dmat) gets
-    handles selected geometrically (warpskin.select_handles), with a warning.
+    handles for a folder, on the intrinsic Laplacian so that they stay in [0, 1] on any
+    mesh (pieces without a handle attached to their nearest bone, as the command line
+    does; ``harmonic_weights``' own default is the cotan Laplacian, as igl.harmonic).
+    A folder without any handle (no handles.dmat) gets handles selected geometrically
+    (warpskin.select_handles), with a warning. Solved once per character: later calls
+    return the same array while its mesh, skeleton and handles stay the same.
     progress: as for HarmonicSolver.solve."""
     if character.weights is not None:
         return character.weights
@@ -82,11 +116,19 @@ def default_weights(character, *, progress=None) -> np.ndarray:
     from .weights import harmonic_weights
 
     handles = character.handles
+    key = ("default_weights", id(character.mesh), id(character.skeleton), character.mesh.vertices.tobytes(), handles.tobytes())
+    cached = character.cache.get("default_weights")
+    if cached is not None and cached[0] == key:
+        return cached[1]
     if not np.any(handles >= 0):
         warnings.warn(f"{character.name}: no handle vertices (no handles.dmat); the weights use handles selected "
                       "geometrically (warpskin.select_handles, or `warpskin weights FOLDER --select --out w.npz`)", stacklevel=2)
         handles = select_handles(character.mesh, character.skeleton)
-    return harmonic_weights(character.mesh, handles, skeleton=character.skeleton, unhandled="nearest", progress=progress)
+    W = harmonic_weights(character.mesh, handles, skeleton=character.skeleton, unhandled="nearest", progress=progress,
+                         laplacian="intrinsic")
+    W.setflags(write=False)  # shared by every later call
+    character.cache["default_weights"] = (key, W)
+    return W
 
 
 def influence_count(weights) -> int:
@@ -109,7 +151,7 @@ def animate(character, *, method: str = "lbs", animation=None, times=None, fps: 
     max_influences : per vertex (None: every nonzero weight of file weights, 4 for
         harmonic weights)
     """
-    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device)
+    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device, dtype, None)
     return deform(skinner, character, clip, t, method, dtype=dtype)
 
 
@@ -117,15 +159,21 @@ def iter_frames(character, *, method: str = "lbs", animation=None, times=None, f
                 weights=None, max_influences: int | None = None, device=None, chunk: int = 16, dtype=np.float64):
     """The frames of :func:`animate` as (l, n, 3) chunks of at most ``chunk`` frames,
     so that long animations of big meshes stream (to a file, say) in bounded memory."""
-    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device)
+    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device, dtype, max(1, int(chunk)))
     for start in range(0, t.size, max(1, int(chunk))):
         yield deform(skinner, character, clip, t[start:start + chunk], method, dtype=dtype)
 
 
-def _prepare(character, method, animation, times, fps, duration, weights, max_influences, device):
+def _prepare(character, method, animation, times, fps, duration, weights, max_influences, device, dtype, frames_held):
+    """(Skinner, clip, times) for animate / iter_frames, after checking that the frames
+    held at once (``frames_held``, None: all) fit in memory, before any is allocated."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, found {method!r}")
     clip = character.clip(animation)
+    count = frame_count(clip, fps=fps, duration=duration) if times is None else np.size(times)
+    held = count if frames_held is None else min(count, frames_held)
+    # the result, and about as much again inside (kernel outputs, per-face's stitch)
+    check_frames_fit(held, character.mesh.num_vertices, 2, f"{character.name}: {method}", bytes_per_value=np.dtype(dtype).itemsize)
     t = frame_times(clip, fps=fps, duration=duration) if times is None else _checked_times(times)
     own = weights is None
     W = default_weights(character) if own else np.asarray(weights, dtype=np.float64)
@@ -138,16 +186,37 @@ def _prepare(character, method, animation, times, fps, duration, weights, max_in
 def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None, dtype=np.float64) -> np.ndarray:
     """(L, n, 3) frames of ``method`` with a ready Skinner (see :func:`animate`);
     ``pose``: the bone_pose of these times, when the caller has it already."""
-    pose = bone_pose(character, clip, times, device=skinner.device) if pose is None else pose
     rest = rest_shapes(character, clip, times)
+    if method == "face" and rest is None and pose is None and len(times) > 1 and not skinner.face_stitcher.solves_on_device:
+        return check_finite_frames(_faces_in_chunks(skinner, character, clip, times, dtype), times, skinner.weights, character, method)
+    pose = bone_pose(character, clip, times, device=skinner.device) if pose is None else pose
     if method == "lbs":
-        return skinner.lbs(pose, rest_frames=rest, dtype=dtype)
-    if method == "dqs":
-        return skinner.dqs(pose, rest_frames=rest, dtype=dtype)
-    if rest is not None:
+        frames = skinner.lbs(pose, rest_frames=rest, dtype=dtype)
+    elif method == "dqs":
+        frames = skinner.dqs(pose, rest_frames=rest, dtype=dtype)
+    elif rest is not None:
         raise ValueError(f"{character.name}: per-face blending stitches against one rest shape; "
                          "this animation drives morph targets (use lbs or dqs)")
-    return skinner.faces(pose, dtype=dtype)
+    else:
+        frames = skinner.faces(pose, dtype=dtype)
+    return check_finite_frames(frames, times, skinner.weights, character, method)
+
+
+#: The host stitch's temporaries (face transforms, targets, solves) take several times a
+#: frame's output; in FACE_CHUNKS pieces they stay under the output's own size.
+FACE_CHUNKS = 8
+
+
+def _faces_in_chunks(skinner, character, clip, times, dtype) -> np.ndarray:
+    """(L, n, 3) per-face frames computed FACE_CHUNKS frames-slices at a time into one output."""
+    step = -(-len(times) // FACE_CHUNKS)
+    out = None
+    for start in range(0, len(times), step):
+        part = skinner.faces(bone_pose(character, clip, times[start:start + step], device=skinner.device), dtype=dtype)
+        if out is None:
+            out = np.empty((len(times),) + part.shape[1:], dtype=part.dtype)
+        out[start:start + step] = part
+    return out
 
 
 def posed_joints(skeleton, pose: BonePose):

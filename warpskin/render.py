@@ -227,8 +227,11 @@ def _write_png(image: np.ndarray, out) -> None:
 
     out = Path(out)
     tmp = _temporary(out)
-    imageio.imwrite(str(tmp), image, format="png")
-    os.replace(tmp, out)
+    try:
+        imageio.imwrite(str(tmp), image, format="png")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0), progress: bool = True) -> Path:
@@ -240,6 +243,8 @@ def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: boo
     out = Path(out)
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise ValueError(f"{out}: videos are written as .mp4 or .gif, found {out.suffix!r}")
+    if out.is_dir():
+        raise ValueError(f"{out}: is a folder; name the video file to write")
     L = {len(p.frames) for p in panels}
     if len(L) != 1:
         raise ValueError(f"panels have different frame counts: {sorted(L)}")

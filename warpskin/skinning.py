@@ -65,6 +65,14 @@ def _checked_rigid_transforms(rotations, translations):
     return q / norm[..., None], t
 
 
+class NonFiniteError(ValueError):
+    """A NaN or infinite bone transform: ``frame`` and ``bone`` say where (the first)."""
+
+    def __init__(self, message: str, frame: int, bone: int):
+        super().__init__(message)
+        self.frame, self.bone = frame, bone
+
+
 class BonePose:
     """Per-frame bone transforms on a device, in every form the kernels use.
 
@@ -156,8 +164,10 @@ class BonePose:
                    device=device)
         # the host copies are made when asked for (host_linear, ...); the checks read
         # the float32 arrays as they are (views on the CPU)
-        if not (np.all(np.isfinite(linear.numpy())) and np.all(np.isfinite(offsets.numpy()))):
-            raise ValueError("bone matrices contain NaN or infinite values")
+        bad = ~(np.isfinite(linear.numpy()).all(axis=(-2, -1)) & np.isfinite(offsets.numpy()).all(axis=-1))
+        if bad.any():
+            frame, bone = (int(i) for i in np.argwhere(bad)[0])
+            raise NonFiniteError(f"bone matrices: bone {bone} of frame {frame} is NaN or infinite", frame, bone)
         pose._host_linear = pose._host_rotations = pose._host_translations = None
         pose._linear_from_rotations = False  # the matrices may scale: only they hold the linear part
         S = scale_linear.numpy()

@@ -5,7 +5,9 @@ DQS where an engine lacks it). Omniverse, Houdini, Maya and Blender read it.
 usd-core is an optional extra (``pip install "warpskin[usd]"``), imported here only.
 Frames stream in: an array (L, n, 3) or any iterable of (n, 3) frames or (l, n, 3)
 chunks, written as float32 samples as they come, so the source never has to hold
-every frame. The file appears under its final name only once complete.
+every frame; a .usd/.usdc (crate) layer is saved after each chunk, which moves its
+samples to the file, so memory holds one chunk (a .usda text layer holds every frame
+until the end). The file appears under its final name only once complete.
 """
 from __future__ import annotations
 
@@ -37,6 +39,8 @@ def check_usd_path(path) -> Path:
         raise ValueError(f"{path}: a USD export ends in {', '.join(SUFFIXES)}, found {path.suffix or 'no extension'!r}")
     if not path.parent.is_dir():
         raise ValueError(f"{path}: the folder {path.parent} does not exist")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder; name the USD file to write")
     _pxr()
     return path
 
@@ -74,6 +78,7 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
     if up_axis not in ("Y", "Z"):
         raise ValueError(f"up_axis must be 'Y' or 'Z', found {up_axis!r}")
     tmp = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+    crate = path.suffix.lower() in (".usd", ".usdc")
     try:
         stage = Usd.Stage.CreateNew(str(tmp))
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
@@ -104,6 +109,8 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
                 if normal_attr is not None:
                     normal_attr.Set(Vt.Vec3fArray.FromNumpy(vertex_normals(frame, mesh.faces).astype(np.float32)), Usd.TimeCode(count))
                 count += 1
+            if crate:  # a crate layer saved keeps its samples on disk, not in memory: the window stays one chunk
+                stage.GetRootLayer().Save()
             if progress is not None:
                 progress(chunk.shape[0])
         if count == 0:

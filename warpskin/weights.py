@@ -307,4 +307,16 @@ def load_weights(path, *, num_vertices: int | None = None, num_bones: int | None
         raise ValueError(f"{path}: weights have {W.shape[1]} columns, the skeleton has {num_bones} bones")
     if not np.all(np.isfinite(W)):
         raise ValueError(f"{path}: weights contain NaN or infinite values")
+    if np.any(W < 0):
+        row, col = (int(i) for i in np.argwhere(W < 0)[0])
+        raise ValueError(f"{path}: the weight of vertex {row} for bone {col} is negative ({W[row, col]:g})")
+    total = W.sum(axis=1)
+    if np.any(total <= 0):
+        raise ValueError(f"{path}: the weights of vertex {int(np.flatnonzero(total <= 0)[0])} sum to 0")
+    off = np.abs(total - 1.0) > 1e-3
+    if off.any():
+        farthest = float(total[np.argmax(np.abs(total - 1.0))])
+        warnings.warn(f"{path}: the weights of {int(off.sum())} vertices do not sum to 1 (the farthest sums to {farthest:.4g}); "
+                      "normalized", stacklevel=2)
+        W = W / total[:, None]
     return W
