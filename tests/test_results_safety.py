@@ -1,6 +1,7 @@
 """Results that stay true: finite or nothing, memory and disk checked before work, outputs
 that are all there or not there (an existing folder as output, an error, a Ctrl-C at any
 moment), weights that say when they were normalized, default weights solved once."""
+import os
 import subprocess
 import sys
 import tracemalloc
@@ -175,3 +176,48 @@ def test_default_weights_are_intrinsic_and_solved_once(monkeypatch):
     c.handles[0] = -1  # new handles: solved again
     playback.default_weights(c)
     assert len(calls) == 2
+
+
+def test_per_face_frames_peak_under_twice_their_size():
+    c = ws.demo_character()
+    ws.animate(c, method="face", times=[0.0, 0.5], device="cpu")  # compiled, the character's weights solved
+    tracemalloc.start()
+    frames = ws.animate(c, method="face", fps=120, device="cpu")
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert frames.shape[0] >= 100 and peak <= 2.0 * frames.nbytes, peak / frames.nbytes
+
+
+USD_STREAM = """
+import sys
+import numpy as np
+import warpskin as ws
+from warpskin.mesh import Mesh
+
+n, chunk = 20000, 16
+rng = np.random.default_rng(0)
+mesh = Mesh(rng.normal(size=(n, 3)), rng.integers(0, n, (2 * n, 3)))
+marks = []
+
+def rss():
+    return int(open("/proc/self/statm").read().split()[1]) * 4096
+
+def frames():
+    for i in range(200):
+        if i in (20, 199):
+            marks.append(rss())
+        yield np.full((chunk, n, 3), float(i), dtype=np.float32)
+
+ws.save_usd(sys.argv[1], frames(), mesh)
+print((marks[1] - marks[0]) / (chunk * n * 12))
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the process's size from /proc")
+def test_streaming_save_usd_holds_a_bounded_window(tmp_path):
+    """3,200 frames in 200 chunks: after the first chunks the process grows by at most 1.3
+    chunks (it grew by a chunk per chunk when the stage kept every sample in memory)."""
+    pytest.importorskip("pxr")
+    r = subprocess.run([sys.executable, "-c", USD_STREAM, str(tmp_path / "s.usdc")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert float(r.stdout.strip()) <= 1.3, r.stdout
