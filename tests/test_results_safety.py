@@ -74,22 +74,31 @@ def test_results_that_overflow_inside_the_skinning_are_named_by_vertex(rng):
 
 def test_memory_is_checked_before_frames_are_allocated(tmp_path):
     c = ws.demo_character()
-    for call in (lambda: ws.animate(c, duration=1e9, device="cpu"), lambda: next(ws.iter_frames(c, duration=1e13, device="cpu")),
-                 lambda: ws.frame_times(c.animation, duration=1e13)):
+    for call, words in ((lambda: ws.animate(c, duration=2.5e5, device="cpu"), "would need .* GiB, this machine has"),
+                        (lambda: next(ws.iter_frames(c, duration=1e13, device="cpu")), "more than warpskin plays in one call"),
+                        (lambda: ws.frame_times(c.animation, duration=1e13), "more than warpskin plays in one call")):
         tracemalloc.start()
-        with pytest.raises(ValueError, match="would need .* GiB, this machine has"):
+        with pytest.raises(ValueError, match=words):
             call()
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         assert peak < 2**28  # refused before the frames (or their times) were allocated
-    # a keyframe at 1e10 s: a bake of its clip would write terabytes
+    # a keyframe at 1e7 s: a bake of its clip would make 3e8 frames
     path = small_file(tmp_path, "late.glb", mutate=lambda doc, writer: doc.update(animations=[{"samplers": [{
-        "input": writer.accessor(np.array([[0.0], [1e10]]), 5126, "SCALAR"),
+        "input": writer.accessor(np.array([[0.0], [1e7]]), 5126, "SCALAR"),
         "output": writer.accessor(np.array([[0, 0, 0, 1.0], [0, 0, 1, 0.0]]), 5126, "VEC4")}],
         "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}]}]))
     out = tmp_path / "late.usdc"
     r = run("export", str(path), "--out", str(out), "--method", "lbs", "--no-progress", timeout=60)
-    one_error_line(r, "would", "GiB")
+    one_error_line(r, "3e+08 frames, more than warpskin plays in one call")
+    assert not out.exists()
+    with pytest.raises(ValueError, match="more than warpskin plays in one call"):
+        ws.animate(ws.load_character(path), device="cpu")
+    source = ws.save_character(c, tmp_path / "arm")
+    r = run("export", str(source), "--out", str(out), "--duration", "1e6", "--no-progress", timeout=60)  # 3e7 frames
+    one_error_line(r, "more than warpskin plays in one call")
+    r = run("export", str(source), "--out", str(out), "--duration", "1e5", "--fps", "50", "--no-progress", timeout=60)  # 5e6 frames
+    one_error_line(r, "GiB")
     assert not out.exists()
 
 

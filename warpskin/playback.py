@@ -11,10 +11,13 @@ import numpy as np
 
 from .animation import DEFAULT_FPS, Animation
 from .kinematics import root_offsets
-from .memory import check_bytes_fit, check_frames_fit
+from .memory import TooLarge, check_bytes_fit, check_frames_fit
 from .skinning import BonePose, NonFiniteError, Skinner
 
 METHODS = ("lbs", "dqs", "face")
+#: Most frames one animate / iter_frames call or bake plays: a day of animation at 100 fps
+#: (a keyframe at 1e7 s would otherwise make hours of work, or a disk's worth of file).
+MAX_FRAMES = 8_640_000
 
 
 def frame_times(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None) -> np.ndarray:
@@ -39,8 +42,10 @@ def frame_count(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None
     if not (np.isfinite(play) and play >= 0):
         raise ValueError(f"duration must be non-negative, found {duration}")
     frames = play * fps + 1
-    if frames > 2**53:
-        check_bytes_fit(frames * 8.0, f"{frames:.3g} frame times")
+    if frames > MAX_FRAMES:
+        raise TooLarge(f"{getattr(clip, 'name', 'the clip')}: {play:.6g} s at {fps:g} fps is {frames:.6g} frames, more than "
+                       f"warpskin plays in one call ({MAX_FRAMES:,}; the clip runs {start:.6g}..{end:.6g} s): "
+                       "shorten the duration, lower the fps or pass times")
     return int(round(play * fps)) + 1
 
 
