@@ -83,10 +83,22 @@ class Character:
             self.morph_targets = np.zeros((0, self.mesh.num_vertices, 3))
             self.morph_default_weights = np.zeros(0)
 
+    @property
+    def joint_names(self) -> list:
+        """K names, one per bone: the glTF joints' node names (a folder's bones: "bone k")."""
+        if self.rig is None or all(name == f"node {k}" for k, name in enumerate(self.rig.node_names)):
+            return [f"bone {k}" for k in range(self.skeleton.num_bones)]
+        return [self.rig.node_names[n] for n in self.rig.bone_nodes]
+
     def clip(self, animation=None):
         """The animation named ``animation`` (a key of ``animations``), at that index
-        (an int, or digits no animation is named, as a command line gives them), or
-        the first (None)."""
+        (an int, or digits no animation is named, as a command line gives them), the
+        first (None), or ``animation`` itself when it is a clip (a KeyframeClip over
+        this character's rig, as ws.retarget makes, or an Animation)."""
+        from .clips import KeyframeClip
+
+        if isinstance(animation, (KeyframeClip, Animation)):
+            return animation
         if not self.animations:
             raise ValueError(f"{self.name}: has no animation")
         names = list(self.animations)

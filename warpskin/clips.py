@@ -35,6 +35,16 @@ class Track:
     node: int = -1
     targets: np.ndarray | None = None
 
+    def __post_init__(self):
+        if self.path == "rotation":  # unit keys, once: sampling at the keys themselves then copies nothing
+            values = np.asarray(self.values, dtype=np.float64)
+            keys = values[:, 1] if self.interpolation == "CUBICSPLINE" else values
+            lengths = np.sqrt(np.einsum("...i,...i->...", keys, keys))
+            if keys.size and np.abs(lengths - 1.0).max() > 1e-6:  # float32 keys stay as they are
+                values = values.copy()
+                (values[:, 1] if self.interpolation == "CUBICSPLINE" else values)[...] /= lengths[..., None]
+            object.__setattr__(self, "values", values)
+
     def sample(self, t: np.ndarray) -> np.ndarray:
         """(T, c) values at times t (T,); times outside the keyframes clamp to the ends.
         LINEAR rotations SLERP along the shortest arc; CUBICSPLINE rotations are normalized."""
@@ -47,9 +57,12 @@ def sample_keyframes(key_t: np.ndarray, values: np.ndarray, interpolation: str, 
 
     values : (k, G, c), or (k, 3, G, c) for CUBICSPLINE (in-tangent, value, out-tangent)
     rotation : the values are xyzw quaternions (LINEAR: shortest-arc SLERP; others
-        normalized)
+        normalized; at the keyframe times themselves the keys, which a Track keeps unit)
+    The result may be ``values`` itself (at the keyframe times): copy before editing it.
     """
     points = values[:, 1] if interpolation == "CUBICSPLINE" else values
+    if t.shape == key_t.shape and np.array_equal(t, key_t):  # at the keyframes themselves (a BVH at its own rate)
+        return points  # a Track's rotation keys are unit already; the caller copies what it keeps
     if key_t.size == 1:
         out = np.repeat(points[:1], t.size, axis=0)
         return _unit(out) if rotation else out
@@ -73,7 +86,7 @@ def sample_keyframes(key_t: np.ndarray, values: np.ndarray, interpolation: str, 
 
 
 def _unit(q: np.ndarray) -> np.ndarray:
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
 
 
 def slerp_segments(keys: np.ndarray, seg: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -143,12 +156,13 @@ class KeyframeClip:
     def __repr__(self):
         return f"KeyframeClip({self.name!r}, {len(self.tracks)} tracks, {self.start:g}..{self.end:g} s)"
 
-    def local_pose(self, rig: Rig, times) -> LocalPose:
+    def local_pose(self, rig: Rig, times, dtype=np.float64) -> LocalPose:
         """Every rig node's local transform at ``times`` (T,) seconds (the file's clock):
         animated channels from their tracks, the others from the rig's default transforms
-        (a glTF file's node transforms, as the spec plays them)."""
+        (a glTF file's node transforms, as the spec plays them); ``dtype`` float32 for
+        the kernels."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
-        pose = rig.default_pose(t.size)
+        pose = rig.default_pose(t.size, dtype)
         fields = {"translation": pose.translations, "rotation": pose.rotations, "scale": pose.scales}
         for group in self.track_groups:
             fields[group.path][:, group.nodes] = sample_keyframes(group.times, group.values, group.interpolation, group.path == "rotation", t)

@@ -60,17 +60,23 @@ def bone_pose(character, clip, times, *, device=None) -> BonePose:
     the rig's FK kernel (warpskin.rig): a BonePose of T frames on ``device``."""
     t = _checked_times(times)
     rig = character.rig
-    if isinstance(clip, Animation):
-        q, r = clip.sample(t, device=device)
-        local = rig.relative_pose(q, root_offsets(character.skeleton, r, t.size))
-    else:
-        local = clip.local_pose(rig, t)
+    local = clip_local_pose(rig, character.skeleton, clip, t, device=device)
     transforms = rig.skinning_transforms(local, device=device)
     try:
         return BonePose.from_matrices(transforms, rig.bind_positions, device=device)
     except NonFiniteError as err:
         raise ValueError(f"{character.name}: the skinning matrix of bone {err.bone} ({bone_name(character, err.bone)}) "
                          f"is NaN or infinite at t = {t[err.frame]:g} s") from None
+
+
+def clip_local_pose(rig, skeleton, clip, times, *, device=None, dtype=np.float64):
+    """Every rig node's local transform (a LocalPose) at ``times`` (T,) of a KeyframeClip,
+    or of a course Animation on the rig of ``skeleton`` (its root motion included);
+    ``dtype`` float32 for a KeyframeClip's pose that goes straight to the kernels."""
+    if isinstance(clip, Animation):
+        q, r = clip.sample(times, device=device)
+        return rig.relative_pose(q, root_offsets(skeleton, r, len(times)))
+    return clip.local_pose(rig, times, dtype)
 
 
 def bone_name(character, bone: int) -> str:

@@ -129,9 +129,10 @@ class Rig:
         """The rest (bind) transforms repeated over ``num_frames`` frames (copies, safe to edit)."""
         return _repeated(num_frames, self.rest_translations, self.rest_rotations, self.rest_scales)
 
-    def default_pose(self, num_frames: int = 1) -> LocalPose:
-        """The default transforms (what a clip's unanimated channels keep) over ``num_frames`` frames."""
-        return _repeated(num_frames, self.default_translations, self.default_rotations, self.default_scales)
+    def default_pose(self, num_frames: int = 1, dtype=np.float64) -> LocalPose:
+        """The default transforms (what a clip's unanimated channels keep) over ``num_frames``
+        frames; ``dtype`` float32 for a pose that goes straight to the kernels."""
+        return _repeated(num_frames, self.default_translations, self.default_rotations, self.default_scales, dtype)
 
     def relative_pose(self, rotations, root_offsets=None) -> LocalPose:
         """A course animation as local transforms: rotations (L, N, 4) replace the rest
@@ -144,6 +145,46 @@ class Rig:
         if root_offsets is not None:
             pose.translations[:, self.parents < 0] += np.asarray(root_offsets, dtype=np.float64)[:, None]
         return pose
+
+    def world_matrices(self, pose: LocalPose) -> np.ndarray:
+        """(L, N, 4, 4) float64 world transform of every node, on the host (NumPy, one
+        batched product per node in parents-first order): for joint positions and
+        retargeting, where the skinning kernels' float32 matrices are not needed."""
+        local = trs_matrices(pose.translations, pose.rotations / np.linalg.norm(pose.rotations, axis=-1, keepdims=True), pose.scales)
+        world = np.empty_like(local)
+        for k in self.order:
+            p = self.parents[k]
+            world[:, k] = local[:, k] if p < 0 else world[:, p] @ local[:, k]
+        return world
+
+    def world_rotations(self, pose: LocalPose):
+        """Host FK in quaternions, each node's scale taken as uniform (the mean of its
+        three): (N, L, 4) world rotations xyzw, (N, L, 3) world positions, (N, L) scales,
+        node-major. Exact for rigs whose scales are uniform (a glTF export's unit scale);
+        one batched product per depth of the forest, which is what retargeting thousands of
+        frames needs."""
+        from .rotations import quaternion_multiply, rotate_vectors
+
+        ql = np.ascontiguousarray(pose.rotations.transpose(1, 0, 2))
+        ql /= np.linalg.norm(ql, axis=-1, keepdims=True)
+        tl = np.ascontiguousarray(pose.translations.transpose(1, 0, 2))
+        sl = pose.scales.mean(axis=-1).T
+        q, pos, scale = ql.copy(), tl.copy(), sl.copy()
+        for level in self.levels[1:]:
+            p = self.parents[level]
+            q[level] = quaternion_multiply(q[p], ql[level])
+            pos[level] = pos[p] + scale[p][..., None] * rotate_vectors(q[p], tl[level])
+            scale[level] = scale[p] * sl[level]
+        return q, pos, scale
+
+    @property
+    def levels(self) -> list:
+        """Node ids by depth in the forest (roots first), each (n_d,) int64."""
+        depth = np.zeros(self.num_nodes, dtype=np.int64)
+        for k in self.order:
+            if self.parents[k] >= 0:
+                depth[k] = depth[self.parents[k]] + 1
+        return [np.flatnonzero(depth == d) for d in range(int(depth.max(initial=0)) + 1)]
 
     def skinning_transforms(self, pose: LocalPose, *, device=None, threads=None) -> SkinningTransforms:
         """Skinning matrices (L, B) for a LocalPose, one Warp thread per frame (float32);
@@ -174,9 +215,9 @@ class Rig:
         return SkinningTransforms(linear, offsets)
 
 
-def _repeated(num_frames: int, translations, rotations, scales) -> LocalPose:
+def _repeated(num_frames: int, translations, rotations, scales, dtype=np.float64) -> LocalPose:
     def rep(a):
-        return np.repeat(a[None], num_frames, axis=0)
+        return np.repeat(a[None].astype(dtype, copy=False), num_frames, axis=0)
 
     return LocalPose(rep(translations), rep(rotations), rep(scales))
 

@@ -105,19 +105,31 @@ def quaternion_to_axis_angle(quaternions, *, degrees: bool = False):
 
 
 def quaternion_multiply(a, b) -> np.ndarray:
-    """Hamilton product a b of (..., 4) xyzw arrays (broadcasting)."""
+    """Hamilton product a b of (..., 4) xyzw arrays (broadcasting), component by component."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    av, aw = a[..., :3], a[..., 3:]
-    bv, bw = b[..., :3], b[..., 3:]
-    vec = aw * bv + bw * av + np.cross(av, bv)
-    w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
-    return np.concatenate([vec, w], axis=-1)
+    ax, ay, az, aw = (a[..., i] for i in range(4))
+    bx, by, bz, bw = (b[..., i] for i in range(4))
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
 
 def quaternion_conjugate(q) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
+
+
+def rotate_vectors(q, v) -> np.ndarray:
+    """(..., 3) vectors v rotated by unit quaternions q (..., 4) xyzw (broadcasting):
+    v + w c + u x c with c = 2 u x v."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    x, y, z, w = (q[..., i] for i in range(4))
+    vx, vy, vz = (v[..., i] for i in range(3))
+    cx, cy, cz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
+    return np.stack([vx + w * cx + (y * cz - z * cy), vy + w * cy + (z * cx - x * cz), vz + w * cz + (x * cy - y * cx)], axis=-1)
 
 
 def to_dual_quaternion(quaternions, translations) -> np.ndarray:

@@ -1,0 +1,392 @@
+"""BVH motion capture files (Biovision Hierarchy): read and write.
+
+A file is a joint hierarchy (ROOT, JOINT, End Site; each joint's OFFSET and CHANNELS)
+and a MOTION table of one line of channel values per frame. Each joint's rotation is
+the product of its Euler channels in the order listed, intrinsic, in degrees:
+``Zrotation Yrotation Xrotation`` is R = Rz Ry Rx applied to column vectors. Position
+channels set the joint's local translation on their axes in place of its OFFSET. With
+T_j the local translation, world_j = world_parent(j) (T_j R_j).
+
+The MOTION table is parsed in one call (NumPy's loadtxt); only a malformed file takes
+the slow path that finds the line and field at fault. Every error is a
+:class:`BvhError` (a ValueError) naming the file, the line and the field.
+"""
+from __future__ import annotations
+
+import io
+import os
+import stat
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROTATIONS = ("Xrotation", "Yrotation", "Zrotation")
+POSITIONS = ("Xposition", "Yposition", "Zposition")
+CHANNEL_NAMES = ROTATIONS + POSITIONS
+#: Largest BVH file read (bytes).
+MAX_FILE_BYTES = 2**31
+
+
+class BvhError(ValueError):
+    """Malformed BVH input; the message names the file, the line and the field."""
+
+
+@dataclass(frozen=True)
+class BvhData:
+    """What :func:`read_bvh` returns (J joints, L frames, C channels in all).
+
+    names : J joint names, in file order (parents before children)
+    parents : (J,) int64 parent joint, -1 for a root (several roots are allowed)
+    offsets : (J, 3) float64 each joint's OFFSET (its rest translation from its parent)
+    channels : J tuples of channel names, in the order listed
+    end_sites : (E, 3) float64 End Site offsets and end_parents (E,) int64 their joints
+    frame_time : seconds per frame
+    values : (L, C) float64 the MOTION table
+    """
+
+    names: list
+    parents: np.ndarray
+    offsets: np.ndarray
+    channels: list
+    end_sites: np.ndarray
+    end_parents: np.ndarray
+    frame_time: float
+    values: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.values.shape[0])
+
+    def columns(self) -> list:
+        """(joint, channel name) of every column of ``values``."""
+        return [(j, c) for j, chans in enumerate(self.channels) for c in chans]
+
+    def local_transforms(self) -> tuple[np.ndarray, np.ndarray]:
+        """(L, J, 4) xyzw local rotations and (L, J, 3) local translations of every frame."""
+        from scipy.spatial.transform import Rotation
+
+        L, J = self.num_frames, len(self.names)
+        quats = np.zeros((L, J, 4))
+        quats[..., 3] = 1.0
+        translations = np.repeat(self.offsets[None], L, axis=0)
+        column = 0
+        for j, chans in enumerate(self.channels):
+            axes, cols = [], []
+            for k, name in enumerate(chans):
+                if name in POSITIONS:
+                    translations[:, j, POSITIONS.index(name)] = self.values[:, column + k]
+                else:
+                    axes.append(name[0])
+                    cols.append(column + k)
+            if axes:  # uppercase axes: intrinsic, R = R_a1 R_a2 R_a3
+                quats[:, j] = Rotation.from_euler("".join(axes).upper(), self.values[:, cols], degrees=True).as_quat()
+            column += len(chans)
+        return quats, translations
+
+
+def read_bvh(path) -> BvhData:
+    """Read a .bvh file (see the module docstring); raises BvhError naming line and field."""
+    path = Path(path)
+    text = _read_text(path)
+    lines = text.splitlines()
+    parser = _HierarchyParser(path, lines)
+    motion_line = parser.parse()
+    return _read_motion(path, lines, motion_line, parser)
+
+
+def _read_text(path: Path) -> str:
+    try:
+        info = os.stat(path)
+    except OSError as err:
+        raise BvhError(f"{path}: cannot read: {err.strerror or err}") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise BvhError(f"{path}: not a regular file")
+    if info.st_size > MAX_FILE_BYTES:
+        raise BvhError(f"{path}: {info.st_size} bytes, more than warpskin reads ({MAX_FILE_BYTES})")
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")  # names in an old code page; the numbers are ASCII either way
+
+
+class _HierarchyParser:
+    """The HIERARCHY section, line by line (joint names may hold spaces: "Bip01 Pelvis")."""
+
+    def __init__(self, path: Path, lines: list):
+        self.path, self.lines = path, lines
+        self.names, self.parents, self.offsets, self.channels, self.name_lines = [], [], [], [], {}
+        self.end_sites, self.end_parents = [], []
+
+    def fail(self, line: int, message: str):
+        raise BvhError(f"{self.path}:{line + 1}: {message}")
+
+    def parse(self) -> int:
+        """Reads up to MOTION; returns the index of the MOTION line."""
+        i = self._skip_blank(0)
+        if i >= len(self.lines) or self.lines[i].strip().upper() != "HIERARCHY":
+            self.fail(min(i, max(len(self.lines) - 1, 0)), "a BVH file starts with HIERARCHY")
+        i += 1
+        stack = []  # open blocks: joint index, or -2 for an End Site
+        pending = None  # ("joint", index) or ("end", index) awaiting its "{"
+        while True:
+            i = self._skip_blank(i)
+            if i >= len(self.lines):
+                self.fail(len(self.lines) - 1, "the file ends before MOTION" + (f" with {len(stack)} unclosed braces" if stack else ""))
+            words = self.lines[i].split()
+            key = words[0]
+            upper = key.upper()
+            if upper == "MOTION":
+                if stack or pending:
+                    self.fail(i, f"MOTION with {len(stack) + bool(pending)} unclosed braces (unbalanced braces in HIERARCHY)")
+                if not self.names:
+                    self.fail(i, "the HIERARCHY holds no joint")
+                return i
+            if upper in ("ROOT", "JOINT"):
+                if pending:
+                    self.fail(i, f"{key} where a '{{' belongs")
+                if upper == "ROOT" and stack:
+                    self.fail(i, "ROOT inside another joint's braces (unbalanced braces)")
+                if upper == "JOINT" and (not stack or stack[-1] < 0):
+                    self.fail(i, "JOINT outside a joint's braces")
+                name = self.lines[i].strip()[len(key):].strip()
+                opens = name.endswith("{")
+                name = name.rstrip("{").strip()
+                if not name:
+                    self.fail(i, f"{key} without a name")
+                if name in self.name_lines:
+                    self.fail(i, f"duplicate joint name {name!r} (first on line {self.name_lines[name] + 1})")
+                self.name_lines[name] = i
+                self.names.append(name)
+                self.parents.append(stack[-1] if stack else -1)
+                self.offsets.append(None)
+                self.channels.append(())
+                pending = ("joint", len(self.names) - 1)
+                if opens:
+                    stack.append(pending[1])
+                    pending = None
+            elif upper == "END":
+                if not stack or stack[-1] < 0:
+                    self.fail(i, "End Site outside a joint's braces")
+                self.end_parents.append(stack[-1])
+                self.end_sites.append(None)
+                pending = ("end", len(self.end_sites) - 1)
+                if words[-1] == "{":
+                    stack.append(-2)
+                    pending = None
+            elif key == "{":
+                if pending is None:
+                    self.fail(i, "'{' without a ROOT, JOINT or End Site before it")
+                stack.append(pending[1] if pending[0] == "joint" else -2)
+                pending = None
+            elif key.startswith("}"):
+                for _ in range(key.count("}") + sum(w.count("}") for w in words[1:])):
+                    if not stack:
+                        self.fail(i, "'}' without an open '{' (unbalanced braces)")
+                    top = stack.pop()
+                    if top >= 0 and self.offsets[top] is None:
+                        self.fail(i, f"joint {self.names[top]!r} has no OFFSET")
+            elif upper == "OFFSET":
+                if not stack:
+                    self.fail(i, "OFFSET outside a joint's braces")
+                offset = self._numbers(i, words[1:], 3, "OFFSET")
+                if stack[-1] == -2:
+                    self.end_sites[-1] = offset
+                else:
+                    self.offsets[stack[-1]] = offset
+            elif upper == "CHANNELS":
+                if not stack or stack[-1] < 0:
+                    self.fail(i, "CHANNELS outside a joint's braces")
+                self.channels[stack[-1]] = self._channels(i, words)
+            else:
+                self.fail(i, f"unknown keyword {key!r} in HIERARCHY")
+            i += 1
+
+    def _skip_blank(self, i: int) -> int:
+        while i < len(self.lines) and not self.lines[i].strip():
+            i += 1
+        return i
+
+    def _numbers(self, i: int, words, count: int, what: str) -> np.ndarray:
+        if len(words) != count:
+            self.fail(i, f"{what} needs {count} numbers, found {len(words)}")
+        try:
+            values = np.array([float(w) for w in words])
+        except ValueError:
+            bad = next(w for w in words if not _is_float(w))
+            self.fail(i, f"{what}: {bad!r} is not a number")
+        if not np.all(np.isfinite(values)):
+            self.fail(i, f"{what}: NaN or infinite value")
+        return values
+
+    def _channels(self, i: int, words) -> tuple:
+        if len(words) < 2:
+            self.fail(i, "CHANNELS needs a count")
+        try:
+            count = int(words[1])
+        except ValueError:
+            self.fail(i, f"CHANNELS: the count {words[1]!r} is not an integer")
+        names = words[2:]
+        if count != len(names):
+            self.fail(i, f"CHANNELS says {count} channels, lists {len(names)}")
+        for name in names:
+            if name not in CHANNEL_NAMES:
+                self.fail(i, f"CHANNELS: unknown channel {name!r} (expected {', '.join(CHANNEL_NAMES)})")
+        if len(set(names)) != len(names):
+            self.fail(i, "CHANNELS: a channel is listed twice")
+        return tuple(names)
+
+
+def _is_float(word: str) -> bool:
+    try:
+        float(word)
+        return True
+    except ValueError:
+        return False
+
+
+def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyParser) -> BvhData:
+    def fail(line: int, message: str):
+        raise BvhError(f"{path}:{line + 1}: {message}")
+
+    i = motion_line + 1
+    frames, i = _header_number(path, lines, i, "Frames:", int)
+    if frames < 0:
+        fail(i - 1, f"Frames: {frames} is negative")
+    frame_time, i = _header_number(path, lines, i, "Frame Time:", float)
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        fail(i - 1, f"Frame Time: {frame_time:g} must be a positive number of seconds")
+    columns = [(parser.names[j], c) for j, chans in enumerate(parser.channels) for c in chans]
+    C = len(columns)
+    body = [k for k in range(i, len(lines)) if lines[k].strip()]
+    if len(body) != frames:
+        fail(body[frames] if len(body) > frames else max(len(lines) - 1, 0),
+             f"Frames says {frames}, the file has {len(body)} lines of values")
+    if C == 0 or frames == 0:
+        values = np.zeros((frames, C))
+    else:
+        try:
+            values = np.loadtxt(io.StringIO("\n".join(lines[k] for k in body)), dtype=np.float64, ndmin=2, comments=None)
+        except ValueError:
+            values = None
+        if values is None or values.shape != (frames, C):
+            _diagnose(path, lines, body, columns)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row, col = (int(x) for x in np.argwhere(bad)[0])
+        joint, channel = columns[col]
+        fail(body[row], f"field {col + 1} ({joint} {channel}) is {values[row, col]!r}: NaN or infinite")
+    return BvhData(parser.names, np.asarray(parser.parents, dtype=np.int64), np.asarray(parser.offsets, dtype=np.float64).reshape(-1, 3),
+                   list(parser.channels), np.asarray(parser.end_sites, dtype=np.float64).reshape(-1, 3),
+                   np.asarray(parser.end_parents, dtype=np.int64), float(frame_time), values)
+
+
+def _header_number(path: Path, lines: list, i: int, label: str, kind):
+    while i < len(lines) and not lines[i].strip():
+        i += 1
+    line = lines[i].strip() if i < len(lines) else ""
+    if not line.lower().replace(" ", "").startswith(label.lower().replace(" ", "")):
+        raise BvhError(f"{path}:{min(i, len(lines)) + 1}: expected '{label} ...' after MOTION, found {line[:40]!r}")
+    word = line.split(":", 1)[1].strip()
+    try:
+        return kind(word), i + 1
+    except ValueError:
+        raise BvhError(f"{path}:{i + 1}: {label} {word!r} is not a{'n integer' if kind is int else ' number'}") from None
+
+
+def _diagnose(path: Path, lines: list, body: list, columns: list):
+    """The first value line whose count or numbers are wrong, as a BvhError."""
+    for k in body:
+        words = lines[k].split()
+        if len(words) != len(columns):
+            raise BvhError(f"{path}:{k + 1}: {len(words)} values, the CHANNELS of the HIERARCHY need {len(columns)}")
+        for col, word in enumerate(words):
+            if not _is_float(word):
+                joint, channel = columns[col]
+                raise BvhError(f"{path}:{k + 1}: field {col + 1} ({joint} {channel}) is {word!r}, not a number")
+    raise BvhError(f"{path}: the MOTION table could not be read")
+
+
+def euler_order(quaternions) -> str:
+    """The intrinsic Tait-Bryan order ("ZYX", "XYZ", ...) whose middle angle keeps farthest
+    from +-90 degrees over (L, 4) rotations: their Euler angles then stay exact."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_quat(quaternions).as_matrix()
+    best, margin = "ZYX", -1.0
+    for order in ("ZYX", "XYZ", "YXZ", "ZXY", "XZY", "YZX"):
+        i, k = "XYZ".index(order[0]), "XYZ".index(order[2])
+        sign = 1.0 if (i, k) in ((0, 2), (2, 1), (1, 0)) else -1.0  # even permutation: R[i, k] = +sin(middle)
+        # intrinsic a-b-c: R = Ra Rb Rc, and the sine of the middle angle is the (a, c) entry up to sign
+        sine = np.abs(sign * R[:, i, k]).max(initial=0.0)
+        if 1.0 - sine > margin:
+            best, margin = order, 1.0 - sine
+    return best
+
+
+def write_bvh(path, names, parents, offsets, rotations, translations, frame_time: float, *, positioned=None,
+              order: str = "auto") -> Path:
+    """Write a BVH file whose every joint has 3 rotation channels (``order``, intrinsic, e.g.
+    "ZYX"; "auto": per joint the order whose middle angle stays farthest from +-90 degrees
+    over the clip, where Euler angles lose a degree of freedom), and whose roots (and the
+    ``positioned`` joints) 3 position channels first.
+
+    names : J joint names; parents : (J,) parent joint (-1 for a root)
+    offsets : (J, 3) rest translations from the parent
+    rotations : (L, J, 4) xyzw local rotations
+    translations : (L, J, 3) local translations (read for the roots and ``positioned``)
+    positioned : (J,) bool joints besides the roots whose translation moves
+    """
+    from scipy.spatial.transform import Rotation
+
+    from .io import atomic_open
+
+    parents = np.asarray(parents, dtype=np.int64)
+    J = len(names)
+    q = np.asarray(rotations, dtype=np.float64)
+    L = q.shape[0]
+    roots = np.flatnonzero(parents < 0)
+    pos = np.asarray(translations, dtype=np.float64).reshape(L, J, 3)
+    moving = (parents < 0) if positioned is None else (np.asarray(positioned, dtype=bool) | (parents < 0))
+    if q.shape != (L, J, 4):
+        raise ValueError(f"rotations: expected ({L}, {J}, 4), found {q.shape}")
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise ValueError(f"frame_time must be positive, found {frame_time}")
+    orders = [euler_order(q[:, j]) if order == "auto" else order.upper() for j in range(J)]
+    angles = np.stack([Rotation.from_quat(q[:, j]).as_euler(orders[j], degrees=True) for j in range(J)], axis=1)
+    children = [np.flatnonzero(parents == j) for j in range(J)]
+    out, columns = [], []
+
+    def emit(j: int, depth: int):
+        pad = "\t" * depth
+        out.append(f"{pad}{'ROOT' if parents[j] < 0 else 'JOINT'} {names[j]}")
+        out.append(f"{pad}{{")
+        out.append(f"{pad}\tOFFSET {' '.join(repr(float(x)) for x in offsets[j])}")
+        if moving[j]:
+            out.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {' '.join(f'{a}rotation' for a in orders[j])}")
+            columns.append(pos[:, j])
+        else:
+            out.append(f"{pad}\tCHANNELS 3 {' '.join(f'{a}rotation' for a in orders[j])}")
+        columns.append(angles[:, j])
+        for c in children[j]:
+            emit(int(c), depth + 1)
+        if not children[j].size:
+            out.append(f"{pad}\tEnd Site")
+            out.append(f"{pad}\t{{")
+            out.append(f"{pad}\t\tOFFSET 0.0 0.0 0.0")
+            out.append(f"{pad}\t}}")
+        out.append(f"{pad}}}")
+
+    out.append("HIERARCHY")
+    for r in roots:
+        emit(int(r), 0)
+    table = np.concatenate(columns, axis=1) if columns else np.zeros((L, 0))
+    out += ["MOTION", f"Frames: {L}", f"Frame Time: {float(frame_time)!r}"]
+    body = io.StringIO()
+    np.savetxt(body, table, fmt="%.10g")
+    path = Path(path)
+    with atomic_open(path, "w") as fh:
+        fh.write("\n".join(out) + "\n")
+        fh.write(body.getvalue())
+    return path
