@@ -1,4 +1,4 @@
-"""Retargeting kernel: a source motion's frames onto a target rig (warpskin.retarget)."""
+"""Retargeting kernel: a source motion's frames onto a target rig (warpskin.retargeting)."""
 import warp as wp
 
 from .quaternion import rotate_point
@@ -51,7 +51,7 @@ def retarget_frames(
     translations: wp.array2d(dtype=wp.vec3),  # out (L, Nt) target local translations
 ):
     """One thread per frame: the source's FK, then the target's nodes parents-first, each
-    rotated as warpskin.retarget's docstring says and placed from its parent."""
+    rotated as warpskin.retargeting's docstring says and placed from its parent."""
     frame = wp.tid() + start
     for i in range(src_order.shape[0]):
         k = src_order[i]

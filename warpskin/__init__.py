@@ -99,6 +99,12 @@ _EXPORTS = {
     "PoseFitter": "fitting",
     "fit_weights": "decomposition",
     "WeightFit": "decomposition",
+    "Motion": "motion",
+    "load_motion": "motion",
+    "joint_positions": "motion",
+    "save_bvh": "motion",
+    "retarget": "retargeting",
+    "read_bvh": "bvh",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

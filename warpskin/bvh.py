@@ -276,7 +276,7 @@ def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyPa
     if bad.any():
         row, col = (int(x) for x in np.argwhere(bad)[0])
         joint, channel = columns[col]
-        fail(body[row], f"field {col + 1} ({joint} {channel}) is {values[row, col]!r}: NaN or infinite")
+        fail(body[row], f"field {col + 1} ({joint} {channel}) is {float(values[row, col])}: NaN or infinite")
     return BvhData(parser.names, np.asarray(parser.parents, dtype=np.int64), np.asarray(parser.offsets, dtype=np.float64).reshape(-1, 3),
                    list(parser.channels), np.asarray(parser.end_sites, dtype=np.float64).reshape(-1, 3),
                    np.asarray(parser.end_parents, dtype=np.int64), float(frame_time), values)

@@ -1,4 +1,4 @@
-"""The ``warpskin`` command: demo, info, weights, render, export, fit, bench.
+"""The ``warpskin`` command: demo, info, weights, render, export, retarget, fit, bench.
 
 Bad input prints one line ``warpskin: error: ...`` on stderr and exits with 2.
 """
@@ -196,6 +196,8 @@ def cmd_info(args):
     from .character import load_character
     from .mesh import connected_pieces
 
+    if Path(args.folder).suffix.lower() == ".bvh":
+        return _info_motion(args.folder)
     c = load_character(args.folder)
     pieces = connected_pieces(c.mesh.num_vertices, c.mesh.faces)
     print(f"character      {c.name}")
@@ -227,6 +229,62 @@ def cmd_info(args):
     else:
         listed = ", ".join(f"{name} ({clip.duration:.3g} s)" for name, clip in c.animations.items()) or "none"
         print(f"animations     {listed}")
+
+
+def _info_motion(path):
+    from .motion import load_motion
+    from .retargeting import describe
+
+    m = load_motion(path)
+    d = describe(m)
+    roots = [m.joint_names[j] for j in np.flatnonzero(m.parents < 0)]
+    print(f"motion         {m.name}")
+    print(f"joints         {len(m.joint_names)}: {', '.join(m.joint_names[:8])}{', ...' if len(m.joint_names) > 8 else ''}")
+    print(f"roots          {', '.join(roots)}")
+    print(f"frames         {m.num_frames} at {m.fps:.6g} fps ({m.duration:.4g} s)")
+    print(f"up axis        {d['up']} (facing {d['forward']})")
+    unit = f"{d['unit']} (hips {d['hip_height']:.4g} units above the feet)" if d["unit"] else f"unknown (hips {d['hip_height']:.4g} units high)"
+    print(f"unit           {unit}")
+
+
+def _motion_clip(character, motion_path, map_path=None, animation=None):
+    """A character's clip from a motion file (retargeted), and the motion."""
+    import json
+
+    from .motion import load_motion
+    from .retargeting import retarget
+
+    mapping = None
+    if map_path:
+        try:
+            mapping = json.loads(Path(map_path).read_text())
+        except (OSError, ValueError) as err:
+            raise CommandError(f"{map_path}: cannot read the joint map ({err}); it is a JSON object of target joint -> source joint")
+        if not isinstance(mapping, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in mapping.items()):
+            raise CommandError(f"{map_path}: the joint map must be a JSON object of target joint name -> source joint name")
+    motion = load_motion(motion_path, animation=animation)
+    return retarget(motion, character, mapping=mapping), motion
+
+
+def cmd_retarget(args):
+    from .character import load_character
+
+    out = check_output(args.out, (".glb", ".gltf", ".bvh"))
+    c = load_character(args.character)
+    start = time.perf_counter()
+    clip, motion = _motion_clip(c, args.motion, args.map, args.animation)
+    seconds = time.perf_counter() - start
+    if out.suffix.lower() == ".bvh":
+        from .motion import save_bvh
+
+        save_bvh(out, c, clip, fps=motion.fps)
+    else:
+        from .gltf_export import save_gltf
+
+        W = _weights_for(c, args.weights, progress=not args.no_progress)
+        save_gltf(out, c, weights=W, animations={motion.name: clip})
+    print(f"wrote {out.resolve()} ({motion.name}: {motion.num_frames} frames of {len(motion.joint_names)} joints onto "
+          f"{c.skeleton.num_bones} bones of {c.name}, retargeted in {seconds:.2f} s)")
 
 
 def cmd_weights(args):
@@ -284,7 +342,12 @@ def cmd_render(args):
     methods = [args.method] + [m for m in (args.compare or []) if m != args.method]
     check_output(args.out, (".mp4", ".gif"))
     c = load_character(args.folder)
-    path, frames, seconds = render_character(c, methods, args.out, animation=args.animation, duration=args.duration, fps=args.fps, size=args.size,
+    animation = args.animation
+    if args.motion:
+        animation, _ = _motion_clip(c, args.motion, args.map)
+    elif args.map:
+        raise CommandError("--map goes with --motion (the joints of the motion to retarget)")
+    path, frames, seconds = render_character(c, methods, args.out, animation=animation, duration=args.duration, fps=args.fps, size=args.size,
                                              device=args.device, weights_file=args.weights, progress=not args.no_progress,
                                              face_blend=args.face_blend, skeleton=args.skeleton, color_by_difference=args.color_by_difference)
     print(f"wrote {path.resolve()} ({frames} frames, {' | '.join(TITLES[m] for m in methods)}, {frames / seconds:.1f} frames/s)")
@@ -429,8 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
     video_options(p, out_default="demo.mp4")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("info", help="describe a character folder or a glTF file")
-    p.add_argument("folder", help="folder with rest.obj, rest.skel, handles.dmat, pose.dmat, rootpos.dmat, or a .gltf/.glb file")
+    p = sub.add_parser("info", help="describe a character folder, a glTF file or a BVH motion")
+    p.add_argument("folder", help="folder with rest.obj, rest.skel, handles.dmat, pose.dmat, rootpos.dmat, a .gltf/.glb file or a .bvh file")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("weights", help="solve harmonic weights and save them (.npz or .dmat)")
@@ -455,6 +518,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skeleton", action="store_true", help="draw the posed skeleton over every panel (--method skeleton always does)")
     p.add_argument("--color-by-difference", choices=METHODS, metavar="METHOD",
                    help="paint each other panel with its per-vertex distance to METHOD's frames (%% of the size)")
+    p.add_argument("--motion", help="play a motion from another file instead (.bvh, or a .glb/.gltf's first animation), retargeted")
+    p.add_argument("--map", help="with --motion: a JSON object of character joint -> motion joint, over the names matched automatically")
     p.add_argument("--face-blend", choices=("polar", "linear"), default="polar",
                    help="context-face: blend the examples' gradients as polar factors (Eq. 10, default) or linearly (Eq. 9)")
     video_options(p)
@@ -473,6 +538,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("retarget", help="retarget a motion (.bvh, or an animation of a .glb/.gltf or folder) onto a character")
+    p.add_argument("motion", help="the motion: a .bvh file, or a .glb/.gltf/folder whose animation to take (--animation)")
+    p.add_argument("character", help="the character folder or .gltf/.glb that takes it")
+    p.add_argument("--out", required=True, help="x.glb / x.gltf: the character with the motion as its animation; x.bvh: the motion on its bones")
+    p.add_argument("--map", help="a JSON object of character joint -> motion joint, over the names matched automatically")
+    p.add_argument("--animation", help="which animation of a glTF or folder motion, by name or index (default: the first)")
+    p.add_argument("--weights", help="glTF output: weights file (.npz/.dmat) instead of the character's own")
+    p.add_argument("--no-progress", action="store_true", help="no progress messages")
+    p.set_defaults(func=cmd_retarget)
 
     p = sub.add_parser("fit", help="fit the pose whose LBS or DQS shape best matches target meshes (.obj), and save it as .dmat")
     p.add_argument("folder", help="character folder (or .gltf/.glb file) whose rest mesh the targets share")

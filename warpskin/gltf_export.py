@@ -67,7 +67,7 @@ class _Buffer:
         return len(self.accessors) - 1
 
 
-def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: float | None = None) -> Path:
+def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: float | None = None, animations=None) -> Path:
     """Write ``character`` as a skinned, animated glTF rig; returns the path.
 
     path : .glb (binary) or .gltf (JSON with an embedded base64 buffer)
@@ -76,6 +76,8 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
         JOINTS_0/JOINTS_1) and renormalized
     fps : sets the time of a folder's reference frame l to l / fps (default: its
         animation's own timing, l * duration / (L - 1))
+    animations : {name: clip} to write instead of the character's own (clips over its
+        rig, as ws.retarget makes, or its Animations)
     """
     from .playback import default_weights
 
@@ -146,7 +148,8 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     ibm = np.concatenate([rig.inverse_bind, np.tile([[[0.0, 0.0, 0.0, 1.0]]], (B, 1, 1))], axis=1)
     skin = {"joints": [int(j) for j in rig.bone_nodes],
             "inverseBindMatrices": buf.accessor(ibm.transpose(0, 2, 1).reshape(B, 16), FLOAT, min_max=False)}
-    animations = [_animation(buf, name, clip, character, mesh_node, fps) for name, clip in character.animations.items()]
+    clips = character.animations if animations is None else dict(animations)
+    animations = [_animation(buf, name, clip, character, mesh_node, fps) for name, clip in clips.items()]
     doc = {
         "asset": {"version": "2.0", "generator": "warpskin"},
         "scene": 0,

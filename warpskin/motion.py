@@ -1,6 +1,6 @@
 """Motions: a source skeleton with one clip, from a BVH file or from any animation of a
 glTF file or a course folder, to look at (joint positions) or to retarget onto a
-character (warpskin.retarget).
+character (warpskin.retargeting).
 
     m = ws.load_motion("walk.bvh")                    # or ws.load_motion("Soldier.glb", animation="Run")
     m.joint_names, m.parents, m.fps, m.num_frames, m.duration

@@ -257,6 +257,29 @@ def leg_height(skeleton: Skeleton3, role_of: dict, up: np.ndarray) -> float:
     return float(np.ptp(P @ up)) or 1.0
 
 
+#: (unit, metres per unit, the hip heights of an adult in that unit) for guessing a capture's unit.
+UNITS = (("metres", 1.0, 0.4, 1.4), ("inches", 0.0254, 15.0, 55.0), ("centimetres", 0.01, 55.0, 140.0),
+         ("millimetres", 0.001, 400.0, 1400.0))
+
+
+def describe(motion) -> dict:
+    """What ``warpskin info`` says of a motion's rest skeleton: its up and forward axes
+    (as "+Y", "-Z", ...), its hip height and the unit that height suggests (a human's
+    hips stand 0.4-1.4 m high; None when no unit fits)."""
+    skeleton = Skeleton3(motion.joint_names, motion.parents, motion.rest_transforms()[:, :3, 3])
+    found = roles(skeleton)
+    up, forward = detect_axes(skeleton, found)
+    height = leg_height(skeleton, found, up)
+    unit = next(((name, scale) for name, scale, lo, hi in UNITS if lo <= height <= hi), (None, None))
+
+    def axis(v):
+        k = int(np.argmax(np.abs(v)))
+        return ("+" if v[k] > 0 else "-") + "XYZ"[k]
+
+    return {"up": axis(up), "forward": axis(forward), "hip_height": height, "unit": unit[0], "metres_per_unit": unit[1],
+            "roles": found}
+
+
 def align(source: Skeleton3, target: Skeleton3) -> Alignment:
     """The :class:`Alignment` of two rest skeletons (their roles found by name)."""
     rs, rt = roles(source), roles(target)
@@ -313,7 +336,8 @@ def retarget(motion, character, *, mapping=None, times=None, warn: bool = True) 
         missing_s = [source.names[j] for j in range(len(source.names)) if j not in set(matched.values())]
         if missing_t or missing_s:
             warnings.warn(f"retarget {motion.name!r} -> {character.name}: {len(matched)} joints matched; unmatched on the "
-                          f"character: {missing_t or 'none'}; unmatched in the motion: {missing_s or 'none'}", stacklevel=2)
+                          f"character ({len(missing_t)}): {_listed(missing_t)}; unmatched in the motion ({len(missing_s)}): "
+                          f"{_listed(missing_s)}", stacklevel=2)
     al = align(source, target)
     t = motion.frame_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
     return _retargeted_clip(motion, character, matched, al, t, target, source)
@@ -368,7 +392,7 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
             moves[k], move_sources[k], move_parents[k] = kr.EXTRA_DISPLACEMENT, node, pnode
             move_offsets[k] = rotate_vectors(quaternion_conjugate(rest_q[pnode]), rest_p[node] - rest_p[pnode]) / rest_s[pnode]
 
-    device = "cpu"
+    device = dev.get_device("cpu")  # initializes Warp quietly
     Ns = src_rig.num_nodes
 
     def arr(a, dtype):
@@ -397,6 +421,12 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
                             "LINEAR", node=k))
         tracks.append(Track("scale", t[:1], rig.rest_scales[k][None], "LINEAR", node=k))
     return KeyframeClip(f"{motion.name} on {character.name}", tracks)
+
+
+def _listed(names: list, most: int = 10) -> str:
+    if not names:
+        return "none"
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
 def _translated_nodes(motion, tolerance: float) -> set:
