@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import stat
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,8 +65,6 @@ class BvhData:
 
     def local_transforms(self) -> tuple[np.ndarray, np.ndarray]:
         """(L, J, 4) xyzw local rotations and (L, J, 3) local translations of every frame."""
-        from scipy.spatial.transform import Rotation
-
         L, J = self.num_frames, len(self.names)
         quats = np.zeros((L, J, 4))
         quats[..., 3] = 1.0
@@ -79,23 +78,51 @@ class BvhData:
                 else:
                     axes.append(name[0])
                     cols.append(column + k)
-            if axes:  # uppercase axes: intrinsic, R = R_a1 R_a2 R_a3
-                quats[:, j] = Rotation.from_euler("".join(axes).upper(), self.values[:, cols], degrees=True).as_quat()
+            if axes:
+                quats[:, j] = euler_quaternions(self.values[:, cols], "".join(axes))
             column += len(chans)
         return quats, translations
+
+
+def euler_quaternions(degrees: np.ndarray, axes: str) -> np.ndarray:
+    """(L, 4) xyzw of intrinsic Euler angles (L, k) in degrees about ``axes`` ("ZXY", ...):
+    R = R_a1 R_a2 ..., so q = q_a1 q_a2 ... (scipy's from_euler with uppercase axes gives the
+    same; this is its vectorized product, many times faster on long clips)."""
+    from .rotations import quaternion_multiply
+
+    half = np.radians(np.asarray(degrees, dtype=np.float64)) / 2
+    q = None
+    for k, axis in enumerate(axes):
+        step = np.zeros((half.shape[0], 4))
+        step[:, "XYZ".index(axis.upper())] = np.sin(half[:, k])
+        step[:, 3] = np.cos(half[:, k])
+        q = step if q is None else quaternion_multiply(q, step)
+    return q
 
 
 def read_bvh(path) -> BvhData:
     """Read a .bvh file (see the module docstring); raises BvhError naming line and field."""
     path = Path(path)
-    text = _read_text(path)
+    data = _read_bytes(path)
+    header = _MOTION_HEADER.search(data)
+    cut = header.end() if header else len(data)  # the hierarchy and MOTION's header lines; the table after them
+    try:
+        text, encoding = data[:cut].decode("utf-8"), "utf-8"
+    except UnicodeDecodeError:
+        text, encoding = data[:cut].decode("latin-1"), "latin-1"  # names in an old code page; the numbers are ASCII either way
     lines = text.splitlines()
     parser = _HierarchyParser(path, lines)
     motion_line = parser.parse()
-    return _read_motion(path, lines, motion_line, parser)
+    return _read_motion(path, lines, motion_line, parser, data[cut:], encoding)
 
 
-def _read_text(path: Path) -> str:
+#: MOTION and its Frames / Frame Time lines, up to the end of the Frame Time line.
+_MOTION_HEADER = re.compile(rb"^[ \t]*MOTION[ \t]*\r?\n(?:[ \t]*\r?\n)*[^\n]*\n(?:[ \t]*\r?\n)*[ \t]*Frame Time[^\n]*(?:\n|$)",
+                            re.MULTILINE | re.IGNORECASE)
+
+
+def _read_bytes(path: Path) -> bytes:
+    """The bytes of a regular file no larger than MAX_FILE_BYTES."""
     try:
         info = os.stat(path)
     except OSError as err:
@@ -104,11 +131,7 @@ def _read_text(path: Path) -> str:
         raise BvhError(f"{path}: not a regular file")
     if info.st_size > MAX_FILE_BYTES:
         raise BvhError(f"{path}: {info.st_size} bytes, more than warpskin reads ({MAX_FILE_BYTES})")
-    data = path.read_bytes()
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        return data.decode("latin-1")  # names in an old code page; the numbers are ASCII either way
+    return path.read_bytes()
 
 
 class _HierarchyParser:
@@ -246,7 +269,9 @@ def _is_float(word: str) -> bool:
         return False
 
 
-def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyParser) -> BvhData:
+def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyParser, raw: bytes, encoding: str) -> BvhData:
+    """The MOTION section: its header from ``lines`` (from ``motion_line`` on), the values
+    from ``raw`` (the bytes after the header), in one loadtxt call when well formed."""
     def fail(line: int, message: str):
         raise BvhError(f"{path}:{line + 1}: {message}")
 
@@ -259,24 +284,30 @@ def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyPa
         fail(i - 1, f"Frame Time: {frame_time:g} must be a positive number of seconds")
     columns = [(parser.names[j], c) for j, chans in enumerate(parser.channels) for c in chans]
     C = len(columns)
-    body = [k for k in range(i, len(lines)) if lines[k].strip()]
-    if len(body) != frames:
-        fail(body[frames] if len(body) > frames else max(len(lines) - 1, 0),
-             f"Frames says {frames}, the file has {len(body)} lines of values")
-    if C == 0 or frames == 0:
-        values = np.zeros((frames, C))
-    else:
+    first = len(lines)  # the table's first line (0-based)
+    values = None
+    if C and frames:
         try:
-            values = np.loadtxt(io.StringIO("\n".join(lines[k] for k in body)), dtype=np.float64, ndmin=2, comments=None)
+            values = np.loadtxt(io.BytesIO(raw), dtype=np.float64, ndmin=2, comments=None)
         except ValueError:
             values = None
-        if values is None or values.shape != (frames, C):
-            _diagnose(path, lines, body, columns)
+    if values is None or values.shape != (frames, C) or (frames and not C):
+        # the slow path: which line is at fault
+        table_lines = raw.decode(encoding).splitlines()
+        body = [k for k, line in enumerate(table_lines) if line.strip()]
+        if len(body) != frames:
+            fail(first + (body[frames] if len(body) > frames else max(len(table_lines) - 1, 0)),
+                 f"Frames says {frames}, the file has {len(body)} lines of values")
+        if C == 0 or frames == 0:
+            values = np.zeros((frames, C))
+        else:
+            _diagnose(path, table_lines, body, columns, first)
     bad = ~np.isfinite(values)
     if bad.any():
         row, col = (int(x) for x in np.argwhere(bad)[0])
         joint, channel = columns[col]
-        fail(body[row], f"field {col + 1} ({joint} {channel}) is {float(values[row, col])}: NaN or infinite")
+        line = first + [k for k, text in enumerate(raw.decode(encoding).splitlines()) if text.strip()][row]
+        fail(line, f"field {col + 1} ({joint} {channel}) is {float(values[row, col])}: NaN or infinite")
     return BvhData(parser.names, np.asarray(parser.parents, dtype=np.int64), np.asarray(parser.offsets, dtype=np.float64).reshape(-1, 3),
                    list(parser.channels), np.asarray(parser.end_sites, dtype=np.float64).reshape(-1, 3),
                    np.asarray(parser.end_parents, dtype=np.int64), float(frame_time), values)
@@ -295,16 +326,17 @@ def _header_number(path: Path, lines: list, i: int, label: str, kind):
         raise BvhError(f"{path}:{i + 1}: {label} {word!r} is not a{'n integer' if kind is int else ' number'}") from None
 
 
-def _diagnose(path: Path, lines: list, body: list, columns: list):
-    """The first value line whose count or numbers are wrong, as a BvhError."""
+def _diagnose(path: Path, lines: list, body: list, columns: list, first: int):
+    """The first value line whose count or numbers are wrong, as a BvhError (``first``:
+    the file line of lines[0])."""
     for k in body:
         words = lines[k].split()
         if len(words) != len(columns):
-            raise BvhError(f"{path}:{k + 1}: {len(words)} values, the CHANNELS of the HIERARCHY need {len(columns)}")
+            raise BvhError(f"{path}:{first + k + 1}: {len(words)} values, the CHANNELS of the HIERARCHY need {len(columns)}")
         for col, word in enumerate(words):
             if not _is_float(word):
                 joint, channel = columns[col]
-                raise BvhError(f"{path}:{k + 1}: field {col + 1} ({joint} {channel}) is {word!r}, not a number")
+                raise BvhError(f"{path}:{first + k + 1}: field {col + 1} ({joint} {channel}) is {word!r}, not a number")
     raise BvhError(f"{path}: the MOTION table could not be read")
 
 

@@ -74,7 +74,11 @@ class Motion:
 
     def joint_positions(self, times=None) -> np.ndarray:
         """(L, J, 3) float64 world joint positions at ``times`` (None: frame_times())."""
-        return self.world_transforms(times)[..., :3, 3]
+        t = self.frame_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
+        pose = self.local_pose(t)
+        if np.ptp(pose.scales, axis=-1).max(initial=0.0) <= 1e-12:  # uniform scales: FK in quaternions is exact, and faster
+            return self.rig.world_rotations(pose)[1][self.joints].transpose(1, 0, 2)
+        return self.rig.world_matrices(pose)[:, self.joints][..., :3, 3]
 
 
 def load_motion(path, *, animation=None, fps: float | None = None) -> Motion:
