@@ -56,13 +56,13 @@ def retarget_frames(
     for i in range(src_order.shape[0]):
         k = src_order[i]
         p = src_parents[k]
-        q = wp.normalize(src_rotations[frame, k])
+        q = src_rotations[frame, k]  # unit keys (warpskin.clips.Track): their products stay unit to float32 rounding
         t = src_translations[frame, k]
         s = src_scales[frame, k]
         if p >= 0:
             qp = src_world_q[frame, p]
             t = src_world_p[frame, p] + src_world_s[frame, p] * rotate_point(qp, t)
-            q = wp.normalize(qp * q)
+            q = qp * q
             s = src_world_s[frame, p] * s
         src_world_q[frame, k] = q
         src_world_p[frame, k] = t

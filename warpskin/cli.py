@@ -422,7 +422,7 @@ def _baked_frames(character, method, args, chunk=16):
     return chunks(), anim.num_frames
 
 
-BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe")
+BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe", "bvh")
 
 
 def cmd_fit(args):

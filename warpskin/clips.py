@@ -162,11 +162,20 @@ class KeyframeClip:
         (a glTF file's node transforms, as the spec plays them); ``dtype`` float32 for
         the kernels."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
-        pose = rig.default_pose(t.size, dtype)
-        fields = {"translation": pose.translations, "rotation": pose.rotations, "scale": pose.scales}
+        defaults = {"translation": rig.default_translations, "rotation": rig.default_rotations, "scale": rig.default_scales}
+        fields = {path: np.empty((t.size,) + d.shape, dtype=dtype) for path, d in defaults.items()}
+        for path, field in fields.items():  # the channels no track drives keep their default, written once
+            free = np.ones(rig.num_nodes, dtype=bool)
+            for group in self.track_groups:
+                if group.path == path:
+                    free[group.nodes] = False
+            field[:, free] = defaults[path][free]
         for group in self.track_groups:
-            fields[group.path][:, group.nodes] = sample_keyframes(group.times, group.values, group.interpolation, group.path == "rotation", t)
-        return pose
+            n = group.nodes
+            # nodes in one run (a BVH's every joint) take a slice: a plain copy, not a scatter
+            where = slice(int(n[0]), int(n[-1]) + 1) if n.size and np.array_equal(n, np.arange(n[0], n[0] + n.size)) else n
+            fields[group.path][:, where] = sample_keyframes(group.times, group.values, group.interpolation, group.path == "rotation", t)
+        return LocalPose(fields["translation"], fields["rotation"], fields["scale"])
 
     @cached_property
     def track_groups(self) -> list:

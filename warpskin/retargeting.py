@@ -400,8 +400,10 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
 
     rest_local_q = rig.rest_rotations / np.linalg.norm(rig.rest_rotations, axis=-1, keepdims=True)
     out_q, out_t = wp.empty((L, N), dtype=wp.quat, device=device), wp.empty((L, N), dtype=wp.vec3, device=device)
-    inputs = [arr(src_pose.rotations, wp.quat).reshape((L, Ns)), arr(src_pose.translations, wp.vec3).reshape((L, Ns)),
-              arr(src_pose.scales.mean(axis=-1), wp.float32), arr(src_rig.parents, wp.int32), arr(src_rig.order, wp.int32),
+    def wrap(a, dtype):  # the sampled pose is float32 and finite (its tracks were checked on load): no copy
+        return wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=dtype, device=device, copy=False)
+
+    inputs = [wrap(src_pose.rotations, wp.quat), wrap(src_pose.translations, wp.vec3), wrap(src_pose.scales.mean(axis=-1), wp.float32), arr(src_rig.parents, wp.int32), arr(src_rig.order, wp.int32),
               wp.quat(*g.astype(np.float32)), arr(from_rest, wp.quat), arr(rig.parents, wp.int32), arr(rig.order, wp.int32),
               arr(modes, wp.int32), arr(sources, wp.int32), arr(upper, wp.int32), arr(fractions, wp.float32), arr(fixed, wp.quat),
               arr(rest_local_q, wp.quat), arr(rig.rest_translations, wp.vec3), arr(rig.rest_scales.mean(axis=-1), wp.float32),
@@ -411,13 +413,12 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
                wp.empty((L, Ns), dtype=float, device=device), wp.empty((L, N), dtype=wp.quat, device=device),
                wp.empty((L, N), dtype=wp.vec3, device=device), wp.empty((L, N), dtype=float, device=device)]
     dev.launch(kr.retarget_frames, L, inputs + scratch, [out_q, out_t], device=device, min_items=64)
-    rotations = out_q.numpy().transpose(1, 0, 2).astype(np.float64)  # (N, L, 4): a node's keys contiguous
-    translations = out_t.numpy().transpose(1, 0, 2).astype(np.float64)
+    rotations, translations = out_q.numpy().astype(np.float64), out_t.numpy().astype(np.float64)  # (L, N, 4), (L, N, 3)
     tracks = []
     for k in range(N):
         turns, shifts = modes[k] != kr.KEEP_REST, moves[k] != kr.REST_OFFSET
-        tracks.append(Track("rotation", t if turns else t[:1], rotations[k] if turns else rest_local_q[k][None], "LINEAR", node=k))
-        tracks.append(Track("translation", t if shifts else t[:1], translations[k] if shifts else rig.rest_translations[k][None],
+        tracks.append(Track("rotation", t if turns else t[:1], rotations[:, k] if turns else rest_local_q[k][None], "LINEAR", node=k))
+        tracks.append(Track("translation", t if shifts else t[:1], translations[:, k] if shifts else rig.rest_translations[k][None],
                             "LINEAR", node=k))
         tracks.append(Track("scale", t[:1], rig.rest_scales[k][None], "LINEAR", node=k))
     return KeyframeClip(f"{motion.name} on {character.name}", tracks)
