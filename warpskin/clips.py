@@ -22,7 +22,8 @@ class Track:
 
     path : "translation", "rotation", "scale" or "weights"
     times : (k,) float64 strictly increasing keyframe times (seconds)
-    values : (k, c) float64, or (k, 3, c) for CUBICSPLINE (in-tangent, value, out-tangent)
+    values : (k, c) float64 (float32 where a kernel made them: ws.retarget), or (k, 3, c)
+        for CUBICSPLINE (in-tangent, value, out-tangent)
     interpolation : "LINEAR", "STEP" or "CUBICSPLINE"
     node : rig node it moves (-1 for "weights")
     targets : (c,) int64 global morph target ids, for "weights"
@@ -37,7 +38,8 @@ class Track:
 
     def __post_init__(self):
         if self.path == "rotation":  # unit keys, once: sampling at the keys themselves then copies nothing
-            values = np.asarray(self.values, dtype=np.float64)
+            values = np.asarray(self.values)
+            values = values if values.dtype in (np.float32, np.float64) else values.astype(np.float64)
             keys = values[:, 1] if self.interpolation == "CUBICSPLINE" else values
             lengths = np.sqrt(np.einsum("...i,...i->...", keys, keys))
             if keys.size and np.abs(lengths - 1.0).max() > 1e-6:  # float32 keys stay as they are

@@ -26,10 +26,14 @@ class Motion:
     joint_names : J names; parents : (J,) int64 parent joint, -1 for a root
     fps : the frames per second the clip was captured or keyed at
     skeleton : the course Skeleton of an Animation (its root motion), else None
+    keyed_pose : the float32 LocalPose at frame_times() where the file keys every frame
+        (a BVH file's table), which local_pose returns instead of sampling the clip
     """
 
-    def __init__(self, rig: Rig, clip, joints, joint_names, parents, fps: float, *, name: str = "motion", skeleton=None):
+    def __init__(self, rig: Rig, clip, joints, joint_names, parents, fps: float, *, name: str = "motion", skeleton=None,
+                 keyed_pose: LocalPose | None = None):
         self.rig, self.clip, self.skeleton = rig, clip, skeleton
+        self.keyed_pose = keyed_pose  # float32 local pose at frame_times(), when the file keys every frame (BVH)
         self.joints = np.asarray(joints, dtype=np.int64)
         self.joint_names = list(joint_names)
         self.parents = np.asarray(parents, dtype=np.int64)
@@ -60,7 +64,11 @@ class Motion:
         KeyframeClip.local_pose)."""
         from .playback import clip_local_pose
 
-        return clip_local_pose(self.rig, self.skeleton, self.clip, np.asarray(times, dtype=np.float64).reshape(-1), dtype=dtype)
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        keyed = self.keyed_pose
+        if keyed is not None and np.dtype(dtype) == np.float32 and t.size == keyed.num_frames and np.array_equal(t, self.frame_times()):
+            return keyed
+        return clip_local_pose(self.rig, self.skeleton, self.clip, t, dtype=dtype)
 
     def world_transforms(self, times=None) -> np.ndarray:
         """(L, J, 4, 4) float64 world transform of every joint at ``times`` (None: frame_times())."""
@@ -115,7 +123,8 @@ def motion_from_bvh(path) -> Motion:
     tracks += [Track("translation", times, translations[:, j], "LINEAR", node=j) for j in range(J)
                if any(c.endswith("position") for c in data.channels[j])]
     clip = KeyframeClip(Path(path).stem, tracks)
-    return Motion(rig, clip, np.arange(J), data.names, data.parents, 1.0 / data.frame_time, name=Path(path).stem)
+    keyed = LocalPose(translations.astype(np.float32), rotations.astype(np.float32), np.ones((data.num_frames, J, 3), dtype=np.float32))
+    return Motion(rig, clip, np.arange(J), data.names, data.parents, 1.0 / data.frame_time, name=Path(path).stem, keyed_pose=keyed)
 
 
 def motion_from_character(character, *, animation=None, fps: float | None = None) -> Motion:

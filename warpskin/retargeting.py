@@ -21,6 +21,7 @@ KeyframeClip over the character's rig.
 """
 from __future__ import annotations
 
+import functools
 import re
 import warnings
 from dataclasses import dataclass
@@ -95,6 +96,13 @@ class Skeleton3:
 def roles(skeleton: Skeleton3) -> dict:
     """role -> joint: "hips", "head", (side, limb role), ("spine", i) / ("neck", i) up the
     body, and (side, base name) for every other joint."""
+    return dict(_roles(tuple(skeleton.names), tuple(int(p) for p in skeleton.parents)))
+
+
+@functools.lru_cache(maxsize=64)
+def _roles(names: tuple, parents: tuple) -> tuple:
+    """roles() of a skeleton by its names and parents, once per skeleton (as (key, joint) pairs)."""
+    skeleton = Skeleton3(list(names), np.asarray(parents, dtype=np.int64), np.zeros((len(names), 3)))
     J = len(skeleton.names)
     names = _without_common_prefix(skeleton.names)
     depth = np.zeros(J, dtype=np.int64)
@@ -138,7 +146,7 @@ def roles(skeleton: Skeleton3) -> dict:
     for chain, joints in chains.items():
         for i, j in enumerate(sorted(joints, key=lambda j: (depth[j], j))):
             found[(chain, i)] = j
-    return found
+    return tuple(found.items())
 
 
 def match_joints(source: Skeleton3, target: Skeleton3, mapping=None) -> dict:
@@ -413,7 +421,7 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
                wp.empty((L, Ns), dtype=float, device=device), wp.empty((L, N), dtype=wp.quat, device=device),
                wp.empty((L, N), dtype=wp.vec3, device=device), wp.empty((L, N), dtype=float, device=device)]
     dev.launch(kr.retarget_frames, L, inputs + scratch, [out_q, out_t], device=device, min_items=64)
-    rotations, translations = out_q.numpy().astype(np.float64), out_t.numpy().astype(np.float64)  # (L, N, 4), (L, N, 3)
+    rotations, translations = out_q.numpy(), out_t.numpy()  # (L, N, 4), (L, N, 3) float32, the clip's keys as the kernel wrote them
     tracks = []
     for k in range(N):
         turns, shifts = modes[k] != kr.KEEP_REST, moves[k] != kr.REST_OFFSET
