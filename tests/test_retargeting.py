@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from conftest import SHARED_DATA
 import warpskin as ws
-from warpskin.retargeting import Skeleton3, match_joints, roles, split_name
+from warpskin.joint_matching import Skeleton3, match_joints, roles, split_name
 
 GLTF_FILES = ["SimpleSkin.gltf", "Fox.glb", "Soldier.glb"]
 LIMBS = [(side, a, b) for side in ("left", "right") for a, b in (("upperarm", "forearm"), ("forearm", "hand"), ("thigh", "shin"), ("shin", "foot"))]
@@ -103,7 +103,7 @@ def check_transfer(motion, character, clip):
     angles = bone_angles(P_s, P_t, rs, rt)
     assert np.median(angles) <= 3.0 and np.percentile(angles, 95) <= 8.0, (np.median(angles), np.percentile(angles, 95))
     # the hips' horizontal travel, scaled by the ratio of the hip heights
-    from warpskin.retargeting import align
+    from warpskin.alignment import align
 
     al = align(src, tgt)
     travel_s = (P_s[:, rs["hips"]] - P_s[0, rs["hips"]]) @ al.rotation.T * al.root_scale

@@ -233,7 +233,7 @@ def cmd_info(args):
 
 def _info_motion(path):
     from .motion import load_motion
-    from .retargeting import describe
+    from .alignment import describe
 
     m = load_motion(path)
     d = describe(m)
