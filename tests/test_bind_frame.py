@@ -223,3 +223,13 @@ def test_auto_weights_and_fits_on_the_variants(tmp_path, rng):
         target = ws.animate(c, animation="Run", times=[clip.start + 0.37 * clip.duration])[0]
         fit = ws.fit_pose(c, target, method="lbs")
         assert fit.residual / c.mesh.size <= 1e-4, (variant, fit.residual)
+
+
+@pytest.mark.parametrize("name", ["hand", "cylinder", "sphere", "context-aware"])
+def test_course_characters_rest_at_identity(name, device):
+    from conftest import load_shared
+
+    c = load_shared(name)
+    T = c.rig.skinning_transforms(c.rig.rest_pose(), device=device).numpy()[0]
+    posed = np.einsum("kij,nj->kni", T[:, :, :3], c.mesh.vertices) + T[:, None, :, 3]
+    assert np.abs(posed - c.mesh.vertices[None]).max() / c.mesh.size < 1e-6
