@@ -86,7 +86,7 @@ def retarget_frames(
             lo = g * src_world_q[frame, sources[k]] * from_rest[sources[k]]
             hi = g * src_world_q[frame, upper_sources[k]] * from_rest[upper_sources[k]]
             if wp.dot(lo, hi) < 0.0:
-                hi = -hi
+                hi = wp.quat(-hi[0], -hi[1], -hi[2], -hi[3])  # (no unary minus on quat in warp-lang 1.5.1)
             f = fractions[k]
             share = wp.normalize(lo * (1.0 - f) + hi * f)  # nlerp: a chain's steps are small
             world = share * fixed[k]

@@ -187,7 +187,7 @@ def save_bvh(path, character, animation=None, *, fps: float | None = None) -> Pa
     parents = np.asarray(character.skeleton.parents)
     q0, p0, s0 = (a[bones, 0] for a in rig.world_rotations(rig.rest_pose()))
     q, p, s = (a[bones] for a in rig.world_rotations(clip_local_pose(rig, character.skeleton, clip, t)))
-    if np.abs(s / s0[:, None] - 1.0).max() > 1e-6:
+    if np.abs(s / s0[:, None] - 1.0).max() > 1e-5:  # beyond float32 noise in a file's scale keys
         import warnings
 
         warnings.warn(f"{path}: the clip scales joints (up to {np.abs(s / s0[:, None] - 1).max():.3g} off), which BVH cannot hold; "
