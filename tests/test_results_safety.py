@@ -143,7 +143,8 @@ def test_ctrl_c_as_the_command_exits_leaves_no_new_file(tmp_path):
     script = ("import atexit, os, signal, sys, time\n"
               "import warpskin.cli as cli\n"
               "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), time.sleep(2)))\n"
-              f"sys.exit(cli.main(['export', {str(source)!r}, '--out', {str(out)!r}, '--no-progress']))\n")
+              f"sys.argv = ['warpskin', 'export', {str(source)!r}, '--out', {str(out)!r}, '--no-progress']\n"
+              "sys.exit(cli.main())\n")
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert r.returncode == 130, (r.returncode, r.stderr)
     assert r.stderr.strip().splitlines() == ["warpskin: interrupted"]

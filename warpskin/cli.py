@@ -596,11 +596,27 @@ def _on_sigint(signum, frame):
 
 
 def main(argv=None) -> int:
+    """Run one command; ``argv`` None reads the command line (the ``warpskin`` command, whose
+    Ctrl-C handler stays for the process's end), a list runs in-process (the handler the
+    caller had comes back on return)."""
+    global _finishing
     parser = build_parser()
     args = parser.parse_args(argv)
     _one_line_warnings()
+    _outputs.clear()
+    _finishing = False
+    previous = None
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, _on_sigint)
+        previous = signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        return _run(args)
+    finally:
+        if argv is not None and previous is not None:
+            _finishing = False
+            signal.signal(signal.SIGINT, previous)
+
+
+def _run(args) -> int:
     global _finishing
     try:
         args.func(args)
