@@ -9,6 +9,7 @@ The 65-joint file is written at the start of the run (warpskin.bvh.write_bvh): a
 style skeleton with four joints per finger, smooth random rotations, a walking root.
 ratio = the peer's time / warpskin's, paired in the same run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,14 +45,23 @@ def skeleton65():
     head = add("Head", add("Neck1", add("Neck", chest, [0, 12, 0]), [0, 5, 0]), [0, 6, 0])
     add("HeadTop", head, [0, 15, 0])
     for side, sx in (("Left", 1), ("Right", -1)):
-        hand = add(f"{side}Hand", add(f"{side}ForeArm", add(f"{side}Arm", add(f"{side}Shoulder", chest, [sx * 5, 8, 0]),
-                                                                             [sx * 12, 0, 0]), [sx * 25, 0, 0]), [sx * 22, 0, 0])
+        hand = add(
+            f"{side}Hand",
+            add(
+                f"{side}ForeArm",
+                add(f"{side}Arm", add(f"{side}Shoulder", chest, [sx * 5, 8, 0]), [sx * 12, 0, 0]),
+                [sx * 25, 0, 0],
+            ),
+            [sx * 22, 0, 0],
+        )
         for k, finger in enumerate(("Thumb", "Index", "Middle", "Ring", "Pinky")):
             joint = hand
             for segment in range(1, 5):
                 joint = add(f"{side}Hand{finger}{segment}", joint, [sx * 3, 0, (k - 2) * 1.5])
     for side, sx in (("Left", 1), ("Right", -1)):
-        foot = add(f"{side}Foot", add(f"{side}Leg", add(f"{side}UpLeg", hips, [sx * 9, -5, 0]), [0, -42, 0]), [0, -42, 0])
+        foot = add(
+            f"{side}Foot", add(f"{side}Leg", add(f"{side}UpLeg", hips, [sx * 9, -5, 0]), [0, -42, 0]), [0, -42, 0]
+        )
         add(f"{side}ToeBase", foot, [0, -5, 12])
     return names, np.array(parents), np.array(offsets, dtype=float)
 
@@ -66,7 +76,9 @@ def write_long_file(path: Path, frames: int = FRAMES) -> Path:
     angles = 30 * np.sin(phase + rng.uniform(0, 6, (1, 3 * J))).reshape(frames, J, 3)
     q = Rotation.from_euler("ZYX", angles.reshape(-1, 3), degrees=True).as_quat().reshape(frames, J, 4)
     translations = np.repeat(offsets[None], frames, axis=0)
-    translations[:, 0] = np.column_stack([np.linspace(0, 500, frames), 100 + 3 * np.sin(4 * phase[:, 0]), np.zeros(frames)])
+    translations[:, 0] = np.column_stack(
+        [np.linspace(0, 500, frames), 100 + 3 * np.sin(4 * phase[:, 0]), np.zeros(frames)]
+    )
     return write_bvh(path, names, parents, offsets, q, translations, 1 / 120)
 
 
@@ -90,13 +102,22 @@ def bench_read(path: Path, found: dict):
     data = ws.read_bvh(path)
     J, L = len(data.names), data.num_frames
     ours = harness.host_time(lambda: ws.read_bvh(path), repeats=7)
-    harness.record(device="cpu", case=path.name, method="read_bvh (warpskin)", bones=J, frames=L, ms_per_frame=1e3 * ours / L,
-                   note=f"whole file {1e3 * ours:.4g} ms ({path.stat().st_size / 2**20:.3g} MiB), median of 7")
+    harness.record(
+        device="cpu",
+        case=path.name,
+        method="read_bvh (warpskin)",
+        bones=J,
+        frames=L,
+        ms_per_frame=1e3 * ours / L,
+        note=f"whole file {1e3 * ours:.4g} ms ({path.stat().st_size / 2**20:.3g} MiB), median of 7",
+    )
     for name, module in found.items():
         read = peer_read(name, module, path)
         repeats = 3 if name == "bvhio" and L > 1000 else 7
         a, b, ratio = harness.paired(lambda: ws.read_bvh(path), read, device="cpu", repeats=repeats, warmup=1)
-        note = f"{name} {getattr(module, '__version__', '')}: {1e3 * b:.4g} ms against warpskin's {1e3 * a:.4g} ms, paired"
+        note = (
+            f"{name} {getattr(module, '__version__', '')}: {1e3 * b:.4g} ms against warpskin's {1e3 * a:.4g} ms, paired"
+        )
         if name == "pybvh":  # the peer's joint positions against ws.load_motion's
             peer = module.read_bvh_file(str(path))
             ref = np.asarray(peer.joint_positions(), dtype=float)
@@ -106,8 +127,16 @@ def bench_read(path: Path, found: dict):
             mine = mine[:, [m.joint_names.index(n) for n in names]]
             size = np.ptp(ref.reshape(-1, 3), axis=0).max()
             note += f"; joint positions max diff {np.abs(mine - ref).max() / size:.2g} of the skeleton's size"
-        harness.record(device="cpu", case=path.name, method=f"read ({name})", bones=J, frames=L, ms_per_frame=1e3 * b / L, ratio=ratio,
-                       note=note)
+        harness.record(
+            device="cpu",
+            case=path.name,
+            method=f"read ({name})",
+            bones=J,
+            frames=L,
+            ms_per_frame=1e3 * b / L,
+            ratio=ratio,
+            note=note,
+        )
 
 
 def bench_retarget(path: Path, soldier: Path):
@@ -117,10 +146,17 @@ def bench_retarget(path: Path, soldier: Path):
         warnings.simplefilter("ignore")
         ws.retarget(m, c)  # compile
         seconds = harness.host_time(lambda: ws.retarget(m, c, warn=False), repeats=7)
-    harness.record(device="cpu", case=f"{path.name} onto Soldier.glb", method="retarget", bones=len(m.joint_names), frames=m.num_frames,
-                   ms_per_frame=1e3 * seconds / m.num_frames,
-                   note=f"whole call {1e3 * seconds:.4g} ms (sampling, matching, alignment, the kernel over {dev.cpu_threads()} threads, "
-                        f"the clip's tracks), median of 7; target <= 100 ms for 10,000 frames of 65 joints")
+    harness.record(
+        device="cpu",
+        case=f"{path.name} onto Soldier.glb",
+        method="retarget",
+        bones=len(m.joint_names),
+        frames=m.num_frames,
+        ms_per_frame=1e3 * seconds / m.num_frames,
+        note=f"whole call {1e3 * seconds:.4g} ms (sampling, matching, alignment, the kernel over "
+        f"{dev.cpu_threads()} threads, "
+        f"the clip's tracks), median of 7; target <= 100 ms for 10,000 frames of 65 joints",
+    )
 
 
 def main():

@@ -1,4 +1,5 @@
 """Retargeting kernel: a source motion's frames onto a target rig (warpskin.retargeting)."""
+
 import warp as wp
 
 from .quaternion import rotate_point
@@ -100,10 +101,14 @@ def retarget_frames(
             sk = move_sources[k]
             wanted = wp.vec3(0.0)
             if move == ROOT_DISPLACEMENT:
-                wanted = rest_positions[k] + root_scale * rotate_point(g, src_world_p[frame, sk] - src_rest_positions[k])
+                wanted = rest_positions[k] + root_scale * rotate_point(
+                    g, src_world_p[frame, sk] - src_rest_positions[k]
+                )
             else:  # where the parent carries its rest offset, plus the source's own displacement
                 sp_k = move_parents[k]
-                carried = src_world_p[frame, sp_k] + src_world_s[frame, sp_k] * rotate_point(src_world_q[frame, sp_k], move_offsets[k])
+                carried = src_world_p[frame, sp_k] + src_world_s[frame, sp_k] * rotate_point(
+                    src_world_q[frame, sp_k], move_offsets[k]
+                )
                 wanted = pp + sp * rotate_point(qp, t) + root_scale * rotate_point(g, src_world_p[frame, sk] - carried)
             t = rotate_point(conjugate(qp), wanted - pp) / sp
         rotations[frame, k] = local

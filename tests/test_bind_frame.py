@@ -4,6 +4,7 @@ a joint, a joint no vertex uses with an arbitrary inverse bind matrix, two skins
 sharing joints) play as the spec reference does, and at the rest pose every bone's
 skinning matrix is the identity on the rest mesh, so that any weights deform it:
 automatic weights, fitted poses, exported rigs."""
+
 import json
 import struct
 import warnings
@@ -33,10 +34,10 @@ class GlbEditor:
     def __init__(self, path):
         raw = path.read_bytes()
         json_length = struct.unpack_from("<I", raw, 12)[0]
-        self.doc = json.loads(raw[20:20 + json_length])
+        self.doc = json.loads(raw[20 : 20 + json_length])
         start = 20 + json_length
         bin_length = struct.unpack_from("<I", raw, start)[0]
-        self.blob = bytearray(raw[start + 8:start + 8 + bin_length])
+        self.blob = bytearray(raw[start + 8 : start + 8 + bin_length])
         self.spec = SpecGltf(path)  # the reference reader, to read accessors of the original
 
     def node(self, name) -> int:
@@ -47,8 +48,14 @@ class GlbEditor:
         self.blob += b"\0" * (-len(self.blob) % 4)
         self.doc["bufferViews"].append({"buffer": 0, "byteOffset": len(self.blob), "byteLength": a.nbytes})
         self.blob += a.tobytes()
-        self.doc["accessors"].append({"bufferView": len(self.doc["bufferViews"]) - 1, "componentType": ctype,
-                                      "count": int(a.shape[0]), "type": type_})
+        self.doc["accessors"].append(
+            {
+                "bufferView": len(self.doc["bufferViews"]) - 1,
+                "componentType": ctype,
+                "count": int(a.shape[0]),
+                "type": type_,
+            }
+        )
         return len(self.doc["accessors"]) - 1
 
     def inverse_binds(self, skin=0) -> np.ndarray:
@@ -57,7 +64,9 @@ class GlbEditor:
         return flat.reshape(-1, 4, 4).transpose(0, 2, 1)
 
     def set_inverse_binds(self, skin, ibm):
-        self.doc["skins"][skin]["inverseBindMatrices"] = self.accessor(np.asarray(ibm).transpose(0, 2, 1).reshape(-1, 16), "MAT4")
+        self.doc["skins"][skin]["inverseBindMatrices"] = self.accessor(
+            np.asarray(ibm).transpose(0, 2, 1).reshape(-1, 16), "MAT4"
+        )
 
     def detach(self, k):
         for n in self.doc["nodes"]:
@@ -72,7 +81,12 @@ class GlbEditor:
         self.doc["buffers"] = [{"byteLength": len(self.blob)}]
         text = json.dumps(self.doc).encode()
         text += b" " * (-len(text) % 4)
-        body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(self.blob), 0x004E4942) + bytes(self.blob)
+        body = (
+            struct.pack("<II", len(text), 0x4E4F534A)
+            + text
+            + struct.pack("<II", len(self.blob), 0x004E4942)
+            + bytes(self.blob)
+        )
         path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
         return path
 
@@ -84,7 +98,9 @@ def rigid(rotation, translation, scale=1.0):
     return M
 
 
-def soldier_variant(tmp_path, rng, *, posed=True, rigid_visor=False, extra_joint=False, two_skins=False, inconsistent=False):
+def soldier_variant(
+    tmp_path, rng, *, posed=True, rigid_visor=False, extra_joint=False, two_skins=False, inconsistent=False
+):
     """Soldier.glb rebuilt in one of the shapes of real exports (module docstring)."""
     e = GlbEditor(soldier_path())
     nodes, skin = e.doc["nodes"], e.doc["skins"][0]
@@ -95,7 +111,9 @@ def soldier_variant(tmp_path, rng, *, posed=True, rigid_visor=False, extra_joint
     if posed:  # the default node pose far from the bind pose (every clip keys every joint, so playback keeps)
         for k in skin["joints"]:
             nodes[k]["rotation"] = Rotation.random(random_state=rng.integers(2**31)).as_quat().tolist()
-            nodes[k]["translation"] = (np.asarray(nodes[k].get("translation", [0, 0, 0])) + rng.normal(size=3) * 5).tolist()
+            nodes[k]["translation"] = (
+                np.asarray(nodes[k].get("translation", [0, 0, 0])) + rng.normal(size=3) * 5
+            ).tolist()
     if rigid_visor:  # the visor hangs under the head, in the head's space at bind (a prop parented to a bone)
         head = e.node(HEAD)
         h = skin["joints"].index(head)
@@ -106,7 +124,13 @@ def soldier_variant(tmp_path, rng, *, posed=True, rigid_visor=False, extra_joint
         nodes[head].setdefault("children", []).append(visor)
     if extra_joint:  # a joint no vertex uses (an IK target beside the body), its inverse bind matrix arbitrary
         spine = e.node("mixamorig:Spine2")
-        nodes.append({"name": "ik_target", "translation": rng.normal(size=3).tolist(), "rotation": Rotation.random(random_state=1).as_quat().tolist()})
+        nodes.append(
+            {
+                "name": "ik_target",
+                "translation": rng.normal(size=3).tolist(),
+                "rotation": Rotation.random(random_state=1).as_quat().tolist(),
+            }
+        )
         nodes[spine].setdefault("children", []).append(len(nodes) - 1)
         skin["joints"].append(len(nodes) - 1)
         beside = visor_bind.max(0) + np.ptp(visor_bind, axis=0) * 4
@@ -128,8 +152,11 @@ def soldier_variant(tmp_path, rng, *, posed=True, rigid_visor=False, extra_joint
         Wv[~keep, 0] = 1.0
         J[~keep, 0] = picked[0]
         stored = np.column_stack([visor_bind, np.ones(len(visor_bind))]) @ np.linalg.inv(D).T
-        visor_prim["attributes"] = {"POSITION": e.accessor(stored[:, :3], "VEC3"),
-                                    "JOINTS_0": e.accessor(remap[J], "VEC4", 5123), "WEIGHTS_0": e.accessor(Wv / Wv.sum(1, keepdims=True), "VEC4")}
+        visor_prim["attributes"] = {
+            "POSITION": e.accessor(stored[:, :3], "VEC3"),
+            "JOINTS_0": e.accessor(remap[J], "VEC4", 5123),
+            "WEIGHTS_0": e.accessor(Wv / Wv.sum(1, keepdims=True), "VEC4"),
+        }
         e.doc["skins"].append({"name": "visor skin", "joints": joints})
         e.set_inverse_binds(1, ibm2)
         nodes[visor]["skin"] = 1
@@ -178,7 +205,11 @@ def test_variants_play_as_the_spec_says_and_rest_at_identity(tmp_path, rng, devi
     if variant in ("rigid visor", "all"):
         visor = next(p for p in c.primitives if p.node == VISOR_NODE)
         original = ws.load_character(soldier_path())
-        np.testing.assert_allclose(c.mesh.vertices[visor.start:visor.stop], original.mesh.vertices[visor.start:visor.stop], atol=1e-6 * size)
+        np.testing.assert_allclose(
+            c.mesh.vertices[visor.start : visor.stop],
+            original.mesh.vertices[visor.start : visor.stop],
+            atol=1e-6 * size,
+        )
     if variant == "two skins":
         original = ws.load_character(soldier_path())
         np.testing.assert_allclose(c.mesh.vertices, original.mesh.vertices, atol=1e-6 * size)

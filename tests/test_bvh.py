@@ -2,6 +2,7 @@
 composition in the channel order, OFFSETs down the hierarchy), on the shared files and
 on synthetic files of every channel order; files written and read back; and every
 malformed input named by file, line and field."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -32,7 +33,7 @@ def reference_positions(path) -> tuple[list, np.ndarray]:
         tok = tokens[i]
         if tok in ("ROOT", "JOINT"):
             end = tokens.index("{", i)
-            names.append(" ".join(tokens[i + 1:end]))  # a name may hold spaces
+            names.append(" ".join(tokens[i + 1 : end]))  # a name may hold spaces
             parents.append(stack[-1] if stack else -1)
             offsets.append(None)
             channels.append([])
@@ -49,16 +50,16 @@ def reference_positions(path) -> tuple[list, np.ndarray]:
             i += 1
         elif tok == "OFFSET":
             if stack[-1] is not None:
-                offsets[stack[-1]] = np.array([float(x) for x in tokens[i + 1:i + 4]])
+                offsets[stack[-1]] = np.array([float(x) for x in tokens[i + 1 : i + 4]])
             i += 4
         elif tok == "CHANNELS":
             n = int(tokens[i + 1])
-            channels[stack[-1]] = tokens[i + 2:i + 2 + n]
+            channels[stack[-1]] = tokens[i + 2 : i + 2 + n]
             i += 2 + n
         else:
             raise AssertionError(tok)
     frames = int(tokens[i + 2])
-    values = np.array([float(x) for x in tokens[i + 6:]]).reshape(frames, -1)
+    values = np.array([float(x) for x in tokens[i + 6 :]]).reshape(frames, -1)
     out = np.zeros((frames, len(names), 3))
     for f in range(frames):
         row = iter(values[f])
@@ -133,8 +134,11 @@ def random_bvh(tmp_path, rng, *, roots=2, joints=9, frames=7, name="random.bvh")
 
     for _ in range(roots):
         subtree(0, -1, 4)
-    values = np.where([c.endswith("rotation") for c in columns], rng.uniform(-180, 180, (frames, len(columns))),
-                      rng.normal(size=(frames, len(columns))) * 10)
+    values = np.where(
+        [c.endswith("rotation") for c in columns],
+        rng.uniform(-180, 180, (frames, len(columns))),
+        rng.normal(size=(frames, len(columns))) * 10,
+    )
     lines += ["MOTION", f"Frames: {frames}", "Frame Time: 0.0333333"]
     lines += [" ".join(f"{v:.6f}" for v in row) for row in values]
     path = tmp_path / name
@@ -164,15 +168,18 @@ def test_written_and_read_back(tmp_path, rng):
         data = ws.read_bvh(path)
         q, t = data.local_transforms()
         positioned = np.array([any(c.endswith("position") for c in chans) for chans in data.channels])
-        out = write_bvh(tmp_path / name, data.names, data.parents, data.offsets, q, t, data.frame_time, positioned=positioned)
+        out = write_bvh(
+            tmp_path / name, data.names, data.parents, data.offsets, q, t, data.frame_time, positioned=positioned
+        )
         a, b = ws.load_motion(path), ws.load_motion(out)
         order = [b.joint_names.index(n) for n in a.joint_names]
         size = np.ptp(a.joint_positions().reshape(-1, 3), axis=0).max()
         assert np.abs(a.joint_positions() - b.joint_positions()[:, order]).max() / size < 1e-6
     # random rotations near gimbal lock of one order still round-trip (the writer picks another)
     names, parents, offsets = ["a", "b"], np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.0, 0]])
-    q = Rotation.from_euler("ZYX", np.column_stack([rng.uniform(-90, 90, 20), np.full(20, 90.0), rng.uniform(-90, 90, 20)]),
-                            degrees=True).as_quat()
+    q = Rotation.from_euler(
+        "ZYX", np.column_stack([rng.uniform(-90, 90, 20), np.full(20, 90.0), rng.uniform(-90, 90, 20)]), degrees=True
+    ).as_quat()
     rot = np.stack([q, q[::-1]], axis=1)
     path = write_bvh(tmp_path / "lock.bvh", names, parents, offsets, rot, np.zeros((20, 2, 3)), 0.1)
     back, _ = ws.read_bvh(path).local_transforms()
@@ -217,22 +224,33 @@ Frame Time: 0.5
 """
 
 
-@pytest.mark.parametrize("edit, line, words", [
-    (lambda s: s.replace("7 8 9", "7 8"), 20, ["8 values", "need 9"]),
-    (lambda s: s.replace("Frames: 2", "Frames: 3"), 20, ["Frames says 3", "2 lines"]),
-    (lambda s: s.replace("1 2 3", "1 x 3"), 20, ["field 2 (Hips Yposition)", "'x'", "not a number"]),
-    (lambda s: s.replace("10 20 30", "10 nan 30"), 19, ["field 8 (Spine Xrotation)", "NaN or infinite"]),
-    (lambda s: s.replace("Frame Time: 0.5", "Frame Time: 0"), 18, ["Frame Time: 0", "positive"]),
-    (lambda s: s.replace("Frame Time: 0.5", "Frame Time: -1"), 18, ["positive"]),
-    (lambda s: s.replace("CHANNELS 3 Zrotation", "CHANNELS 3 Wrotation"), 9, ["unknown channel 'Wrotation'"]),
-    (lambda s: s.replace("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation"), 9, ["says 3 channels, lists 2"]),
-    (lambda s: s.replace("    }\n  }\n}\nMOTION", "    }\n  }\nMOTION"), 15, ["unclosed braces"]),
-    (lambda s: s.replace("    }\n  }\n}\nMOTION", "    }\n  }\n}\n}\nMOTION"), 16, ["'}' without an open '{'"]),
-    (lambda s: s.replace("JOINT Spine", "JOINT Hips"), 6, ["duplicate joint name 'Hips' (first on line 2)"]),
-    (lambda s: s.replace("OFFSET 0 1 0\n    CHANNELS", "OFFSET 0 one 0\n    CHANNELS"), 8, ["OFFSET: 'one' is not a number"]),
-    (lambda s: s.replace("Frames: 2", "Frames: two"), 17, ["Frames: 'two' is not an integer"]),
-    (lambda s: s.replace("HIERARCHY", "HIERARCHIE"), 1, ["starts with HIERARCHY"]),
-])
+@pytest.mark.parametrize(
+    "edit, line, words",
+    [
+        (lambda s: s.replace("7 8 9", "7 8"), 20, ["8 values", "need 9"]),
+        (lambda s: s.replace("Frames: 2", "Frames: 3"), 20, ["Frames says 3", "2 lines"]),
+        (lambda s: s.replace("1 2 3", "1 x 3"), 20, ["field 2 (Hips Yposition)", "'x'", "not a number"]),
+        (lambda s: s.replace("10 20 30", "10 nan 30"), 19, ["field 8 (Spine Xrotation)", "NaN or infinite"]),
+        (lambda s: s.replace("Frame Time: 0.5", "Frame Time: 0"), 18, ["Frame Time: 0", "positive"]),
+        (lambda s: s.replace("Frame Time: 0.5", "Frame Time: -1"), 18, ["positive"]),
+        (lambda s: s.replace("CHANNELS 3 Zrotation", "CHANNELS 3 Wrotation"), 9, ["unknown channel 'Wrotation'"]),
+        (
+            lambda s: s.replace("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation"),
+            9,
+            ["says 3 channels, lists 2"],
+        ),
+        (lambda s: s.replace("    }\n  }\n}\nMOTION", "    }\n  }\nMOTION"), 15, ["unclosed braces"]),
+        (lambda s: s.replace("    }\n  }\n}\nMOTION", "    }\n  }\n}\n}\nMOTION"), 16, ["'}' without an open '{'"]),
+        (lambda s: s.replace("JOINT Spine", "JOINT Hips"), 6, ["duplicate joint name 'Hips' (first on line 2)"]),
+        (
+            lambda s: s.replace("OFFSET 0 1 0\n    CHANNELS", "OFFSET 0 one 0\n    CHANNELS"),
+            8,
+            ["OFFSET: 'one' is not a number"],
+        ),
+        (lambda s: s.replace("Frames: 2", "Frames: two"), 17, ["Frames: 'two' is not an integer"]),
+        (lambda s: s.replace("HIERARCHY", "HIERARCHIE"), 1, ["starts with HIERARCHY"]),
+    ],
+)
 def test_malformed_files_are_named_by_line_and_field(tmp_path, edit, line, words):
     good = tmp_path / "good.bvh"
     good.write_text(GOOD)

@@ -2,6 +2,7 @@
 counts, offsets, strides, nesting and required extensions. Every case loads correctly or
 raises one ValueError/OSError naming the file; none reads outside its folder, decodes
 more than the budget, or hangs."""
+
 import base64
 import json
 import os
@@ -21,25 +22,84 @@ from test_gltf import small_file  # noqa: E402
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 BUDGET = 2**24  # READ_BUDGET for these cases: 16 MiB
 
-URIS = ["data.bin", "sub/../data.bin", "../secret.bin", "sub/../../secret.bin", "{abs_secret}", "/dev/zero", "/proc/self/environ",
-        "pipe.bin", "dir.bin", "link.bin", "missing.bin", "a%00b.bin", "file:///etc/hostname", "%2e%2e/secret.bin", "data:,abc",
-        "data:application/octet-stream;base64,AAAA", None]
-NUMBERS = [-(2**63), -(2**31), -12, -4, -1, 0, 1, 3, 4, 6, 12, 252, 256, 2**20, 2**31, 2**62, 2**70, 1.5, "4", None, True, [4]]
-FIELDS = [("accessors", "count"), ("accessors", "byteOffset"), ("bufferViews", "byteOffset"), ("bufferViews", "byteLength"),
-          ("bufferViews", "byteStride"), ("bufferViews", "buffer"), ("accessors", "bufferView"), ("buffers", "byteLength")]
-EXTENSIONS = [None, [], ["KHR_texture_transform"], ["KHR_materials_unlit", "KHR_mesh_quantization"], ["VENDOR_unknown"],
-              ["KHR_draco_mesh_compression"], "KHR_texture_transform", [1, 2], {"a": 1}, [None]]
+URIS = [
+    "data.bin",
+    "sub/../data.bin",
+    "../secret.bin",
+    "sub/../../secret.bin",
+    "{abs_secret}",
+    "/dev/zero",
+    "/proc/self/environ",
+    "pipe.bin",
+    "dir.bin",
+    "link.bin",
+    "missing.bin",
+    "a%00b.bin",
+    "file:///etc/hostname",
+    "%2e%2e/secret.bin",
+    "data:,abc",
+    "data:application/octet-stream;base64,AAAA",
+    None,
+]
+NUMBERS = [
+    -(2**63),
+    -(2**31),
+    -12,
+    -4,
+    -1,
+    0,
+    1,
+    3,
+    4,
+    6,
+    12,
+    252,
+    256,
+    2**20,
+    2**31,
+    2**62,
+    2**70,
+    1.5,
+    "4",
+    None,
+    True,
+    [4],
+]
+FIELDS = [
+    ("accessors", "count"),
+    ("accessors", "byteOffset"),
+    ("bufferViews", "byteOffset"),
+    ("bufferViews", "byteLength"),
+    ("bufferViews", "byteStride"),
+    ("bufferViews", "buffer"),
+    ("accessors", "bufferView"),
+    ("buffers", "byteLength"),
+]
+EXTENSIONS = [
+    None,
+    [],
+    ["KHR_texture_transform"],
+    ["KHR_materials_unlit", "KHR_mesh_quantization"],
+    ["VENDOR_unknown"],
+    ["KHR_draco_mesh_compression"],
+    "KHR_texture_transform",
+    [1, 2],
+    {"a": 1},
+    [None],
+]
 
 
 def edits():
     field_edit = st.tuples(st.sampled_from(FIELDS), st.integers(0, 3), st.sampled_from(NUMBERS))
-    return st.fixed_dictionaries({
-        "uri": st.sampled_from(URIS),
-        "fields": st.lists(field_edit, max_size=3),
-        "no_view": st.one_of(st.none(), st.sampled_from([0, 10, 2**21, 2**40])),
-        "depth": st.sampled_from([0, 10, 60, 65, 3000, 200_000]),
-        "extensions": st.sampled_from(EXTENSIONS),
-    })
+    return st.fixed_dictionaries(
+        {
+            "uri": st.sampled_from(URIS),
+            "fields": st.lists(field_edit, max_size=3),
+            "no_view": st.one_of(st.none(), st.sampled_from([0, 10, 2**21, 2**40])),
+            "depth": st.sampled_from([0, 10, 60, 65, 3000, 200_000]),
+            "extensions": st.sampled_from(EXTENSIONS),
+        }
+    )
 
 
 @pytest.fixture

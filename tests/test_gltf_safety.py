@@ -3,6 +3,7 @@ regular files, what a file declares is checked before anything is read or alloca
 values that would overflow float32 are refused at load, and every case gets one line
 naming the file and the part at fault (each case here loaded, hung, allocated or gave a
 traceback before)."""
+
 import base64
 import json
 import os
@@ -16,7 +17,7 @@ from test_gltf import expect_error, small_file
 
 
 def external(tmp_path, uri, name="ext.gltf"):
-    """small_file's .gltf with its buffer moved to ``uri`` (the blob written where the uri points, when inside tmp_path)."""
+    """small_file's .gltf with its buffer moved to ``uri``; returns (path, the buffer's bytes)."""
     path = small_file(tmp_path, name)
     doc = json.loads(path.read_text())
     blob = base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
@@ -69,7 +70,9 @@ def test_devices_fifos_and_folders_are_refused_without_reading(tmp_path):
     os.mkfifo(tmp_path / "pipe.bin")
     path, _ = external(tmp_path, "pipe.bin", "fifo.gltf")
     result = []
-    reader = threading.Thread(target=lambda: result.append(pytest.raises(ValueError, ws.load_character, path)), daemon=True)
+    reader = threading.Thread(
+        target=lambda: result.append(pytest.raises(ValueError, ws.load_character, path)), daemon=True
+    )
     reader.start()
     reader.join(10)
     assert not reader.is_alive(), "reading a FIFO hung"
@@ -103,16 +106,19 @@ def test_declared_sizes_are_checked_before_reading(tmp_path):
     expect_error(edited(tmp_path, "long.gltf", long_data_uri), "buffer 0", "data URI holds")
 
 
-@pytest.mark.parametrize("field, where, value, words", [
-    ("count", "accessor", -3, ["count", "non-negative integer"]),
-    ("byteOffset", "accessor", -12, ["byteOffset", "non-negative integer"]),
-    ("byteOffset", "bufferView", -4, ["bufferView 0: byteOffset", "non-negative integer"]),
-    ("byteLength", "bufferView", -4, ["bufferView 0: byteLength", "non-negative integer"]),
-    ("byteStride", "bufferView", -12, ["bufferView 0: byteStride", "non-negative integer"]),
-    ("byteStride", "bufferView", 6, ["byteStride 6"]),
-    ("count", "accessor", "4", ["count", "non-negative integer"]),
-    ("count", "accessor", 2**70, ["accessor 0", "READ_BUDGET"]),
-])
+@pytest.mark.parametrize(
+    "field, where, value, words",
+    [
+        ("count", "accessor", -3, ["count", "non-negative integer"]),
+        ("byteOffset", "accessor", -12, ["byteOffset", "non-negative integer"]),
+        ("byteOffset", "bufferView", -4, ["bufferView 0: byteOffset", "non-negative integer"]),
+        ("byteLength", "bufferView", -4, ["bufferView 0: byteLength", "non-negative integer"]),
+        ("byteStride", "bufferView", -12, ["bufferView 0: byteStride", "non-negative integer"]),
+        ("byteStride", "bufferView", 6, ["byteStride 6"]),
+        ("count", "accessor", "4", ["count", "non-negative integer"]),
+        ("count", "accessor", 2**70, ["accessor 0", "READ_BUDGET"]),
+    ],
+)
 def test_negative_or_malformed_counts_offsets_and_strides(tmp_path, field, where, value, words):
     def edit(doc):
         (doc["accessors"] if where == "accessor" else doc["bufferViews"])[0][field] = value
@@ -125,20 +131,39 @@ def test_nesting_extensions_and_inverse_binds(tmp_path):
     doc = json.loads(path.read_text())
     path.write_text(json.dumps(doc)[:-1] + ', "extras": ' + "[" * 100_000 + "]" * 100_000 + "}")
     expect_error(path, "nests 100001 levels deep")
-    expect_error(edited(tmp_path, "unknown.gltf", lambda d: d.update(extensionsRequired=["VENDOR_magic"])), "'VENDOR_magic'", "does not know")
-    expect_error(edited(tmp_path, "list.gltf", lambda d: d.update(extensionsRequired="KHR_texture_transform")), "extensionsRequired must be a list")
-    ok = edited(tmp_path, "known.gltf", lambda d: d.update(extensionsRequired=["KHR_texture_transform", "KHR_materials_unlit"]))
+    expect_error(
+        edited(tmp_path, "unknown.gltf", lambda d: d.update(extensionsRequired=["VENDOR_magic"])),
+        "'VENDOR_magic'",
+        "does not know",
+    )
+    expect_error(
+        edited(tmp_path, "list.gltf", lambda d: d.update(extensionsRequired="KHR_texture_transform")),
+        "extensionsRequired must be a list",
+    )
+    ok = edited(
+        tmp_path, "known.gltf", lambda d: d.update(extensionsRequired=["KHR_texture_transform", "KHR_materials_unlit"])
+    )
     assert ws.load_character(ok).mesh.num_vertices == 4
 
     def with_ibm(matrix):
         def mutate(doc, writer):
-            doc["skins"][0]["inverseBindMatrices"] = writer.accessor(np.asarray(matrix, float).T.reshape(1, 16), 5126, "MAT4")
+            doc["skins"][0]["inverseBindMatrices"] = writer.accessor(
+                np.asarray(matrix, float).T.reshape(1, 16), 5126, "MAT4"
+            )
+
         return mutate
 
     singular = np.diag([1.0, 1.0, 0.0, 1.0])
-    expect_error(small_file(tmp_path, "singular.glb", mutate=with_ibm(singular)), "inverse bind matrix of joint node 0", "singular")
-    expect_error(small_file(tmp_path, "big.glb", mutate=with_ibm(np.eye(4) * 1e30 + np.diag([0, 0, 0, 1 - 1e30]))),
-                 "inverse bind matrix", "beyond")
+    expect_error(
+        small_file(tmp_path, "singular.glb", mutate=with_ibm(singular)),
+        "inverse bind matrix of joint node 0",
+        "singular",
+    )
+    expect_error(
+        small_file(tmp_path, "big.glb", mutate=with_ibm(np.eye(4) * 1e30 + np.diag([0, 0, 0, 1 - 1e30]))),
+        "inverse bind matrix",
+        "beyond",
+    )
     projective = np.eye(4)
     projective[3, 0] = 0.5
     expect_error(small_file(tmp_path, "projective.glb", mutate=with_ibm(projective)), "projective last row")
@@ -151,10 +176,16 @@ def test_values_that_overflow_float32_are_refused_at_load(tmp_path):
     def scaled(doc, writer):
         doc["nodes"][0]["scale"] = [1e300, 1.0, 1.0]
 
-    expect_error(small_file(tmp_path, "scale.glb", mutate=scaled), "node 0 ('root')", "translation/scale is 1e+300", "beyond")
+    expect_error(
+        small_file(tmp_path, "scale.glb", mutate=scaled), "node 0 ('root')", "translation/scale is 1e+300", "beyond"
+    )
 
     def chained(doc, writer):  # each scale fine, their product past float32
-        doc["nodes"] = [{"name": "a", "scale": [1e8] * 3, "children": [1]}, {"name": "b", "scale": [1e8] * 3}, {"mesh": 0, "skin": 0}]
+        doc["nodes"] = [
+            {"name": "a", "scale": [1e8] * 3, "children": [1]},
+            {"name": "b", "scale": [1e8] * 3},
+            {"mesh": 0, "skin": 0},
+        ]
         doc["scenes"] = [{"nodes": [0, 2]}]
         doc["skins"] = [{"joints": [1]}]
 

@@ -1,6 +1,7 @@
 """Results that stay true: finite or nothing, memory and disk checked before work, outputs
 that are all there or not there (an existing folder as output, an error, a Ctrl-C at any
 moment), weights that say when they were normalized, default weights solved once."""
+
 import os
 import subprocess
 import sys
@@ -16,7 +17,9 @@ from test_gltf import small_file
 
 
 def run(*args, timeout=300, **kwargs):
-    return subprocess.run([sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, timeout=timeout, **kwargs)
+    return subprocess.run(
+        [sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, timeout=timeout, **kwargs
+    )
 
 
 def one_error_line(r, *words):
@@ -33,14 +36,30 @@ def exploding_rig(tmp_path, name="explode.glb"):
     float32 from t = 0.25 s on; at t = 0 they are 1."""
     w = GltfWriter()
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
-    prim = {"attributes": {"POSITION": w.accessor(V), "JOINTS_0": w.accessor(np.full((3, 4), 0), 5121, "VEC4"),
-                           "WEIGHTS_0": w.accessor(np.tile([1.0, 0, 0, 0], (3, 1)), 5126, "VEC4")}}
+    prim = {
+        "attributes": {
+            "POSITION": w.accessor(V),
+            "JOINTS_0": w.accessor(np.full((3, 4), 0), 5121, "VEC4"),
+            "WEIGHTS_0": w.accessor(np.tile([1.0, 0, 0, 0], (3, 1)), 5126, "VEC4"),
+        }
+    }
     nodes = [{"name": f"j{k}", "children": [k + 1]} for k in range(3)] + [{"name": "j3"}, {"mesh": 0, "skin": 0}]
     times = w.accessor(np.array([[0.0], [1.0]]), 5126, "SCALAR")
     scales = w.accessor(np.array([[1.0, 1, 1], [1e11, 1e11, 1e11]]), 5126, "VEC3")
-    doc = {"scene": 0, "scenes": [{"nodes": [0, 4]}], "nodes": nodes, "meshes": [{"primitives": [prim]}], "skins": [{"joints": [3]}],
-           "animations": [{"name": "grow", "samplers": [{"input": times, "output": scales}],
-                           "channels": [{"sampler": 0, "target": {"node": k, "path": "scale"}} for k in range(4)]}]}
+    doc = {
+        "scene": 0,
+        "scenes": [{"nodes": [0, 4]}],
+        "nodes": nodes,
+        "meshes": [{"primitives": [prim]}],
+        "skins": [{"joints": [3]}],
+        "animations": [
+            {
+                "name": "grow",
+                "samplers": [{"input": times, "output": scales}],
+                "channels": [{"sampler": 0, "target": {"node": k, "path": "scale"}} for k in range(4)],
+            }
+        ],
+    }
     return w.save(tmp_path / name, doc, glb=True)
 
 
@@ -54,8 +73,11 @@ def test_non_finite_results_are_an_error_naming_bone_and_time(tmp_path):
         message = str(info.value)
         assert "bone 0 ('j3')" in message and "t = 1 s" in message and "NaN or infinite" in message
     out = tmp_path / "x.mp4"
-    one_error_line(run("render", str(path), "--out", str(out), "--no-progress", "--duration", "1", "--fps", "4"),
-                   "bone 0 ('j3')", "is NaN or infinite at t = 0.25 s")
+    one_error_line(
+        run("render", str(path), "--out", str(out), "--no-progress", "--duration", "1", "--fps", "4"),
+        "bone 0 ('j3')",
+        "is NaN or infinite at t = 0.25 s",
+    )
     assert not out.exists() and [p.name for p in tmp_path.iterdir()] == ["explode.glb"]
 
 
@@ -68,15 +90,20 @@ def test_results_that_overflow_inside_the_skinning_are_named_by_vertex(rng):
     W = np.eye(c.skeleton.num_bones)[rng.integers(0, c.skeleton.num_bones, c.mesh.num_vertices)]
     assert check_finite_frames(frames, [0.0, 0.1, 0.2], W, c, "lbs") is frames
     frames[2, 17, 1] = np.inf
-    with pytest.raises(ValueError, match=rf"lbs gives vertex 17 a NaN or infinite position at t = 0.2 s \(its heaviest bone: {W[17].argmax()}"):
+    with pytest.raises(
+        ValueError,
+        match=rf"lbs gives vertex 17 a NaN or infinite position at t = 0.2 s \(its heaviest bone: {W[17].argmax()}",
+    ):
         check_finite_frames(frames, [0.0, 0.1, 0.2], W, c, "lbs")
 
 
 def test_memory_is_checked_before_frames_are_allocated(tmp_path):
     c = ws.demo_character()
-    for call, words in ((lambda: ws.animate(c, duration=2.5e5, device="cpu"), "would need .* GiB, this machine has"),
-                        (lambda: next(ws.iter_frames(c, duration=1e13, device="cpu")), "more than warpskin plays in one call"),
-                        (lambda: ws.frame_times(c.animation, duration=1e13), "more than warpskin plays in one call")):
+    for call, words in (
+        (lambda: ws.animate(c, duration=2.5e5, device="cpu"), "would need .* GiB, this machine has"),
+        (lambda: next(ws.iter_frames(c, duration=1e13, device="cpu")), "more than warpskin plays in one call"),
+        (lambda: ws.frame_times(c.animation, duration=1e13), "more than warpskin plays in one call"),
+    ):
         tracemalloc.start()
         with pytest.raises(ValueError, match=words):
             call()
@@ -84,10 +111,23 @@ def test_memory_is_checked_before_frames_are_allocated(tmp_path):
         tracemalloc.stop()
         assert peak < 2**28  # refused before the frames (or their times) were allocated
     # a keyframe at 1e7 s: a bake of its clip would make 3e8 frames
-    path = small_file(tmp_path, "late.glb", mutate=lambda doc, writer: doc.update(animations=[{"samplers": [{
-        "input": writer.accessor(np.array([[0.0], [1e7]]), 5126, "SCALAR"),
-        "output": writer.accessor(np.array([[0, 0, 0, 1.0], [0, 0, 1, 0.0]]), 5126, "VEC4")}],
-        "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}]}]))
+    path = small_file(
+        tmp_path,
+        "late.glb",
+        mutate=lambda doc, writer: doc.update(
+            animations=[
+                {
+                    "samplers": [
+                        {
+                            "input": writer.accessor(np.array([[0.0], [1e7]]), 5126, "SCALAR"),
+                            "output": writer.accessor(np.array([[0, 0, 0, 1.0], [0, 0, 1, 0.0]]), 5126, "VEC4"),
+                        }
+                    ],
+                    "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+                }
+            ]
+        ),
+    )
     out = tmp_path / "late.usdc"
     r = run("export", str(path), "--out", str(out), "--method", "lbs", "--no-progress", timeout=60)
     one_error_line(r, "3e+08 frames, more than warpskin plays in one call")
@@ -97,7 +137,9 @@ def test_memory_is_checked_before_frames_are_allocated(tmp_path):
     source = ws.save_character(c, tmp_path / "arm")
     r = run("export", str(source), "--out", str(out), "--duration", "1e6", "--no-progress", timeout=60)  # 3e7 frames
     one_error_line(r, "more than warpskin plays in one call")
-    r = run("export", str(source), "--out", str(out), "--duration", "1e5", "--fps", "50", "--no-progress", timeout=60)  # 5e6 frames
+    r = run(
+        "export", str(source), "--out", str(out), "--duration", "1e5", "--fps", "50", "--no-progress", timeout=60
+    )  # 5e6 frames
     one_error_line(r, "GiB")
     assert not out.exists()
 
@@ -116,7 +158,13 @@ def test_an_existing_folder_as_output_is_one_line_before_work(tmp_path):
             r = run("export", str(source), "--out", str(folder), "--no-progress", *args)
         one_error_line(r, "is a folder")
         assert list(folder.iterdir()) == []
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["arm", "w.npz", "x.glb", "x.mp4", "x.usdc"]  # no .partial beside them
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "arm",
+        "w.npz",
+        "x.glb",
+        "x.mp4",
+        "x.usdc",
+    ]  # no .partial beside them
     with pytest.raises(ValueError, match="is a folder"):
         ws.save_gltf(tmp_path / "x.glb", c)
     with pytest.raises(ValueError, match="is a folder"):
@@ -126,8 +174,14 @@ def test_an_existing_folder_as_output_is_one_line_before_work(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["arm", "w.npz", "x.glb", "x.mp4", "x.usdc"]
 
 
-@pytest.mark.parametrize("args, words", [(["--fps", "nan"], "positive number of frames per second"),
-                                         (["--fps", "-3"], "positive number"), (["--duration", "inf"], "duration in seconds")])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--fps", "nan"], "positive number of frames per second"),
+        (["--fps", "-3"], "positive number"),
+        (["--duration", "inf"], "duration in seconds"),
+    ],
+)
 def test_bad_numbers_on_the_command_line(tmp_path, args, words):
     source = ws.save_character(ws.demo_character(), tmp_path / "arm")
     r = run("render", str(source), "--out", str(tmp_path / "x.mp4"), *args)
@@ -140,11 +194,13 @@ def test_ctrl_c_as_the_command_exits_leaves_no_new_file(tmp_path):
     hook), exits 130 with one line and takes back the file written."""
     source = ws.save_character(ws.demo_character(), tmp_path / "arm")
     out = tmp_path / "arm.glb"
-    script = ("import atexit, os, signal, sys, time\n"
-              "import warpskin.cli as cli\n"
-              "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), time.sleep(2)))\n"
-              f"sys.argv = ['warpskin', 'export', {str(source)!r}, '--out', {str(out)!r}, '--no-progress']\n"
-              "sys.exit(cli.main())\n")
+    script = (
+        "import atexit, os, signal, sys, time\n"
+        "import warpskin.cli as cli\n"
+        "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), time.sleep(2)))\n"
+        f"sys.argv = ['warpskin', 'export', {str(source)!r}, '--out', {str(out)!r}, '--no-progress']\n"
+        "sys.exit(cli.main())\n"
+    )
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert r.returncode == 130, (r.returncode, r.stderr)
     assert r.stderr.strip().splitlines() == ["warpskin: interrupted"]
@@ -160,11 +216,15 @@ def test_unnormalized_weights_are_normalized_with_one_warning(tmp_path):
         warnings.simplefilter("always")
         c = ws.load_character(path)
     messages = [str(w.message) for w in caught]
-    assert len(messages) == 1 and str(path) in messages[0] and "2 vertices" in messages[0] and "1.75" in messages[0], messages
+    assert len(messages) == 1 and str(path) in messages[0] and "2 vertices" in messages[0] and "1.75" in messages[0], (
+        messages
+    )
     np.testing.assert_allclose(c.weights.sum(1), 1.0)
     doc_path = tmp_path / "w.npz"
     np.savez(doc_path, weights=np.array([[1.75, 0.0], [0.5, 0.5]]))
-    with pytest.warns(UserWarning, match=r"w.npz: the weights of 1 vertices do not sum to 1 \(the farthest sums to 1.75\)"):
+    with pytest.warns(
+        UserWarning, match=r"w.npz: the weights of 1 vertices do not sum to 1 \(the farthest sums to 1.75\)"
+    ):
         loaded = ws.load_weights(doc_path)
     np.testing.assert_allclose(loaded, [[1.0, 0.0], [0.5, 0.5]])
 
@@ -178,7 +238,9 @@ def test_default_weights_are_intrinsic_and_solved_once(monkeypatch):
     monkeypatch.setattr(weights, "harmonic_weights", lambda *a, **k: calls.append(k) or solve(*a, **k))
     W = playback.default_weights(c)
     assert calls[0]["laplacian"] == "intrinsic" and W.min() >= -1e-12 and W.max() <= 1 + 1e-12
-    np.testing.assert_allclose(W, solve(c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest", laplacian="intrinsic"))
+    np.testing.assert_allclose(
+        W, solve(c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest", laplacian="intrinsic")
+    )
     frames = ws.animate(c, times=[0.0, 0.3], device="cpu")
     assert playback.default_weights(c) is W and len(calls) == 1  # animate and later calls reuse it
     np.testing.assert_allclose(frames, ws.animate(c, times=[0.0, 0.3], weights=W, device="cpu"))
@@ -228,6 +290,8 @@ def test_streaming_save_usd_holds_a_bounded_window(tmp_path):
     """3,200 frames in 200 chunks: after the first chunks the process grows by at most 1.3
     chunks (it grew by a chunk per chunk when the stage kept every sample in memory)."""
     pytest.importorskip("pxr")
-    r = subprocess.run([sys.executable, "-c", USD_STREAM, str(tmp_path / "s.usdc")], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", USD_STREAM, str(tmp_path / "s.usdc")], capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, r.stderr
     assert float(r.stdout.strip()) <= 1.3, r.stdout

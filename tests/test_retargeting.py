@@ -2,6 +2,7 @@
 rigs of other proportions, naming and rest pose point each limb bone where the source's
 points; names matched across conventions; the result is an ordinary clip that animate,
 export and the command line take."""
+
 import subprocess
 import sys
 import warnings
@@ -15,7 +16,11 @@ import warpskin as ws
 from warpskin.joint_matching import Skeleton3, match_joints, roles, split_name
 
 GLTF_FILES = ["SimpleSkin.gltf", "Fox.glb", "Soldier.glb"]
-LIMBS = [(side, a, b) for side in ("left", "right") for a, b in (("upperarm", "forearm"), ("forearm", "hand"), ("thigh", "shin"), ("shin", "foot"))]
+LIMBS = [
+    (side, a, b)
+    for side in ("left", "right")
+    for a, b in (("upperarm", "forearm"), ("forearm", "hand"), ("thigh", "shin"), ("shin", "foot"))
+]
 
 
 def shared(kind, name):
@@ -31,11 +36,22 @@ def quiet(fn, *args, **kwargs):
         return fn(*args, **kwargs)
 
 
-@pytest.mark.parametrize("name, expected", [
-    ("mixamorig:LeftArm", ("left", "arm")), ("Armature|RightUpLeg", ("right", "upleg")), ("Bip01 L UpperArm", ("left", "upperarm")),
-    ("upperarm.L", ("left", "upperarm")), ("thigh_r", ("right", "thigh")), ("lShldr", ("left", "shldr")), ("L_Hand", ("left", "hand")),
-    ("Hips", (None, "hips")), ("Root", (None, "root")), ("LowerBack", (None, "lowerback")), ("Spine1", (None, "spine1")),
-])
+@pytest.mark.parametrize(
+    "name, expected",
+    [
+        ("mixamorig:LeftArm", ("left", "arm")),
+        ("Armature|RightUpLeg", ("right", "upleg")),
+        ("Bip01 L UpperArm", ("left", "upperarm")),
+        ("upperarm.L", ("left", "upperarm")),
+        ("thigh_r", ("right", "thigh")),
+        ("lShldr", ("left", "shldr")),
+        ("L_Hand", ("left", "hand")),
+        ("Hips", (None, "hips")),
+        ("Root", (None, "root")),
+        ("LowerBack", (None, "lowerback")),
+        ("Spine1", (None, "spine1")),
+    ],
+)
 def test_split_name(name, expected):
     assert split_name(name) == expected
 
@@ -45,12 +61,28 @@ def skeleton(names, parents):
 
 
 def test_roles_resolve_shoulder_and_hip_by_structure():
-    mixamo = skeleton(["Hips", "Spine", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftUpLeg", "LeftLeg"], [-1, 0, 1, 2, 3, 4, 0, 6])
+    mixamo = skeleton(
+        ["Hips", "Spine", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftUpLeg", "LeftLeg"],
+        [-1, 0, 1, 2, 3, 4, 0, 6],
+    )
     r = roles(mixamo)
-    assert r[("left", "collar")] == 2 and r[("left", "upperarm")] == 3 and r[("left", "thigh")] == 6 and r[("left", "shin")] == 7
-    other = skeleton(["Hips", "Chest", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "LeftHip", "LeftKnee"], [-1, 0, 1, 2, 3, 4, 0, 6])
+    assert (
+        r[("left", "collar")] == 2
+        and r[("left", "upperarm")] == 3
+        and r[("left", "thigh")] == 6
+        and r[("left", "shin")] == 7
+    )
+    other = skeleton(
+        ["Hips", "Chest", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "LeftHip", "LeftKnee"],
+        [-1, 0, 1, 2, 3, 4, 0, 6],
+    )
     r = roles(other)
-    assert r[("left", "collar")] == 2 and r[("left", "upperarm")] == 3 and r[("left", "forearm")] == 4 and r[("left", "hand")] == 5
+    assert (
+        r[("left", "collar")] == 2
+        and r[("left", "upperarm")] == 3
+        and r[("left", "forearm")] == 4
+        and r[("left", "hand")] == 5
+    )
     assert r["hips"] == 0 and r[("left", "thigh")] == 6 and r[("left", "shin")] == 7
     match = match_joints(other, mixamo)
     assert match == {0: 0, 1: 1, 2: 2, 3: 3, 4: 4, 5: 5, 6: 6, 7: 7}
@@ -217,7 +249,9 @@ def run(*args):
 def test_command_line(tmp_path):
     bvh, soldier = shared("bvh", "bvh_test2.bvh"), shared("gltf", "Soldier.glb")
     r = run("info", str(bvh))
-    assert r.returncode == 0 and "up axis        +Y" in r.stdout and "centimetres" in r.stdout and "61 at 120" in r.stdout, r.stdout
+    assert (
+        r.returncode == 0 and "up axis        +Y" in r.stdout and "centimetres" in r.stdout and "61 at 120" in r.stdout
+    ), r.stdout
     r = run("retarget", str(bvh), str(soldier), "--out", str(tmp_path / "w.glb"))
     assert r.returncode == 0, r.stderr
     c = ws.load_character(tmp_path / "w.glb")
@@ -229,5 +263,17 @@ def test_command_line(tmp_path):
     (tmp_path / "bad.json").write_text("[1, 2]")
     r = run("retarget", str(bvh), str(soldier), "--out", str(tmp_path / "x.glb"), "--map", str(tmp_path / "bad.json"))
     assert r.returncode == 2 and "must be a JSON object" in r.stderr and not (tmp_path / "x.glb").exists()
-    r = run("render", str(soldier), "--motion", str(bvh), "--out", str(tmp_path / "w.mp4"), "--size", "64x64", "--no-progress", "--fps", "10")
+    r = run(
+        "render",
+        str(soldier),
+        "--motion",
+        str(bvh),
+        "--out",
+        str(tmp_path / "w.mp4"),
+        "--size",
+        "64x64",
+        "--no-progress",
+        "--fps",
+        "10",
+    )
     assert r.returncode == 0 and (tmp_path / "w.mp4").stat().st_size > 0, r.stderr

@@ -2,6 +2,7 @@
 skeletons (feet to head; left to right across the hips or shoulders), and the ratio of the
 hip heights that scales the root's travel; a capture's unit guessed from its hip height.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -10,6 +11,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .joint_matching import Skeleton3, roles
+
 
 @dataclass(frozen=True)
 class Alignment:
@@ -78,8 +80,12 @@ def leg_height(skeleton: Skeleton3, role_of: dict, up: np.ndarray) -> float:
 
 
 #: (unit, metres per unit, the hip heights of an adult in that unit) for guessing a capture's unit.
-UNITS = (("metres", 1.0, 0.4, 1.4), ("inches", 0.0254, 15.0, 55.0), ("centimetres", 0.01, 55.0, 140.0),
-         ("millimetres", 0.001, 400.0, 1400.0))
+UNITS = (
+    ("metres", 1.0, 0.4, 1.4),
+    ("inches", 0.0254, 15.0, 55.0),
+    ("centimetres", 0.01, 55.0, 140.0),
+    ("millimetres", 0.001, 400.0, 1400.0),
+)
 
 
 def describe(motion) -> dict:
@@ -96,8 +102,14 @@ def describe(motion) -> dict:
         k = int(np.argmax(np.abs(v)))
         return ("+" if v[k] > 0 else "-") + "XYZ"[k]
 
-    return {"up": axis(up), "forward": axis(forward), "hip_height": height, "unit": unit[0], "metres_per_unit": unit[1],
-            "roles": found}
+    return {
+        "up": axis(up),
+        "forward": axis(forward),
+        "hip_height": height,
+        "unit": unit[0],
+        "metres_per_unit": unit[1],
+        "roles": found,
+    }
 
 
 def align(source: Skeleton3, target: Skeleton3) -> Alignment:
@@ -132,5 +144,3 @@ def best_rotation(from_dirs: np.ndarray, to_dirs: np.ndarray) -> np.ndarray:
 def unit_vectors(v):
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.where(n > 0, n, 1.0)
-
-

@@ -11,6 +11,7 @@ The MOTION table is parsed in one call (NumPy's loadtxt); only a malformed file 
 the slow path that finds the line and field at fault. Every error is a
 :class:`BvhError` (a ValueError) naming the file, the line and the field.
 """
+
 from __future__ import annotations
 
 import io
@@ -109,7 +110,10 @@ def read_bvh(path) -> BvhData:
     try:
         text, encoding = data[:cut].decode("utf-8"), "utf-8"
     except UnicodeDecodeError:
-        text, encoding = data[:cut].decode("latin-1"), "latin-1"  # names in an old code page; the numbers are ASCII either way
+        text, encoding = (
+            data[:cut].decode("latin-1"),
+            "latin-1",
+        )  # names in an old code page; the numbers are ASCII either way
     lines = text.splitlines()
     parser = _HierarchyParser(path, lines)
     motion_line = parser.parse()
@@ -117,8 +121,10 @@ def read_bvh(path) -> BvhData:
 
 
 #: MOTION and its Frames / Frame Time lines, up to the end of the Frame Time line.
-_MOTION_HEADER = re.compile(rb"^[ \t]*MOTION[ \t]*\r?\n(?:[ \t]*\r?\n)*[^\n]*\n(?:[ \t]*\r?\n)*[ \t]*Frame Time[^\n]*(?:\n|$)",
-                            re.MULTILINE | re.IGNORECASE)
+_MOTION_HEADER = re.compile(
+    rb"^[ \t]*MOTION[ \t]*\r?\n(?:[ \t]*\r?\n)*[^\n]*\n(?:[ \t]*\r?\n)*[ \t]*Frame Time[^\n]*(?:\n|$)",
+    re.MULTILINE | re.IGNORECASE,
+)
 
 
 def _read_bytes(path: Path) -> bytes:
@@ -156,13 +162,18 @@ class _HierarchyParser:
         while True:
             i = self._skip_blank(i)
             if i >= len(self.lines):
-                self.fail(len(self.lines) - 1, "the file ends before MOTION" + (f" with {len(stack)} unclosed braces" if stack else ""))
+                self.fail(
+                    len(self.lines) - 1,
+                    "the file ends before MOTION" + (f" with {len(stack)} unclosed braces" if stack else ""),
+                )
             words = self.lines[i].split()
             key = words[0]
             upper = key.upper()
             if upper == "MOTION":
                 if stack or pending:
-                    self.fail(i, f"MOTION with {len(stack) + bool(pending)} unclosed braces (unbalanced braces in HIERARCHY)")
+                    self.fail(
+                        i, f"MOTION with {len(stack) + bool(pending)} unclosed braces (unbalanced braces in HIERARCHY)"
+                    )
                 if not self.names:
                     self.fail(i, "the HIERARCHY holds no joint")
                 return i
@@ -173,7 +184,7 @@ class _HierarchyParser:
                     self.fail(i, "ROOT inside another joint's braces (unbalanced braces)")
                 if upper == "JOINT" and (not stack or stack[-1] < 0):
                     self.fail(i, "JOINT outside a joint's braces")
-                name = self.lines[i].strip()[len(key):].strip()
+                name = self.lines[i].strip()[len(key) :].strip()
                 opens = name.endswith("{")
                 name = name.rstrip("{").strip()
                 if not name:
@@ -269,9 +280,12 @@ def _is_float(word: str) -> bool:
         return False
 
 
-def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyParser, raw: bytes, encoding: str) -> BvhData:
+def _read_motion(
+    path: Path, lines: list, motion_line: int, parser: _HierarchyParser, raw: bytes, encoding: str
+) -> BvhData:
     """The MOTION section: its header from ``lines`` (from ``motion_line`` on), the values
     from ``raw`` (the bytes after the header), in one loadtxt call when well formed."""
+
     def fail(line: int, message: str):
         raise BvhError(f"{path}:{line + 1}: {message}")
 
@@ -296,8 +310,10 @@ def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyPa
         table_lines = raw.decode(encoding).splitlines()
         body = [k for k, line in enumerate(table_lines) if line.strip()]
         if len(body) != frames:
-            fail(first + (body[frames] if len(body) > frames else max(len(table_lines) - 1, 0)),
-                 f"Frames says {frames}, the file has {len(body)} lines of values")
+            fail(
+                first + (body[frames] if len(body) > frames else max(len(table_lines) - 1, 0)),
+                f"Frames says {frames}, the file has {len(body)} lines of values",
+            )
         if C == 0 or frames == 0:
             values = np.zeros((frames, C))
         else:
@@ -308,9 +324,16 @@ def _read_motion(path: Path, lines: list, motion_line: int, parser: _HierarchyPa
         joint, channel = columns[col]
         line = first + [k for k, text in enumerate(raw.decode(encoding).splitlines()) if text.strip()][row]
         fail(line, f"field {col + 1} ({joint} {channel}) is {float(values[row, col])}: NaN or infinite")
-    return BvhData(parser.names, np.asarray(parser.parents, dtype=np.int64), np.asarray(parser.offsets, dtype=np.float64).reshape(-1, 3),
-                   list(parser.channels), np.asarray(parser.end_sites, dtype=np.float64).reshape(-1, 3),
-                   np.asarray(parser.end_parents, dtype=np.int64), float(frame_time), values)
+    return BvhData(
+        parser.names,
+        np.asarray(parser.parents, dtype=np.int64),
+        np.asarray(parser.offsets, dtype=np.float64).reshape(-1, 3),
+        list(parser.channels),
+        np.asarray(parser.end_sites, dtype=np.float64).reshape(-1, 3),
+        np.asarray(parser.end_parents, dtype=np.int64),
+        float(frame_time),
+        values,
+    )
 
 
 def _header_number(path: Path, lines: list, i: int, label: str, kind):
@@ -323,7 +346,9 @@ def _header_number(path: Path, lines: list, i: int, label: str, kind):
     try:
         return kind(word), i + 1
     except ValueError:
-        raise BvhError(f"{path}:{i + 1}: {label} {word!r} is not a{'n integer' if kind is int else ' number'}") from None
+        raise BvhError(
+            f"{path}:{i + 1}: {label} {word!r} is not a{'n integer' if kind is int else ' number'}"
+        ) from None
 
 
 def _diagnose(path: Path, lines: list, body: list, columns: list, first: int):
@@ -332,7 +357,9 @@ def _diagnose(path: Path, lines: list, body: list, columns: list, first: int):
     for k in body:
         words = lines[k].split()
         if len(words) != len(columns):
-            raise BvhError(f"{path}:{first + k + 1}: {len(words)} values, the CHANNELS of the HIERARCHY need {len(columns)}")
+            raise BvhError(
+                f"{path}:{first + k + 1}: {len(words)} values, the CHANNELS of the HIERARCHY need {len(columns)}"
+            )
         for col, word in enumerate(words):
             if not _is_float(word):
                 joint, channel = columns[col]
@@ -357,8 +384,9 @@ def euler_order(quaternions) -> str:
     return best
 
 
-def write_bvh(path, names, parents, offsets, rotations, translations, frame_time: float, *, positioned=None,
-              order: str = "auto") -> Path:
+def write_bvh(
+    path, names, parents, offsets, rotations, translations, frame_time: float, *, positioned=None, order: str = "auto"
+) -> Path:
     """Write a BVH file whose every joint has 3 rotation channels (``order``, intrinsic, e.g.
     "ZYX"; "auto": per joint the order whose middle angle stays farthest from +-90 degrees
     over the clip, where Euler angles lose a degree of freedom), and whose roots (and the

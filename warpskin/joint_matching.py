@@ -4,6 +4,7 @@ prefixes (``mixamorig:``, ``Armature|``, ``Bip01 ``, a prefix every name shares)
 UpLeg = Thigh = a sided Hip, Leg = Shin = Knee; "Shoulder" the collar beside an Arm, else
 the upper arm) and spine / neck chains matched by order along the body.
 """
+
 from __future__ import annotations
 
 import functools
@@ -39,7 +40,7 @@ def split_name(name: str):
     side = None
     for word, s in (("left", "left"), ("right", "right")):
         if bare.lower().startswith(word):
-            side, bare = s, bare[len(word):]
+            side, bare = s, bare[len(word) :]
             break
         if bare.lower().endswith(word):
             side, bare = s, bare[: -len(word)]

@@ -1,5 +1,6 @@
 """Whether planned work fits this machine, asked before anything is allocated: frames
 of (vertices, 3) values for a video, a bake or an animate call, and bytes for a file."""
+
 from __future__ import annotations
 
 import os
@@ -34,8 +35,10 @@ def check_bytes_fit(nbytes: float, what: str) -> None:
     """TooLarge when ``nbytes`` would not fit in MEMORY_SHARE of this machine's memory."""
     have = physical_memory()
     if have is not None and nbytes > MEMORY_SHARE * have:
-        raise TooLarge(f"{what} would need {nbytes / 2**30:.3g} GiB, this machine has {have / 2**30:.3g} GiB; "
-                       "shorten the duration or lower the fps")
+        raise TooLarge(
+            f"{what} would need {nbytes / 2**30:.3g} GiB, this machine has {have / 2**30:.3g} GiB; "
+            "shorten the duration or lower the fps"
+        )
 
 
 def check_file_fits(path, nbytes: float, what: str) -> None:
@@ -46,5 +49,7 @@ def check_file_fits(path, nbytes: float, what: str) -> None:
     except OSError:
         return
     if nbytes > free:
-        raise TooLarge(f"{what}: would write about {nbytes / 2**30:.3g} GiB, the disk holding {folder} has "
-                       f"{free / 2**30:.3g} GiB free; shorten the duration or lower the fps")
+        raise TooLarge(
+            f"{what}: would write about {nbytes / 2**30:.3g} GiB, the disk holding {folder} has "
+            f"{free / 2**30:.3g} GiB free; shorten the duration or lower the fps"
+        )

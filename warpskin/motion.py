@@ -6,6 +6,7 @@ character (warpskin.retargeting).
     m.joint_names, m.parents, m.fps, m.num_frames, m.duration
     m.joint_positions()                               # (L, J, 3) world joint positions, the file's units and axes
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -30,8 +31,19 @@ class Motion:
         (a BVH file's table), which local_pose returns instead of sampling the clip
     """
 
-    def __init__(self, rig: Rig, clip, joints, joint_names, parents, fps: float, *, name: str = "motion", skeleton=None,
-                 keyed_pose: LocalPose | None = None):
+    def __init__(
+        self,
+        rig: Rig,
+        clip,
+        joints,
+        joint_names,
+        parents,
+        fps: float,
+        *,
+        name: str = "motion",
+        skeleton=None,
+        keyed_pose: LocalPose | None = None,
+    ):
         self.rig, self.clip, self.skeleton = rig, clip, skeleton
         self.keyed_pose = keyed_pose  # float32 local pose at frame_times(), when the file keys every frame (BVH)
         self.joints = np.asarray(joints, dtype=np.int64)
@@ -66,7 +78,12 @@ class Motion:
 
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         keyed = self.keyed_pose
-        if keyed is not None and np.dtype(dtype) == np.float32 and t.size == keyed.num_frames and np.array_equal(t, self.frame_times()):
+        if (
+            keyed is not None
+            and np.dtype(dtype) == np.float32
+            and t.size == keyed.num_frames
+            and np.array_equal(t, self.frame_times())
+        ):
             return keyed
         return clip_local_pose(self.rig, self.skeleton, self.clip, t, dtype=dtype)
 
@@ -84,7 +101,9 @@ class Motion:
         """(L, J, 3) float64 world joint positions at ``times`` (None: frame_times())."""
         t = self.frame_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
         pose = self.local_pose(t)
-        if np.ptp(pose.scales, axis=-1).max(initial=0.0) <= 1e-12:  # uniform scales: FK in quaternions is exact, and faster
+        if (
+            np.ptp(pose.scales, axis=-1).max(initial=0.0) <= 1e-12
+        ):  # uniform scales: FK in quaternions is exact, and faster
             return self.rig.world_rotations(pose)[1][self.joints].transpose(1, 0, 2)
         return self.rig.world_matrices(pose)[:, self.joints][..., :3, 3]
 
@@ -114,17 +133,34 @@ def motion_from_bvh(path) -> Motion:
     rest_world = np.repeat(np.eye(4)[None], J, axis=0)
     for j in range(J):  # no rest rotations: a world position is the sum of the OFFSETs above
         rest_world[j, :3, 3] = data.offsets[j] + (rest_world[data.parents[j], :3, 3] if data.parents[j] >= 0 else 0.0)
-    rig = Rig(data.parents, data.offsets, np.tile([0.0, 0.0, 0.0, 1.0], (J, 1)), np.ones((J, 3)), np.arange(J),
-              np.linalg.inv(rest_world)[:, :3], node_names=data.names, source=str(path))
+    rig = Rig(
+        data.parents,
+        data.offsets,
+        np.tile([0.0, 0.0, 0.0, 1.0], (J, 1)),
+        np.ones((J, 3)),
+        np.arange(J),
+        np.linalg.inv(rest_world)[:, :3],
+        node_names=data.names,
+        source=str(path),
+    )
     times = np.arange(max(data.num_frames, 1)) * (1.0 / (1.0 / data.frame_time))  # as Motion.frame_times gives them
     if data.num_frames == 0:
         raise ValueError(f"{path}: the MOTION table has no frames")
     tracks = [Track("rotation", times, rotations[:, j], "LINEAR", node=j) for j in range(J)]
-    tracks += [Track("translation", times, translations[:, j], "LINEAR", node=j) for j in range(J)
-               if any(c.endswith("position") for c in data.channels[j])]
+    tracks += [
+        Track("translation", times, translations[:, j], "LINEAR", node=j)
+        for j in range(J)
+        if any(c.endswith("position") for c in data.channels[j])
+    ]
     clip = KeyframeClip(Path(path).stem, tracks)
-    keyed = LocalPose(translations.astype(np.float32), rotations.astype(np.float32), np.ones((data.num_frames, J, 3), dtype=np.float32))
-    return Motion(rig, clip, np.arange(J), data.names, data.parents, 1.0 / data.frame_time, name=Path(path).stem, keyed_pose=keyed)
+    keyed = LocalPose(
+        translations.astype(np.float32),
+        rotations.astype(np.float32),
+        np.ones((data.num_frames, J, 3), dtype=np.float32),
+    )
+    return Motion(
+        rig, clip, np.arange(J), data.names, data.parents, 1.0 / data.frame_time, name=Path(path).stem, keyed_pose=keyed
+    )
 
 
 def motion_from_character(character, *, animation=None, fps: float | None = None) -> Motion:
@@ -134,8 +170,16 @@ def motion_from_character(character, *, animation=None, fps: float | None = None
     if fps is None:
         fps = DEFAULT_FPS if isinstance(clip, Animation) else keyframe_rate(clip)
     skeleton = character.skeleton if isinstance(clip, Animation) else None
-    return Motion(rig, clip, rig.bone_nodes, character.joint_names, character.skeleton.parents, fps,
-                  name=getattr(clip, "name", character.name), skeleton=skeleton)
+    return Motion(
+        rig,
+        clip,
+        rig.bone_nodes,
+        character.joint_names,
+        character.skeleton.parents,
+        fps,
+        name=getattr(clip, "name", character.name),
+        skeleton=skeleton,
+    )
 
 
 def keyframe_rate(clip: KeyframeClip) -> float:
@@ -190,8 +234,12 @@ def save_bvh(path, character, animation=None, *, fps: float | None = None) -> Pa
     if np.abs(s / s0[:, None] - 1.0).max() > 1e-5:  # beyond float32 noise in a file's scale keys
         import warnings
 
-        warnings.warn(f"{path}: the clip scales joints (up to {np.abs(s / s0[:, None] - 1).max():.3g} off), which BVH cannot hold; "
-                      "the file keeps their rotations and positions of the roots", stacklevel=2)
+        warnings.warn(
+            f"{path}: the clip scales joints (up to {np.abs(s / s0[:, None] - 1).max():.3g} off), "
+            "which BVH cannot hold; "
+            "the file keeps their rotations and positions of the roots",
+            stacklevel=2,
+        )
     delta = quaternion_multiply(q, quaternion_conjugate(q0)[:, None])  # (K, L, 4) world rotation from rest
     local = delta.copy()
     has_parent = parents >= 0
@@ -199,10 +247,20 @@ def save_bvh(path, character, animation=None, *, fps: float | None = None) -> Pa
     offsets = p0 - np.where(has_parent[:, None], p0[np.maximum(parents, 0)], 0.0)
     # a joint's BVH translation is in its parent's frame, which turns by the parent's delta
     translations = p.copy()
-    translations[has_parent] = rotate_vectors(quaternion_conjugate(delta[parents[has_parent]]), p[has_parent] - p[parents[has_parent]])
+    translations[has_parent] = rotate_vectors(
+        quaternion_conjugate(delta[parents[has_parent]]), p[has_parent] - p[parents[has_parent]]
+    )
     size = max(float(np.ptp(p0, axis=0).max()), 1e-12)
     positioned = np.abs(translations - offsets[:, None]).max(axis=(1, 2)) > 1e-6 * size  # joints the clip translates
     names = [name.replace(" ", "_") for name in character.joint_names]
     frame_time = (t[-1] - t[0]) / (t.size - 1) if t.size > 1 else 1.0 / fps  # the frames span the clip exactly
-    return write_bvh(path, names, parents, offsets, local.transpose(1, 0, 2), translations.transpose(1, 0, 2), frame_time,
-                     positioned=positioned)
+    return write_bvh(
+        path,
+        names,
+        parents,
+        offsets,
+        local.transpose(1, 0, 2),
+        translations.transpose(1, 0, 2),
+        frame_time,
+        positioned=positioned,
+    )

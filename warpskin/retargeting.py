@@ -19,6 +19,7 @@ KeyframeClip over the character's rig.
     clip = ws.retarget(ws.load_motion("walk.bvh"), c)     # names matched automatically
     frames = ws.animate(c, animation=clip, method="dqs")
 """
+
 from __future__ import annotations
 
 import warnings
@@ -42,26 +43,37 @@ def retarget(motion, character, *, mapping=None, times=None, warn: bool = True) 
         clip keys the target at these times
     """
     rig = character.rig
-    target = Skeleton3(character.joint_names, character.skeleton.parents, character.rig.world_matrices(rig.rest_pose())[0][rig.bone_nodes, :3, 3])
+    target = Skeleton3(
+        character.joint_names,
+        character.skeleton.parents,
+        character.rig.world_matrices(rig.rest_pose())[0][rig.bone_nodes, :3, 3],
+    )
     src_rest = motion.rest_transforms()
     source = Skeleton3(motion.joint_names, motion.parents, src_rest[:, :3, 3])
     matched = match_joints(source, target, mapping)
     if not matched:
-        raise ValueError(f"{character.name}: no joint of the motion {motion.name!r} matches a joint of the character by name; "
-                         f"pass mapping={{target joint: source joint}} (the motion's joints: {source.names[:12]}...)")
+        raise ValueError(
+            f"{character.name}: no joint of the motion {motion.name!r} matches a joint of the character by name; "
+            f"pass mapping={{target joint: source joint}} (the motion's joints: {source.names[:12]}...)"
+        )
     if warn:
         missing_t = [target.names[k] for k in range(len(target.names)) if k not in matched]
         missing_s = [source.names[j] for j in range(len(source.names)) if j not in set(matched.values())]
         if missing_t or missing_s:
-            warnings.warn(f"retarget {motion.name!r} -> {character.name}: {len(matched)} joints matched; unmatched on the "
-                          f"character ({len(missing_t)}): {_listed(missing_t)}; unmatched in the motion ({len(missing_s)}): "
-                          f"{_listed(missing_s)}", stacklevel=2)
+            warnings.warn(
+                f"retarget {motion.name!r} -> {character.name}: {len(matched)} joints matched; unmatched on the "
+                f"character ({len(missing_t)}): {_listed(missing_t)}; unmatched in the motion ({len(missing_s)}): "
+                f"{_listed(missing_s)}",
+                stacklevel=2,
+            )
     al = align(source, target)
     t = motion.frame_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
     return _retargeted_clip(motion, character, matched, al, t, target, source)
 
 
-def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndarray, target: Skeleton3, source: Skeleton3) -> KeyframeClip:
+def _retargeted_clip(
+    motion, character, matched: dict, al: Alignment, t: np.ndarray, target: Skeleton3, source: Skeleton3
+) -> KeyframeClip:
     """The clip of :func:`retarget` (module docstring): the per-node constants on the host,
     then kernels/retarget.py's retarget_frames, one thread per frame."""
     import warp as wp
@@ -73,7 +85,9 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
     src_rig = motion.rig
     L, N = t.size, rig.num_nodes
     g = Rotation.from_matrix(al.rotation).as_quat()
-    rest_q, rest_p, rest_s = (a[:, 0] for a in src_rig.world_rotations(src_rig.rest_pose()))  # (Ns, ...) source nodes at rest
+    rest_q, rest_p, rest_s = (
+        a[:, 0] for a in src_rig.world_rotations(src_rig.rest_pose())
+    )  # (Ns, ...) source nodes at rest
     tq0, tp0, _ = (a[:, 0] for a in rig.world_rotations(rig.rest_pose()))  # (N, ...) target nodes at rest
     from_rest = quaternion_multiply(quaternion_conjugate(rest_q), quaternion_conjugate(g))
     align_q = _alignments(parents, matched, target, source, al.rotation)
@@ -94,7 +108,11 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
     # the root moves by the source's displacement, and so does any matched joint the source
     # translates relative to its parent (Fox's hip under its root), each scaled to the target
     src_pose = motion.local_pose(t, dtype=np.float32)  # straight to the kernel
-    moves, move_sources, move_parents = np.zeros(N, dtype=np.int32), np.zeros(N, dtype=np.int32), np.zeros(N, dtype=np.int32)
+    moves, move_sources, move_parents = (
+        np.zeros(N, dtype=np.int32),
+        np.zeros(N, dtype=np.int32),
+        np.zeros(N, dtype=np.int32),
+    )
     move_offsets, rest_positions, src_rest_positions = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
     root_bone = _root_bone(parents, matched, roles(target))
     root = rig.bone_nodes[root_bone]
@@ -108,7 +126,9 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
             pnode = node_of[motion.parents[s]]
             k = rig.bone_nodes[b]
             moves[k], move_sources[k], move_parents[k] = kr.EXTRA_DISPLACEMENT, node, pnode
-            move_offsets[k] = rotate_vectors(quaternion_conjugate(rest_q[pnode]), rest_p[node] - rest_p[pnode]) / rest_s[pnode]
+            move_offsets[k] = (
+                rotate_vectors(quaternion_conjugate(rest_q[pnode]), rest_p[node] - rest_p[pnode]) / rest_s[pnode]
+            )
 
     device = dev.get_device("cpu")  # initializes Warp quietly
     Ns = src_rig.num_nodes
@@ -118,26 +138,66 @@ def _retargeted_clip(motion, character, matched: dict, al: Alignment, t: np.ndar
 
     rest_local_q = rig.rest_rotations / np.linalg.norm(rig.rest_rotations, axis=-1, keepdims=True)
     out_q, out_t = wp.empty((L, N), dtype=wp.quat, device=device), wp.empty((L, N), dtype=wp.vec3, device=device)
+
     def wrap(a, dtype):  # the sampled pose is float32 and finite (its tracks were checked on load): no copy
         return wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=dtype, device=device, copy=False)
 
-    inputs = [wrap(src_pose.rotations, wp.quat), wrap(src_pose.translations, wp.vec3), wrap(src_pose.scales.mean(axis=-1), wp.float32), arr(src_rig.parents, wp.int32), arr(src_rig.order, wp.int32),
-              wp.quat(*g.astype(np.float32)), arr(from_rest, wp.quat), arr(rig.parents, wp.int32), arr(rig.order, wp.int32),
-              arr(modes, wp.int32), arr(sources, wp.int32), arr(upper, wp.int32), arr(fractions, wp.float32), arr(fixed, wp.quat),
-              arr(rest_local_q, wp.quat), arr(rig.rest_translations, wp.vec3), arr(rig.rest_scales.mean(axis=-1), wp.float32),
-              arr(moves, wp.int32), arr(move_sources, wp.int32), arr(move_parents, wp.int32), arr(move_offsets, wp.vec3),
-              arr(rest_positions, wp.vec3), arr(src_rest_positions, wp.vec3), float(al.root_scale)]
-    scratch = [wp.empty((L, Ns), dtype=wp.quat, device=device), wp.empty((L, Ns), dtype=wp.vec3, device=device),
-               wp.empty((L, Ns), dtype=float, device=device), wp.empty((L, N), dtype=wp.quat, device=device),
-               wp.empty((L, N), dtype=wp.vec3, device=device), wp.empty((L, N), dtype=float, device=device)]
+    inputs = [
+        wrap(src_pose.rotations, wp.quat),
+        wrap(src_pose.translations, wp.vec3),
+        wrap(src_pose.scales.mean(axis=-1), wp.float32),
+        arr(src_rig.parents, wp.int32),
+        arr(src_rig.order, wp.int32),
+        wp.quat(*g.astype(np.float32)),
+        arr(from_rest, wp.quat),
+        arr(rig.parents, wp.int32),
+        arr(rig.order, wp.int32),
+        arr(modes, wp.int32),
+        arr(sources, wp.int32),
+        arr(upper, wp.int32),
+        arr(fractions, wp.float32),
+        arr(fixed, wp.quat),
+        arr(rest_local_q, wp.quat),
+        arr(rig.rest_translations, wp.vec3),
+        arr(rig.rest_scales.mean(axis=-1), wp.float32),
+        arr(moves, wp.int32),
+        arr(move_sources, wp.int32),
+        arr(move_parents, wp.int32),
+        arr(move_offsets, wp.vec3),
+        arr(rest_positions, wp.vec3),
+        arr(src_rest_positions, wp.vec3),
+        float(al.root_scale),
+    ]
+    scratch = [
+        wp.empty((L, Ns), dtype=wp.quat, device=device),
+        wp.empty((L, Ns), dtype=wp.vec3, device=device),
+        wp.empty((L, Ns), dtype=float, device=device),
+        wp.empty((L, N), dtype=wp.quat, device=device),
+        wp.empty((L, N), dtype=wp.vec3, device=device),
+        wp.empty((L, N), dtype=float, device=device),
+    ]
     dev.launch(kr.retarget_frames, L, inputs + scratch, [out_q, out_t], device=device, min_items=64)
-    rotations, translations = out_q.numpy(), out_t.numpy()  # (L, N, 4), (L, N, 3) float32, the clip's keys as the kernel wrote them
+    rotations, translations = (
+        out_q.numpy(),
+        out_t.numpy(),
+    )  # (L, N, 4), (L, N, 3) float32, the clip's keys as the kernel wrote them
     tracks = []
     for k in range(N):
         turns, shifts = modes[k] != kr.KEEP_REST, moves[k] != kr.REST_OFFSET
-        tracks.append(Track("rotation", t if turns else t[:1], rotations[:, k] if turns else rest_local_q[k][None], "LINEAR", node=k))
-        tracks.append(Track("translation", t if shifts else t[:1], translations[:, k] if shifts else rig.rest_translations[k][None],
-                            "LINEAR", node=k))
+        tracks.append(
+            Track(
+                "rotation", t if turns else t[:1], rotations[:, k] if turns else rest_local_q[k][None], "LINEAR", node=k
+            )
+        )
+        tracks.append(
+            Track(
+                "translation",
+                t if shifts else t[:1],
+                translations[:, k] if shifts else rig.rest_translations[k][None],
+                "LINEAR",
+                node=k,
+            )
+        )
         tracks.append(Track("scale", t[:1], rig.rest_scales[k][None], "LINEAR", node=k))
     return KeyframeClip(f"{motion.name} on {character.name}", tracks)
 
@@ -153,8 +213,13 @@ def _translated_nodes(motion, tolerance: float) -> set:
     by more than ``tolerance`` (read from its tracks, without sampling)."""
     rest = motion.rig.rest_translations
     if isinstance(motion.clip, KeyframeClip):
-        return {tr.node for tr in motion.clip.tracks if tr.path == "translation" and tr.node >= 0
-                and np.abs(tr.values.reshape(-1, tr.values.shape[-1])[..., :3] - rest[tr.node]).max() > tolerance}
+        return {
+            tr.node
+            for tr in motion.clip.tracks
+            if tr.path == "translation"
+            and tr.node >= 0
+            and np.abs(tr.values.reshape(-1, tr.values.shape[-1])[..., :3] - rest[tr.node]).max() > tolerance
+        }
     return set(np.flatnonzero(motion.rig.parents < 0).tolist())  # a course animation moves its roots only
 
 
@@ -173,7 +238,11 @@ def _alignments(parents, matched: dict, target: Skeleton3, source: Skeleton3, G:
             if ok.sum() == 1:  # the shortest arc, as a quaternion directly: (a x b, 1 + a.b), normalized
                 a, c = d_t[ok][0], d_s[ok][0]
                 q = np.append(np.cross(a, c), 1.0 + a @ c)
-                align_q[b] = q / np.linalg.norm(q) if np.linalg.norm(q) > 1e-9 else Rotation.from_matrix(best_rotation(d_t[ok], d_s[ok])).as_quat()
+                align_q[b] = (
+                    q / np.linalg.norm(q)
+                    if np.linalg.norm(q) > 1e-9
+                    else Rotation.from_matrix(best_rotation(d_t[ok], d_s[ok])).as_quat()
+                )
             elif ok.any():
                 align_q[b] = Rotation.from_matrix(best_rotation(d_t[ok], d_s[ok])).as_quat()
     for b in _parents_first(parents):
@@ -233,5 +302,3 @@ def _root_bone(parents, matched: dict, target_roles: dict) -> int:
             d, a = d + 1, parents[a]
         depth[b] = d
     return min(matched, key=lambda b: (depth[b], b))
-
-
