@@ -46,7 +46,8 @@ class Character:
     primitives : list of warpskin.gltf.Primitive (glTF), where each vertex came from
     morph_targets : (M, n, 3) float64 position deltas, M >= 0
     morph_default_weights : (M,) float64
-    cache : what is computed once per character and reused (its default weights)
+    cache : what is computed once per character and reused (its default weights, the
+        Skinners and factorizations ws.animate builds for it)
     """
 
     mesh: Mesh
@@ -222,6 +223,8 @@ def load_character(folder, *, duration: float | None = None, fps: float = DEFAUL
         deviation = max(deviation, ex_dev)
         examples.append(Example(ex_mesh, ex_q, name=obj.stem))
     texture = next((folder / t for t in ("texture.png", "texture.jpg") if (folder / t).is_file()), None)
+    _read_only(mesh.vertices)
+    _read_only(mesh.faces)
     return Character(mesh, skeleton, handles, animation, examples, name=folder.name, quaternion_deviation=deviation, texture=texture)
 
 
@@ -234,6 +237,8 @@ def load_gltf_character(path, *, allow_outside: bool = False) -> Character:
 
     path = Path(path)
     g = read_gltf(path, allow_outside=allow_outside)
+    _read_only(g.mesh.vertices)
+    _read_only(g.mesh.faces)
     heads = g.rig.bind_positions
     B = heads.shape[0]
     tails = heads.copy()
@@ -251,8 +256,15 @@ def load_gltf_character(path, *, allow_outside: bool = False) -> Character:
         tails[b] = heads[b] + length * axis
     skeleton = Skeleton(heads, tails, g.bone_parents, source=str(path))
     return Character(g.mesh, skeleton, np.full(g.mesh.num_vertices, -1, dtype=np.int64), None, name=path.stem,
-                     rig=g.rig, animations=dict(g.clips), weights=g.weights, primitives=g.primitives,
+                     rig=g.rig, animations=dict(g.clips), weights=_read_only(g.weights), primitives=g.primitives,
                      morph_targets=g.morph_targets, morph_default_weights=g.morph_default_weights)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """The array, no longer writable: what a Character owns is replaced, not edited in place
+    (the Skinners kept for it know it by identity)."""
+    array.setflags(write=False)
+    return array
 
 
 def _example_number(path: Path) -> int:

@@ -188,10 +188,52 @@ def _prepare(character, method, animation, times, fps, duration, weights, max_in
     t = frame_times(clip, fps=fps, duration=duration) if times is None else _checked_times(times)
     own = weights is None
     W = default_weights(character) if own else np.asarray(weights, dtype=np.float64)
-    if max_influences is None:
-        max_influences = influence_count(W) if (own and character.weights is not None) else 4
-    skinner = Skinner(character.mesh, W, skeleton=character.skeleton, max_influences=max_influences, device=device)
-    return skinner, clip, t
+    if max_influences is None and own and character.weights is not None:
+        key = ("influences", id(W))  # the file's weights are read-only: counted once
+        if key not in character.cache:
+            character.cache[key] = influence_count(W)
+        max_influences = character.cache[key]
+    elif max_influences is None:
+        max_influences = 4
+    return cached_skinner(character, W, max_influences, device), clip, t
+
+
+#: Skinners a Character keeps for repeated calls (per device, weights and influences), most recent first.
+SKINNERS_KEPT = 4
+
+
+def cached_skinner(character, weights, max_influences: int, device=None) -> Skinner:
+    """The Skinner of ``character`` with ``weights`` (n, K), built once and kept in
+    ``character.cache`` with what it builds later (per-face factorizations): a second
+    animate on the same character, device and weights does no setup. Weights are known
+    by identity when read-only (the character's own), else by content; the mesh likewise."""
+    import hashlib
+    from collections import OrderedDict
+
+    from . import device as dev
+
+    W = np.asarray(weights)
+    mesh = character.mesh
+
+    def digest(*arrays):
+        h = hashlib.blake2b(digest_size=16)
+        for a in arrays:
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()
+
+    weights_key = ("id", id(W)) if not W.flags.writeable else ("bytes", W.shape, digest(W))
+    fixed = not (mesh.vertices.flags.writeable or mesh.faces.flags.writeable)
+    mesh_key = (id(mesh), id(mesh.vertices), id(mesh.faces)) if fixed else (id(mesh), digest(mesh.vertices, mesh.faces))
+    key = (str(dev.get_device(device)), int(max_influences), mesh_key, weights_key)
+    kept = character.cache.setdefault("skinners", OrderedDict())
+    if key in kept:
+        kept.move_to_end(key)
+        return kept[key][0]
+    skinner = Skinner(mesh, W, skeleton=character.skeleton, max_influences=max_influences, device=device)
+    kept[key] = (skinner, W)  # W kept alive, so that its id names it while the entry lives
+    while len(kept) > SKINNERS_KEPT:
+        kept.popitem(last=False)
+    return skinner
 
 
 def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None, dtype=np.float64) -> np.ndarray:

@@ -1,0 +1,70 @@
+"""Repeated calls on one character reuse what the first built: its Skinner (and the
+per-face factorization inside it) is kept per device, weights and influences, and the
+frames stay those of a Skinner built afresh."""
+import numpy as np
+import pytest
+
+from conftest import SHARED_DATA
+import warpskin as ws
+from warpskin import playback, stitching
+
+
+@pytest.fixture
+def counts(monkeypatch):
+    built = {"skinners": 0, "stitchers": 0}
+    skinner_init, stitcher_init = ws.Skinner.__init__, stitching.PoissonStitcher.__init__
+
+    def count_skinner(self, *args, **kwargs):
+        built["skinners"] += 1
+        skinner_init(self, *args, **kwargs)
+
+    def count_stitcher(self, *args, **kwargs):
+        built["stitchers"] += 1
+        stitcher_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(ws.Skinner, "__init__", count_skinner)
+    monkeypatch.setattr(stitching.PoissonStitcher, "__init__", count_stitcher)
+    return built
+
+
+def test_a_second_call_builds_nothing(counts, device):
+    c = ws.demo_character()
+    first = {m: ws.animate(c, method=m, times=[0.0, 0.4], device=device) for m in ("lbs", "dqs", "face")}
+    built = dict(counts)
+    assert built["skinners"] == 1 and built["stitchers"] >= 1
+    for m in ("lbs", "dqs", "face"):
+        np.testing.assert_array_equal(ws.animate(c, method=m, times=[0.0, 0.4], device=device), first[m])
+    assert counts == built  # no Skinner, no factorization the second time
+    fresh = ws.Skinner(c.mesh, playback.default_weights(c), skeleton=c.skeleton, device=device)
+    pose = playback.bone_pose(c, c.clip(), [0.0, 0.4], device=device)
+    np.testing.assert_allclose(fresh.faces(pose), first["face"], atol=1e-6 * c.mesh.size)
+
+
+def test_other_weights_get_their_own_skinner(counts, rng):
+    c = ws.demo_character()
+    W = playback.default_weights(c)
+    ws.animate(c, times=[0.2], device="cpu")
+    same = np.array(W)  # a writable copy of the same numbers: known by content
+    ws.animate(c, times=[0.2], weights=same, device="cpu")
+    assert counts["skinners"] == 2  # the character's own (by identity) and the copy (by content)
+    ws.animate(c, times=[0.2], weights=same.copy(), device="cpu")
+    assert counts["skinners"] == 2
+    other = rng.dirichlet(np.ones(c.skeleton.num_bones), c.mesh.num_vertices)
+    a = ws.animate(c, times=[0.2], weights=other, device="cpu")
+    assert counts["skinners"] == 3
+    other[:, :] = rng.dirichlet(np.ones(c.skeleton.num_bones), c.mesh.num_vertices)  # edited in place: new content
+    b = ws.animate(c, times=[0.2], weights=other, device="cpu")
+    assert counts["skinners"] == 4 and not np.allclose(a, b)
+    for _ in range(playback.SKINNERS_KEPT + 2):  # a bounded number kept
+        ws.animate(c, times=[0.2], weights=rng.dirichlet(np.ones(c.skeleton.num_bones), c.mesh.num_vertices), device="cpu")
+    assert len(c.cache["skinners"]) == playback.SKINNERS_KEPT
+
+
+def test_loaded_characters_own_read_only_arrays():
+    path = SHARED_DATA / "gltf" / "Fox.glb"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    c = ws.load_character(path)
+    for a in (c.weights, c.mesh.vertices, c.mesh.faces):
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = a[0]
