@@ -220,7 +220,11 @@ def test_shared_files_rest_at_identity(name, device):
     path = SHARED_DATA / "gltf" / name
     if not path.is_file():
         pytest.skip(f"{path} is absent")
-    c = ws.load_character(path)
+    assert_rest_at_identity(ws.load_character(path), device)
+
+
+def assert_rest_at_identity(c, device):
+    """Every bone's skinning matrix at the rig's rest pose leaves the rest mesh where it is."""
     T = c.rig.skinning_transforms(c.rig.rest_pose(), device=device).numpy()[0]
     posed = np.einsum("kij,nj->kni", T[:, :, :3], c.mesh.vertices) + T[:, None, :, 3]
     assert np.abs(posed - c.mesh.vertices[None]).max() / c.mesh.size < 1e-6
@@ -260,7 +264,4 @@ def test_auto_weights_and_fits_on_the_variants(tmp_path, rng):
 def test_course_characters_rest_at_identity(name, device):
     from conftest import load_shared
 
-    c = load_shared(name)
-    T = c.rig.skinning_transforms(c.rig.rest_pose(), device=device).numpy()[0]
-    posed = np.einsum("kij,nj->kni", T[:, :, :3], c.mesh.vertices) + T[:, None, :, 3]
-    assert np.abs(posed - c.mesh.vertices[None]).max() / c.mesh.size < 1e-6
+    assert_rest_at_identity(load_shared(name), device)

@@ -55,24 +55,23 @@ def check_output(path, suffixes) -> Path:
     return out
 
 
-def _positive_fps(text: str) -> float:
+def _finite_number(text: str, fits, expected: str) -> float:
+    """An option's number: finite and ``fits(value)``, else argparse's one-line error."""
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not (np.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number of frames per second, found {text!r}")
+    if not (np.isfinite(value) and fits(value)):
+        raise argparse.ArgumentTypeError(f"expected {expected}, found {text!r}")
     return value
+
+
+def _positive_fps(text: str) -> float:
+    return _finite_number(text, lambda v: v > 0, "a positive number of frames per second")
 
 
 def _duration(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (np.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a duration in seconds, 0 or more, found {text!r}")
-    return value
+    return _finite_number(text, lambda v: v >= 0, "a duration in seconds, 0 or more")
 
 
 def _one_line_warnings():
