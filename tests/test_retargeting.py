@@ -205,9 +205,10 @@ def test_mocap_onto_a_rig_of_other_naming_proportions_and_rest_pose(bvh, rng):
     m = ws.load_motion(shared("bvh", bvh))
     c = a_posed_rig(rng)
     clip = quiet(ws.retarget, m, c)
-    # the A-pose rest is no obstacle: the rig's rest pose is still the identity on its joints
+    # the A-pose rest is no obstacle: the rig's rest pose is still the identity on its joints (to float32
+    # rounding: FK through five levels of random rolls)
     T = c.rig.skinning_transforms(c.rig.rest_pose(), device="cpu").numpy()[0]
-    np.testing.assert_allclose(T[:, :, :3], np.broadcast_to(np.eye(3), (c.skeleton.num_bones, 3, 3)), atol=1e-6)
+    np.testing.assert_allclose(T[:, :, :3], np.broadcast_to(np.eye(3), (c.skeleton.num_bones, 3, 3)), atol=1e-5)
     check_transfer(m, c, clip)
 
 

@@ -145,7 +145,8 @@ def _retargeted_clip(
     inputs = [
         wrap(src_pose.rotations, wp.quat),
         wrap(src_pose.translations, wp.vec3),
-        wrap(src_pose.scales.mean(axis=-1), wp.float32),
+        # a BVH file's keyed pose has no scale
+        wrap(np.ones((L, Ns)) if src_pose is motion.keyed_pose else src_pose.scales.mean(axis=-1), wp.float32),
         arr(src_rig.parents, wp.int32),
         arr(src_rig.order, wp.int32),
         wp.quat(*g.astype(np.float32)),
@@ -177,23 +178,22 @@ def _retargeted_clip(
         wp.empty((L, N), dtype=float, device=device),
     ]
     dev.launch(kr.retarget_frames, L, inputs + scratch, [out_q, out_t], device=device, min_items=64)
-    rotations, translations = (
-        out_q.numpy(),
-        out_t.numpy(),
-    )  # (L, N, 4), (L, N, 3) float32, the clip's keys as the kernel wrote them
+    # (N, L, 4), (N, L, 3) float32: the kernel's keys, each node's contiguous for its track
+    rotations = np.ascontiguousarray(out_q.numpy().transpose(1, 0, 2))
+    translations = np.ascontiguousarray(out_t.numpy().transpose(1, 0, 2))
     tracks = []
     for k in range(N):
         turns, shifts = modes[k] != kr.KEEP_REST, moves[k] != kr.REST_OFFSET
         tracks.append(
             Track(
-                "rotation", t if turns else t[:1], rotations[:, k] if turns else rest_local_q[k][None], "LINEAR", node=k
+                "rotation", t if turns else t[:1], rotations[k] if turns else rest_local_q[k][None], "LINEAR", node=k
             )
         )
         tracks.append(
             Track(
                 "translation",
                 t if shifts else t[:1],
-                translations[:, k] if shifts else rig.rest_translations[k][None],
+                translations[k] if shifts else rig.rest_translations[k][None],
                 "LINEAR",
                 node=k,
             )
@@ -227,24 +227,24 @@ def _alignments(parents, matched: dict, target: Skeleton3, source: Skeleton3, G:
     """bone -> (4,) xyzw A: the rotation turning its rest direction(s) to its matched children
     onto the source's (in the target's axes); a leaf takes its nearest matched ancestor's."""
     children = _matched_children(parents, matched)
-    align_q = {}
-    for b, s in matched.items():
-        kids = children.get(b, [])
-        align_q[b] = None
-        if kids:
-            d_t = unit_vectors(np.stack([target.positions[c] - target.positions[b] for c in kids]))
-            d_s = unit_vectors(np.stack([(source.positions[matched[c]] - source.positions[s]) @ G.T for c in kids]))
-            ok = (np.linalg.norm(d_t, axis=1) > 0) & (np.linalg.norm(d_s, axis=1) > 0)
-            if ok.sum() == 1:  # the shortest arc, as a quaternion directly: (a x b, 1 + a.b), normalized
-                a, c = d_t[ok][0], d_s[ok][0]
-                q = np.append(np.cross(a, c), 1.0 + a @ c)
-                align_q[b] = (
-                    q / np.linalg.norm(q)
-                    if np.linalg.norm(q) > 1e-9
-                    else Rotation.from_matrix(best_rotation(d_t[ok], d_s[ok])).as_quat()
-                )
-            elif ok.any():
-                align_q[b] = Rotation.from_matrix(best_rotation(d_t[ok], d_s[ok])).as_quat()
+    pairs = [(b, c) for b in matched for c in children.get(b, [])]
+    align_q = {b: None for b in matched}
+    if pairs:  # every (bone, child) direction at once, then each bone's own
+        bones = np.array([b for b, _ in pairs])
+        kids = np.array([c for _, c in pairs])
+        d_t = unit_vectors(target.positions[kids] - target.positions[bones])
+        src = np.array([matched[b] for b in bones]), np.array([matched[c] for c in kids])
+        d_s = unit_vectors((source.positions[src[1]] - source.positions[src[0]]) @ G.T)
+        ok = (np.abs(d_t).sum(axis=1) > 0) & (np.abs(d_s).sum(axis=1) > 0)
+        # one child: the shortest arc as a quaternion directly, (a x b, 1 + a.b) normalized
+        arcs = np.concatenate([np.cross(d_t, d_s), 1.0 + np.sum(d_t * d_s, axis=1, keepdims=True)], axis=1)
+        lengths = np.linalg.norm(arcs, axis=1)
+        for b in matched:
+            rows = np.flatnonzero((bones == b) & ok)
+            if rows.size == 1 and lengths[rows[0]] > 1e-9:
+                align_q[b] = arcs[rows[0]] / lengths[rows[0]]
+            elif rows.size:
+                align_q[b] = Rotation.from_matrix(best_rotation(d_t[rows], d_s[rows])).as_quat()
     for b in _parents_first(parents):
         if b in align_q and align_q[b] is None:
             p = parents[b]
