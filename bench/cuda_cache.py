@@ -1,6 +1,6 @@
 """Prebuild Warp's CUDA kernel cache on a machine without a GPU, for a GPU run elsewhere.
 
-The device machine runs warp-lang 1.5.1 (../shared/tools/device-bundle), which compiles
+The device machine runs warp-lang 1.5.1 (its bundle of packages carries no newer one), which compiles
 every module with NVRTC on first use, and 1.5.1 has no ``wp.compile_aot_module``. This
 runs a workload (a bench script, or pytest) on the CPU with that Warp and, each time a
 module loads, also compiles its CUDA code into the same cache folder: an sm_90 cubin

@@ -1,4 +1,4 @@
-"""Context-aware deformation kernels (Weber et al. 2007; ../shared/MATH.md, section 7).
+"""Context-aware deformation kernels (Weber et al. 2007; docs/math.md, section 7).
 
 Per vertex: unpose each example through the inverse of its LBS transform, and
 deform with the pose-space blend of the displacements (Eq. 7). Per face: blend

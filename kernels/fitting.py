@@ -5,7 +5,7 @@ Warp differentiates (wp.Tape), the Gauss-Newton matrix of LBS and DQS in closed 
 
 The fit's unknowns per frame are a world-frame rotation increment w_j (3) per bone
 and the root translation tau (3). The increment rotates bone j's subtree about its
-posed head c_j: G_j <- exp(w_j) G_p L_j (../shared/MATH.md, section 2, with the
+posed head c_j: G_j <- exp(w_j) G_p L_j (docs/math.md, section 2, with the
 increment applied first). At w = 0 a point p = R_b v + t_b of a descendant b of j
 moves by w_j x (p - c_j), so the LBS Jacobian of vertex i has the 3x3 blocks
 

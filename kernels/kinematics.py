@@ -71,8 +71,8 @@ def compose_skinning_matrices(
     skin_offset: wp.array2d(dtype=wp.vec3),  # out (L, B)
 ):
     """One thread per frame walks the nodes parents-first: world_k = world_p(k) local_k,
-    then skin_b = world_(node b) IBM_b as a 3x4 affine map (../shared/GUIDE.md,
-    "Rigs from other tools"); course skeletons and glTF rigs alike. world_* are
+    then skin_b = world_(node b) IBM_b as a 3x4 affine map (docs/design.md,
+    "One skeleton model"); course skeletons and glTF rigs alike. world_* are
     outputs too, written before the skinning matrices that read them."""
     frame = wp.tid() + start
     for j in range(order.shape[0]):

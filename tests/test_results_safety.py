@@ -288,8 +288,8 @@ print((marks[1] - marks[0]) / (chunk * n * 12))
 @pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the process's size from /proc")
 def test_streaming_save_usd_holds_a_bounded_window(tmp_path):
     """3,200 frames in 200 chunks: after the first 40 the process grows by a few chunks at
-    most, the allocator's slack (it grew by a chunk per chunk, 190 over these 160, when the
-    stage kept every sample in memory)."""
+    most, the allocator's slack (it grew by about a chunk per chunk when the stage kept every
+    sample in memory)."""
     pytest.importorskip("pxr")
     r = subprocess.run(
         [sys.executable, "-c", USD_STREAM, str(tmp_path / "s.usdc")], capture_output=True, text=True, timeout=300

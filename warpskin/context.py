@@ -1,5 +1,5 @@
 """Context-aware deformation from example poses (Weber, Sorkine, Lipman,
-Gotsman 2007; ../shared/MATH.md, section 7), per vertex and per face.
+Gotsman 2007; docs/math.md, section 7), per vertex and per face.
 
 Examples S_j (meshes with the rest triangulation) come with their poses P_j
 (relative bone rotations, like one frame of an animation). They sit where the

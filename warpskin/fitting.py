@@ -61,7 +61,7 @@ class PoseFit:
     """What :func:`fit_pose` found, for one target (shapes without L) or L targets.
 
     rotations : (L, K, 4) float64 unit xyzw, each bone relative to its parent about its
-        own head (the .dmat pose convention of ../shared/MATH.md, section 2)
+        own head (the .dmat pose convention of docs/math.md, section 2)
     root_position : (L, 3) float64 where the first root's head lands ("root_head"
         root motion: ``forward_kinematics(skeleton, rotations, root_position,
         root_motion="root_head")`` reproduces the pose)

@@ -15,11 +15,11 @@ ROOT_MOTIONS = ("auto", "root_head", "offset", "relative", "none")
 def root_offsets(skeleton: Skeleton, root_positions, num_frames: int, root_motion: str = "auto") -> np.ndarray:
     """(L, 3) float64 translation added to every root bone, per frame.
 
-    root_motion (../shared/MATH.md, section 2; rho = the first root bone):
+    root_motion (docs/math.md, section 2; rho = the first root bone):
       "root_head": rho's head lands on root_positions[l] (r_l - h_rho);
       "offset": add r_l;  "relative": add r_l - r_0;  "none": add nothing;
       "auto" (default): "none" when root_positions is None or all zero, else
-      "root_head" -- what real exported characters mean (../shared/GUIDE.md).
+      "root_head" -- what real exported characters mean (docs/design.md, "Data formats").
     """
     if root_motion not in ROOT_MOTIONS:
         raise ValueError(f"root_motion must be one of {ROOT_MOTIONS}, found {root_motion!r}")

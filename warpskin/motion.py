@@ -100,13 +100,7 @@ class Motion:
     def joint_positions(self, times=None) -> np.ndarray:
         """(L, J, 3) float64 world joint positions at ``times`` (None: frame_times())."""
         t = self.frame_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
-        pose = self.local_pose(t)
-        if (
-            np.ptp(pose.scales, axis=-1).max(initial=0.0) <= 1e-12
-        ):  # uniform scales: FK in quaternions is exact, and faster
-            return self.rig.world_rotations(pose)[1][self.joints].transpose(1, 0, 2)
-        return self.rig.world_matrices(pose)[:, self.joints][..., :3, 3]
-
+        return node_positions(self.rig, self.local_pose(t), self.joints)
 
 def load_motion(path, *, animation=None, fps: float | None = None) -> Motion:
     """A Motion from a .bvh file, or from one animation (a name or index; None: the
@@ -199,8 +193,16 @@ def joint_positions(character, *, animation=None, times=None, fps: float = DEFAU
     t = frame_times(clip, fps=fps) if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
     from .playback import clip_local_pose
 
-    world = character.rig.world_matrices(clip_local_pose(character.rig, character.skeleton, clip, t))
-    return world[:, character.rig.bone_nodes][..., :3, 3]
+    pose = clip_local_pose(character.rig, character.skeleton, clip, t)
+    return node_positions(character.rig, pose, character.rig.bone_nodes)
+
+
+def node_positions(rig: Rig, pose: LocalPose, nodes) -> np.ndarray:
+    """(L, len(nodes), 3) float64 world positions of rig nodes in a pose: FK in quaternions
+    where every node scales uniformly (exact there, and faster), else in 4x4 matrices."""
+    if np.ptp(pose.scales, axis=-1).max(initial=0.0) <= 1e-12:
+        return rig.world_rotations(pose)[1][nodes].transpose(1, 0, 2)
+    return rig.world_matrices(pose)[:, nodes][..., :3, 3]
 
 
 def save_bvh(path, character, animation=None, *, fps: float | None = None) -> Path:

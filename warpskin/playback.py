@@ -11,7 +11,7 @@ import numpy as np
 
 from .animation import DEFAULT_FPS, Animation
 from .kinematics import root_offsets
-from .memory import TooLarge, check_bytes_fit, check_frames_fit
+from .memory import TooLarge, check_frames_fit
 from .skinning import BonePose, NonFiniteError, Skinner
 
 METHODS = ("lbs", "dqs", "face")
@@ -27,8 +27,7 @@ def frame_times(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None
     own length), as round(duration * fps) + 1 frames; a stretched clip is sampled
     at the matching times of its own clock.
     """
-    frames = frame_count(clip, fps=fps, duration=duration)
-    check_bytes_fit(frames * 8.0, f"{frames} frame times")
+    frames = frame_count(clip, fps=fps, duration=duration)  # at most MAX_FRAMES: their times always fit
     start, end = _time_range(clip)
     return np.linspace(start, end, frames) if frames > 1 else np.array([start])
 

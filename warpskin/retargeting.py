@@ -46,7 +46,7 @@ def retarget(motion, character, *, mapping=None, times=None, warn: bool = True) 
     target = Skeleton3(
         character.joint_names,
         character.skeleton.parents,
-        character.rig.world_matrices(rig.rest_pose())[0][rig.bone_nodes, :3, 3],
+        rig.bind_positions,  # the rest pose is the bind pose
     )
     src_rest = motion.rest_transforms()
     source = Skeleton3(motion.joint_names, motion.parents, src_rest[:, :3, 3])

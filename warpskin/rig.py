@@ -1,5 +1,5 @@
 """Rigs: one joint-hierarchy model for course skeletons and glTF skins
-(../shared/GUIDE.md, "Rigs from other tools").
+(docs/design.md, "One skeleton model").
 
 N nodes form a forest; each has a local transform x -> T + R (S * x) (translation,
 rotation, per-axis scale), at rest and per frame. B skinning bones each name the

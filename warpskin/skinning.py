@@ -1,5 +1,5 @@
 """Skinning: linear blend (LBS), dual quaternion (DQS), and per-face rotation
-blending with Poisson stitching (../shared/MATH.md, sections 4-6).
+blending with Poisson stitching (docs/math.md, sections 4-6).
 
 A :class:`Skinner` uploads the mesh and pruned weights to its device once and
 skins many frames per launch. Inputs are the global bone transforms from

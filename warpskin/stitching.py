@@ -1,5 +1,5 @@
 """Poisson stitching: vertex positions whose per-face gradients best match the
-rest gradients rotated per face (../shared/MATH.md, section 6).
+rest gradients rotated per face (docs/math.md, section 6).
 
 minimize sum_f A_f || G_f V - G_f V0 R_f^T ||^2 with Dirichlet rows, i.e.
 K V = G^T A T with K = G^T A G = -L (the cotangent Laplacian). K restricted to

@@ -1,7 +1,7 @@
 """Harmonic and biharmonic skinning weights, face weights, pruning, persistence.
 
 For each bone k: L w_k = 0 on free vertices, w_k = 1 on handle H_k and 0 on the
-other handles (../shared/MATH.md, section 3). The constrained set is the same
+other handles (docs/math.md, section 3). The constrained set is the same
 for every bone, so one sparse factorization serves all K right-hand sides.
 """
 from __future__ import annotations
