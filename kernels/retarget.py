@@ -21,11 +21,11 @@ def retarget_frames(
     src_translations: wp.array2d(dtype=wp.vec3),  # (L, Ns) ... translations ...
     src_scales: wp.array2d(dtype=float),  # (L, Ns) ... and uniform scales
     src_parents: wp.array(dtype=wp.int32),  # (Ns,) parent node, -1 for roots
-    src_order: wp.array(dtype=wp.int32),  # (Ns,) parents first
+    src_order: wp.array(dtype=wp.int32),  # (ns,) parents first: the source nodes the target reads, and their ancestors
     to_target: wp.quat,  # g: the source's axes onto the target's
     from_rest: wp.array(dtype=wp.quat),  # (Ns,) q_s0^-1 g^-1 per source node
     tgt_parents: wp.array(dtype=wp.int32),  # (Nt,)
-    tgt_order: wp.array(dtype=wp.int32),  # (Nt,) parents first
+    tgt_order: wp.array(dtype=wp.int32),  # (nt,) parents first: the nodes that move, and their ancestors
     modes: wp.array(dtype=wp.int32),  # (Nt,) KEEP_REST, FROM_SOURCE or BETWEEN
     sources: wp.array(dtype=wp.int32),  # (Nt,) FROM_SOURCE: the source node; BETWEEN: the lower end's
     upper_sources: wp.array(dtype=wp.int32),  # (Nt,) BETWEEN: the upper end's source node
@@ -48,11 +48,12 @@ def retarget_frames(
     tgt_world_p: wp.array2d(dtype=wp.vec3),  # scratch (L, Nt)
     tgt_world_s: wp.array2d(dtype=float),  # scratch (L, Nt)
     start: int,
-    rotations: wp.array2d(dtype=wp.quat),  # out (L, Nt) target local rotations
-    translations: wp.array2d(dtype=wp.vec3),  # out (L, Nt) target local translations
+    rotations: wp.array2d(dtype=wp.quat),  # out (Nt, L) target local rotations, node-major: each a track's keys
+    translations: wp.array2d(dtype=wp.vec3),  # out (Nt, L) target local translations
 ):
     """One thread per frame: the source's FK, then the target's nodes parents-first, each
-    rotated as warpskin.retargeting's docstring says and placed from its parent."""
+    rotated as warpskin.retargeting's docstring says and placed from its parent. Nodes
+    left out of the orders are neither read nor written."""
     frame = wp.tid() + start
     for i in range(src_order.shape[0]):
         k = src_order[i]
@@ -111,8 +112,8 @@ def retarget_frames(
                 )
                 wanted = pp + sp * rotate_point(qp, t) + root_scale * rotate_point(g, src_world_p[frame, sk] - carried)
             t = rotate_point(conjugate(qp), wanted - pp) / sp
-        rotations[frame, k] = local
-        translations[frame, k] = t
+        rotations[k, frame] = local
+        translations[k, frame] = t
         tgt_world_q[frame, k] = world
         tgt_world_p[frame, k] = pp + sp * rotate_point(qp, t)
         tgt_world_s[frame, k] = sp * rest_scales[k]

@@ -41,7 +41,7 @@ class Track:
             values = np.asarray(self.values)
             values = values if values.dtype in (np.float32, np.float64) else values.astype(np.float64)
             keys = values[:, 1] if self.interpolation == "CUBICSPLINE" else values
-            lengths = np.sqrt(np.einsum("...i,...i->...", keys, keys))
+            lengths = np.sqrt(np.square(keys) @ np.ones(keys.shape[-1], keys.dtype))  # faster than einsum on float32
             if keys.size and np.abs(lengths - 1.0).max() > 1e-6:  # float32 keys stay as they are
                 values = values.copy()
                 (values[:, 1] if self.interpolation == "CUBICSPLINE" else values)[...] /= lengths[..., None]

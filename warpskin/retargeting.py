@@ -96,14 +96,18 @@ def _retargeted_clip(
     modes = np.zeros(N, dtype=np.int32)
     sources, upper, fractions = np.zeros(N, dtype=np.int32), np.zeros(N, dtype=np.int32), np.zeros(N)
     fixed = np.tile([0.0, 0.0, 0.0, 1.0], (N, 1))
-    for b, s in matched.items():
-        k = rig.bone_nodes[b]
-        modes[k], sources[k] = kr.FROM_SOURCE, node_of[s]
-        fixed[k] = quaternion_multiply(from_rest[node_of[s]], quaternion_multiply(align_q[b], tq0[k]))
-    for b, (lo, hi, f) in _between_matched(parents, matched).items():  # a share of the chain's rotation
-        k = rig.bone_nodes[b]
-        modes[k], sources[k], upper[k], fractions[k] = kr.BETWEEN, node_of[matched[lo]], node_of[matched[hi]], f
-        fixed[k] = quaternion_multiply(align_q[lo], tq0[k])
+    bones = np.fromiter(matched, dtype=np.int64, count=len(matched))
+    k, s = rig.bone_nodes[bones], node_of[[matched[b] for b in bones]]
+    modes[k], sources[k] = kr.FROM_SOURCE, s
+    aligns = np.array([align_q[b] for b in bones]).reshape(-1, 4)
+    fixed[k] = quaternion_multiply(from_rest[s], quaternion_multiply(aligns, tq0[k]))
+    between = _between_matched(parents, matched)  # a share of the chain's rotation
+    if between:
+        ends = np.array([(b, lo, hi) for b, (lo, hi, _) in between.items()])
+        k = rig.bone_nodes[ends[:, 0]]
+        modes[k], fractions[k] = kr.BETWEEN, [f for _, _, f in between.values()]
+        sources[k], upper[k] = node_of[[matched[b] for b in ends[:, 1]]], node_of[[matched[b] for b in ends[:, 2]]]
+        fixed[k] = quaternion_multiply(np.array([align_q[b] for b in ends[:, 1]]), tq0[k])
 
     # the root moves by the source's displacement, and so does any matched joint the source
     # translates relative to its parent (Fox's hip under its root), each scaled to the target
@@ -130,6 +134,7 @@ def _retargeted_clip(
                 rotate_vectors(quaternion_conjugate(rest_q[pnode]), rest_p[node] - rest_p[pnode]) / rest_s[pnode]
             )
 
+    tgt_order, src_order = _nodes_to_compute(rig, src_rig, modes, moves, sources, upper, move_sources, move_parents)
     device = dev.get_device("cpu")  # initializes Warp quietly
     Ns = src_rig.num_nodes
 
@@ -137,7 +142,7 @@ def _retargeted_clip(
         return dev.to_warp(np.ascontiguousarray(a), dtype, device=device)
 
     rest_local_q = rig.rest_rotations / np.linalg.norm(rig.rest_rotations, axis=-1, keepdims=True)
-    out_q, out_t = wp.empty((L, N), dtype=wp.quat, device=device), wp.empty((L, N), dtype=wp.vec3, device=device)
+    out_q, out_t = wp.empty((N, L), dtype=wp.quat, device=device), wp.empty((N, L), dtype=wp.vec3, device=device)
 
     def wrap(a, dtype):  # the sampled pose is float32 and finite (its tracks were checked on load): no copy
         return wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=dtype, device=device, copy=False)
@@ -148,11 +153,11 @@ def _retargeted_clip(
         # a BVH file's keyed pose has no scale
         wrap(np.ones((L, Ns)) if src_pose is motion.keyed_pose else src_pose.scales.mean(axis=-1), wp.float32),
         arr(src_rig.parents, wp.int32),
-        arr(src_rig.order, wp.int32),
+        arr(src_order, wp.int32),
         wp.quat(*g.astype(np.float32)),
         arr(from_rest, wp.quat),
         arr(rig.parents, wp.int32),
-        arr(rig.order, wp.int32),
+        arr(tgt_order, wp.int32),
         arr(modes, wp.int32),
         arr(sources, wp.int32),
         arr(upper, wp.int32),
@@ -178,9 +183,8 @@ def _retargeted_clip(
         wp.empty((L, N), dtype=float, device=device),
     ]
     dev.launch(kr.retarget_frames, L, inputs + scratch, [out_q, out_t], device=device, min_items=64)
-    # (N, L, 4), (N, L, 3) float32: the kernel's keys, each node's contiguous for its track
-    rotations = np.ascontiguousarray(out_q.numpy().transpose(1, 0, 2))
-    translations = np.ascontiguousarray(out_t.numpy().transpose(1, 0, 2))
+    # (N, L, 4), (N, L, 3) float32: the kernel's keys, node-major so each track's are contiguous
+    rotations, translations = out_q.numpy(), out_t.numpy()
     tracks = []
     for k in range(N):
         turns, shifts = modes[k] != kr.KEEP_REST, moves[k] != kr.REST_OFFSET
@@ -200,6 +204,31 @@ def _retargeted_clip(
         )
         tracks.append(Track("scale", t[:1], rig.rest_scales[k][None], "LINEAR", node=k))
     return KeyframeClip(f"{motion.name} on {character.name}", tracks)
+
+
+def _nodes_to_compute(rig, src_rig, modes, moves, sources, upper, move_sources, move_parents):
+    """(nt,), (ns,) int32 parents-first orders of the target nodes the kernel must pose (those
+    that turn or move, and their ancestors) and the source nodes their FK reads (and theirs).
+    The others keep constant tracks, so a finger the source lacks costs nothing per frame."""
+    from warpskin.kernels import retarget as kr
+
+    moving = (modes != kr.KEEP_REST) | (moves != kr.REST_OFFSET)
+    read = np.zeros(src_rig.num_nodes, dtype=bool)
+    read[sources[moving & (modes != kr.KEEP_REST)]] = True
+    read[upper[modes == kr.BETWEEN]] = True
+    read[move_sources[moves != kr.REST_OFFSET]] = True
+    read[move_parents[moves == kr.EXTRA_DISPLACEMENT]] = True
+
+    def with_ancestors(wanted, parents, order):
+        for k in order[::-1]:  # children first: each marks its parent
+            if wanted[k] and parents[k] >= 0:
+                wanted[parents[k]] = True
+        return np.asarray([k for k in order if wanted[k]], dtype=np.int32)
+
+    return (
+        with_ancestors(moving.copy(), rig.parents, rig.order),
+        with_ancestors(read, src_rig.parents, src_rig.order),
+    )
 
 
 def _listed(names: list, most: int = 10) -> str:
