@@ -104,6 +104,9 @@ _EXPORTS = {
     "joint_positions": "motion",
     "save_bvh": "motion",
     "retarget": "retargeting",
+    "batch": "batches",
+    "run_job": "batches",
+    "read_jobs": "batches",
     "read_bvh": "bvh",
 }
 

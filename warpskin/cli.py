@@ -1,4 +1,4 @@
-"""The ``warpskin`` command: demo, info, weights, render, export, retarget, fit, bench.
+"""The ``warpskin`` command: demo, info, weights, render, export, retarget, batch, fit, bench.
 
 Bad input prints one line ``warpskin: error: ...`` on stderr and exits with 2.
 """
@@ -68,6 +68,10 @@ def _finite_number(text: str, fits, expected: str) -> float:
 
 def _positive_fps(text: str) -> float:
     return _finite_number(text, lambda v: v > 0, "a positive number of frames per second")
+
+
+def _positive_number(text: str) -> float:
+    return _finite_number(text, lambda v: v > 0, "a positive number")
 
 
 def _duration(text: str) -> float:
@@ -392,36 +396,38 @@ def cmd_export(args):
 
 
 def _baked_frames(character, method, args, chunk=16):
-    """(generator of (l, n, 3) chunks, frame count) for a bake."""
-    from .playback import frame_times, iter_frames
+    """(iterator of (l, n, 3) chunks, frame count) for a bake."""
+    from .batches import method_frames
+    from .playback import frame_times
 
-    animation = args.animation
-    clip = character.clip(animation)
-    duration = args.duration
-    times = frame_times(clip, fps=args.fps, duration=duration)
-    W = _weights_for(character, args.weights, progress=not args.no_progress)
-    if method in ("lbs", "dqs", "face"):
-        own = args.weights is None and character.weights is not None
-        return iter_frames(character, method=method, animation=animation, times=times, weights=W, device=args.device, chunk=chunk,
-                           max_influences=None if own else 4), times.size
-    if method not in ("context", "context-face"):
+    if method not in ("lbs", "dqs", "face", "context", "context-face"):
         raise CommandError(f"--method must be one of lbs, dqs, face, context, context-face for a bake, found {method!r}")
-    if not character.examples:
-        raise CommandError(f"{character.name}: --method {method} needs example poses (egN.obj with egN.dmat) in the character folder")
-    from .context import ContextDeformer
-
-    anim = clip.resample(duration=clip.duration if duration is None else duration, fps=args.fps, device=args.device)
-    deformer = ContextDeformer(character.mesh, W, character.skeleton, character.examples, device=args.device)
-    kind = "face" if method == "context-face" else "vertex"
-
-    def chunks():
-        for i in range(0, anim.num_frames, chunk):
-            yield deformer.deform(anim.rotations[i:i + chunk], anim.root_positions[i:i + chunk], method=kind)
-
-    return chunks(), anim.num_frames
+    clip = character.clip(args.animation)
+    times = frame_times(clip, fps=args.fps, duration=args.duration)
+    W = _weights_for(character, args.weights, progress=not args.no_progress)
+    own = args.weights is None and character.weights is not None
+    return method_frames(character, method, clip, times, W, None if own else 4, args.device, chunk), times.size
 
 
 BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe", "bvh")
+
+
+def cmd_batch(args):
+    from .batches import batch
+
+    if args.workers is not None and args.workers < 1:
+        raise CommandError(f"--workers must be at least 1, found {args.workers}")
+    engine = "local" if args.ray is None else "ray"
+    try:
+        report = batch(args.jobs, engine=engine, address=args.ray or None, workers=args.workers,
+                       gpus_per_job=args.gpus_per_job, report=args.report, progress=not args.no_progress)
+    except ImportError as err:  # Ray not installed
+        raise CommandError(str(err)) from None
+    for result in report.failed:
+        print(f"warpskin: failed: {result.output or '(no output)'}: {result.reason}", file=sys.stderr)
+    where = f"; report {report.path}" if report.path else ""
+    print(f"{report.summary()}{where}")
+    return 1 if report.failed else 0
 
 
 def cmd_fit(args):
@@ -562,6 +568,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_fit)
 
+    p = sub.add_parser("batch", help="run a batch of jobs (a .jsonl file, one job a line), here or on Ray; "
+                                      "finished outputs are skipped, so a rerun resumes")
+    p.add_argument("jobs", help="jobs file: one JSON object a line with character, motion, method, output "
+                                "(and optionally fps, duration, times, weights, device, map); paths relative to its folder")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run on Ray: a local cluster started here, or ADDRESS ('auto': the cluster `ray start` runs)")
+    p.add_argument("--gpus-per-job", type=_positive_number, default=1.0, help="GPUs each Ray worker holds (default 1)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="workers (default: Ray, one per GPU, else 1; here, 1: this process)")
+    p.add_argument("--report", help="the report's JSON path (default batch-report.json in the outputs' folder)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_batch)
+
     p = sub.add_parser("bench", help="run a benchmark: warpskin bench [NAME] -- OPTIONS (default run, e.g. warpskin bench -- --quick)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to bench/run.py")
     p.set_defaults(func=cmd_bench)
@@ -618,7 +637,7 @@ def main(argv=None) -> int:
 def _run(args) -> int:
     global _finishing
     try:
-        args.func(args)
+        code = args.func(args) or 0
         check_interrupt()  # a Ctrl-C that a destructor swallowed still ends the command
         _finishing = True
     except (ValueError, OSError) as err:
@@ -629,7 +648,7 @@ def _run(args) -> int:
         _remove_new_outputs()  # no file left behind, partial or final
         print("warpskin: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return code
 
 
 _STARTED = time.time()

@@ -124,12 +124,32 @@ def write_dmat(path, array, *, binary: bool = False) -> None:
             fh.write(b"\n")
 
 
+def partial_path(path) -> Path:
+    """Where ``path`` is written before it is complete: ``.STEM.partial-PID.SUFFIX`` in its
+    folder (hidden, the writer's process id, the suffix kept for writers that choose a
+    format by it)."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+
+
+def leftover_partials(path) -> list:
+    """The temporary files of ``path`` (:func:`partial_path`) left by any process."""
+    path = Path(path)
+    prefix, suffix = f".{path.stem}.partial-", path.suffix
+    try:
+        names = os.listdir(path.parent if str(path.parent) else ".")
+    except OSError:
+        return []
+    return [path.with_name(n) for n in names
+            if n.startswith(prefix) and n.endswith(suffix) and n[len(prefix):len(n) - len(suffix)].isdigit()]
+
+
 class atomic_open:
-    """Write to a temporary name beside ``path`` and rename at the end."""
+    """Write to a temporary name beside ``path`` (:func:`partial_path`) and rename at the end."""
 
     def __init__(self, path, mode):
         self.path = Path(path)
-        self.tmp = self.path.with_name(f".{self.path.name}.partial-{os.getpid()}")
+        self.tmp = partial_path(self.path)
         self.mode = mode
 
     def __enter__(self):

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .io import partial_path
 from .mesh import vertex_normals
 from .progress import bar as progress_bar
 from .progress import check_interrupt, deferred_interrupt
@@ -186,10 +187,6 @@ def _plotter_with_panels(panels, size, ground: bool, view_up):
     return pv, plotter, actors
 
 
-def _temporary(path: Path) -> Path:
-    return path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
-
-
 def frame_camera(lo, hi, up, aspect: float = 4 / 3, view_angle: float = 30.0):
     """(eye, center, up) looking at the box [lo, hi] from a fixed oblique direction
     (a little from above), as close as lets the box fill FILL of the panel's height
@@ -226,7 +223,7 @@ def _write_png(image: np.ndarray, out) -> None:
     import imageio.v2 as imageio
 
     out = Path(out)
-    tmp = _temporary(out)
+    tmp = partial_path(out)
     try:
         imageio.imwrite(str(tmp), image, format="png")
         os.replace(tmp, out)
@@ -252,7 +249,7 @@ def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: boo
     if fps <= 0:
         raise ValueError(f"fps must be positive, found {fps}")
     pv, plotter, actors = _setup(panels, size, ground, view_up)
-    tmp = _temporary(out)
+    tmp = partial_path(out)
     kwargs = dict(fps=fps, macro_block_size=1, quality=7) if out.suffix.lower() == ".mp4" else dict(duration=1000.0 / fps, loop=0)
     bar = progress_bar(L, f"rendering {out.name}", enabled=progress)
     try:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .io import partial_path
 from .mesh import Mesh, vertex_normals
 from .progress import check_interrupt
 
@@ -77,7 +78,7 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
         raise ValueError(f"fps must be positive, found {fps}")
     if up_axis not in ("Y", "Z"):
         raise ValueError(f"up_axis must be 'Y' or 'Z', found {up_axis!r}")
-    tmp = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+    tmp = partial_path(path)
     crate = path.suffix.lower() in (".usd", ".usdc")
     try:
         stage = Usd.Stage.CreateNew(str(tmp))
