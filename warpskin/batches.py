@@ -35,12 +35,15 @@ from pathlib import Path
 import numpy as np
 
 from .io import leftover_partials, partial_path
+from .memory import check_frames_fit
 
 #: What a job's method may be, and the outputs it may be written to.
 METHODS = ("lbs", "dqs", "face", "context", "context-face")
 OUTPUTS = (".npz", ".usd", ".usdc", ".usda", ".glb", ".gltf", ".mp4")
 REQUIRED = ("character", "motion", "method", "output")
 OPTIONAL = ("fps", "duration", "times", "weights", "device", "map")
+#: Frames skinned at a time in a job: as many as fill this many bytes of positions (16 at least).
+CHUNK_BYTES = 64 << 20
 #: Jobs handed to one worker ahead of its results (one running, one waiting: no idle gap).
 DEPTH = 2
 KEY_SUFFIX = ".job.json"
@@ -252,6 +255,10 @@ class JobResult:
         return asdict(self)
 
 
+#: (path, sizes and times) -> digest: the inputs hashed once per process while unchanged.
+_DIGESTS = {}
+
+
 class Worker:
     """Runs jobs, keeping what jobs on one character share: the loaded character (and in
     its cache the weights, Skinners and factorizations), retargeted clips, the inputs'
@@ -261,7 +268,7 @@ class Worker:
         self.kept = kept
         self.characters = {}  # (path, digest) -> Character, most recent last
         self.clips = {}  # (character key, motion, map, digest) -> clip
-        self.digests = {}  # (path, size, mtime) -> digest
+        self.digests = _DIGESTS  # shared by the process's Workers (the batch's own checks too)
         self.name = f"{socket.gethostname()}:{os.getpid()}"
 
     def digest(self, path: str) -> str:
@@ -373,8 +380,10 @@ class Worker:
         suffix = out.suffix.lower()
         skin = [0.0]
 
-        def frames(chunk=16):  # the method's frames in chunks, the time spent making them counted
-            source = method_frames(c, job.method, clip, times, W, influences, job.device, chunk)
+        chunk = max(16, CHUNK_BYTES // (12 * max(c.mesh.num_vertices, 1)))
+
+        def frames():  # the method's frames in chunks, the time spent making them counted
+            source = method_frames(c, job.method, clip, times, W, influences, job.device, chunk, dtype=np.float32)
             while True:
                 t0 = time.perf_counter()
                 block = next(source, None)
@@ -385,13 +394,13 @@ class Worker:
 
         tick = time.perf_counter()
         if suffix == ".npz":
+            check_frames_fit(times.size, c.mesh.num_vertices, 1, str(out), bytes_per_value=4)
+            baked, filled = np.empty((times.size, c.mesh.num_vertices, 3), dtype=np.float32), 0
+            for block in frames():
+                baked[filled : filled + len(block)] = block
+                filled += len(block)
             with open_partial(out) as tmp:
-                baked = (
-                    np.concatenate([f.astype(np.float32) for f in frames()])
-                    if times.size
-                    else np.zeros((0, c.mesh.num_vertices, 3))
-                )
-                np.savez(tmp, frames=baked.astype(np.float32), times=times, faces=c.mesh.faces)
+                np.savez(tmp, frames=baked, times=times, faces=c.mesh.faces)
         elif suffix in (".usd", ".usdc", ".usda"):
             from .usd_export import save_usd
 
@@ -421,7 +430,8 @@ class Worker:
         return int(times.size), int(c.mesh.num_vertices)
 
 
-def method_frames(character, method: str, clip, times, weights, max_influences, device=None, chunk: int = 16):
+def method_frames(character, method: str, clip, times, weights, max_influences, device=None, chunk: int = 16,
+                  dtype=np.float64):
     """An iterator of (l, n, 3) chunks of ``method``'s frames at ``times`` (L,):
     ws.iter_frames for lbs, dqs and face; the ContextDeformer (kept in the character's
     cache) for "context" and "context-face", which need a course folder's example poses
@@ -438,6 +448,7 @@ def method_frames(character, method: str, clip, times, weights, max_influences, 
             max_influences=max_influences,
             device=device,
             chunk=chunk,
+            dtype=dtype,
         )
     from .animation import Animation
 
