@@ -61,8 +61,16 @@ def job_list(folder: Path, frames: int, device: str) -> list:
             times = np.linspace(start, end, frames).tolist()
             for method in ("lbs", "dqs"):
                 tag = f"{Path(name).stem}-{Path(str(motion)).stem.replace('|', '_')}-{method}.npz"
-                jobs.append({"character": str(path), "motion": motion, "method": method, "times": times,
-                             "output": str(folder / tag), "device": device})
+                jobs.append(
+                    {
+                        "character": str(path),
+                        "motion": motion,
+                        "method": method,
+                        "times": times,
+                        "output": str(folder / tag),
+                        "device": device,
+                    }
+                )
     return jobs
 
 
@@ -70,7 +78,9 @@ def warm_up_jobs(jobs: list, folder: Path) -> list:
     """One short job per character, into ``folder``."""
     first = {}
     for job in jobs:
-        first.setdefault(job["character"], dict(job, times=job["times"][:2], output=str(folder / Path(job["output"]).name)))
+        first.setdefault(
+            job["character"], dict(job, times=job["times"][:2], output=str(folder / Path(job["output"]).name))
+        )
     return list(first.values())
 
 
@@ -140,13 +150,19 @@ def main():
             print("note: Ray is not installed; the Ray rows are skipped")
     configs = [("local", w) for w in counts]
     if ray is not None:  # started first, so that every configuration runs beside its daemons
-        ray.init(num_cpus=max(counts) + 1, num_gpus=0 if args.device == "cpu" else 1, include_dashboard=False,
-                 log_to_driver=False)
+        ray.init(
+            num_cpus=max(counts) + 1,
+            num_gpus=0 if args.device == "cpu" else 1,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
         configs += [("ray", w) for w in (counts if args.device == "cpu" else [1])]  # one GPU: one GPU worker
     try:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
-            warm_seconds = {c: warm(*c, job_list(tmp, args.frames, args.device), tmp / f"{c[0]}{c[1]}-warm") for c in configs}
+            warm_seconds = {
+                c: warm(*c, job_list(tmp, args.frames, args.device), tmp / f"{c[0]}{c[1]}-warm") for c in configs
+            }
             reports = {c: [] for c in configs}
             for k in range(args.rounds):  # the configurations in turn, so that drift reaches each alike
                 for c in configs:
@@ -161,8 +177,11 @@ def main():
                     soldier = [r for r in reports[c][0].done if "Soldier" in Path(r.output).name]
                     seen = [overhead(r) for r in soldier[1:]]
                     harness.record(
-                        device=args.device, case="Soldier.glb, its jobs after the first", method="setup, a seen character",
-                        vertices=soldier[0].vertices, frames=args.frames,
+                        device=args.device,
+                        case="Soldier.glb, its jobs after the first",
+                        method="setup, a seen character",
+                        vertices=soldier[0].vertices,
+                        frames=args.frames,
                         note=f"the second job {1e3 * seen[0]:.3g} ms (target <= 20 ms); median {1e3 * statistics.median(seen):.3g} ms, "
                         f"max {1e3 * max(seen):.3g} ms (a BVH clip's first job: its retargeting) of job time less skinning and "
                         f"writing over {len(seen)} jobs (local engine, 1 worker, first round)",

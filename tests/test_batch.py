@@ -309,15 +309,19 @@ def test_worker_processes_replace_a_killed_one(tmp_path):
     no_partials(tmp_path)
 
 
-def test_ctrl_c_stops_the_command_cleanly(tmp_path):
+@pytest.mark.parametrize("engine", ["local", "ray"])
+def test_ctrl_c_stops_the_command_cleanly(tmp_path, engine):
     need_shared()
+    if engine == "ray":
+        pytest.importorskip("ray")
     out = tmp_path / "out"
     out.mkdir()
     specs = job_specs(out, 40, formats=(".usda",))
     jobs = tmp_path / "jobs.jsonl"
     jobs.write_text("\n".join(json.dumps(s) for s in specs))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "warpskin.cli", "batch", str(jobs), "--no-progress"],
+        [sys.executable, "-m", "warpskin.cli", "batch", str(jobs), "--no-progress"]
+        + (["--ray"] if engine == "ray" else []),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -36,6 +36,7 @@ import numpy as np
 
 from .io import leftover_partials, partial_path
 from .memory import check_frames_fit
+from .progress import check_interrupt
 
 #: What a job's method may be, and the outputs it may be written to.
 METHODS = ("lbs", "dqs", "face", "context", "context-face")
@@ -385,6 +386,7 @@ class Worker:
         def frames():  # the method's frames in chunks, the time spent making them counted
             source = method_frames(c, job.method, clip, times, W, influences, job.device, chunk, dtype=np.float32)
             while True:
+                check_interrupt()  # Ctrl-C, or a Ray worker's stop: the writers remove what they began
                 t0 = time.perf_counter()
                 block = next(source, None)
                 skin[0] += time.perf_counter() - t0
@@ -430,8 +432,9 @@ class Worker:
         return int(times.size), int(c.mesh.num_vertices)
 
 
-def method_frames(character, method: str, clip, times, weights, max_influences, device=None, chunk: int = 16,
-                  dtype=np.float64):
+def method_frames(
+    character, method: str, clip, times, weights, max_influences, device=None, chunk: int = 16, dtype=np.float64
+):
     """An iterator of (l, n, 3) chunks of ``method``'s frames at ``times`` (L,):
     ws.iter_frames for lbs, dqs and face; the ContextDeformer (kept in the character's
     cache) for "context" and "context-face", which need a course folder's example poses
@@ -887,7 +890,7 @@ class _RayPool:
         import ray
 
         self.ray, self.size, self.key, self.kept, self.started = ray, size, key, not started, started
-        self.actor_class = ray.remote(_RayWorker).options(
+        self.actor_class = _ray_worker_class(ray).options(
             num_gpus=gpus_per_worker, num_cpus=0 if gpus_per_worker else 1, max_restarts=-1, max_task_retries=retries
         )
         self.actors = [self.actor_class.remote() for _ in range(size)]
@@ -899,26 +902,42 @@ class _RayPool:
         self.ray.kill(self.actors[i], no_restart=True)
         self.actors[i] = self.actor_class.remote()
 
-    def close(self) -> None:
+    def close(self, *, grace: float = 30.0) -> None:
+        """Stop every worker: its running job ends at its next chunk, removing what it had
+        begun to write (within ``grace`` seconds), then the actor is killed."""
+        stopped = [actor.stop.remote() for actor in self.actors]
+        # pid() runs after the job in hand (and any waiting one, which stops at once)
+        finished = [actor.pid.remote() for actor in self.actors]
+        try:
+            self.ray.wait(stopped + finished, num_returns=len(stopped) + len(finished), timeout=grace)
+        except Exception:  # noqa: BLE001, S110 (a dead actor has nothing left to stop)
+            pass
         for actor in self.actors:
             self.ray.kill(actor, no_restart=True)
-        for actor in self.actors:  # dead before the caller sweeps their temporary files
-            try:
-                self.ray.get(actor.pid.remote(), timeout=30)
-            except Exception:  # noqa: BLE001, S110 (dead is what is wanted)
-                pass
         if self.started:
             self.ray.shutdown()
 
 
-class _RayWorker:
-    """A Ray actor around a Worker (one per GPU: Ray sets CUDA_VISIBLE_DEVICES)."""
+def _ray_worker_class(ray):
+    """The Ray actor class around a Worker (one per GPU: Ray sets CUDA_VISIBLE_DEVICES).
+    Jobs run one at a time; ``stop`` runs beside them (its own concurrency group) and ends
+    the job in hand at its next chunk, as Ctrl-C does in this process."""
 
-    def __init__(self):
-        self.worker = Worker()
+    @ray.remote(concurrency_groups={"control": 1})
+    class RayWorker:
+        def __init__(self):
+            self.worker = Worker()
 
-    def run(self, job: Job) -> dict:
-        return self.worker.run(job, skip_done=False).as_dict()
+        def run(self, job: Job) -> dict:
+            return self.worker.run(job, skip_done=False).as_dict()
 
-    def pid(self) -> int:
-        return os.getpid()
+        def pid(self) -> int:
+            return os.getpid()
+
+        @ray.method(concurrency_group="control")
+        def stop(self) -> None:
+            from warpskin.progress import interrupted  # absolute: Ray ships this class by value
+
+            interrupted.set()
+
+    return RayWorker
