@@ -936,7 +936,9 @@ def _ray_worker_class(ray):
 
         @ray.method(concurrency_group="control")
         def stop(self) -> None:
-            from warpskin.progress import interrupted  # absolute: Ray ships this class by value
+            from warpskin.progress import (
+                interrupted,  # absolute: Ray ships this class by value
+            )
 
             interrupted.set()
 
