@@ -65,6 +65,7 @@ def anny_mesh(path: str | None, save: str | None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = anny.create_fullbody_model()
+
     def host(x):  # a tensor or a list
         return np.asarray(x.detach().cpu().numpy() if hasattr(x, "detach") else x)
 
@@ -93,7 +94,9 @@ def soldier_mesh():
         warnings.simplefilter("ignore")
         c = ws.load_character(path)
     ids, w = ws.prune_influences(c.weights, int(np.count_nonzero(c.weights, axis=1).max()))
-    return parents_first("Soldier", c.mesh.vertices, c.mesh.faces, ids, w, np.asarray(c.skeleton.parents), c.skeleton.heads)
+    return parents_first(
+        "Soldier", c.mesh.vertices, c.mesh.faces, ids, w, np.asarray(c.skeleton.parents), c.skeleton.heads
+    )
 
 
 def parents_first(name, V, F, ids, w, parents, heads):
@@ -174,14 +177,29 @@ def bench_case(device, clock, name, V, F, ids, w, parents, heads, L, rest_per_fr
 
     def row(method, seconds, ratio=None, note=""):
         gb = nbytes / seconds / 1e9
-        harness.record(device=device, case=case, method=method, vertices=n, bones=K, frames=L,
-                       ms_per_frame=1e3 * seconds / L, mvert_per_s=n * L / seconds / 1e6, gb_per_s=gb,
-                       pct_copy=100 * gb / copy if copy else None, ratio=ratio, note=note)
+        harness.record(
+            device=device,
+            case=case,
+            method=method,
+            vertices=n,
+            bones=K,
+            frames=L,
+            ms_per_frame=1e3 * seconds / L,
+            mvert_per_s=n * L / seconds / 1e6,
+            gb_per_s=gb,
+            pct_copy=100 * gb / copy if copy else None,
+            ratio=ratio,
+            note=note,
+        )
 
     lbs_s = clock(lambda: skinner.lbs_device(pose, out, rest=rest_dev))
     ours = out.numpy().reshape(L, n, 3).astype(np.float64)
     upload = clock(lambda: skinner.pose(q, t), repeats=3)
-    row("warpskin lbs", lbs_s, note=f"{lbs_s * 1e3:.4g} ms; the pose's upload from the host (not counted) {upload * 1e3:.3g} ms")
+    row(
+        "warpskin lbs",
+        lbs_s,
+        note=f"{lbs_s * 1e3:.4g} ms; the pose's upload from the host (not counted) {upload * 1e3:.3g} ms",
+    )
     dqs_out = dev.empty_vec3(L * n, device=device)
     dqs_s = clock(lambda: skinner.dqs_device(pose, dqs_out, rest=rest_dev))
     row("warpskin dqs", dqs_s, ratio=dqs_s / lbs_s, note=f"ratio = its time / warpskin lbs's (target <= 1.3 on a GPU)")
@@ -205,15 +223,40 @@ def bench_case(device, clock, name, V, F, ids, w, parents, heads, L, rest_per_fr
         try:
             seconds = clock(call_anny)
             diff = np.abs(result["v"].double().cpu().numpy() - ours).max() / size
-            row("anny warp_lbs", seconds, ratio=seconds / lbs_s,
-                note=f"max |anny - warpskin| {diff:.2g} of the size; ratio = anny's time / warpskin lbs's")
+            row(
+                "anny warp_lbs",
+                seconds,
+                ratio=seconds / lbs_s,
+                note=f"max |anny - warpskin| {diff:.2g} of the size; ratio = anny's time / warpskin lbs's",
+            )
         except Exception as err:  # noqa: BLE001
             row("anny warp_lbs", float("nan"), note=harness.failure_note(err))
     if peers.get("smplx") is not None:
-        smplx_row(clock, torch, tdev, peers["smplx"], V, rest, ids, w, parents, heads, q, L, K, size, lbs_s, row, skinner, device)
+        smplx_row(
+            clock,
+            torch,
+            tdev,
+            peers["smplx"],
+            V,
+            rest,
+            ids,
+            w,
+            parents,
+            heads,
+            q,
+            L,
+            K,
+            size,
+            lbs_s,
+            row,
+            skinner,
+            device,
+        )
 
 
-def smplx_row(clock, torch, tdev, smplx_lbs, V, rest, ids, w, parents, heads, q, L, K, size, lbs_s, row, skinner, device):
+def smplx_row(
+    clock, torch, tdev, smplx_lbs, V, rest, ids, w, parents, heads, q, L, K, size, lbs_s, row, skinner, device
+):
     """smplx.lbs.lbs on the same mesh and rotations; warpskin is given smplx's own joint
     transforms to compare the vertices."""
     from scipy.spatial.transform import Rotation
@@ -258,12 +301,18 @@ def smplx_row(clock, torch, tdev, smplx_lbs, V, rest, ids, w, parents, heads, q,
     A = A.double().cpu().numpy()  # (L, K, 4, 4): v' = A [v, 1]
     qa = Rotation.from_matrix(A[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(L, K, 4)
     pose = skinner.pose(qa, A[..., :3, 3])
-    rest_dev = dev.to_warp(np.ascontiguousarray(args["v_template"].double().cpu().numpy()).reshape(-1, 3), wp.vec3, device=device)
+    rest_dev = dev.to_warp(
+        np.ascontiguousarray(args["v_template"].double().cpu().numpy()).reshape(-1, 3), wp.vec3, device=device
+    )
     ours = skinner.lbs_device(pose, rest=rest_dev).numpy().reshape(L, n, 3)
     diff = np.abs(result["v"].double().cpu().numpy() - ours).max() / size
-    row("smplx lbs", seconds, ratio=seconds / lbs_s,
+    row(
+        "smplx lbs",
+        seconds,
+        ratio=seconds / lbs_s,
         note=f"max |smplx - warpskin with smplx's joint transforms| {diff:.2g} of the size; its whole call (zero blend "
-        f"shapes, dense weights); ratio = smplx's time / warpskin lbs's")
+        f"shapes, dense weights); ratio = smplx's time / warpskin lbs's",
+    )
 
 
 def _depths(parents):
@@ -280,7 +329,9 @@ def main():
     def options(parser):
         parser.add_argument("--frames", default=",".join(map(str, FRAMES)), help="batch sizes (default 1,16,256,4096)")
         parser.add_argument("--anny-mesh", default=None, help="anny's body from a file --save-anny-mesh wrote")
-        parser.add_argument("--save-anny-mesh", default=None, help="write anny's body (vertices, faces, influences, joints)")
+        parser.add_argument(
+            "--save-anny-mesh", default=None, help="write anny's body (vertices, faces, influences, joints)"
+        )
         parser.add_argument("--cpu-frames", default=None, help="batch sizes on the CPU (default: --frames)")
         parser.add_argument("--meshes", default="anny,soldier", help="which meshes (default anny,soldier)")
 

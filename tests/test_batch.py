@@ -420,3 +420,77 @@ def test_ray_batch_with_a_killed_worker_and_bad_jobs(tmp_path):
     finally:
         close_pools()
         ray.shutdown()
+
+
+def test_weights_maps_devices_and_videos(tmp_path, rng):
+    """The optional keys: weights from a file and automatic ones, a joint map for a
+    retargeted motion, an explicit device, and a video output."""
+    need_shared()
+    simple = str(SHARED_DATA / "gltf/SimpleSkin.gltf")
+    c = load_shared("gltf/SimpleSkin.gltf")
+    W = rng.random((c.mesh.num_vertices, c.skeleton.num_bones))
+    W /= W.sum(axis=1, keepdims=True)
+    ws.save_weights(tmp_path / "w.npz", W)
+    soldier = str(SHARED_DATA / "gltf/Soldier.glb")
+    bvh = str(SHARED_DATA / "bvh/bvh_test2.bvh")
+    m = ws.load_motion(bvh)
+    s = load_shared("gltf/Soldier.glb")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        automatic = ws.retarget(m, s, warn=False)
+    # a map that swaps the arms: the clip must differ from the automatic match's
+    name = {n.lower(): n for n in m.joint_names}
+    swap = {
+        "mixamorig:LeftArm": name.get("rightarm") or name.get("rightshoulder"),
+        "mixamorig:RightArm": name.get("leftarm") or name.get("leftshoulder"),
+    }
+    specs = [
+        {
+            "character": simple,
+            "motion": 0,
+            "method": "lbs",
+            "output": str(tmp_path / "file.npz"),
+            "weights": "w.npz",
+            "device": "cpu",
+        },
+        {"character": simple, "motion": 0, "method": "dqs", "output": str(tmp_path / "auto.npz"), "weights": "auto"},
+        {
+            "character": soldier,
+            "motion": "../" + os.path.relpath(bvh, tmp_path.parent),
+            "method": "lbs",
+            "output": str(tmp_path / "map.npz"),
+            "map": swap,
+            "fps": 10.0,
+            "duration": 0.5,
+        },
+        {
+            "character": simple,
+            "motion": 0,
+            "method": "dqs",
+            "output": str(tmp_path / "video.mp4"),
+            "duration": 0.2,
+            "fps": 10.0,
+        },
+    ]
+    report = ws.batch(specs, base=tmp_path, progress=False)
+    assert not report.failed, [r.reason for r in report.failed]
+    t = ws.frame_times(c.clip(0), fps=30.0)
+    with np.load(tmp_path / "file.npz") as data:
+        np.testing.assert_allclose(
+            data["frames"], ws.animate(c, weights=W, times=t, max_influences=4), atol=1e-6 * c.mesh.size
+        )
+    with np.load(tmp_path / "auto.npz") as data:
+        expected = ws.animate(c, method="dqs", weights=ws.auto_weights(c.mesh, c.skeleton), times=t, max_influences=4)
+        np.testing.assert_allclose(data["frames"], expected, atol=1e-6 * c.mesh.size)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mapped = ws.retarget(m, s, mapping=swap, warn=False)
+    ts = ws.frame_times(mapped, fps=10.0, duration=0.5)
+    with np.load(tmp_path / "map.npz") as data:
+        np.testing.assert_allclose(data["frames"], ws.animate(s, animation=mapped, times=ts), atol=1e-6 * s.mesh.size)
+        assert np.abs(data["frames"] - ws.animate(s, animation=automatic, times=ts)).max() > 1e-2 * s.mesh.size
+    import imageio.v3 as iio
+
+    video = iio.imread(tmp_path / "video.mp4")
+    assert video.ndim == 4 and video.shape[0] >= 2 and video.std() > 0  # frames that show something
+    no_partials(tmp_path)
