@@ -28,12 +28,10 @@ its vertices, faces, influences and joints once, and ``--anny-mesh FILE.npz`` re
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import statistics
 import time
 import warnings
-from pathlib import Path
 
 import harness
 import numpy as np
@@ -202,7 +200,7 @@ def bench_case(device, clock, name, V, F, ids, w, parents, heads, L, rest_per_fr
     )
     dqs_out = dev.empty_vec3(L * n, device=device)
     dqs_s = clock(lambda: skinner.dqs_device(pose, dqs_out, rest=rest_dev))
-    row("warpskin dqs", dqs_s, ratio=dqs_s / lbs_s, note=f"ratio = its time / warpskin lbs's (target <= 1.3 on a GPU)")
+    row("warpskin dqs", dqs_s, ratio=dqs_s / lbs_s, note="ratio = its time / warpskin lbs's (target <= 1.3 on a GPU)")
     torch = peers.get("torch")
     if torch is None:
         return

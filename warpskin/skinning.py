@@ -283,6 +283,11 @@ class Skinner:
             raise ValueError(f"bone transforms have {pose.num_bones} bones, the weights {self.num_bones}")
         return pose
 
+    def _min_items(self, frames_per_item: int = 1) -> int:
+        """The smallest CPU launch worth splitting over threads, counted in this kernel's
+        items: an item that skins T frames, or more than 4 influences, is that much work."""
+        return max(1, dev.CPU_CHUNK_MIN_ITEMS // (frames_per_item * max(1, self.num_influences // 4)))
+
     def _frames(self, pose: BonePose, n: int):
         return dev.empty_vec3(pose.num_frames * n, device=self.device)
 
@@ -325,13 +330,15 @@ class Skinner:
             # vertices x 8 frames (bench/results/2026-12-15-batched-cpu.md)
             T = FRAMES_PER_THREAD
             kernel = ks.skin_lbs_tiled4 if self.num_influences == 4 else ks.skin_lbs_tiled
-            self.launcher.launch(kernel, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T], [out])
+            self.launcher.launch(kernel, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T], [out],
+                                 min_items=self._min_items(T))
             return out
         self.launcher.launch(
             ks.skin_lbs,
             pose.num_frames * n,
             [rest, self._ids, self._w, pose.matrices, pose.translations],
             [out],
+            min_items=self._min_items(),
         )
         return out
 
@@ -352,7 +359,8 @@ class Skinner:
         inputs = [rest, self._normals, self._ids, self._w, pose.matrices, pose.translations]
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
-            self.launcher.launch(ks.skin_lbs_with_normals_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [pos, nrm])
+            self.launcher.launch(ks.skin_lbs_with_normals_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [pos, nrm],
+                                 min_items=self._min_items(T))
         else:
             self.launcher.launch(ks.skin_lbs_with_normals, n, inputs, [pos, nrm])
         return self._host(pos, pose.num_frames, dtype), self._host(nrm, pose.num_frames, dtype)
@@ -379,7 +387,7 @@ class Skinner:
             T = PACKED_FRAMES_PER_THREAD if packed else FRAMES_PER_THREAD
             self.launcher.launch(kp.skin_dqs_packed4 if packed else ks.skin_dqs_tiled, -(-pose.num_frames // T) * n,
                                  [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
-                                 [out])
+                                 [out], min_items=self._min_items(T))
             return out
         # on a GPU, 4 influences (the default) take the unrolled kernel, 1.13x to 1.27x
         # faster there; on the CPU the loop is as fast or faster
@@ -389,6 +397,7 @@ class Skinner:
             pose.num_frames * n,
             [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
             [out],
+            min_items=self._min_items(),
         )
         return out
 
