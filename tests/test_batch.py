@@ -132,6 +132,7 @@ def no_partials(folder):
         ({"times": []}, "times must be a non-empty list of seconds"),
         ({"times": [0.0, float("nan")]}, "times must be finite"),
         ({"weights": "w.txt"}, "weights must be 'file', 'auto' or a .npz / .dmat path"),
+        ({"output": "x.mp4", "times": [0.0]}, "an .mp4 output plays the clip at fps over its duration"),
         ({"motion": None}, "no 'motion'"),
         ({"motion": 1.5}, "motion must be an animation name or index, or a motion file, found 1.5"),
         ({"map": [1, 2]}, "map must be a {target joint: source joint} object or a JSON file"),

@@ -114,6 +114,8 @@ class Job:
                 f"{where}: a {suffix} output carries the rig and its clip, which players skin with LBS; "
                 f"bake method {method} to .npz, .usdc or .mp4"
             )
+        if suffix == ".mp4" and spec.get("times") is not None:
+            raise JobError(f"{where}: an .mp4 output plays the clip at fps over its duration; give fps and duration, not times")
         motion = spec["motion"]
         if isinstance(motion, str) and _is_motion_file(base / motion):
             motion = path(motion, "motion")
