@@ -319,3 +319,14 @@ def test_ctrl_c_inside_deferred_interrupt_waits_for_the_block_end():
     finally:
         signal.signal(signal.SIGINT, previous)
         progress.interrupted.clear()
+
+
+def test_every_benchmark_starts_from_the_command(capsys):
+    """`warpskin bench NAME` finds each benchmark and its harness (installed or in a checkout)."""
+    from warpskin import cli
+
+    for name in cli.BENCHMARKS:
+        with pytest.raises(SystemExit) as done:
+            cli.main(["bench", name, "--", "--help"])
+        assert done.value.code == 0, name
+        assert "usage:" in capsys.readouterr().out, name

@@ -409,7 +409,7 @@ def _baked_frames(character, method, args, chunk=16):
     return method_frames(character, method, clip, times, W, None if own else 4, args.device, chunk), times.size
 
 
-BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe", "bvh", "batch")
+BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe", "bvh", "batch", "peers", "locality")
 
 
 def cmd_batch(args):
@@ -476,8 +476,13 @@ def cmd_bench(args):
     script = folder / f"{name}.py"
     if not script.is_file():
         raise CommandError(f"{script}: the benchmark is missing from this installation")
+    argv, path = sys.argv, list(sys.path)
     sys.argv = [str(script)] + rest
-    runpy.run_path(str(script), run_name="__main__")
+    sys.path.insert(0, str(folder))  # as `python bench/NAME.py` has it: the benchmarks import their harness by name
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    finally:
+        sys.argv, sys.path[:] = argv, path
 
 
 def build_parser() -> argparse.ArgumentParser:
