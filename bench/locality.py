@@ -4,7 +4,10 @@ once), with the results written back through the permutation into the file's ord
 
     python bench/locality.py [--devices cuda:0] [--frames 16,256,4096] [--anny-mesh FILE.npz] [--out NAME]
 
-Rows per mesh and frame count: "file order" (warpskin's kernels as dispatched today);
+Rows per mesh and frame count, for 4 influences first the two LBS kernels alone on the
+same packed rows (file order, and sorted inside windows of 32 vertices) and the
+Skinner's own call, which packs the rows too; then "file order" (Skinner.lbs_device /
+dqs_device);
 "sorted by bone, results in sorted order" (the gathers' best case: what sorting buys
 before the writes are put back); "sorted by bone, written through the permutation"
 (the kernels below: each thread reads its sorted vertex and stores into the file's slot,
@@ -93,10 +96,44 @@ def skin_lbs_tiled_to(
         posed[frame * n + slot] = blended * v + offset
 
 
-def bone_order(ids, w):
-    """The permutation that sorts vertices by their heaviest bone, then the next ones."""
+def bone_order(ids, w, window: int | None = None):
+    """The permutation that sorts vertices by their heaviest bone, then the next ones;
+    with ``window``, only inside each run of that many consecutive vertices (so that a
+    block's stores stay within its window of the output)."""
     keys = [ids[:, j] for j in range(ids.shape[1] - 1, -1, -1)]  # lexsort: last key first
-    return np.lexsort(keys).astype(np.int64)
+    if window is None:
+        return np.lexsort(keys).astype(np.int64)
+    block = np.arange(ids.shape[0]) // window
+    return np.lexsort(keys + [block]).astype(np.int64)  # the block is the primary key
+
+
+WINDOWS = (None, 2048, 256, 32)
+
+
+def scatter_call(method, k, device, L, n, arrays, pose, slots, out):
+    """The write-through kernel of ``method`` on sorted (rest, ids, weights) ``arrays``."""
+    rest_s, ids_s, w_s = arrays
+    if method == "lbs" and k == 4:
+        packed = wp.empty((L, 3 * pose.num_bones), dtype=wp.vec4, device=device)
+
+        def call():
+            wp.launch(kp.pack_lbs_rows, (L, pose.num_bones), [pose.matrices, pose.translations], [packed], device=device)
+            T = PACKED_FRAMES_PER_THREAD
+            dev.launch(skin_lbs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, packed, slots, T], [out], device=device)
+    elif method == "dqs":
+
+        def call():
+            T = PACKED_FRAMES_PER_THREAD
+            dev.launch(skin_dqs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, pose.dual_real, pose.dual_dual, slots, T],
+                       [out], device=device)
+    else:
+
+        def call():
+            T = FRAMES_PER_THREAD
+            dev.launch(skin_lbs_tiled_to, -(-L // T) * n, [rest_s, ids_s, w_s, pose.matrices, pose.translations, slots, T],
+                       [out], device=device)
+
+    return call
 
 
 def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
@@ -105,58 +142,58 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
     n, k = ids.shape
     size = float(np.ptp(V, axis=0).max())
     q, t = peers.random_pose(rng, L, K, size)
-    order = bone_order(ids, w)
-    file_order = ws.Skinner(ws.Mesh(V, np.zeros((0, 3), np.int64)), None, influences=(ids, w, K), device=device)
-    sorted_ = ws.Skinner(ws.Mesh(V[order], np.zeros((0, 3), np.int64)), None, influences=(ids[order], w[order], K),
-                         device=device)
+    no_faces = np.zeros((0, 3), np.int64)
+    file_order = ws.Skinner(ws.Mesh(V, no_faces), None, influences=(ids, w, K), device=device)
     pose = file_order.pose(q, t)
     out = dev.empty_vec3(L * n, device=device)
-    slots = wp.array(order.astype(np.int32), dtype=wp.int32, device=device)
-    rest_s, ids_s, w_s = sorted_.device_arrays()
     copy = harness.RESULTS.copy_bandwidth.get(str(device))
     nbytes = peers.lbs_bytes(n, k, L, K, False)
     case = f"{name} ({n} vertices x {k} influences)"
-    methods = [("lbs", file_order.lbs_device, sorted_.lbs_device)]
-    if k == 4:
-        methods.append(("dqs", file_order.dqs_device, sorted_.dqs_device))
-    for method, plain, on_sorted in methods:
-        base = clock(lambda: plain(pose, out))
+    orders = {window: bone_order(ids, w, window) for window in WINDOWS}
+    sorted_skinners = {window: ws.Skinner(ws.Mesh(V[o], no_faces), None, influences=(ids[o], w[o], K), device=device)
+                       for window, o in orders.items()}
+
+    def record(method, label, seconds, base, note=""):
+        gb = nbytes / seconds / 1e9
+        harness.record(device=device, case=case, vertices=n, bones=K, frames=L, method=f"{method}, {label}",
+                       ms_per_frame=1e3 * seconds / L, mvert_per_s=n * L / seconds / 1e6, gb_per_s=gb,
+                       pct_copy=100 * gb / copy if copy else None, ratio=base / seconds, note=note)
+
+    if k == 4:  # the two kernels alone, on the same packed rows: what the sort itself buys
+        rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
+        wp.launch(kp.pack_lbs_rows, (L, K), [pose.matrices, pose.translations], [rows], device=device)
+        T = PACKED_FRAMES_PER_THREAD
+        rest, ids_d, w_d = file_order.device_arrays()
+        base = clock(lambda: dev.launch(kp.skin_lbs_packed4, -(-L // T) * n, [rest, ids_d, w_d, rows, T], [out], device=device))
         reference = out.numpy().copy()
-        rows = []
-        sorted_s = clock(lambda: on_sorted(pose, out))
-        in_sorted_order = reference.reshape(L, n, 3)[:, order].reshape(-1, 3)
-        rows.append(("sorted by bone, results in sorted order", sorted_s, np.abs(out.numpy() - in_sorted_order).max()))
-        if method == "lbs" and k == 4:
-            packed = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
+        record("lbs", "kernel alone: skin_lbs_packed4, file order", base, base)
+        s_rest, s_ids, s_w = sorted_skinners[32].device_arrays()
+        s_slots = wp.array(orders[32].astype(np.int32), dtype=wp.int32, device=device)
+        seconds = clock(lambda: dev.launch(skin_lbs_packed4_to, -(-L // T) * n, [s_rest, s_ids, s_w, rows, s_slots, T], [out],
+                                           device=device))
+        record("lbs", "kernel alone: sorted by bone within windows of 32 vertices, written through", seconds, base,
+               f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}")
+        seconds = clock(lambda: file_order.lbs_device(pose, out))
+        record("lbs", "Skinner.lbs_device (packs the rows, then the file-order kernel)", seconds, base,
+               f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}")
+    for method in ("lbs", "dqs") if k == 4 else ("lbs",):
+        def plain(skinner):
+            return (lambda: skinner.lbs_device(pose, out)) if method == "lbs" else (lambda: skinner.dqs_device(pose, out))
 
-            def scatter():
-                wp.launch(kp.pack_lbs_rows, (L, K), [pose.matrices, pose.translations], [packed], device=device)
-                T = PACKED_FRAMES_PER_THREAD
-                dev.launch(skin_lbs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, packed, slots, T], [out], device=device)
-        elif method == "dqs":
-
-            def scatter():
-                T = PACKED_FRAMES_PER_THREAD
-                dev.launch(skin_dqs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, pose.dual_real, pose.dual_dual, slots, T],
-                           [out], device=device)
-        else:
-
-            def scatter():
-                T = FRAMES_PER_THREAD
-                dev.launch(skin_lbs_tiled_to, -(-L // T) * n, [rest_s, ids_s, w_s, pose.matrices, pose.translations, slots, T],
-                           [out], device=device)
-
-        scatter_s = clock(scatter)
-        rows.append(("sorted by bone, written through the permutation", scatter_s, np.abs(out.numpy() - reference).max()))
-        record = dict(device=device, case=case, vertices=n, bones=K, frames=L)
-        gb = nbytes / base / 1e9
-        harness.record(**record, method=f"{method}, file order", ms_per_frame=1e3 * base / L, mvert_per_s=n * L / base / 1e6,
-                       gb_per_s=gb, pct_copy=100 * gb / copy if copy else None, ratio=1.0)
-        for label, seconds, diff in rows:
-            gb = nbytes / seconds / 1e9
-            harness.record(**record, method=f"{method}, {label}", ms_per_frame=1e3 * seconds / L,
-                           mvert_per_s=n * L / seconds / 1e6, gb_per_s=gb, pct_copy=100 * gb / copy if copy else None,
-                           ratio=base / seconds, note=f"max difference from file order's {diff:.2g}")
+        base = clock(plain(file_order))
+        reference = out.numpy().copy()
+        record(method, "file order", base, base)
+        seconds = clock(plain(sorted_skinners[None]))
+        in_sorted_order = reference.reshape(L, n, 3)[:, orders[None]].reshape(-1, 3)
+        record(method, "sorted by bone, results in sorted order", seconds, base,
+               f"max difference from file order's {np.abs(out.numpy() - in_sorted_order).max():.2g}")
+        for window in WINDOWS:
+            slots = wp.array(orders[window].astype(np.int32), dtype=wp.int32, device=device)
+            call = scatter_call(method, k, device, L, n, sorted_skinners[window].device_arrays(), pose, slots, out)
+            seconds = clock(call)
+            where = "sorted by bone" if window is None else f"sorted by bone within windows of {window} vertices"
+            record(method, f"{where}, written through the permutation", seconds, base,
+                   f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}")
 
 
 def main():

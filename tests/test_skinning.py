@@ -728,3 +728,18 @@ def test_device_per_face_on_a_welded_gltf_mesh(device, engine):
         out.append(sk.faces(bone_pose(c, clip, [0.5, 1.5], device=sk.device)))
     assert sk.stitch_mesh[0].num_vertices < c.mesh.num_vertices
     np.testing.assert_allclose(out[0], out[1], atol=1e-5 * c.mesh.size)
+
+
+def test_batched_lbs_reuses_its_rows_across_poses(device, rng):
+    """Successive batched LBS calls of one frame count on one Skinner (the GPU path keeps its
+    packed bone rows between them) each give their own pose's frames, against the dense
+    reference, and so does a call of another frame count between them."""
+    V, W, q, t = random_rig(rng, n=600, K=8, L=20)
+    ids, w = prune_influences(W, 4)
+    Wp = np.zeros_like(W)
+    np.put_along_axis(Wp, ids.astype(int), w.astype(float), axis=1)
+    skinner = Skinner(mesh_of(V), W, max_influences=4, device=device)
+    tolerance = 2e-5 * (1 + np.abs(V).max())
+    for frames in (slice(0, 10), slice(10, 20), slice(0, 7), slice(3, 13)):
+        out = skinner.lbs(q[frames], t[frames])
+        np.testing.assert_allclose(out, dense_lbs(V, Wp, q[frames], t[frames]), atol=tolerance)

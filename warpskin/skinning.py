@@ -269,6 +269,7 @@ class Skinner:
         self._w = dev.to_warp(w, wp.float32, device=d)
         self._normals = None
         self._face = None  # (ids, weights) of the faces, built on first use
+        self._rows = None  # batched GPU LBS's packed bone rows, kept for the next call of the same size
 
     # ------------------------------------------------------------ helpers
     def device_arrays(self):
@@ -282,6 +283,17 @@ class Skinner:
         if pose.num_bones != self.num_bones:
             raise ValueError(f"bone transforms have {pose.num_bones} bones, the weights {self.num_bones}")
         return pose
+
+    def _packed_rows(self, num_frames: int) -> "wp.array":
+        """The (L, 3K) vec4 buffer batched GPU LBS packs its bone rows into, kept between
+        calls of the same frame count: with the device's memory pool releasing what is
+        freed, a fresh allocation per call cost more than the kernel (bench/results/*-locality).
+        Calls on one stream run in order, so a later call's packing waits for the kernel
+        that reads the rows before it."""
+        shape = (num_frames, 3 * self.num_bones)
+        if self._rows is None or self._rows.shape != shape:
+            self._rows = wp.empty(shape, dtype=wp.vec4, device=self.device)
+        return self._rows
 
     def _min_items(self, frames_per_item: int = 1) -> int:
         """The smallest CPU launch worth splitting over threads, counted in this kernel's
@@ -322,7 +334,7 @@ class Skinner:
                 # loading only the slots with weight: 1.11-1.13x on Soldier's influences, 0.96x on a rig whose
                 # vertices all use four (H200, 2026-12-20-h200-dqs-bound-store-probe-8)
                 T = PACKED_FRAMES_PER_THREAD
-                rows = wp.empty((pose.num_frames, 3 * self.num_bones), dtype=wp.vec4, device=self.device)
+                rows = self._packed_rows(pose.num_frames)
                 wp.launch(kp.pack_lbs_rows, (pose.num_frames, self.num_bones), [pose.matrices, pose.translations], [rows], device=self.device)
                 self.launcher.launch(kp.skin_lbs_packed4, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, rows, T], [out])
                 return out
