@@ -23,13 +23,13 @@ import warnings
 import harness
 import numpy as np
 import warp as wp
-
-import warpskin as ws
-from warpskin import device as dev
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 from warpskin.kernels.indexing import frame_tile
 from warpskin.kernels.skinning import four_influences
+
+import warpskin as ws
+from warpskin import device as dev
 from warpskin.skinning import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 
 
@@ -177,7 +177,7 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
         record("lbs", "Skinner.lbs_device (packs the rows, then the file-order kernel)", seconds, base,
                f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}")
     for method in ("lbs", "dqs") if k == 4 else ("lbs",):
-        def plain(skinner):
+        def plain(skinner, method=method):
             return (lambda: skinner.lbs_device(pose, out)) if method == "lbs" else (lambda: skinner.dqs_device(pose, out))
 
         base = clock(plain(file_order))
