@@ -124,7 +124,6 @@ def no_partials(folder):
     [
         ({"method": "slerp"}, "method must be one of lbs, dqs, face, context, context-face, found 'slerp'"),
         ({"output": "x.obj"}, "the output must end in .npz"),
-        ({"output": "x.glb", "method": "dqs"}, "bake method dqs to .npz, .usdc or .mp4"),
         ({"colour": "red"}, "unknown key 'colour'"),
         ({"fps": 0}, "fps must be a positive number, found 0"),
         ({"fps": "fast"}, "fps must be a positive number, found 'fast'"),
@@ -472,6 +471,7 @@ def test_weights_maps_devices_and_videos(tmp_path, rng):
             "duration": 0.2,
             "fps": 10.0,
         },
+        {"character": simple, "motion": 0, "method": "dqs", "output": str(tmp_path / "baked.glb"), "fps": 4.0},
     ]
     report = ws.batch(specs, base=tmp_path, progress=False)
     assert not report.failed, [r.reason for r in report.failed]
@@ -490,6 +490,13 @@ def test_weights_maps_devices_and_videos(tmp_path, rng):
     with np.load(tmp_path / "map.npz") as data:
         np.testing.assert_allclose(data["frames"], ws.animate(s, animation=mapped, times=ts), atol=1e-6 * s.mesh.size)
         assert np.abs(data["frames"] - ws.animate(s, animation=automatic, times=ts)).max() > 1e-2 * s.mesh.size
+    from gltf_spec import SpecGltf
+
+    baked = SpecGltf(tmp_path / "baked.glb")  # dqs frames as morph targets, frame l at l / 4 s
+    t4 = ws.frame_times(c.clip(0), fps=4.0)
+    expected = ws.animate(c, method="dqs", times=t4)
+    for k in range(len(t4)):
+        np.testing.assert_allclose(np.asarray(baked.deform(0, k / 4.0)).reshape(-1, 3), expected[k], atol=1e-5 * c.mesh.size)
     import imageio.v3 as iio
 
     video = iio.imread(tmp_path / "video.mp4")

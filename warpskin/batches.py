@@ -64,8 +64,8 @@ class Job:
     method : "lbs", "dqs", "face", "context" or "context-face" (a course folder with
         example poses: Weber et al.'s per-vertex and per-face deformation)
     output : .npz (``frames`` (L, n, 3) float32, ``times`` (L,), ``faces`` (m, 3)),
-        .usdc / .usda / .usd (baked frames), .glb / .gltf (the rig with the clip: LBS
-        only, as glTF players skin), or .mp4
+        .usdc / .usda / .usd (baked frames), .glb / .gltf (for lbs the rig with the clip,
+        which players skin; for the other methods baked frames, frame l at l / fps), or .mp4
     fps, duration, times : the frames' times (ws.frame_times; default 30 fps over the clip)
     weights : None (the file's, else harmonic), "file", "auto", or a .npz / .dmat path
     device : a Warp device ("cpu", "cuda:0"); None: the worker's default
@@ -109,11 +109,6 @@ class Job:
         suffix = Path(output).suffix.lower()
         if suffix not in OUTPUTS:
             raise JobError(f"{where}: the output must end in {', '.join(OUTPUTS)}, found {Path(output).name!r}")
-        if suffix in (".glb", ".gltf") and method != "lbs":
-            raise JobError(
-                f"{where}: a {suffix} output carries the rig and its clip, which players skin with LBS; "
-                f"bake method {method} to .npz, .usdc or .mp4"
-            )
         if suffix == ".mp4" and spec.get("times") is not None:
             raise JobError(f"{where}: an .mp4 output plays the clip at fps over its duration; give fps and duration, not times")
         motion = spec["motion"]
@@ -409,11 +404,15 @@ class Worker:
             from .usd_export import save_usd
 
             save_usd(out, frames(), c.mesh, fps=job.fps, name=c.name)
-        elif suffix in (".glb", ".gltf"):
+        elif suffix in (".glb", ".gltf") and job.method == "lbs":  # the rig with its clip: players skin it
             from .gltf_export import save_gltf
 
             name = Path(job.motion).stem if job.retargets else str(job.motion)
             save_gltf(out, c, weights=W, animations={name: clip})
+        elif suffix in (".glb", ".gltf"):  # other methods baked, frame l at l / fps
+            from .baked_gltf import save_baked_gltf
+
+            save_baked_gltf(out, c.mesh, frames(), fps=job.fps, name=c.name)
         else:  # .mp4
             from .cli import render_character
 

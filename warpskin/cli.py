@@ -361,9 +361,22 @@ def cmd_export(args):
 
     out = check_output(args.out, (".glb", ".gltf", ".usd", ".usdc", ".usda"))
     suffix = out.suffix.lower()
+    if suffix in (".glb", ".gltf") and args.method:  # baked frames, as morph targets
+        from .baked_gltf import save_baked_gltf
+        from .progress import bar
+
+        c = load_character(args.source)
+        frames, count = _baked_frames(c, args.method, args)
+        start = time.perf_counter()
+        progress = bar(count, f"baking {out.name}", enabled=not args.no_progress)
+        try:
+            save_baked_gltf(out, c.mesh, frames, fps=args.fps, normals=args.normals, name=c.name, progress=progress.update)
+        finally:
+            progress.close()
+        print(f"wrote {out.resolve()} ({count} baked frames of {TITLES[args.method]}, {c.mesh.num_vertices} vertices, "
+              f"in {time.perf_counter() - start:.1f} s)")
+        return
     if suffix in (".glb", ".gltf"):
-        if args.method:
-            raise CommandError(f"{out}: --method bakes frames, which a USD file holds; a glTF export carries the rig and its animations")
         from .gltf_export import save_gltf
 
         c = load_character(args.source)
@@ -535,16 +548,18 @@ def build_parser() -> argparse.ArgumentParser:
     video_options(p)
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("export", help="write the rig as glTF (.glb/.gltf), or bake a method's frames to USD (.usd/.usdc/.usda)")
+    p = sub.add_parser("export", help="write the rig as glTF (.glb/.gltf), or bake a method's frames to USD (.usd/.usdc/.usda) "
+                                      "or to glTF morph targets (--method with .glb/.gltf)")
     p.add_argument("source", help="character folder or .gltf/.glb file")
-    p.add_argument("--out", required=True, help="x.glb / x.gltf: rig, skin and animations; x.usd / x.usdc / x.usda: baked frames")
-    p.add_argument("--method", choices=METHODS[1:], help="bake this deformation to USD (default dqs)")
+    p.add_argument("--out", required=True, help="x.glb / x.gltf: rig, skin and animations (with --method: baked frames); "
+                                                "x.usd / x.usdc / x.usda: baked frames")
+    p.add_argument("--method", choices=METHODS[1:], help="bake this deformation (USD default dqs; glTF: baked only with it)")
     p.add_argument("--weights", help="weights file (.npz/.dmat) instead of the character's own")
     p.add_argument("--max-influences", type=int, default=4, help="glTF: influences kept per vertex, 1..8 (default 4)")
-    p.add_argument("--animation", help="USD: which animation, by name or index (default: the first)")
-    p.add_argument("--fps", type=_positive_fps, default=30.0, help="USD: frames per second (default 30)")
-    p.add_argument("--duration", type=_duration, help="USD: play the animation over this many seconds (default: its own length)")
-    p.add_argument("--normals", action="store_true", help="USD: write per-vertex normals every frame")
+    p.add_argument("--animation", help="a bake: which animation, by name or index (default: the first)")
+    p.add_argument("--fps", type=_positive_fps, default=30.0, help="a bake: frames per second (default 30)")
+    p.add_argument("--duration", type=_duration, help="a bake: play the animation over this many seconds (default: its own length)")
+    p.add_argument("--normals", action="store_true", help="a bake: write per-vertex normals every frame")
     p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_export)

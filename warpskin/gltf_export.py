@@ -67,8 +67,12 @@ class _Buffer:
         return len(self.accessors) - 1
 
 
-def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: float | None = None, animations=None) -> Path:
-    """Write ``character`` as a skinned, animated glTF rig; returns the path.
+def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: float | None = None, animations=None,
+              frames=None, normals: bool = False) -> Path:
+    """Write ``character`` as a skinned, animated glTF rig; returns the path. With
+    ``frames`` ((L, n, 3), or chunks from ws.iter_frames, of any method), write them baked
+    instead: morph targets played by a STEP weights channel at ``fps`` (default 30), with
+    each frame's normals when ``normals`` (:mod:`warpskin.baked_gltf`).
 
     path : .glb (binary) or .gltf (JSON with an embedded base64 buffer)
     weights : (n, K) skinning weights (default: the character's own, as ws.animate
@@ -81,6 +85,11 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     """
     from .playback import default_weights
 
+    if frames is not None:
+        from .baked_gltf import save_baked_gltf
+
+        return save_baked_gltf(path, character.mesh, frames, fps=30.0 if fps is None else fps, normals=normals,
+                               name=character.name)
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".glb", ".gltf"):
@@ -104,7 +113,7 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     w /= w.sum(axis=1, keepdims=True)  # in float64, so the float32 sums stay within 1e-6 of 1
 
     buf = _Buffer()
-    source, V, F, uvs = _split_by_uv(mesh)
+    source, V, F, uvs = split_by_uv(mesh)
     normals = vertex_normals(mesh.vertices, mesh.faces)[source]
     k = ids.shape[1]
     attributes = {"POSITION": buf.accessor(V, FLOAT, target=ARRAY_BUFFER),
@@ -167,7 +176,7 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     return path
 
 
-def _split_by_uv(mesh):
+def split_by_uv(mesh):
     """Per-vertex attributes for glTF: each (vertex, uv) corner pair becomes one vertex.
     Returns (source vertex of each exported vertex (n',), vertices (n', 3),
     faces (m, 3), uvs (n', 2) or None). Without UVs nothing is split."""

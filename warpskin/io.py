@@ -144,6 +144,22 @@ def leftover_partials(path) -> list:
             if n.startswith(prefix) and n.endswith(suffix) and n[len(prefix):len(n) - len(suffix)].isdigit()]
 
 
+def frame_chunks(frames, n: int):
+    """(l, n, 3) float32 chunks of ``frames`` ((L, n, 3), or an iterable of (n, 3) frames or
+    (l, n, 3) chunks), checked: shape, and finite values (ValueError otherwise)."""
+    if isinstance(frames, np.ndarray):
+        frames = [frames]
+    for chunk in frames:
+        a = np.asarray(chunk, dtype=np.float32)
+        if a.ndim == 2:
+            a = a[None]
+        if a.ndim != 3 or a.shape[1:] != (n, 3):
+            raise ValueError(f"frames: expected (n, 3) frames or (l, n, 3) chunks with n = {n}, found {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("frames contain NaN or infinite values (or values beyond float32)")
+        yield a
+
+
 class atomic_open:
     """Write to a temporary name beside ``path`` (:func:`partial_path`) and rename at the end."""
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import partial_path
+from .io import frame_chunks, partial_path
 from .mesh import Mesh, vertex_normals
 from .progress import check_interrupt
 
@@ -44,21 +44,6 @@ def check_usd_path(path) -> Path:
         raise ValueError(f"{path}: is a folder; name the USD file to write")
     _pxr()
     return path
-
-
-def _chunks(frames, n: int):
-    """(l, n, 3) float32 chunks of ``frames``."""
-    if isinstance(frames, np.ndarray):
-        frames = [frames]
-    for chunk in frames:
-        a = np.asarray(chunk, dtype=np.float32)
-        if a.ndim == 2:
-            a = a[None]
-        if a.ndim != 3 or a.shape[1:] != (n, 3):
-            raise ValueError(f"frames: expected (n, 3) frames or (l, n, 3) chunks with n = {n}, found {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError("frames contain NaN or infinite values (or values beyond float32)")
-        yield a
 
 
 def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = False, meters_per_unit: float = 1.0,
@@ -102,7 +87,7 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
             normal_attr = geom.CreateNormalsAttr()
             geom.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         count = 0
-        for chunk in _chunks(frames, mesh.num_vertices):
+        for chunk in frame_chunks(frames, mesh.num_vertices):
             check_interrupt()
             for frame in chunk:
                 points.Set(Vt.Vec3fArray.FromNumpy(frame), Usd.TimeCode(count))
