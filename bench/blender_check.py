@@ -3,6 +3,8 @@ course characters (hand; context-aware with its three roots) and re-exports the
 shared glTF files, imports each into Blender (bpy, run in its own interpreter:
 $WARPSKIN_BPY_PYTHON), plays it with Blender's armature modifier at several
 times, and reports the largest distance to warpskin's LBS as a share of the size.
+Then bakes DQS and per-face frames to glTF morph targets and checks Blender's
+shape keys show them.
 
     WARPSKIN_BPY_PYTHON=/path/to/python-with-bpy python bench/blender_check.py [--out bench/results/NAME]
 """
@@ -95,7 +97,34 @@ def main():
             harness.record(device="cpu", case=label, method="Blender armature vs warpskin LBS", vertices=back.mesh.num_vertices,
                            bones=back.skeleton.num_bones, frames=len(times), ratio=float(err.max()),
                            note=f"ratio = largest vertex distance / size over {len(times)} keyframe times of {clip.name!r}; mean {err.mean():.2g}")
+        bake_cases(Path(tmp))
     harness.write(args, ["cpu"])
+
+
+def bake_cases(tmp: Path, frames: int = 8, fps: float = 10.0):
+    """Baked glTF (warpskin.baked_gltf): DQS and per-face frames of the hand, Fox and Soldier
+    as morph targets, played by Blender (shape keys driven by the STEP weights channel)
+    halfway between the frames' times, against the frames themselves."""
+    from warpskin.gltf_export import split_by_uv
+
+    for name in ("hand", "gltf/Fox.glb", "gltf/Soldier.glb"):
+        c = harness.load(name) if "/" not in name else ws.load_character(harness.SHARED / name)
+        clip = c.clip()
+        t = np.linspace(*ws.frame_times(clip, fps=1.0)[[0, -1]], frames)
+        source = split_by_uv(c.mesh)[0]
+        for method in ("dqs", "face"):
+            baked = ws.animate(c, method=method, times=t)
+            path = ws.save_gltf(tmp / f"baked-{method}.glb", c, frames=baked, fps=fps)
+            theirs = blender_frames(path, (np.arange(frames) + 0.5) / fps)  # STEP: each frame held until the next
+            label = f"{Path(name).name} baked {method} ({frames} frames)"
+            if theirs.shape[1] != source.size:
+                harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=c.mesh.num_vertices,
+                               note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex")
+                continue
+            err = np.linalg.norm(theirs - baked[:, source], axis=-1) / c.mesh.size
+            harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=c.mesh.num_vertices,
+                           frames=frames, ratio=float(err.max()),
+                           note=f"ratio = largest vertex distance / size, at the middle of each frame's time; mean {err.mean():.2g}")
 
 
 if __name__ == "__main__":
