@@ -12,19 +12,15 @@ counted (per-face's advantage there: fewer flips than LBS and DQS).
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
+import harness
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin.mesh import face_normals_and_areas  # noqa: E402
-from warpskin.playback import bone_pose, default_weights, influence_count  # noqa: E402
-from warpskin.skinning import DEFAULT_SCREENING  # noqa: E402
+import warpskin as ws
+from warpskin.mesh import face_normals_and_areas
+from warpskin.playback import bone_pose, default_weights, influence_count
+from warpskin.skinning import DEFAULT_SCREENING
 
 
 def edge_distortion(frames, mesh):

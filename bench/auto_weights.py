@@ -27,17 +27,14 @@ import time
 import warnings
 from pathlib import Path
 
+import harness
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin.automatic_weights import auto_handles  # noqa: E402
-from warpskin.handles import jaccard_per_bone  # noqa: E402
-from warpskin.mesh import weld  # noqa: E402
-from warpskin.playback import frame_times  # noqa: E402
-
+import warpskin as ws
+from warpskin.automatic_weights import auto_handles
+from warpskin.handles import jaccard_per_bone
+from warpskin.mesh import weld
+from warpskin.playback import frame_times
 
 #: Blender peer: import the file, drop the artist's weights, parent the skinned meshes to
 #: the armature "With Automatic Weights" (bone heat) in the rest pose, and save each vertex's

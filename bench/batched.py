@@ -10,21 +10,16 @@ back to back, as there).
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
+import harness
 import numpy as np
+import skinning
+import warp as wp
+from warpskin.kernels import packed as kp
+from warpskin.kernels import skinning as ks
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-import skinning  # noqa: E402
-import warp as wp  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
-from warpskin.kernels import packed as kp  # noqa: E402
-from warpskin.kernels import skinning as ks  # noqa: E402
-from warpskin.skinning import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD  # noqa: E402
+import warpskin as ws
+from warpskin import device as dev
+from warpskin.skinning import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 
 TILES = (1, 2, 4, 8, 16)
 

@@ -18,12 +18,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+import harness
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-
-import warpskin as ws  # noqa: E402
+import warpskin as ws
 
 BLENDER = r"""
 import json, sys

@@ -7,18 +7,13 @@ bench/run.py runs these among its cases; alone, on the context-aware character o
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
+import harness
 import numpy as np
 import warp as wp
+from warpskin.kernels import context as kc
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin.kernels import context as kc  # noqa: E402
-from warpskin.skinning import FRAMES_PER_THREAD  # noqa: E402
+import warpskin as ws
+from warpskin.skinning import FRAMES_PER_THREAD
 
 
 def bench_context(device, c):

@@ -15,11 +15,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
+import harness
 
-import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
+import warpskin as ws
+from warpskin import device as dev
 
 BAKE = r"""
 import json, resource, sys, time

@@ -8,16 +8,12 @@ engine, and 32 frames in one call.
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+import harness
+import numpy as np
+import warp as wp
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-import numpy as np  # noqa: E402
-import warp as wp  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin import sparse_solve  # noqa: E402
+import warpskin as ws
+from warpskin import sparse_solve
 
 
 @wp.kernel(enable_backward=False)

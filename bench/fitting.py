@@ -15,21 +15,17 @@ Last, the 394 frames of context-aware fitted in batches from a perturbed start.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
+import harness
 import numpy as np
+import warp as wp
+from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-import warp as wp  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
-from warpskin.fitting import MAX_REJECTIONS, RMS_FLOOR, PoseFitter  # noqa: E402
-from warpskin.playback import default_weights  # noqa: E402
+import warpskin as ws
+from warpskin import device as dev
+from warpskin.fitting import MAX_REJECTIONS, RMS_FLOOR, PoseFitter
+from warpskin.playback import default_weights
 
 
 def problem(c, seed=0):

@@ -12,16 +12,14 @@ import argparse
 import sys
 from pathlib import Path
 
+import harness
 import numpy as np
+import warp as wp
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import harness  # noqa: E402
-import warp as wp  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
-from warpskin.playback import bone_pose, influence_count  # noqa: E402
-from warpskin.rig import FK_CHUNK_MIN_FRAMES  # noqa: E402
+import warpskin as ws
+from warpskin import device as dev
+from warpskin.playback import bone_pose, influence_count
+from warpskin.rig import FK_CHUNK_MIN_FRAMES
 
 FRAMES = 1000
 

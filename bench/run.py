@@ -18,19 +18,16 @@ and the table in harness.py.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import context  # noqa: E402
-import faces  # noqa: E402
-import harness  # noqa: E402
-import skinning  # noqa: E402
-import warp as wp  # noqa: E402
-import weights  # noqa: E402
+import context
+import faces
+import harness
+import skinning
+import warp as wp
+import weights
 
-import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
+import warpskin as ws
+from warpskin import device as dev
 
 
 def main():

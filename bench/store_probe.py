@@ -69,23 +69,20 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import sys
 from pathlib import Path
 
+import batched
+import harness
 import numpy as np
+import skinning
+import warp as wp
+from warpskin.kernels import packed as kp
+from warpskin.kernels.indexing import frame_tile
+from warpskin.kernels.skinning import four_influences
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import batched  # noqa: E402
-import harness  # noqa: E402
-import skinning  # noqa: E402
-import warp as wp  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin import device as dev  # noqa: E402
-from warpskin.kernels import packed as kp  # noqa: E402
-from warpskin.kernels.indexing import frame_tile  # noqa: E402
-from warpskin.kernels.skinning import four_influences  # noqa: E402
-from warpskin.skinning import PACKED_FRAMES_PER_THREAD  # noqa: E402
+import warpskin as ws
+from warpskin import device as dev
+from warpskin.skinning import PACKED_FRAMES_PER_THREAD
 
 
 @wp.func_native("""
