@@ -150,13 +150,12 @@ def main():
             print("note: Ray is not installed; the Ray rows are skipped")
     configs = [("local", w) for w in counts]
     if ray is not None:  # started first, so that every configuration runs beside its daemons
-        ray.init(
-            num_cpus=max(counts) + 1,
-            num_gpus=0 if args.device == "cpu" else 1,
-            include_dashboard=False,
-            log_to_driver=False,
-        )
-        configs += [("ray", w) for w in (counts if args.device == "cpu" else [1])]  # one GPU: one GPU worker
+        import warp as wp
+
+        gpus = 0 if args.device == "cpu" else wp.get_cuda_device_count()
+        ray.init(num_cpus=max(counts) + 1, num_gpus=gpus, include_dashboard=False, log_to_driver=False)
+        # one GPU per Ray worker (Ray sets each one's CUDA_VISIBLE_DEVICES, so "cuda:0" is its own)
+        configs += [("ray", w) for w in counts if args.device == "cpu" or w <= gpus]
     try:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
