@@ -16,7 +16,8 @@ import pytest
 from conftest import SHARED_DATA, load_shared
 
 import warpskin as ws
-from warpskin.batches import Job, JobError, close_pools
+from warpskin.batches import close_pools
+from warpskin.jobs import Job, JobError
 
 GLTF = ["gltf/Soldier.glb", "gltf/Fox.glb", "gltf/SimpleSkin.gltf"]
 COURSE = ["hand", "cylinder", "sphere"]

@@ -105,8 +105,8 @@ _EXPORTS = {
     "save_bvh": "motion",
     "retarget": "retargeting",
     "batch": "batches",
-    "run_job": "batches",
-    "read_jobs": "batches",
+    "run_job": "jobs",
+    "read_jobs": "jobs",
     "read_bvh": "bvh",
 }
 

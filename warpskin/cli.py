@@ -410,7 +410,7 @@ def cmd_export(args):
 
 def _baked_frames(character, method, args, chunk=16):
     """(iterator of (l, n, 3) chunks, frame count) for a bake."""
-    from .batches import method_frames
+    from .jobs import method_frames
     from .playback import frame_times
 
     if method not in ("lbs", "dqs", "face", "context", "context-face"):
