@@ -108,6 +108,7 @@ _EXPORTS = {
     "run_job": "jobs",
     "read_jobs": "jobs",
     "read_bvh": "bvh",
+    "view": "viewer",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

@@ -408,6 +408,25 @@ def cmd_export(args):
     print(f"wrote {out.resolve()} ({count} frames of {TITLES[method]}, {c.mesh.num_vertices} vertices, in {time.perf_counter() - start:.1f} s)")
 
 
+def cmd_view(args):
+    from .character import load_character
+    from .viewer import view
+
+    out = check_output(args.out, (".html", ".htm"))
+    c = load_character(args.source)
+    animation = args.animation
+    if args.motion:
+        animation, _ = _motion_clip(c, args.motion, args.map)
+    W = _weights_for(c, args.weights, progress=not args.no_progress) if args.weights else None
+    start = time.perf_counter()
+    view(c, methods=args.methods, animation=animation, fps=args.fps, duration=args.duration, out=out, weights=W, device=args.device)
+    print(f"wrote {out.resolve()} ({', '.join(args.methods)}; {out.stat().st_size / 1e6:.1f} MB, in {time.perf_counter() - start:.1f} s)")
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(out.resolve().as_uri())
+
+
 def _baked_frames(character, method, args, chunk=16):
     """(iterator of (l, n, 3) chunks, frame count) for a bake."""
     from .jobs import method_frames
@@ -563,6 +582,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
     p.add_argument("--no-progress", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("view", help="write one self-contained HTML page that plays the animation with each method in a browser (three.js)")
+    p.add_argument("source", help="character folder or .gltf/.glb file")
+    p.add_argument("--out", required=True, help="the page, x.html (everything inside it: opens from a file, no network)")
+    p.add_argument("--methods", nargs="+", choices=METHODS[1:], default=["lbs", "dqs", "face"],
+                   help="methods to show, the first at opening (default lbs dqs face); lbs is the rig skinned by three.js, "
+                        "the others baked")
+    p.add_argument("--animation", help="which animation, by name or index (default: the first)")
+    p.add_argument("--motion", help="play a motion from another file instead (.bvh, or a .glb/.gltf's first animation), retargeted")
+    p.add_argument("--map", help="with --motion: a JSON object of character joint -> motion joint, over the names matched automatically")
+    p.add_argument("--weights", help="weights file (.npz/.dmat) instead of the character's own, or 'auto' for automatic weights")
+    p.add_argument("--fps", type=_positive_fps, default=30.0, help="baked frames per second (default 30)")
+    p.add_argument("--duration", type=_duration, help="play the animation over this many seconds (default: its own length)")
+    p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0")
+    p.add_argument("--open", action="store_true", help="open the page in the default browser")
+    p.add_argument("--no-progress", action="store_true", help="no progress messages")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("retarget", help="retarget a motion (.bvh, or an animation of a .glb/.gltf or folder) onto a character")
     p.add_argument("motion", help="the motion: a .bvh file, or a .glb/.gltf/folder whose animation to take (--animation)")
