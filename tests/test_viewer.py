@@ -6,9 +6,11 @@ chromium (/usr/bin/chromium, which .ci/run installs when it can) or playwright's
 without either the browser tests skip with one line.
 """
 
+import os
 import re
 import shutil
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -189,7 +191,8 @@ def test_page_controls_and_difference_colours(browser, tmp_path):
 
 
 def test_soldier_with_three_methods_of_300_frames_opens_and_draws(browser, tmp_path):
-    """The README's screenshot comes from this page (bench/viewer.py times its opening)."""
+    """The README's screenshot comes from this page (WARPSKIN_VIEWER_SCREENSHOT=docs/viewer.png
+    writes it; bench/viewer.py times its opening)."""
     import imageio.v3 as iio
 
     character = load_shared("gltf/Soldier.glb")
@@ -200,8 +203,12 @@ def test_soldier_with_three_methods_of_300_frames_opens_and_draws(browser, tmp_p
         assert page.page.evaluate("window.warpskin.config.times.length") == 300
         page.page.evaluate("window.warpskin.setSideBySide(true); window.warpskin.setSkeleton(true); "
                            "window.warpskin.setColour('difference lbs'); window.warpskin.setTime(1.2)")
+        page.page.set_viewport_size({"width": 1280, "height": 640})
         page.page.wait_for_timeout(300)
-        image = iio.imread(page.page.screenshot(), extension=".png")
+        png = page.page.screenshot()
+        if os.environ.get("WARPSKIN_VIEWER_SCREENSHOT"):  # docs/viewer.png is made so
+            Path(os.environ["WARPSKIN_VIEWER_SCREENSHOT"]).write_bytes(png)
+        image = iio.imread(png, extension=".png")
         # the three characters are drawn: many pixels differ from the background
         background = np.array([0x20, 0x24, 0x2B])
         drawn = np.abs(image[..., :3].astype(int) - background).sum(axis=-1) > 30

@@ -274,6 +274,26 @@
     window.addEventListener("resize", resize);
   }
 
+  // The method's name over each character shown
+  const labels = {};
+  function placeLabels() {
+    const v = new THREE.Vector3();
+    for (const name of api.methods) {
+      if (!labels[name]) {
+        labels[name] = document.createElement("div");
+        labels[name].className = "label";
+        labels[name].textContent = name;
+        document.body.appendChild(labels[name]);
+      }
+      const e = entries[name], label = labels[name];
+      label.style.display = e.group.visible ? "block" : "none";
+      if (!e.group.visible) continue;
+      v.set(centre.x, centre.y + 0.3 * reach, centre.z).add(e.group.position).project(camera);
+      label.style.left = ((v.x + 1) / 2 * window.innerWidth) + "px";
+      label.style.top = ((1 - v.y) / 2 * window.innerHeight) + "px";
+    }
+  }
+
   function updatePlay() { $("play").innerHTML = api.playing ? "&#10074;&#10074;" : "&#9654;"; }
 
   let last = null;
@@ -284,6 +304,7 @@
       setTime(t);
     }
     last = now;
+    placeLabels();
     renderer.render(scene, camera);
     requestAnimationFrame(tick);
   }
