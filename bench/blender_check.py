@@ -4,7 +4,8 @@ shared glTF files, imports each into Blender (bpy, run in its own interpreter:
 $WARPSKIN_BPY_PYTHON), plays it with Blender's armature modifier at several
 times, and reports the largest distance to warpskin's LBS as a share of the size.
 Then bakes DQS and per-face frames to glTF morph targets and checks Blender's
-shape keys show them.
+shape keys show them, and bakes 1,000 Soldier DQS frames streamed in chunks: the
+file's size and the writer's peak memory against the frames, and Blender's playback.
 
     WARPSKIN_BPY_PYTHON=/path/to/python-with-bpy python bench/blender_check.py [--out bench/results/NAME]
 """
@@ -16,12 +17,14 @@ import os
 import subprocess
 import sys
 import tempfile
+import tracemalloc
 from pathlib import Path
 
 import harness
 import numpy as np
 
 import warpskin as ws
+from warpskin.gltf_export import split_by_uv
 
 BLENDER = r"""
 import json, sys
@@ -96,6 +99,7 @@ def main():
                            bones=back.skeleton.num_bones, frames=len(times), ratio=float(err.max()),
                            note=f"ratio = largest vertex distance / size over {len(times)} keyframe times of {clip.name!r}; mean {err.mean():.2g}")
         bake_cases(Path(tmp))
+        long_bake_case(Path(tmp))
     harness.write(args, ["cpu"])
 
 
@@ -103,8 +107,6 @@ def bake_cases(tmp: Path, frames: int = 8, fps: float = 10.0):
     """Baked glTF (warpskin.baked_gltf): DQS and per-face frames of the hand, Fox and Soldier
     as morph targets, played by Blender (shape keys driven by the STEP weights channel)
     halfway between the frames' times, against the frames themselves."""
-    from warpskin.gltf_export import split_by_uv
-
     for name in ("hand", "gltf/Fox.glb", "gltf/Soldier.glb"):
         c = harness.load(name) if "/" not in name else ws.load_character(harness.SHARED / name)
         clip = c.clip()
@@ -123,6 +125,52 @@ def bake_cases(tmp: Path, frames: int = 8, fps: float = 10.0):
             harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=c.mesh.num_vertices,
                            frames=frames, ratio=float(err.max()),
                            note=f"ratio = largest vertex distance / size, at the middle of each frame's time; mean {err.mean():.2g}")
+
+
+
+def long_bake_case(tmp: Path, frames: int = 1000, fps: float = 30.0, chunk: int = 16):
+    """A 1,000-frame Soldier DQS bake streamed in chunks of ``chunk`` frames, as
+    ws.iter_frames hands them over (float64): the file's size against the frames in
+    float32; the peak memory Python traces while save_gltf writes, the chunk in hand
+    included, against one chunk (the frames are made beforehand and each chunk copied
+    fresh, so the writer is measured, not DQS); Blender's shape keys at 5 times."""
+    c = ws.load_character(harness.SHARED / "gltf" / "Soldier.glb")
+    clip = c.clip()
+    t = np.linspace(*ws.frame_times(clip, fps=1.0)[[0, -1]], frames)
+    baked = ws.animate(c, method="dqs", times=t)
+    label = f"Soldier.glb baked dqs ({frames} frames, streamed)"
+    n = c.mesh.num_vertices
+
+    def chunks():
+        for start in range(0, frames, chunk):
+            yield baked[start:start + chunk].copy()
+
+    path = tmp / "baked-long.glb"
+    tracemalloc.start()
+    try:
+        ws.save_gltf(path, c, frames=chunks(), fps=fps)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    float32_frames = frames * n * 3 * 4
+    harness.record(device="cpu", case=label, method="file size / float32 frames", vertices=n, frames=frames,
+                   ratio=path.stat().st_size / float32_frames,
+                   note=f"{path.stat().st_size / 1e6:.1f} MB against {float32_frames / 1e6:.1f} MB of float32 positions (target <= 1.2)")
+    one_chunk = baked[:chunk].nbytes
+    harness.record(device="cpu", case=label, method="save_gltf peak traced memory / one chunk", vertices=n, frames=frames,
+                   ratio=peak / one_chunk,
+                   note=f"peak {peak / 1e6:.2f} MB, one chunk of {chunk} float64 frames {one_chunk / 1e6:.2f} MB (target <= 1.3)")
+    picked = np.unique(np.linspace(0, frames - 1, 5).round().astype(int))
+    theirs = blender_frames(path, (picked + 0.5) / fps)
+    source = split_by_uv(c.mesh)[0]
+    if theirs.shape[1] != source.size:
+        harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=n,
+                       note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex")
+        return
+    err = np.linalg.norm(theirs - baked[picked][:, source], axis=-1) / c.mesh.size
+    harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=n, frames=len(picked),
+                   ratio=float(err.max()),
+                   note=f"ratio = largest vertex distance / size at the middle of frames {picked.tolist()} (target 1e-5); mean {err.mean():.2g}")
 
 
 if __name__ == "__main__":

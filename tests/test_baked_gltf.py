@@ -79,11 +79,41 @@ def test_bad_frames_are_refused_and_leave_no_file(tmp_path):
         ws.save_gltf(tmp_path / "a.glb", c, frames=bad)
     with pytest.raises(ValueError, match=r"expected \(n, 3\) frames or \(l, n, 3\) chunks with n = 10"):
         ws.save_gltf(tmp_path / "a.glb", c, frames=frames[:, :5])
+    big = frames.copy()
+    big[0, 2, 1] = 1e39  # finite in float64, infinite in the file's float32
+    with pytest.raises(ValueError, match="beyond float32"):
+        ws.save_gltf(tmp_path / "a.glb", c, frames=big)
     with pytest.raises(ValueError, match="no frames to bake"):
         ws.save_gltf(tmp_path / "a.glb", c, frames=iter([]))
     with pytest.raises(ValueError, match="fps must be positive"):
         ws.save_gltf(tmp_path / "a.glb", c, frames=frames, fps=0.0)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_stream_holds_one_chunk_at_a_time(tmp_path, rng):
+    """Each chunk handed over is let go before the next is asked for (so a bake's memory
+    is one chunk, whatever its length); float64 and float32 chunks both play back as given."""
+    import weakref
+
+    c = load_shared("gltf/Soldier.glb")
+    frames = ws.animate(c, method="dqs", times=rng.uniform(0.0, c.clip(None).duration, 9))
+    alive = []
+
+    def chunks(dtype):
+        for start in range(0, len(frames), 2):
+            assert not any(ref() is not None for ref in alive), "an earlier chunk is still held"
+            chunk = frames[start:start + 2].astype(dtype)
+            alive.append(weakref.ref(chunk))
+            yield chunk
+            del chunk
+
+    for dtype in (np.float64, np.float32):
+        alive.clear()
+        path = ws.save_gltf(tmp_path / f"{np.dtype(dtype).name}.glb", c, frames=chunks(dtype), fps=10.0)
+        spec, back = SpecGltf(path), ws.load_character(path)
+        for k in range(len(frames)):
+            shown = np.asarray(spec.deform(0, k / 10.0)).reshape(-1, 3)
+            np.testing.assert_allclose(_by_vertex(shown, back, c), frames[k], atol=1e-5 * c.mesh.size)
 
 
 def test_command_line_bakes_to_gltf(tmp_path):

@@ -9,7 +9,7 @@ implicit zero array, so it costs 8 bytes a frame in the file. Without NORMAL, pl
 shade from the faces.
 
 A .glb streams: each chunk of frames is written to a temporary file as it comes
-(memory: one chunk and the JSON), and the file is assembled when the last chunk is in.
+(memory: the chunk in hand, a row of numbers a frame, and the JSON at the end), and the file is assembled when the last chunk is in.
 A .gltf embeds its buffer as base64, so it is built in memory. Either way the result
 appears under its name only when complete.
 
@@ -23,6 +23,7 @@ import json
 import shutil
 import struct
 import tempfile
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -41,28 +42,102 @@ class _StreamedBuffer:
         self.fh, self.length = fh, 0
         self.views, self.accessors = [], []
 
-    def view(self, data: bytes, target=None) -> int:
+    def write(self, data: bytes) -> int:
+        """Append ``data`` 4-byte aligned, with no view yet; returns its byte offset."""
         pad = -self.length % 4
         self.fh.write(b"\0" * pad)
-        self.length += pad
-        view = {"buffer": 0, "byteOffset": self.length, "byteLength": len(data)}
+        offset = self.length + pad
+        self.fh.write(data)
+        self.length = offset + len(data)
+        return offset
+
+    def view_at(self, offset: int, length: int, target=None) -> int:
+        """A view of ``length`` bytes already written at ``offset``; returns its index."""
+        view = {"buffer": 0, "byteOffset": int(offset), "byteLength": int(length)}
         if target is not None:
             view["target"] = target
-        self.fh.write(data)
-        self.length += len(data)
         self.views.append(view)
         return len(self.views) - 1
 
-    def accessor(self, array: np.ndarray, component: int, kind: str, *, target=None, min_max: bool = True) -> int:
-        a = np.ascontiguousarray(array, dtype="<f4" if component == FLOAT else "<u4")
-        acc = {"bufferView": self.view(a.tobytes(), target), "componentType": component, "count": int(a.shape[0]), "type": kind}
-        if min_max and a.shape[0]:
+    def view(self, data: bytes, target=None) -> int:
+        return self.view_at(self.write(data), len(data), target)
+
+    def accessor_of(self, view: int, component: int, count: int, kind: str, low=None, high=None) -> int:
+        acc = {"bufferView": view, "componentType": component, "count": int(count), "type": kind}
+        if low is not None:
             cast = float if component == FLOAT else int
-            flat = a.reshape(a.shape[0], -1)
-            acc["min"] = [cast(x) for x in flat.min(axis=0)]
-            acc["max"] = [cast(x) for x in flat.max(axis=0)]
+            acc["min"], acc["max"] = [cast(x) for x in low], [cast(x) for x in high]
         self.accessors.append(acc)
         return len(self.accessors) - 1
+
+    def accessor(self, array: np.ndarray, component: int, kind: str, *, target=None, min_max: bool = True) -> int:
+        a = np.ascontiguousarray(array, dtype="<f4" if component == FLOAT else "<u4")
+        flat = a.reshape(a.shape[0], -1)
+        low, high = (flat.min(axis=0), flat.max(axis=0)) if min_max and a.shape[0] else (None, None)
+        return self.accessor_of(self.view(a.tobytes(), target), component, a.shape[0], kind, low, high)
+
+
+class _StreamedTargets:
+    """The morph targets (one a frame) while the frames stream: each frame's offsets go
+    to the buffer at once, and only a row of numbers stays (byte offsets, min, max),
+    since a frame's JSON objects would cost more memory than its share of a chunk.
+    The JSON is made at the end (:meth:`finish`)."""
+
+    ROW = 8  # position offset, normal offset (-1: none), min x y z, max x y z
+
+    def __init__(self, buf: _StreamedBuffer, source: np.ndarray, rest: np.ndarray, faces: np.ndarray, rest_normals=None):
+        """source (n',) mesh vertex of each written vertex; rest (n', 3); faces (m, 3) of the
+        mesh; rest_normals (n', 3), or None for no NORMAL offsets"""
+        self.buf, self.faces, self.rest_normals = buf, faces, rest_normals
+        # None where the file's vertices are the mesh's, in order: no gather a frame
+        self.source = None if np.array_equal(source, np.arange(source.size)) else source
+        self.rest32 = rest.astype(np.float32)
+        self.offset = np.empty_like(self.rest32)  # reused: one frame's offsets
+        self.rows = array("d")
+
+    def __len__(self) -> int:
+        return len(self.rows) // self.ROW
+
+    def add(self, frame: np.ndarray):
+        """frame : (n, 3) positions of the mesh's (unsplit) vertices"""
+        placed = frame if self.source is None else frame[self.source]
+        np.subtract(placed, self.rest32, out=self.offset, casting="same_kind")
+        row = [self.buf.write(self.offset.tobytes()), -1, *self.offset.min(axis=0), *self.offset.max(axis=0)]
+        if self.rest_normals is not None:
+            normal = vertex_normals(frame.astype(np.float64), self.faces)
+            normal = (normal if self.source is None else normal[self.source]) - self.rest_normals
+            row[1] = self.buf.write(normal.astype("<f4").tobytes())
+        self.rows.extend(row)
+
+    def finish(self) -> list:
+        """The targets' views and accessors, added to the buffer; returns the targets."""
+        count, length = self.rest32.shape[0], self.rest32.nbytes
+        targets = []
+        for row in np.frombuffer(self.rows).reshape(-1, self.ROW):
+            view = self.buf.view_at(row[0], length, ARRAY_BUFFER)
+            target = {"POSITION": self.buf.accessor_of(view, FLOAT, count, "VEC3", row[2:5], row[5:8])}
+            if row[1] >= 0:
+                target["NORMAL"] = self.buf.accessor_of(self.buf.view_at(row[1], length, ARRAY_BUFFER), FLOAT, count, "VEC3")
+            targets.append(target)
+        return targets
+
+
+def _write_glb(fh, doc: dict, blob, length: int):
+    """A .glb of ``doc`` and the buffer in ``blob`` (``length`` bytes, 4-aligned), the
+    JSON encoded piece by piece and the lengths filled in after: never all in memory."""
+    start = fh.tell()
+    fh.write(b"\0" * 20)  # the header and the JSON chunk's header, filled in below
+    text = 0
+    for piece in json.JSONEncoder(separators=(",", ":")).iterencode(doc):
+        data = piece.encode()
+        fh.write(data)
+        text += len(data)
+    fh.write(b" " * (-text % 4))  # the JSON chunk pads with spaces
+    text += -text % 4
+    fh.write(struct.pack("<II", length, 0x004E4942))
+    shutil.copyfileobj(blob, fh, 1 << 18)
+    fh.seek(start)
+    fh.write(struct.pack("<4sII", b"glTF", 2, 12 + 8 + text + 8 + length) + struct.pack("<II", text, 0x4E4F534A))
 
 
 def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, normals: bool = False,
@@ -94,27 +169,24 @@ def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, 
         if normals:
             attributes["NORMAL"] = buf.accessor(rest_normals, FLOAT, "VEC3", target=ARRAY_BUFFER, min_max=False)
         if uvs is not None:
-            uv = np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]])
-            attributes["TEXCOORD_0"] = buf.accessor(uv, FLOAT, "VEC2", target=ARRAY_BUFFER, min_max=False)
+            attributes["TEXCOORD_0"] = buf.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, "VEC2", target=ARRAY_BUFFER, min_max=False)
         primitive = {"attributes": attributes, "mode": 4,
                      "indices": buf.accessor(F.reshape(-1), UNSIGNED_INT, "SCALAR", target=ELEMENT_ARRAY_BUFFER)}
-        targets = []
+        stream = _StreamedTargets(buf, source, V, mesh.faces, rest_normals)
+        del V, F, uvs, rest_normals  # written; the stream keeps what it needs
         for chunk in frame_chunks(frames, mesh.num_vertices):
             for frame in chunk:
-                target = {"POSITION": buf.accessor(frame[source] - V.astype(np.float32), FLOAT, "VEC3", target=ARRAY_BUFFER)}
-                if normals:
-                    offset = vertex_normals(frame.astype(np.float64), mesh.faces)[source] - rest_normals
-                    target["NORMAL"] = buf.accessor(offset, FLOAT, "VEC3", target=ARRAY_BUFFER, min_max=False)
-                targets.append(target)
+                stream.add(frame)
             if progress is not None:
                 progress(len(chunk))
-        L = len(targets)
+            chunk = frame = None  # let go before the next chunk is made
+        L = len(stream)
         if L == 0:
             raise ValueError(f"{path}: no frames to bake")
         t = np.arange(L) / float(fps) if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
         if t.shape != (L,) or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
             raise ValueError(f"times: expected {L} increasing finite seconds (one per frame), found {np.shape(times)}")
-        primitive["targets"] = targets
+        primitive["targets"] = stream.finish()
         # float32 keys no later than the frames' times: a player asked for time t_l itself
         # shows frame l, not the one before (t_l = 0.1 rounds up to 0.100000001 in float32)
         keys32 = t.astype(np.float32)
@@ -149,12 +221,8 @@ def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, 
         blob.seek(0)
         if path.suffix.lower() == ".glb":
             doc["buffers"] = [{"byteLength": length}]
-            text = json.dumps(doc, separators=(",", ":")).encode()
-            text += b" " * (-len(text) % 4)  # the JSON chunk pads with spaces
             with atomic_open(path, "wb") as fh:
-                fh.write(struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + length))
-                fh.write(struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", length, 0x004E4942))
-                shutil.copyfileobj(blob, fh, 1 << 22)
+                _write_glb(fh, doc, blob, length)
         else:
             doc["buffers"] = [{"byteLength": length, "uri": "data:application/octet-stream;base64," + base64.b64encode(blob.read()).decode()}]
             with atomic_open(path, "w") as fh:

@@ -182,6 +182,8 @@ def split_by_uv(mesh):
     faces (m, 3), uvs (n', 2) or None). Without UVs nothing is split."""
     if mesh.uvs is None or mesh.face_uvs is None:
         return np.arange(mesh.num_vertices), mesh.vertices, mesh.faces, None
+    if mesh.uvs.shape[0] == mesh.num_vertices and np.array_equal(mesh.face_uvs, mesh.faces):
+        return np.arange(mesh.num_vertices), mesh.vertices, mesh.faces, mesh.uvs  # one uv a vertex (glTF's own form)
     pairs = np.stack([mesh.faces.reshape(-1), mesh.face_uvs.reshape(-1)], axis=1)
     unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
     used = np.zeros(mesh.num_vertices, dtype=bool)

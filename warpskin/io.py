@@ -145,19 +145,28 @@ def leftover_partials(path) -> list:
 
 
 def frame_chunks(frames, n: int):
-    """(l, n, 3) float32 chunks of ``frames`` ((L, n, 3), or an iterable of (n, 3) frames or
-    (l, n, 3) chunks), checked: shape, and finite values (ValueError otherwise)."""
+    """(l, n, 3) float chunks of ``frames`` ((L, n, 3), or an iterable of (n, 3) frames or
+    (l, n, 3) chunks), checked: shape, and values finite in float32 (ValueError otherwise).
+    A float chunk is passed on as it came, not copied: a writer streams in the memory of
+    one chunk, so it converts frame by frame, and this generator lets go of each chunk
+    before it asks for the next."""
     if isinstance(frames, np.ndarray):
         frames = [frames]
+    largest = float(np.finfo(np.float32).max)
     for chunk in frames:
-        a = np.asarray(chunk, dtype=np.float32)
+        a = np.asarray(chunk)
+        if a.dtype.kind != "f":
+            a = a.astype(np.float64)
         if a.ndim == 2:
             a = a[None]
         if a.ndim != 3 or a.shape[1:] != (n, 3):
             raise ValueError(f"frames: expected (n, 3) frames or (l, n, 3) chunks with n = {n}, found {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError("frames contain NaN or infinite values (or values beyond float32)")
+        if a.size:
+            low, high = float(a.min()), float(a.max())  # NaN if any is NaN; no temporary the size of the chunk
+            if not (-largest <= low and high <= largest):
+                raise ValueError("frames contain NaN or infinite values (or values beyond float32)")
         yield a
+        del chunk, a
 
 
 class atomic_open:

@@ -90,6 +90,7 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
         for chunk in frame_chunks(frames, mesh.num_vertices):
             check_interrupt()
             for frame in chunk:
+                frame = frame.astype(np.float32, copy=False)
                 points.Set(Vt.Vec3fArray.FromNumpy(frame), Usd.TimeCode(count))
                 extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([frame.min(0), frame.max(0)])), Usd.TimeCode(count))
                 if normal_attr is not None:
@@ -99,6 +100,7 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
                 stage.GetRootLayer().Save()
             if progress is not None:
                 progress(chunk.shape[0])
+            chunk = frame = None  # let go before the next chunk is made
         if count == 0:
             raise ValueError("save_usd: no frames to write")
         stage.SetStartTimeCode(0)
