@@ -7,8 +7,8 @@ frame):
 - "outputs alone, memset": the L frames' output bytes written by the driver's memset, no
   reads: the DRAM's write rate, against which every batched kernel's stores are measured as
   L grows (the outputs are 12 L of the 44 + 12 L minimal bytes a vertex). It skips the
-  inputs, so its share of copy may pass 100%: on an H200 160.7% / 116.2% at 8 / 64 frames,
-  far above every kernel row, so the DRAM's write path is not their limit.
+  inputs, so its share of copy may pass 100%; far above every kernel row, it shows the
+  DRAM's write path is not their limit.
 - "traffic only": each thread reads one vertex's rest point, ids and weights once and
   writes a point in each of T frames (no bone transforms, no blending): the ceiling of
   the (L, n) vec3 output layout, with plain vec3 stores (three 4-byte stores, 12-byte
@@ -20,16 +20,15 @@ frame):
   "traffic + quaternion loads" the same with packed4 DQS's 8 quaternion loads, for DQS.
   Compiled from Warp, that DQS loop is unrolled two frames a step (56 registers against
   skin_dqs_packed4's 48, whose loop is not); "one frame a step" writes the loop natively
-  with "#pragma unroll 1" (44 registers), the schedule of skin_dqs_packed4 minus its arithmetic.
-  On an H200 (bench/results/2026-12-20-h200-dqs-bound-store-probe-8, -64, 4M vertices x 8 / 64
-  frames) that ran at 64.5% / 53.7% of copy and packed4 DQS at 57.7% / 47.1%, 0.90 / 0.88 of it.
+  with "#pragma unroll 1", the schedule of skin_dqs_packed4 minus its arithmetic: the bound
+  to hold packed4 DQS against.
 - "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8
   quaternion loads) per vertex and frame with no per-frame store and no rest point,
   weights or blend: the time the L1 takes to deliver the bone rows by themselves. Its
   share of copy (the same minimal bytes) is a ceiling for any kernel that gathers each
   vertex's four bones per frame into registers.
 - packed4 LBS and DQS as dispatched (read-only ld.global.nc row loads), LBS with the
-  plain loads it had before 2026-12-17 (which the compiler may not hoist above the
+  plain loads it had before (which the compiler may not hoist above the
   previous frame's store), and both kernels two frames a step, LBS with either load (a frame's loads issued before the other
   frame's store in program order), from the same inputs; their outputs are compared.
 - packed4 LBS and DQS two consecutive vertices a thread (kernels/packed.py, skin_*_pairs4),
@@ -38,30 +37,25 @@ frame):
   and, against packed4, their worst case: the rig's influences shuffled over its vertices.
 - packed4 and pairs4 on a real rig's vertex order: Soldier's influences (49 bones) as its
   glTF file orders them, repeated to n vertices. Each case's name gives its mean distinct
-  bones per warp load of one influence slot (:func:`rows_per_warp_load`): about 1.1 for the
-  coherent rig, 12.8 for Soldier, about 24 shuffled (on the Skinners of the shared
-  characters: hand 3.20, context-aware 1.90, cylinder 1.65, Fox 2.23). Then the same with
-  one copy of Soldier's vertices sorted by their four bones before repeating (1.59): the
+  bones per warp load of one influence slot (:func:`rows_per_warp_load`). Then the same with
+  one copy of Soldier's vertices sorted by their four bones before repeating: the
   bandwidth that reordering a real rig's vertices by bone would win back. Each name also
   gives the 128-byte L1 lines one warp's bone loads touch per frame
   (:func:`lines_per_warp_frame`; 12 for LBS and 8 for DQS when the warp agrees): the
-  gather's L1 cost, to hold the rows against. At 4M vertices: coherent 12.0 / 8.0,
-  Soldier in file order 105 / 38, sorted 17 / 9.9, shuffled 185 / 54.
-- packed4 LBS as dispatched since 2026-12-20 loads only the bones up to a vertex's last
-  nonzero weight (kernels/packed.used_slots; Soldier: 2.46 of 4 slots on average); "all
-  four slots loaded" is the kernel before. DQS with zero-weight slots not loaded is the
-  same idea for DQS, which stays undispatched (2026-12-20-h200-store-probe-8, -64).
+  gather's L1 cost, to hold the rows against.
+- packed4 LBS as dispatched loads only the bones up to a vertex's last nonzero weight
+  (kernels/packed.used_slots); "all four slots loaded" is the kernel before. DQS with
+  zero-weight slots not loaded is the same idea for DQS, which stays undispatched.
 - DQS with the real and dual quaternions interleaved ((L, 2K), load_dual_part): one address
-  a bone for both, 142 instructions a frame in the sm_90 loop against 154, at 50 registers
-  against 48; "signs by select" flips a weight instead of multiplying it by a sign. On the
-  H200 runs above: 0.99-1.06x on the coherent and sorted rigs, 0.75-0.81x where the gathers
-  diverge (shuffled, Soldier in file order), so it stays here.
+  a bone for both, a shorter sm_90 loop at a register more; "signs by select" flips a
+  weight instead of multiplying it by a sign. They measured no faster on coherent rigs and
+  slower where the gathers diverge, so they stay here.
 - "registers": per kernel, the registers per thread and the local (spill) bytes read from
   the compiled CUDA modules through the driver, and the warps per SM that leaves at
   Warp's 256-thread blocks: the occupancy behind each row.
 
-The coalesced store (store_vec3_coalesced) made the real kernels slower on an H200
-(bench/results/2026-12-17-h200-store-probe.txt) and stays here, for the traffic rows.
+The coalesced store (store_vec3_coalesced) made the real kernels slower on the GPU
+and stays here, for the traffic rows.
 
     python bench/store_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
 """

@@ -11,23 +11,14 @@ LBS, 8 for DQS) and a plain load on the CPU. They are native snippets, so they l
 toolkit to reject them, only this module would fail to build.
 
 The loads are read-only (ld.global.nc), and the frame loop of a shared rest shape
-carries no branch on the rest layout: counted offline in the sm_90 PTX of warp-lang
-1.5.1's NVRTC, the frame loop went from 111 to 96 instructions for LBS and from 159
-to 144 for DQS. On an H200 (bench/results/2026-12-19-h200-store-probe, 4M vertices x 8
-frames) LBS went from 44.8% of copy with plain loads (2026-12-17) to 49.8%, against
-48.5% for the plain loads in the same run, and DQS from 54.4% to 60.0%.
+carries no branch on the rest layout, which shortens the compiled frame loop (read in
+the sm_90 PTX) and raised the share of copy bandwidth reached (bench/store_probe.py).
 
-LBS loads only the slots up to a vertex's last nonzero weight (:func:`used_slots`). This
-kernel, against the same loop loading all four slots, on an H200
-(bench/results/2026-12-20-h200-dqs-bound-store-probe-8, -64, 4M vertices x 8 / 64 frames):
-1.11x / 1.13x on Soldier's influences in file order (35.7% -> 39.6% of copy at 8 frames),
-1.13x / 1.16x on them sorted by bone (55.1% -> 62.3%), 0.99x shuffled, and 0.96x / 0.92x on
-the synthetic rig, whose vertices all use four slots: the slot branches lengthen its frame
-loop from 96 to 114 sm_90 instructions (at 48 registers against 52). The shared characters'
-vertices use 1.5-2.5 slots on average (:func:`used_slots`), so it is dispatched.
-(store_probe's shared-rest-only loop of the same idea, 44 registers, ran 1.15x / 1.22x / 1.06x
-on the same cases, 2026-12-20-h200-store-probe-8.) DQS keeps all four: skipping there was
-slower on the synthetic rig (0.62-0.68x, 60 registers against 48) and mixed on Soldier.
+LBS loads only the slots up to a vertex's last nonzero weight (:func:`used_slots`): on
+real characters, whose vertices use fewer than four slots on average, that is faster
+than loading all four; on a rig whose vertices all use four, the slot branches lengthen
+the frame loop and cost a little (bench/store_probe.py measures both). DQS keeps all
+four: skipping there raised its register count and was slower on the synthetic rig.
 
 Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
 ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
@@ -214,20 +205,12 @@ def skin_dqs_packed4(
 
 # ---------------------------------------------------------------- two vertices a thread
 # Why: per vertex and frame, LBS brings 48 floats of bone rows into each thread's
-# registers (DQS 32). At the L1's published 128 bytes a clock per SM that delivery
-# alone would take about as long as the H200's traffic-only kernel at 4M x 8 frames
-# (0.18 against 0.16 ms) and longer at 64 frames (1.5 against 1.05 ms): an estimate,
-# which bench/store_probe.py's "traffic + row loads" row is there to measure.
-# Neighbouring vertices mostly share their bones (all four slots the same bones in 67-91%
-# of pairs (2p, 2p+1) of the shared hand, cylinder, Fox and context-aware characters, 4%
-# of Soldier), so a thread that skins both loads a bone they share in a slot once.
-# Offline sm_90 PTX (warp-lang 1.5.1): 289 instructions per frame for two LBS points
-# (2 x 96 for skin_lbs_packed4 as it then was, all four slots loaded, plus the slot
-# compares and copies), 12 loads plus 12 taken only for unshared slots; DQS 338
-# (2 x 144), 8 + 8 loads. Not dispatched: on an
-# H200 (bench/results/2026-12-19-h200-batched, -store-probe) they are slower than packed4
-# in every case but one (LBS on Soldier sorted by bone, 64 frames: 44.5% of copy against
-# 44.1%); at 86-88 registers (sm_90 cubin) they hold 16 warps per SM against packed4's 32-40.
+# registers (DQS 32), and at the L1's published 128 bytes a clock per SM that delivery
+# alone may bound the batched kernels (bench/store_probe.py's "traffic + row loads" row
+# measures it). Neighbouring vertices of most shared characters use the same bones in
+# all four slots, so a thread that skins both loads a bone they share in a slot once.
+# Not dispatched: they measured slower than packed4 on the GPU (bench/store_probe.py),
+# their higher register count holding fewer warps per SM. Kept for that comparison.
 
 
 @wp.func

@@ -167,8 +167,8 @@ def skin_dqs4(
 ):
     """skin_dqs for exactly 4 influences, the GPU's default. The constant trip count
     lets Warp unroll the loop, so the gathers of the 3 other bones issue together
-    instead of one per iteration: 1.13x to 1.27x faster on an H100 with random bones
-    per vertex. On the CPU the general loop is as fast or faster, so it stays there."""
+    instead of one per iteration, which is faster on a GPU. On the CPU the general loop
+    is as fast or faster, so it stays there."""
     index = wp.tid() + start
     n = bone_ids.shape[0]
     frame, i = split_index(index, n)

@@ -111,10 +111,10 @@ CO_HEADED_RADII = 3.0
 #: and 0.220 / 1.93 / 5.87; 0.5: 0.278 / 2.77 / 6.77 and 0.208 / 1.85 / 4.28; 0.75: 0.293 /
 #: 2.72 / 6.75 and 0.204 / 1.83 / 4.06; 1: 0.315 / 2.81 / 6.72 and 0.202 / 1.79 / 4.00. The
 #: intrinsic Delaunay Laplacian's weights gave the same rows within 0.1% of the size (0.5:
-#: Fox p99 2.86) at twice the cost (0.67 s vs 0.32 s on the 306k-vertex hand, profiled); uniform
+#: Fox p99 2.86) at about twice the cost; uniform
 #: weights spread Fox's coarse, uneven triangles (0.5: 0.367 / 3.09 / 7.91); an implicit heat
 #: step at a fixed share of the size (0.02: Fox 0.309 / 2.87 / 6.81, Soldier 0.248 / 1.51 /
-#: 3.38) factors the whole mesh (12 s on the 306k-vertex hand, against 2.5 s for the weights)
+#: 3.38) factors the whole mesh, several times the cost of the weights themselves
 NEIGHBOUR_BLEND = 0.5
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
@@ -187,8 +187,8 @@ def inside_segments(mesh: Mesh, heads, tails, *, samples: int = SEGMENT_SAMPLES)
     s = np.linspace(0.0, 1.0, samples)
     points = H[:, None] + s[None, :, None] * (T - H)[:, None]
     # the generalized winding number (robust to holes and several pieces), far triangles
-    # clustered: the same inside/outside decisions as libigl's (tests/test_winding.py), 3x
-    # faster than its fast winding number at 306k vertices
+    # clustered: the same inside/outside decisions as libigl's fast winding number
+    # (tests/test_winding.py), and faster on large meshes
     winding = winding_numbers(mesh.vertices, mesh.faces, points.reshape(-1, 3)).reshape(points.shape[:2])
     inside = np.abs(winding) > 0.5
     any_inside = inside.any(axis=1)

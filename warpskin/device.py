@@ -154,8 +154,8 @@ class Launcher:
 def empty_vec3(count: int, *, device) -> "wp.array":
     """An uninitialized (count,) wp.vec3 array for large outputs. On the CPU its memory
     comes from NumPy, whose allocator asks Linux for transparent huge pages on large
-    arrays: the first write into fresh pages then faults at about half the cost of
-    Warp's host allocation (Soldier's 1000 LBS frames, 89 MB: 80 vs 89 ms)."""
+    arrays: the first write into fresh pages then faults at less cost than into Warp's
+    host allocation."""
     device = get_device(device)
     if device.is_cpu:
         return wp.array(np.empty((count, 3), dtype=np.float32), dtype=wp.vec3, device=device, copy=False)

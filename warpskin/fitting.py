@@ -8,8 +8,8 @@ or DQS shape. Each Levenberg-Marquardt step takes
   (kernels/fitting.py: 3x3 blocks per vertex and bone above it), and J^T r from the
   same blocks; or, with gradient="tape", the gradient from wp.Tape through the
   forward-kinematics kernel (one launch per depth of the bone forest) and the
-  residual kernel of the method (the same numbers; a step with the taped pass
-  costs 1.2x to 1.8x, bench/results/*-fitting.md);
+  residual kernel of the method (the same numbers, at a higher cost a step:
+  bench/fitting.py compares the two);
 
 and solves the (3K + 3)-unknown system per frame on the host. Without a given start,
 each frame starts from a per-bone Procrustes estimate (:func:`procrustes_start`): the

@@ -19,8 +19,8 @@ Every error is a :class:`GltfError` (a ValueError) naming the file and the
 accessor, mesh, node or animation at fault.
 
 The JSON is read with the standard library and reached through light attribute
-views (:class:`JsonObject`). pygltflib's dataclass decoding took 0.59 s of a
-0.62 s load of Soldier.glb (49 joints, 4 clips), twice the whole load budget.
+views (:class:`JsonObject`): pygltflib's dataclass decoding took nearly all of a
+load's time (bench/gltf.py times loads).
 """
 from __future__ import annotations
 

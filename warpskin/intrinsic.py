@@ -6,8 +6,7 @@ surface, measured by edge lengths alone) until every edge is Delaunay gives cota
 weights that are never negative (Bobenko and Springborn 2007; Sharp and Crane 2020).
 
 This module builds what the robust-laplacian package builds for such meshes, faster
-(the whole 306k-vertex hand: 1.0-1.2 s against 5.1-5.4 s on the 2-core CPU, Soldier
-2.6-3.3x; bench/auto_weights.py): the edge lengths, mollified as there (every length grows by the least
+(bench/auto_weights.py times both): the edge lengths, mollified as there (every length grows by the least
 amount that makes each triangle's inequality hold with a margin of
 ``mollify_factor`` x the mean edge length), and its *tufted cover*: every face doubled
 into a front and a back copy, so a boundary edge lies between a face and its own back

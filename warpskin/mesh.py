@@ -127,8 +127,8 @@ def weld(mesh: Mesh):
     of each welded vertex). A mesh without duplicates comes back as it is.
     """
     V = np.asarray(mesh.vertices)
-    # what np.unique(V, axis=0, return_index=True, return_inverse=True) gives, about 3x faster
-    # (0.44 -> 0.15 s at 306k vertices): a stable lexicographic sort by x, then y, then z,
+    # what np.unique(V, axis=0, return_index=True, return_inverse=True) gives, faster (no
+    # structured-row comparisons): a stable lexicographic sort by x, then y, then z,
     # so each group of equal rows starts at its lowest original id
     order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
     ordered = V[order]

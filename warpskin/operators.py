@@ -20,8 +20,8 @@ def _face_geometry(V, F):
     normals d_0 x d_1 (3 xyz, m) of length the doubled area, the (m,) doubled
     areas and the (m,) mask of non-degenerate faces (the one degeneracy test).
 
-    Gathered one coordinate at a time into contiguous rows: about 2.4x faster
-    than working on V[F] (m, 3, 3) on a 600k-face mesh.
+    Gathered one coordinate at a time into contiguous rows, which streams through
+    memory better than working on V[F] (m, 3, 3) on large meshes.
     """
     Vt = np.ascontiguousarray(np.asarray(V, dtype=np.float64).T)
     Ft = np.ascontiguousarray(np.asarray(F, dtype=np.int64).T)

@@ -11,11 +11,9 @@ changed with :meth:`~warpskin.BonePose.update`, pose weights written with
 with Warp's memory pool (the chain allocates its temporaries) and only where every
 kernel is Warp's own (an external solver's launches, cholespy's, cannot join a
 graph); elsewhere :meth:`FrameReplay.launch` runs the work again, with the same result.
-On an H200 (bench/results/2026-12-19-h200-faces) the 4.8k-vertex hand's per-face frame
-takes 0.046 ms replayed against 0.805 ms launched kernel by kernel (0.72 ms of that is
-host time), and 0.242 ms with a new pose uploaded first (BonePose.update); the replay
-equals faces_device exactly. tests/test_replay.py passes there on warp-lang 1.5.1;
-bench/context.py's "replayed" rows have not run on a GPU yet.
+On a small character the replay removes nearly all of the host time a frame spends
+launching (bench/faces.py, "replayed" rows), and it equals faces_device exactly
+(tests/test_replay.py).
 """
 from __future__ import annotations
 

@@ -27,24 +27,21 @@ from warpskin.kernels import skinning as ks
 #: Largest |S - I| (S the scale/shear part of a bone's matrix) still treated as rigid.
 RIGID_TOLERANCE = 1e-5
 #: Batched LBS/DQS: each thread skins its vertex in this many consecutive frames
-#: (kernels skin_*_tiled). On the 2-core CPU (paired runs, 50 bones, 4 influences)
-#: 1.10x to 1.16x faster than one thread per (frame, vertex) for LBS and DQS at
-#: 1000 frames x 7.4k, 8 x 1M and 64 x 200k vertices.
+#: (kernels skin_*_tiled), reading its ids, weights and rest point once for all of them;
+#: on the CPU that beats one thread per (frame, vertex) (bench/batched.py measures it).
 FRAMES_PER_THREAD = 8
-#: The same for the 16-byte-row kernels (kernels/packed.py) on a GPU: H100, 4M vertices,
-#: 50 bones (bench/results/2026-12-15-h100-batched-3.md), 16 frames per thread against 8:
-#: equal at 8 frames (LBS 59.9% / 59.6% of copy, DQS 68.4% / 68.4%), faster at 64 frames
-#: (LBS 48.6% / 44.9%, DQS 57.1% / 51.0%); all frames in one thread (64) is slower.
+#: The same for the 16-byte-row kernels (kernels/packed.py) on a GPU: more frames a
+#: thread pay at 64 frames and cost nothing at 8, while all frames in one thread leave
+#: too few threads to hide memory latency (bench/batched.py, GPU rows).
 PACKED_FRAMES_PER_THREAD = 16
 #: Per-face anchoring (select_anchors): "bones" or "root".
 ANCHORINGS = ("bones", "root")
 DEFAULT_ANCHORING = "bones"
 #: Per-face screening mu (screening_strengths, PoissonStitcher): a free vertex is pulled
 #: toward its DQS position with weight mu_i K_ii, mu_i rising from 0 in the middle of a
-#: joint band to mu where one bone owns it. Swept (bench/results/2026-12-15-anchoring-3):
-#: stronger pulls bring per-face closer to DQS everywhere but import DQS's flipped faces
-#: at a 170-degree fold (44 flipped faces at 0, 47 at 0.03, 74 at 0.1, 200 at 0.3; LBS 67);
-#: 0.03 halves Soldier's mean distance to DQS and keeps the fold's advantage.
+#: joint band to mu where one bone owns it. Stronger pulls bring per-face closer to DQS
+#: everywhere but import DQS's flipped faces at a sharp fold; this value is the sweep's
+#: (bench/anchoring.py) balance: much closer to DQS, and nearly the unscreened flip count.
 DEFAULT_SCREENING = 0.03
 
 
@@ -287,7 +284,7 @@ class Skinner:
     def _packed_rows(self, num_frames: int) -> "wp.array":
         """The (L, 3K) vec4 buffer batched GPU LBS packs its bone rows into, kept between
         calls of the same frame count: with the device's memory pool releasing what is
-        freed, a fresh allocation per call cost more than the kernel (bench/results/*-locality).
+        freed, a fresh allocation per call can cost more than the kernel itself.
         Calls on one stream run in order, so a later call's packing waits for the kernel
         that reads the rows before it."""
         shape = (num_frames, 3 * self.num_bones)
@@ -329,17 +326,14 @@ class Skinner:
         if pose.num_frames > 1:
             if self.num_influences == 4 and not self.device.is_cpu:
                 # on a GPU, 4 influences (the default) read each bone's [R | t] as three
-                # 16-byte rows (kernels/packed.py): H100, 4M vertices x 8 frames, 59.9% of copy
-                # against 32.8% for skin_lbs_tiled and 56.2% for skin_lbs_tiled4 (-h100-batched-3);
-                # loading only the slots with weight: 1.11-1.13x on Soldier's influences, 0.96x on a rig whose
-                # vertices all use four (H200, 2026-12-20-h200-dqs-bound-store-probe-8)
+                # 16-byte rows (kernels/packed.py), fewer and wider loads than skin_lbs_tiled's,
+                # and skip the slots without weight (bench/batched.py and store_probe.py compare them)
                 T = PACKED_FRAMES_PER_THREAD
                 rows = self._packed_rows(pose.num_frames)
                 wp.launch(kp.pack_lbs_rows, (pose.num_frames, self.num_bones), [pose.matrices, pose.translations], [rows], device=self.device)
                 self.launcher.launch(kp.skin_lbs_packed4, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, rows, T], [out])
                 return out
-            # on the CPU, 4 influences keep ids and weights in registers: 1.62x at 1M
-            # vertices x 8 frames (bench/results/2026-12-15-batched-cpu.md)
+            # with 4 influences the ids and weights stay in registers across the frames
             T = FRAMES_PER_THREAD
             kernel = ks.skin_lbs_tiled4 if self.num_influences == 4 else ks.skin_lbs_tiled
             self.launcher.launch(kernel, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T], [out],
@@ -393,16 +387,15 @@ class Skinner:
             )
             return out
         if pose.num_frames > 1:
-            # on a GPU, 4 influences load each dual quaternion in one 16-byte row (kernels/packed.py):
-            # H100, 4M vertices x 8 frames, 68.4% of copy against 34.3% for skin_dqs_tiled (-h100-batched-3)
+            # on a GPU, 4 influences load each dual quaternion in one 16-byte row (kernels/packed.py)
             packed = self.num_influences == 4 and not self.device.is_cpu
             T = PACKED_FRAMES_PER_THREAD if packed else FRAMES_PER_THREAD
             self.launcher.launch(kp.skin_dqs_packed4 if packed else ks.skin_dqs_tiled, -(-pose.num_frames // T) * n,
                                  [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
                                  [out], min_items=self._min_items(T))
             return out
-        # on a GPU, 4 influences (the default) take the unrolled kernel, 1.13x to 1.27x
-        # faster there; on the CPU the loop is as fast or faster
+        # on a GPU, 4 influences (the default) take the unrolled kernel, faster there;
+        # on the CPU the loop is as fast or faster
         unrolled = self.num_influences == 4 and not self.device.is_cpu
         self.launcher.launch(
             ks.skin_dqs4 if unrolled else ks.skin_dqs,

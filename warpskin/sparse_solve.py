@@ -1,33 +1,30 @@
 """Factorizations of the symmetric positive definite systems warpskin solves.
 
-Two engines, each where it wins. Measured on the 109k free vertices of the hand
-upsampled to 306k (bench/run.py, 20 right-hand sides):
+Two engines, each where it wins (bench/run.py measures them on the hand upsampled
+to 306k vertices):
 
-- SuperLU (scipy), pivoting on the diagonal with minimum-degree ordering:
-  factor 0.35 s, then the fastest back-substitution (0.13 s for 20 columns).
+- SuperLU (scipy), pivoting on the diagonal with minimum-degree ordering: the
+  fastest back-substitution.
   Poisson stitching factors once and back-substitutes every frame, so it uses
   :func:`superlu_spd`.
-- Sparse Cholesky: Eigen's SimplicialLLT through libigl's min_quad_with_fixed,
-  factor 0.20 s (half the arithmetic of an LU), 20 columns in 0.19 s. Weights
+- Sparse Cholesky: Eigen's SimplicialLLT through libigl's min_quad_with_fixed
+  (half the arithmetic of an LU). Weights
   factor once and solve once, so :func:`cholesky` serves them; it falls back to
   SuperLU where libigl lacks that API.
 
-- CHOLMOD (supernodal Cholesky) through cholespy, for Poisson stitching: on the
-  2-core CPU and the 306k-vertex hand (10% of the vertices fixed), 2.7x faster
-  back-substitution than SuperLU for one frame (3 columns, 37 vs 98 ms) and 3.1x
-  for 32 frames; it solves where its arrays live (CPU, or CUDA with the factor on
+- CHOLMOD (supernodal Cholesky) through cholespy, for Poisson stitching: on large
+  meshes a much faster back-substitution than SuperLU's (bench/faces.py); it solves
+  where its arrays live (CPU, or CUDA with the factor on
   the GPU) and takes Warp arrays through DLPack, so frames never leave the device.
   :func:`device_cholesky`; SuperLU where cholespy is not installed.
 
 - A dense inverse on the device, for the small systems of per-face skinning on a GPU
   (a character's free vertices with every bone's handle fixed: 1.4k on the hand, 4.2k
-  on the context-aware character): cholespy's CUDA solve is a chain of triangular
-  solves, 0.56 ms on the hand and 0.71 ms on the context-aware character (H100 solve
-  rows of bench/results/2026-12-15-h100-faces-3 and -run-3, host transfers included),
-  while A^-1 b reads f^2 float32 once (8 MB on the hand). On an H200 the whole per-face
-  frame with the dense inverse takes 0.73x cholespy's time on the hand and 0.56-0.70x on
-  the context-aware character (bench/results/2026-12-17-h200-faces, -context), so it is
-  the "auto" choice on CUDA for small systems (warpskin.stitching.DENSE_AUTO_MAX_FREE).
+  on the context-aware character): cholespy's CUDA solve is a chain of small
+  triangular solves, latency-bound, while A^-1 b reads f^2 float32 once in one
+  bandwidth-bound product. On such systems the whole per-face frame is faster with
+  the dense inverse (bench/faces.py and bench/context.py, GPU rows), so it is the
+  "auto" choice on CUDA for small systems (warpskin.stitching.DENSE_AUTO_MAX_FREE).
   :class:`DenseInverse`, up to DENSE_MAX_FREE free vertices.
 
 superlu_spd and cholesky return an object with ``solve(rhs)`` for rhs (f,) or
@@ -44,9 +41,8 @@ def superlu_spd(A: sp.spmatrix, *, ordering: str = "MMD_AT_PLUS_A"):
     """SuperLU LU of a symmetric positive definite (f, f) matrix, pivoting on the diagonal.
 
     ordering: SuperLU's column ordering. "MMD_AT_PLUS_A" (minimum degree on
-    A + A^T) gives the least fill and the fastest factorization: on the system
-    above 6.0M entries in L + U and 0.35 s, against COLAMD 7.5M / 0.45 s and
-    MMD_ATA 8.3M / 0.52 s; a larger ``relax`` only slows it down.
+    A + A^T) gave the least fill and the fastest factorization of SuperLU's
+    orderings on the system above; a larger ``relax`` only slowed it down.
     """
     return spla.splu(A.tocsc(), permc_spec=ordering, diag_pivot_thresh=0.0, relax=1, panel_size=10, options={"SymmetricMode": True})
 

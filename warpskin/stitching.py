@@ -36,11 +36,10 @@ from warpskin.kernels import faces as kf
 
 #: On the CPU, "auto" uses cholespy from this many free vertices on (see PoissonStitcher).
 CHOLESPY_MIN_FREE = 50_000
-#: On CUDA, "auto" uses the dense inverse up to this many free vertices. Measured on an
-#: H200 (bench/results/2026-12-17-h200-faces, -context), whole frame with the result on the
-#: device, dense / cholespy: 0.73 on the hand (1,424 free), 0.70 and 0.56 on the
-#: context-aware character (4,210 free, polar and linear); above the measured sizes
-#: cholespy stays the choice (the dense factor's host setup grows as f^3).
+#: On CUDA, "auto" uses the dense inverse up to this many free vertices: the largest
+#: system measured (the context-aware character's, bench/context.py) plus a margin, where
+#: the dense frame beat cholespy's; above it cholespy stays the choice (the dense
+#: factor's host setup grows as f^3).
 DENSE_AUTO_MAX_FREE = 4500
 #: The solve engines; "cholespy" and "dense" solve on the stitcher's device.
 STITCH_ENGINES = ("auto", "cholespy", "dense", "superlu")
@@ -66,9 +65,8 @@ class PoissonStitcher:
         up to DENSE_MAX_FREE free vertices) or "superlu". "auto" takes the dense inverse
         on CUDA up to DENSE_AUTO_MAX_FREE free vertices, cholespy (where installed) on
         CUDA above that and on the CPU from CHOLESPY_MIN_FREE free vertices; below that
-        SuperLU's host solve is faster (bench/results: whole per-face frame on the
-        2-core CPU, cholespy / SuperLU 1.95 on the 1.9k-vertex arm, 1.25 on the hand,
-        1.06 on the 18k context-aware character, 0.53 on the 306k upsampled hand).
+        SuperLU's host solve is faster (bench/faces.py compares the engines on the CPU:
+        cholespy's setup costs more than it saves on small meshes).
     threads : CPU threads for chunked launches (None: every core)
     screening : mu >= 0, a number or (n,) per vertex; where mu_i > 0 the free vertex i
         is pulled toward a target position (given with each frame) with weight

@@ -4,12 +4,11 @@ The winding number (Jacobson et al. 2013) is the triangles' signed solid angles 
 over 4 pi: 1 inside a closed mesh, 0 outside, and in between, gracefully, near holes
 and across several pieces. Automatic weights ask it for a few hundred points (samples
 along the bones); libigl's fast winding number spends its time building a tree over
-all triangles (0.77 s for one point on the 611k-face upsampled hand, 2-core CPU).
+all triangles, however few the points.
 Here the triangles are grouped by a grid of their centroids (CLUSTER_BALANCE says how
 many in each) and a cluster farther than FAR_FACTOR x its radius counts
 as one dipole (its area-weighted normal at its center); nearer ones are summed exactly,
-in a Warp kernel (:func:`warpskin.kernels.winding.sum_solid_angles`) on the CPU: the
-660 bone samples of the upsampled hand take 0.21 s (libigl's fast winding number 0.65 s).
+in a Warp kernel (:func:`warpskin.kernels.winding.sum_solid_angles`) on the CPU.
 Within 0.03 of libigl's exact winding number: tests/test_winding.py.
 """
 from __future__ import annotations
@@ -22,8 +21,8 @@ from warpskin.kernels import winding as kw
 
 #: triangles per grid cluster, about sqrt(m / CLUSTER_BALANCE) of a mesh's m (at least 8):
 #: a point visits every cluster and the triangles of the near ones, so both counts grow
-#: together. On bone samples: 78 per cluster at 611k faces (0.22 s), 10 on Soldier's 11k
-#: (0.07 s), against 0.23-0.32 and 0.07-0.12 s for fixed sizes of 16-128
+#: together; on bone samples this matched or beat the best fixed cluster size both on
+#: the 611k-face upsampled hand and on Soldier's 11k faces
 CLUSTER_BALANCE = 100.0
 #: a cluster counts as a dipole beyond this many of its radii (libigl's and HDK's
 #: default accuracy is 2 with second-order terms; the dipole alone is first order)
