@@ -14,11 +14,11 @@ import harness
 import numpy as np
 import skinning
 import warp as wp
-from warpskin.kernels import packed as kp
-from warpskin.kernels import skinning as ks
 
 import warpskin as ws
 from warpskin import device as dev
+from warpskin.kernels import packed as kp
+from warpskin.kernels import skinning as ks
 from warpskin.skinning import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 
 TILES = (1, 2, 4, 8, 16)

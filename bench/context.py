@@ -10,9 +10,9 @@ from __future__ import annotations
 import harness
 import numpy as np
 import warp as wp
-from warpskin.kernels import context as kc
 
 import warpskin as ws
+from warpskin.kernels import context as kc
 from warpskin.skinning import FRAMES_PER_THREAD
 
 

@@ -23,13 +23,13 @@ import warnings
 import harness
 import numpy as np
 import warp as wp
+
+import warpskin as ws
+from warpskin import device as dev
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 from warpskin.kernels.indexing import frame_tile
 from warpskin.kernels.skinning import four_influences
-
-import warpskin as ws
-from warpskin import device as dev
 from warpskin.skinning import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 
 

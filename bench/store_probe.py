@@ -70,12 +70,12 @@ import harness
 import numpy as np
 import skinning
 import warp as wp
-from warpskin.kernels import packed as kp
-from warpskin.kernels.indexing import frame_tile
-from warpskin.kernels.skinning import four_influences
 
 import warpskin as ws
 from warpskin import device as dev
+from warpskin.kernels import packed as kp
+from warpskin.kernels.indexing import frame_tile
+from warpskin.kernels.skinning import four_influences
 from warpskin.skinning import PACKED_FRAMES_PER_THREAD
 
 

@@ -1,9 +1,9 @@
 """Playback: reference frames, scipy's Slerp, constant angular speed, shortest arc."""
 import numpy as np
 import pytest
+from conftest import load_shared, random_quaternions
 from scipy.spatial.transform import Rotation, Slerp
 
-from conftest import load_shared, random_quaternions
 from warpskin import Animation
 
 

@@ -5,12 +5,26 @@ import warnings
 
 import numpy as np
 import pytest
-
 from conftest import SHARED_DATA, load_shared, random_forest
+
 from warpskin import Mesh, Skeleton, auto_weights, select_handles
-from warpskin.automatic_weights import (BEND_MIN_DEGREES, BRANCH_REACH, CO_HEADED_RADII, JOINT_REACH, NEIGHBOUR_BLEND, auto_handles,
-                                        blend_with_neighbours, co_headed_groups, extend_stub_bones, free_between_siblings, inside_segments, joint_aware_distances,
-                                        joint_vertices, merge_co_headed, surface_aware_handles)
+from warpskin.automatic_weights import (
+    BEND_MIN_DEGREES,
+    BRANCH_REACH,
+    CO_HEADED_RADII,
+    JOINT_REACH,
+    NEIGHBOUR_BLEND,
+    auto_handles,
+    blend_with_neighbours,
+    co_headed_groups,
+    extend_stub_bones,
+    free_between_siblings,
+    inside_segments,
+    joint_aware_distances,
+    joint_vertices,
+    merge_co_headed,
+    surface_aware_handles,
+)
 from warpskin.handles import handles_by_distance, jaccard_per_bone, segment_distances
 
 

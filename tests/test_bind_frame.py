@@ -11,10 +11,10 @@ import warnings
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
-
 from conftest import SHARED_DATA
 from gltf_spec import SpecGltf
+from scipy.spatial.transform import Rotation
+
 import warpskin as ws
 from warpskin.skinning import BonePose, Skinner
 

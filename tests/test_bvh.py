@@ -5,9 +5,9 @@ malformed input named by file, line and field."""
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA
 from scipy.spatial.transform import Rotation
 
-from conftest import SHARED_DATA
 import warpskin as ws
 from warpskin.bvh import write_bvh
 

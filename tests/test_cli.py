@@ -4,7 +4,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import shared_folder
 
 
@@ -33,6 +32,7 @@ def context_folder(tmp_path_factory):
 def multi_piece_folder(tmp_path_factory):
     """The arm plus a detached sphere without any handle vertex."""
     from test_weights import multi_piece_character
+
     from warpskin import Character, save_character
     from warpskin.demo import demo_animation
 

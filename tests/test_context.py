@@ -5,10 +5,19 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import load_shared, random_quaternions
 from scipy.spatial.transform import Rotation
 
-from conftest import load_shared, random_quaternions
-from warpskin import ContextDeformer, Example, Mesh, PoseSpaceWeights, demo_character, forward_kinematics, harmonic_weights, pose_distance
+from warpskin import (
+    ContextDeformer,
+    Example,
+    Mesh,
+    PoseSpaceWeights,
+    demo_character,
+    forward_kinematics,
+    harmonic_weights,
+    pose_distance,
+)
 from warpskin.context import deformation_gradients, polar_decomposition
 from warpskin.weights import prune_influences
 

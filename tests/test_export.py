@@ -2,9 +2,9 @@
 independent spec reader (tests/gltf_spec.py), and atomic writes."""
 import numpy as np
 import pytest
-
 from conftest import SHARED_DATA, load_shared
 from gltf_spec import SpecGltf
+
 import warpskin as ws
 from warpskin.playback import frame_times
 

@@ -3,12 +3,11 @@ message names the file, never a NumPy traceback, and values that load are finite
 float32 values."""
 import numpy as np
 import pytest
+from gltf_spec import GltfWriter
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from gltf_spec import GltfWriter  # noqa: E402
+import warpskin as ws
 
 SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -83,6 +82,9 @@ def test_fuzz_gltf(tmp_path, edits):
     path = tmp_path / "m.glb"
     path.write_bytes(mutate(data, edits))
     c = check(ws.load_character, path)
-    if c is not None:
+    if c is not None and not c.animations:  # a mutated key can drop the animation: one clear line
+        with pytest.raises(ValueError, match="has no animation"):
+            ws.animate(c, times=[0.0, 0.5], device="cpu")
+    elif c is not None:
         frames = ws.animate(c, times=[0.0, 0.5], device="cpu")
         assert frames.shape == (2, c.mesh.num_vertices, 3)

@@ -11,13 +11,12 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_gltf import small_file
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
-
-import warpskin as ws  # noqa: E402
-from warpskin import gltf  # noqa: E402
-from test_gltf import small_file  # noqa: E402
+import warpskin as ws
+from warpskin import gltf
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 BUDGET = 2**24  # READ_BUDGET for these cases: 16 MiB

@@ -7,10 +7,10 @@ import struct
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
-
 from conftest import SHARED_DATA, load_shared, random_quaternions
 from gltf_spec import GltfWriter, SpecGltf
+from scipy.spatial.transform import Rotation
+
 import warpskin as ws
 from warpskin.playback import bone_pose
 

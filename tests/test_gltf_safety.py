@@ -11,9 +11,9 @@ import threading
 
 import numpy as np
 import pytest
+from test_gltf import expect_error, small_file
 
 import warpskin as ws
-from test_gltf import expect_error, small_file
 
 
 def external(tmp_path, uri, name="ext.gltf"):

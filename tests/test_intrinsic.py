@@ -5,9 +5,9 @@ robust-laplacian package's matrix."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from conftest import load_shared
 from scipy.spatial import ConvexHull, Delaunay
 
-from conftest import load_shared
 from warpskin.intrinsic import DELAUNAY_TOLERANCE, intrinsic_delaunay_weights
 from warpskin.mesh import weld
 from warpskin.operators import cotangent_edges, cotangent_laplacian, intrinsic_delaunay_edges

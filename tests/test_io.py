@@ -1,8 +1,8 @@
 """File formats and character loading: round trips, real files, and every malformed input."""
 import numpy as np
 import pytest
-
 from conftest import CHARACTERS, load_shared, shared_folder
+
 from warpskin import Skeleton, load_character, read_dmat, read_obj, read_skel, write_dmat, write_skel
 from warpskin.io import write_obj
 

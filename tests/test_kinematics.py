@@ -2,9 +2,9 @@
 every frame of the shared characters."""
 import numpy as np
 import pytest
+from conftest import CHARACTERS, load_shared, random_forest, random_quaternions
 from scipy.spatial.transform import Rotation
 
-from conftest import CHARACTERS, load_shared, random_forest, random_quaternions
 from warpskin import Skeleton, forward_kinematics, posed_bones
 from warpskin.kinematics import root_offsets
 

@@ -3,8 +3,8 @@ per-face factorization inside it) is kept per device, weights and influences, an
 frames stay those of a Skinner built afresh."""
 import numpy as np
 import pytest
-
 from conftest import SHARED_DATA
+
 import warpskin as ws
 from warpskin import playback, stitching
 

@@ -6,7 +6,6 @@ import warnings
 from pathlib import Path
 
 import pytest
-
 from conftest import SHARED_DATA
 
 README = Path(__file__).resolve().parent.parent / "README.md"

@@ -7,8 +7,18 @@ pv = pytest.importorskip("pyvista")
 imageio = pytest.importorskip("imageio.v2")
 
 from conftest import load_shared  # noqa: E402
+
 from warpskin import demo_character, forward_kinematics, posed_bones  # noqa: E402
-from warpskin.render import BACKGROUND, BACKGROUND_TOP, MESH_COLOR, Panel, frame_camera, render_image, render_video, render_weights  # noqa: E402
+from warpskin.render import (  # noqa: E402
+    BACKGROUND,
+    BACKGROUND_TOP,
+    MESH_COLOR,
+    Panel,
+    frame_camera,
+    render_image,
+    render_video,
+    render_weights,
+)
 
 SIZE = (160, 120)
 

@@ -2,8 +2,8 @@
 replayed for new poses against faces_device on fresh BonePoses, on every device."""
 import numpy as np
 import pytest
-
 from conftest import load_shared, random_quaternions
+
 from warpskin import BonePose, FrameReplay, Skinner, forward_kinematics, harmonic_weights
 
 

@@ -10,10 +10,10 @@ import warnings
 
 import numpy as np
 import pytest
-
-import warpskin as ws
 from gltf_spec import GltfWriter
 from test_gltf import small_file
+
+import warpskin as ws
 
 
 def run(*args, timeout=300, **kwargs):

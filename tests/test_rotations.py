@@ -3,10 +3,10 @@ dense reference written here, on random inputs, on every device."""
 import numpy as np
 import pytest
 import warp as wp
+from conftest import random_quaternions
 from scipy.spatial.transform import Rotation
 
 import warpskin.rotations as rot
-from conftest import random_quaternions
 from warpskin.kernels import quaternion as kq
 
 

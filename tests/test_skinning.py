@@ -5,9 +5,9 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import load_shared, random_quaternions
 from scipy.spatial.transform import Rotation
 
-from conftest import load_shared, random_quaternions
 from warpskin import Mesh, Skinner, demo_character, forward_kinematics, harmonic_weights
 from warpskin.weights import face_weights, prune_influences
 
@@ -530,8 +530,8 @@ def test_packed_lbs_on_soldier_against_dense(device, rng):
     Skinner.lbs over 5 frames (packed4 on a GPU, the tiled kernel on the CPU) and through
     skin_lbs_packed4 launched directly, against dense LBS of the file's weights."""
     import warp as wp
-
     from conftest import SHARED_DATA
+
     from warpskin import device as dev
     from warpskin.character import load_gltf_character
     from warpskin.kernels import packed as kp

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_shared, random_quaternions, shared_folder
 
 import warpskin as ws
-from conftest import load_shared, random_quaternions, shared_folder
 from warpskin.viewer import page_vertex_sources
 
 TOLERANCE = 1e-5  # of the size (the rest mesh's bounding-box diagonal)

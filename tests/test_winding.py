@@ -2,8 +2,8 @@
 meshes, an open mesh and two pieces, at random points and along the bones."""
 import numpy as np
 import pytest
-
 from conftest import load_shared
+
 from warpskin.mesh import weld
 from warpskin.winding import winding_numbers
 

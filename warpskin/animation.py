@@ -4,9 +4,10 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warpskin.kernels import kinematics as kin
+
 from . import device as dev
 from .rotations import validate_quaternions
-from warpskin.kernels import kinematics as kin
 
 DEFAULT_FPS = 30.0
 
@@ -91,7 +92,7 @@ class Animation:
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
         return q, out_r.numpy().astype(np.float64).reshape(T, 3)
 
-    def resample(self, *, duration: float | None = None, fps: float = DEFAULT_FPS, device=None) -> "Animation":
+    def resample(self, *, duration: float | None = None, fps: float = DEFAULT_FPS, device=None) -> Animation:
         """The same motion played over ``duration`` (default: this one's) at ``fps``.
 
         Returns an Animation with round(duration * fps) + 1 frames.

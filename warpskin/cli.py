@@ -89,9 +89,8 @@ def _weights_for(character, weights_file=None, *, progress=True):
     """(n, K) weights: a file's, automatic ones (``weights_file="auto"``), the glTF
     file's own, or harmonic weights from the handles."""
     from .playback import default_weights
-    from .weights import load_weights
-
     from .progress import bar
+    from .weights import load_weights
 
     if weights_file == "auto":
         from .automatic_weights import auto_weights
@@ -235,8 +234,8 @@ def cmd_info(args):
 
 
 def _info_motion(path):
-    from .motion import load_motion
     from .alignment import describe
+    from .motion import load_motion
 
     m = load_motion(path)
     d = describe(m)

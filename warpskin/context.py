@@ -15,14 +15,15 @@ rest mesh sits: their poses are posed without root motion.
 """
 from __future__ import annotations
 
+import warnings
 from functools import cached_property
 from typing import NamedTuple
-
-import warnings
 
 import numpy as np
 import warp as wp
 from scipy.spatial.transform import Rotation
+
+from warpskin.kernels import context as kc
 
 from . import device as dev
 from .character import Example
@@ -31,7 +32,6 @@ from .mesh import Mesh
 from .operators import double_areas
 from .rotations import quaternion_to_matrix, validate_quaternions
 from .skinning import FRAMES_PER_THREAD, Skinner
-from warpskin.kernels import context as kc
 
 POSE_KERNELS = {
     # phi(r) for r = pose distance / scale
@@ -183,9 +183,9 @@ class ExampleFaces(NamedTuple):
     gradients: np.ndarray
     rotations: np.ndarray
     stretches: np.ndarray
-    gradients_device: "wp.array"
-    rotvec_device: "wp.array"
-    stretches_device: "wp.array"
+    gradients_device: wp.array
+    rotvec_device: wp.array
+    stretches_device: wp.array
 
 
 class ContextDeformer:
@@ -303,7 +303,7 @@ class ContextDeformer:
         out = self.vertices_device(pose, dev.to_warp(a, wp.float32, device=self.device, name="pose weights"))
         return out.numpy().astype(np.float64).reshape(pose.num_frames, -1, 3)
 
-    def vertices_device(self, pose, pose_weights: "wp.array", out=None) -> "wp.array":
+    def vertices_device(self, pose, pose_weights: wp.array, out=None) -> wp.array:
         """Eq. 7 into a (L*n,) vec3 device array: pose a BonePose of global
         transforms (L frames), pose_weights (L, J) float32 on the device."""
         sk, n = self.skinner, self.mesh.num_vertices
@@ -323,11 +323,11 @@ class ContextDeformer:
         return self.example_faces.unposed
 
     @cached_property
-    def example_faces(self) -> "ExampleFaces":
+    def example_faces(self) -> ExampleFaces:
         """The examples' per-face data, built on first use (:meth:`unpose_examples_per_face`)."""
         return self.unpose_examples_per_face()
 
-    def unpose_examples_per_face(self) -> "ExampleFaces":
+    def unpose_examples_per_face(self) -> ExampleFaces:
         """Unpose the examples per face, stitch them, and take their deformation
         gradients with polar factors, on the host and the device (not cached)."""
         sk, pose, J = self.skinner, self._example_pose, self.num_examples
@@ -354,7 +354,7 @@ class ContextDeformer:
             stretches_device=dev.to_warp(S, wp.mat33, device=d, name="face stretches"),
         )
 
-    def face_matrices_device(self, face_rotations, pose_weights, *, face_blend: str = "polar", gradients=None) -> "wp.array":
+    def face_matrices_device(self, face_rotations, pose_weights, *, face_blend: str = "polar", gradients=None) -> wp.array:
         """Per-face maps R'_f (L*m,) mat33 from face rotations (L*m,) quats on the
         device and pose weights (L, J), host or float32 on the device. gradients: (J, m, 3, 3) instead of the
         examples' own (for tests of Eq. 9 against Eq. 10)."""
@@ -380,7 +380,7 @@ class ContextDeformer:
             self.skinner.launcher.launch(kc.blend_face_polar, L * m, [face_rotations, a_dev, rv_dev, S_dev], [out])
         return out
 
-    def faces_device(self, pose, pose_weights: "wp.array", *, face_blend: str = "polar") -> "wp.array":
+    def faces_device(self, pose, pose_weights: wp.array, *, face_blend: str = "polar") -> wp.array:
         """Per-face context-aware frames into a (L*n,) vec3 device array: pose a BonePose
         of global transforms (L frames), pose_weights (L, J) float32 on the device. Face
         rotations, blended example maps, anchors, right-hand side and solve all stay

@@ -18,11 +18,12 @@ import numpy as np
 import warp as wp
 from scipy.optimize import nnls
 
+from warpskin.kernels import fitting as kf
+
 from . import device as dev
 from .kinematics import forward_kinematics
 from .mesh import Mesh
 from .skeleton import Skeleton
-from warpskin.kernels import fitting as kf
 
 #: Weight of the sum-to-one row in the NNLS system, relative to the largest Gram entry.
 SUM_TO_ONE_WEIGHT = 1e3

@@ -23,7 +23,10 @@ def tube_mesh(length: float = 3.0, radius: float = 0.3, *, segments: int = 32, r
     body = np.stack([X, radius * np.cos(A), radius * np.sin(A)], axis=-1).reshape(-1, 3)
     V = np.vstack([body, [[0.0, 0.0, 0.0], [length, 0.0, 0.0]]]) + np.asarray(center)
     faces = []
-    ring = lambda r, s: r * segments + (s % segments)
+
+    def ring(r, s):  # vertex id of segment s (wrapping) on ring r
+        return r * segments + (s % segments)
+
     for r in range(rings - 1):
         for s in range(segments):
             a, b, c, d = ring(r, s), ring(r, s + 1), ring(r + 1, s + 1), ring(r + 1, s)

@@ -54,7 +54,7 @@ def init() -> None:
         _initialized = True
 
 
-def get_device(device=None) -> "wp.context.Device":
+def get_device(device=None) -> wp.context.Device:
     """The Warp device for ``device`` (None: Warp's default device); an unknown or
     absent device raises ValueError naming what this machine has."""
     init()
@@ -151,7 +151,7 @@ class Launcher:
         launch(kernel, count, inputs, outputs, device=self.device, threads=self.threads, min_items=min_items, align=align)
 
 
-def empty_vec3(count: int, *, device) -> "wp.array":
+def empty_vec3(count: int, *, device) -> wp.array:
     """An uninitialized (count,) wp.vec3 array for large outputs. On the CPU its memory
     comes from NumPy, whose allocator asks Linux for transparent huge pages on large
     arrays: the first write into fresh pages then faults at less cost than into Warp's
@@ -162,7 +162,7 @@ def empty_vec3(count: int, *, device) -> "wp.array":
     return wp.empty(count, dtype=wp.vec3, device=device)
 
 
-def to_warp(array, dtype, *, device, name: str = "array") -> "wp.array":
+def to_warp(array, dtype, *, device, name: str = "array") -> wp.array:
     """Copy a host array to ``device`` as Warp ``dtype``.
 
     This is where host float64 becomes kernel float32 (int32 for ``wp.int32``).

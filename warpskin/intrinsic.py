@@ -26,8 +26,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from . import device as dev
 from warpskin.kernels import intrinsic as ki
+
+from . import device as dev
 
 #: robust-laplacian's default mollification (relative to the mean edge length)
 MOLLIFY_FACTOR = 1e-5

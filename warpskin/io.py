@@ -15,7 +15,6 @@ import numpy as np
 from .mesh import Mesh
 from .skeleton import Skeleton
 
-
 #: Values past this magnitude turn into inf in the float32 kernels: reject them at the reader.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 _INTEGER = re.compile(r"^-?[0-9]+$")
@@ -199,7 +198,7 @@ def read_skel(path) -> Skeleton:
     lines in any order, ``#`` comments and blank lines."""
     path = Path(path)
     heads, tails, links = [], [], []
-    with open(path, "r", encoding="utf-8", errors="replace") as fh:
+    with open(path, encoding="utf-8", errors="replace") as fh:
         for number, raw in enumerate(fh, 1):
             line = raw.split("#", 1)[0].strip()
             if not line:
@@ -267,7 +266,7 @@ def read_obj(path, *, polygons: str = "triangulate") -> Mesh:
         raise ValueError(f"read_obj: polygons must be 'triangulate' or 'error', found {polygons!r}")
     vertices, uvs, faces, face_uvs = [], [], [], []
     any_uv_missing = False
-    with open(path, "r", encoding="utf-8", errors="replace") as fh:
+    with open(path, encoding="utf-8", errors="replace") as fh:
         for number, raw in enumerate(fh, 1):
             line = raw.split("#", 1)[0].strip()
             if not line:

@@ -526,7 +526,7 @@ def one_line(err: BaseException) -> str:
 _process_worker = None
 
 
-def process_worker() -> "Worker":
+def process_worker() -> Worker:
     """This process's Worker (made on first use): what run_job and a batch's worker
     processes run jobs with, so that their caches last as long as the process."""
     global _process_worker

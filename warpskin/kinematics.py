@@ -4,10 +4,11 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warpskin.kernels import kinematics as kin
+
 from . import device as dev
 from .rotations import validate_quaternions
 from .skeleton import Skeleton
-from warpskin.kernels import kinematics as kin
 
 ROOT_MOTIONS = ("auto", "root_head", "offset", "relative", "none")
 

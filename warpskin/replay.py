@@ -18,7 +18,7 @@ launching (bench/faces.py, "replayed" rows), and it equals faces_device exactly
 from __future__ import annotations
 
 import warnings
-from typing import Callable
+from collections.abc import Callable
 
 import warp as wp
 
@@ -37,7 +37,7 @@ class FrameReplay:
     result), ``recorded`` (True when launches replay a CUDA graph).
     """
 
-    def __init__(self, compute: Callable[[], "wp.array"], *, device, record: bool = True):
+    def __init__(self, compute: Callable[[], wp.array], *, device, record: bool = True):
         self.device = wp.get_device(device)
         self._compute = compute
         first = compute()
@@ -68,7 +68,7 @@ class FrameReplay:
     def recorded(self) -> bool:
         return self._graph is not None
 
-    def launch(self) -> "wp.array":
+    def launch(self) -> wp.array:
         """Run the work for the inputs' current contents; returns :attr:`output`."""
         if self._graph is not None:
             wp.capture_launch(self._graph)

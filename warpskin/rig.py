@@ -18,9 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpskin.kernels import kinematics as kin
+
 from . import device as dev
 from .skeleton import Skeleton, _topological_order
-from warpskin.kernels import kinematics as kin
 
 #: FK launches of at least this many frames split over CPU threads.
 FK_CHUNK_MIN_FRAMES = 64
@@ -51,8 +52,8 @@ class SkinningTransforms:
     linear : (L, B) wp.mat33, offsets : (L, B) wp.vec3   (x -> linear x + offset)
     """
 
-    linear: "wp.array"
-    offsets: "wp.array"
+    linear: wp.array
+    offsets: wp.array
 
     @property
     def num_frames(self) -> int:
@@ -115,7 +116,7 @@ class Rig:
         return -np.linalg.solve(A, t[..., None])[..., 0]
 
     @classmethod
-    def from_skeleton(cls, skeleton: Skeleton) -> "Rig":
+    def from_skeleton(cls, skeleton: Skeleton) -> Rig:
         """The rig of a course skeleton (module docstring): nodes are its bones."""
         heads, parents = skeleton.heads, skeleton.parents
         local = heads - np.where(parents[:, None] >= 0, heads[np.maximum(parents, 0)], 0.0)

@@ -15,14 +15,15 @@ from typing import NamedTuple
 import numpy as np
 import warp as wp
 
+from warpskin.kernels import faces as kf
+from warpskin.kernels import packed as kp
+from warpskin.kernels import skinning as ks
+
 from . import device as dev
 from .mesh import Mesh, vertex_normals, weld
 from .operators import face_pieces
 from .rig import SkinningTransforms
 from .weights import face_weights, prune_influences
-from warpskin.kernels import faces as kf
-from warpskin.kernels import packed as kp
-from warpskin.kernels import skinning as ks
 
 #: Largest |S - I| (S the scale/shear part of a bone's matrix) still treated as rigid.
 RIGID_TOLERANCE = 1e-5
@@ -124,7 +125,7 @@ class BonePose:
         self._convert()
 
     @classmethod
-    def from_matrices(cls, transforms, pivots, *, device, rigid_tolerance: float = RIGID_TOLERANCE) -> "BonePose":
+    def from_matrices(cls, transforms, pivots, *, device, rigid_tolerance: float = RIGID_TOLERANCE) -> BonePose:
         """Bone transforms from 3x4 affine skinning matrices (glTF joints may scale).
 
         transforms : a :class:`warpskin.rig.SkinningTransforms` (device arrays, used
@@ -281,7 +282,7 @@ class Skinner:
             raise ValueError(f"bone transforms have {pose.num_bones} bones, the weights {self.num_bones}")
         return pose
 
-    def _packed_rows(self, num_frames: int) -> "wp.array":
+    def _packed_rows(self, num_frames: int) -> wp.array:
         """The (L, 3K) vec4 buffer batched GPU LBS packs its bone rows into, kept between
         calls of the same frame count: with the device's memory pool releasing what is
         freed, a fresh allocation per call can cost more than the kernel itself.
@@ -300,12 +301,12 @@ class Skinner:
     def _frames(self, pose: BonePose, n: int):
         return dev.empty_vec3(pose.num_frames * n, device=self.device)
 
-    def _host(self, array: "wp.array", L: int, dtype=np.float64) -> np.ndarray:
+    def _host(self, array: wp.array, L: int, dtype=np.float64) -> np.ndarray:
         """(L, n, 3) host copy; float32 is the kernels' own precision (no conversion pass)."""
         host = array.numpy().reshape(L, self.mesh.num_vertices, 3)
         return host if np.dtype(dtype) == np.float32 else host.astype(_output_dtype(dtype))
 
-    def _rest_points(self, pose: BonePose, rest_frames) -> "wp.array":
+    def _rest_points(self, pose: BonePose, rest_frames) -> wp.array:
         """The rest points the kernels read: the mesh's (n,), or rest_frames (L, n, 3)
         (one rest shape per frame, e.g. morph targets applied) as (L*n,)."""
         if rest_frames is None:
@@ -317,7 +318,7 @@ class Skinner:
         return dev.to_warp(r.reshape(-1, 3), wp.vec3, device=self.device, name="rest_frames")
 
     # ------------------------------------------------------------ LBS
-    def lbs_device(self, pose: BonePose, out=None, *, rest=None) -> "wp.array":
+    def lbs_device(self, pose: BonePose, out=None, *, rest=None) -> wp.array:
         """LBS into a (L*n,) vec3 device array (no host copy); ``rest`` (L*n,) vec3
         replaces the mesh's rest points with one rest shape per frame."""
         n = self.mesh.num_vertices
@@ -372,7 +373,7 @@ class Skinner:
         return self._host(pos, pose.num_frames, dtype), self._host(nrm, pose.num_frames, dtype)
 
     # ------------------------------------------------------------ DQS
-    def dqs_device(self, pose: BonePose, out=None, *, hemisphere_check: bool = True, rest=None) -> "wp.array":
+    def dqs_device(self, pose: BonePose, out=None, *, hemisphere_check: bool = True, rest=None) -> wp.array:
         """DQS into a (L*n,) vec3 device array (no host copy); ``rest`` as for lbs_device.
         Bones that scale (pose.scaled) blend their scale parts linearly first."""
         n = self.mesh.num_vertices
@@ -423,7 +424,7 @@ class Skinner:
             self._face = (dev.to_warp(ids, wp.int32, device=self.device), dev.to_warp(w, wp.float32, device=self.device))
         return self._face
 
-    def face_rotations_device(self, pose: BonePose, out=None) -> "wp.array":
+    def face_rotations_device(self, pose: BonePose, out=None) -> wp.array:
         """Per-face average rotations into a (L*m,) quat device array."""
         m = self.mesh.num_faces
         ids, w = self._face_influences()
@@ -431,7 +432,7 @@ class Skinner:
         self.launcher.launch(kf.average_face_rotations, pose.num_frames * m, [ids, w, pose.quats], [out])
         return out
 
-    def face_transforms_device(self, pose: BonePose) -> "wp.array":
+    def face_transforms_device(self, pose: BonePose) -> wp.array:
         """What the stitching rotates each face by: (L*m,) quats, or, for bones that
         scale, (L*m,) mat33 R_f (sum_k h_k(f) S_k)."""
         face_q = self.face_rotations_device(pose)
@@ -455,7 +456,7 @@ class Skinner:
         return weld(self.mesh)
 
     @cached_property
-    def anchor_set(self) -> "Anchors":
+    def anchor_set(self) -> Anchors:
         """The vertices of :attr:`stitch_mesh` the stitching fixes, and the bone that
         places each (:func:`select_anchors`)."""
         if self.skeleton is None:
@@ -490,7 +491,7 @@ class Skinner:
         return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine,
                                screening=screening_strengths(self.weights[representatives], self.screening))
 
-    def screening_targets_device(self, pose: BonePose) -> "wp.array | None":
+    def screening_targets_device(self, pose: BonePose) -> wp.array | None:
         """(L*n',) vec3 DQS positions of :attr:`stitch_mesh`'s n' vertices, where
         screening pulls them; None when :attr:`face_stitcher` does not screen."""
         if not self.face_stitcher.screening:
@@ -504,7 +505,7 @@ class Skinner:
         return out
 
     @cached_property
-    def _representatives_device(self) -> "wp.array":
+    def _representatives_device(self) -> wp.array:
         return dev.to_warp(self.stitch_mesh[2], wp.int32, device=self.device)
 
     def anchor_positions(self, pose: BonePose, rest_offsets=None) -> np.ndarray:
@@ -533,7 +534,7 @@ class Skinner:
         return (dev.to_warp(self.stitch_mesh[0].vertices[self.anchors], wp.vec3, device=d, name="anchor rest positions"),
                 dev.to_warp(self.anchor_set.bones, wp.int32, device=d), dev.to_warp(self.anchors, wp.int32, device=d))
 
-    def anchor_positions_device(self, pose: BonePose, displacements=None, pose_weights=None) -> "wp.array":
+    def anchor_positions_device(self, pose: BonePose, displacements=None, pose_weights=None) -> wp.array:
         """:meth:`anchor_positions` computed on the device: (L*c,) vec3. With
         displacements (J, n) wp.vec3 and pose_weights (L, J) float32 device arrays
         (context-aware deformation), each anchor moves by sum_j a_j d_j first."""
@@ -547,7 +548,7 @@ class Skinner:
             self.launcher.launch(kf.place_corrected_anchors, fixed.shape[0], [*frames, vertex_ids, displacements, pose_weights, K], [fixed])
         return fixed
 
-    def stitch_device(self, pose: BonePose, face_transforms: "wp.array", fixed: "wp.array", targets=None) -> "wp.array":
+    def stitch_device(self, pose: BonePose, face_transforms: wp.array, fixed: wp.array, targets=None) -> wp.array:
         """Stitch per-face transforms (L*m,) with the anchors at ``fixed`` (L*c,) vec3,
         both device arrays, into positions (L*n,) vec3 on this Skinner's mesh (the
         welded surface's solution copied to every split vertex). With the SuperLU
@@ -569,10 +570,10 @@ class Skinner:
         return out
 
     @cached_property
-    def _vertex_map_device(self) -> "wp.array":
+    def _vertex_map_device(self) -> wp.array:
         return dev.to_warp(self.stitch_mesh[1], wp.int32, device=self.device)
 
-    def faces_device(self, rotations, translations=None) -> "wp.array":
+    def faces_device(self, rotations, translations=None) -> wp.array:
         """Per-face rotation blending, then Poisson stitching (screened toward DQS, see
         ``screening``), into (L*n,) vec3 on the device: face rotations, anchors, DQS
         targets, right-hand side, solve (engines cholespy and dense) and the copy to split

@@ -27,12 +27,12 @@ import numpy as np
 import scipy.sparse as sp
 import warp as wp
 
+from warpskin.kernels import faces as kf
+
 from . import device as dev
 from .mesh import Mesh
 from .operators import cotangent_edges, cotangent_laplacian_blocks, face_pieces, hat_gradients
 from .sparse_solve import CHOLESPY_MAX_COLUMNS, DenseInverse, device_cholesky, superlu_spd
-from warpskin.kernels import faces as kf
-
 
 #: On the CPU, "auto" uses cholespy from this many free vertices on (see PoissonStitcher).
 CHOLESPY_MIN_FREE = 50_000
@@ -161,7 +161,7 @@ class PoissonStitcher:
         SuperLU's runs on the host."""
         return self.engine == "dense"
 
-    def right_hand_side(self, face_transforms: "wp.array", num_frames: int, targets=None) -> "wp.array":
+    def right_hand_side(self, face_transforms: wp.array, num_frames: int, targets=None) -> wp.array:
         """(L*n,) vec3 device array G^T A T for per-face rotations ((L*m,) wp.quat)
         or general per-face linear maps ((L*m,) wp.mat33), on the device; with
         screening, plus Lambda p for the targets p, host (L, n, 3) or device (L*n,) vec3."""
@@ -183,7 +183,7 @@ class PoissonStitcher:
             self.launcher.launch(kf.add_screening, num_frames * n, [self._device_targets(targets, num_frames), self._screening_weights], [rhs])
         return rhs
 
-    def _device_targets(self, targets, num_frames: int) -> "wp.array":
+    def _device_targets(self, targets, num_frames: int) -> wp.array:
         """Screening targets as a (L*n,) vec3 device array (host (L, n, 3) uploaded)."""
         n = self.mesh.num_vertices
         if isinstance(targets, wp.array):
@@ -214,7 +214,7 @@ class PoissonStitcher:
             out[:, self.free] = X.reshape(self.free.size, L, 3).transpose(1, 0, 2)
         return out
 
-    def solve_device(self, rhs: "wp.array", fixed_positions) -> "wp.array":
+    def solve_device(self, rhs: wp.array, fixed_positions) -> wp.array:
         """Back-substitute on the device (engines "cholespy", "dense"): rhs (L*n,) vec3 device array
         and fixed positions, host (L, c, 3) or a (L*c,) vec3 device array -> positions
         (L*n,) vec3 device array."""
@@ -247,7 +247,7 @@ class PoissonStitcher:
             self.launcher.launch(kf.unpack_free_solution, f * frames, [solution, self._free_ids, n, first], [out])
         return out
 
-    def stitch_device(self, face_transforms, fixed_positions, targets=None) -> "wp.array":
+    def stitch_device(self, face_transforms, fixed_positions, targets=None) -> wp.array:
         """Positions (L*n,) vec3 on the device from per-face transforms (see :meth:`stitch`)."""
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         face_transforms = self._face_transforms(face_transforms, fixed.shape[0])
@@ -266,7 +266,7 @@ class PoissonStitcher:
         rhs = self.right_hand_side(face_transforms, L, targets).numpy().reshape(L, self.mesh.num_vertices, 3)
         return self.solve(rhs, fixed)
 
-    def _face_transforms(self, face_transforms, L: int) -> "wp.array":
+    def _face_transforms(self, face_transforms, L: int) -> wp.array:
         """Host (L, m, 4) / (L, m, 3, 3) face transforms as a flat device array; device arrays pass."""
         m = self.mesh.num_faces
         if not isinstance(face_transforms, wp.array):

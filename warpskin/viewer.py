@@ -55,8 +55,8 @@ def view(character, *, methods=("lbs", "dqs", "face"), animation=None, fps: floa
     max_influences : per vertex, for every method (None: as ws.animate: every nonzero
         weight of file weights, at most 8; 4 for harmonic weights)
     """
-    from .character import load_character
     from .baked_gltf import save_baked_gltf
+    from .character import load_character
     from .gltf_export import save_gltf
     from .jobs import method_frames
     from .playback import default_weights, frame_times, influence_count

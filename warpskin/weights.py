@@ -14,8 +14,15 @@ import scipy.sparse as sp
 
 from .character import validate_handles
 from .mesh import Mesh
-from .operators import (CotangentEdges, barycentric_mass, cotangent_edges, cotangent_laplacian, cotangent_laplacian_blocks,
-                        face_pieces, intrinsic_delaunay_edges)
+from .operators import (
+    CotangentEdges,
+    barycentric_mass,
+    cotangent_edges,
+    cotangent_laplacian,
+    cotangent_laplacian_blocks,
+    face_pieces,
+    intrinsic_delaunay_edges,
+)
 from .sparse_solve import cholesky, superlu_spd
 
 UNHANDLED_CHOICES = ("auto", "error", "nearest")

@@ -16,8 +16,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from . import device as dev
 from warpskin.kernels import winding as kw
+
+from . import device as dev
 
 #: triangles per grid cluster, about sqrt(m / CLUSTER_BALANCE) of a mesh's m (at least 8):
 #: a point visits every cluster and the triangles of the near ones, so both counts grow
