@@ -9,9 +9,9 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA
 from scipy.spatial.transform import Rotation
 
-from conftest import SHARED_DATA
 import warpskin as ws
 from warpskin.joint_matching import Skeleton3, match_joints, roles, split_name
 
@@ -143,6 +143,17 @@ def check_transfer(motion, character, clip):
     flat = np.eye(3) - np.outer(al.up_target, al.up_target)
     a, b = np.linalg.norm(travel_s @ flat, axis=1).max(), np.linalg.norm(travel_t @ flat, axis=1).max()
     assert abs(b / a - 1) <= 0.1, (a, b)
+    # it stands on its floor as the source stands on its own: the lowest joint over the clip
+    # at the rest pose's lowest (a BVH file's rest may float its feet below the hips at the
+    # origin), and the hips as high above the floor, in hip heights, as the source's
+    up_s, up_t = al.up_source, al.up_target
+    floor_s, floor_t = (P_s @ up_s).min(), (P_t @ up_t).min()
+    hip_s = src.positions[rs["hips"]] @ up_s - (src.positions @ up_s).min()
+    hip_t = tgt.positions[rt["hips"]] @ up_t - (tgt.positions @ up_t).min()
+    assert abs(floor_t - (tgt.positions @ up_t).min()) <= 0.15 * hip_t, (floor_t, hip_t)
+    height_s = (P_s[:, rs["hips"]] @ up_s - floor_s).mean() / hip_s
+    height_t = (P_t[:, rt["hips"]] @ up_t - floor_t).mean() / hip_t
+    assert abs(height_t / height_s - 1) <= 0.1, (height_s, height_t)
 
 
 @pytest.mark.parametrize("bvh", ["bvh_example.bvh", "bvh_test2.bvh"])

@@ -95,6 +95,8 @@ _EXPORTS = {
     "save_usd": "usd_export",
     "iter_frames": "playback",
     "fit_pose": "fitting",
+    "clip_pose": "pose_clips",
+    "pose_clip": "pose_clips",
     "PoseFit": "fitting",
     "PoseFitter": "fitting",
     "fit_weights": "decomposition",

@@ -29,10 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpskin.kernels import fitting as kf
+
 from . import device as dev
 from .rotations import matrix_to_quaternion, validate_quaternions
 from .skinning import Skinner
-from warpskin.kernels import fitting as kf
 
 METHODS = ("lbs", "dqs")
 #: Frames per batch are capped so that the Jacobian blocks (frames x n x chain x 36
@@ -130,7 +131,7 @@ class PoseFitter:
                       inputs=[level, local, increments, offsets, self.heads, self.parents],
                       outputs=[rotations, translations], device=self.device)
 
-    def posed(self, local, increments, offsets) -> "Posed":
+    def posed(self, local, increments, offsets) -> Posed:
         """Global transforms (L, K) after ``increments`` (L, K) vec3 (None: zero) from
         relative rotations ``local`` (L, K) and root offsets (L,), in one launch
         (kernels/fitting.py compose_frames; untaped)."""
@@ -154,7 +155,7 @@ class PoseFitter:
         wp.launch(kf.sum_squares, dim=residuals.shape, inputs=[residuals], outputs=[totals], device=self.device)
         return totals.numpy().astype(np.float64)
 
-    def gradient(self, state: "FitState", targets) -> tuple[np.ndarray, np.ndarray]:
+    def gradient(self, state: FitState, targets) -> tuple[np.ndarray, np.ndarray]:
         """Objective (L,) and its gradient (L, 3K+3) with respect to the world-frame
         rotation increments of every bone and the root translation, at zero increment,
         through wp.Tape."""
@@ -177,7 +178,7 @@ class PoseFitter:
         state.rotations, state.translations = rotations, translations
         return value, grad.astype(np.float64)
 
-    def linearize(self, state: "FitState", targets, gradient: str = "closed-form"):
+    def linearize(self, state: FitState, targets, gradient: str = "closed-form"):
         """Objective (L,), gradient (L, 3K+3) and J^T J (L, 3K+3, 3K+3) at ``state``.
 
         gradient "tape": through wp.Tape (:meth:`gradient`); "closed-form": J^T r from the
@@ -215,7 +216,7 @@ class PoseFitter:
         strictly_upper = block[:, None] < block[None, :]
         return upper + np.swapaxes(upper * strictly_upper, 1, 2), gradient.numpy().astype(np.float64)
 
-    def trial(self, state: "FitState", offsets: np.ndarray, step: np.ndarray, targets):
+    def trial(self, state: FitState, offsets: np.ndarray, step: np.ndarray, targets):
         """After ``step`` (L, 3K+3) from ``state`` (whose root offsets are ``offsets`` (L, 3)
         on the host): objective (L,), relative rotations (L, K, 4) and root offsets (L, 3),
         float64 host arrays, and the trial point on the device (a :class:`Trial`, whose
@@ -315,17 +316,17 @@ class PoseFitter:
 class Posed:
     """Global transforms of a batch: rotations (L, K) wp.quat, translations (L, K) wp.vec3."""
 
-    rotations: "wp.array"
-    translations: "wp.array"
+    rotations: wp.array
+    translations: wp.array
 
 
 @dataclass
 class Trial:
     """A trial point on the device: its state, global transforms and residuals (L, n) wp.vec3."""
 
-    state: "FitState"
+    state: FitState
     posed: Posed
-    residuals: "wp.array"
+    residuals: wp.array
 
 
 @dataclass
@@ -333,10 +334,10 @@ class FitState:
     """Device state of a batch: relative rotations (L, K) wp.quat, root offsets (L,)
     wp.vec3, and the global transforms of the last taped pass."""
 
-    local: "wp.array"
-    offsets: "wp.array"
-    rotations: "wp.array" = None
-    translations: "wp.array" = None
+    local: wp.array
+    offsets: wp.array
+    rotations: wp.array = None
+    translations: wp.array = None
 
 
 def bones_below(parents: np.ndarray) -> np.ndarray:
@@ -367,19 +368,27 @@ def influence_chains(ids: np.ndarray, weights: np.ndarray, below: np.ndarray) ->
     return chains
 
 
-def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init=None, init_root_position=None,
-             root_translation: bool = True, iterations: int = 50, tolerance: float = 1e-7, warm_start: bool | None = None,
-             gradient: str = "closed-form", device=None) -> PoseFit:
-    """Bone rotations and root translation whose LBS or DQS shape best matches a target.
+def fit_pose(skinner_or_character, target_vertices=None, *, target_joints=None, method: str = "lbs", init=None,
+             init_root_position=None, root_translation: bool = True, iterations: int = 50, tolerance: float = 1e-7,
+             warm_start: bool | None = None, gradient: str = "closed-form", device=None) -> PoseFit:
+    """Bone rotations and root translation whose LBS or DQS shape best matches a target,
+    or whose joints land on target positions.
 
     skinner_or_character : a Skinner with a skeleton, or a Character (its own weights:
         the file's, or harmonic weights from its handles, solved on each call; pass a
         Skinner to fit many times with the same weights; 4 influences per vertex)
     target_vertices : (n, 3) one target, or (L, n, 3) a sequence, in the rest mesh's
         vertex order
+    target_joints : instead of target_vertices, (K, 3) or (L, K, 3) positions of the
+        bones' joints (their heads; ws.joint_positions gives a clip's), a joint whose
+        rows are NaN in every frame left free: the rotations move only as far as the
+        targeted joints need (a bone's twist, and bones with no targeted joint below
+        them, keep their start). ``method`` does not matter (joints move rigidly), and
+        ``skinner_or_character`` may be a Skeleton.
     init : None (the default: a per-bone Procrustes estimate from the target, see
-        :func:`procrustes_start`; for a warm-started sequence, of its first frame),
-        "rest" (the rest pose), or (K, 4) / (L, K, 4) relative rotations xyzw
+        :func:`procrustes_start`; for a warm-started sequence, of its first frame; the
+        rest pose for target_joints), "rest" (the rest pose), or (K, 4) / (L, K, 4)
+        relative rotations xyzw (ws.clip_pose gives a clip's)
     init_root_position : None (with init=None the estimate's, else the rest position),
         (3,) or (L, 3), as PoseFit.root_position
     root_translation : also fit the root translation (else it stays at its start)
@@ -392,7 +401,13 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
 
     Returns PoseFit (arrays without the L axis for one (n, 3) target).
     """
-    skinner = _skinner(skinner_or_character, device)
+    if (target_vertices is None) == (target_joints is None):
+        raise ValueError("fit_pose: give target_vertices or target_joints (one of them)")
+    if target_joints is not None:
+        skinner, target_vertices = _joint_problem(skinner_or_character, target_joints, device)
+        method, init = "lbs", "rest" if init is None else init
+    else:
+        skinner = _skinner(skinner_or_character, device)
     fitter = PoseFitter(skinner, method)
     K, n = fitter.num_bones, fitter.num_vertices
     targets = np.asarray(target_vertices, dtype=np.float64)
@@ -453,6 +468,38 @@ def fit_pose(skinner_or_character, target_vertices, *, method: str = "lbs", init
     if single:
         fit = PoseFit(fit.rotations[0], fit.root_position[0], float(fit.residual[0]), fit.history[:, 0], int(fit.iterations[0]), method)
     return fit
+
+
+def _joint_problem(source, target_joints, device) -> tuple[Skinner, np.ndarray]:
+    """A Skinner whose vertices are the targeted bones' heads, each moved by its bone
+    alone, and the targets (L, P, 3) of those P joints, for fitting to joint positions."""
+    from .mesh import Mesh
+    from .skeleton import Skeleton
+
+    skeleton = source if isinstance(source, Skeleton) else getattr(source, "skeleton", None)
+    if skeleton is None:
+        raise ValueError("fit_pose with target_joints needs a skeleton (a Skeleton, a Character, or a Skinner built with one)")
+    device = source.device if isinstance(source, Skinner) else device
+    K = skeleton.num_bones
+    joints = np.asarray(target_joints, dtype=np.float64)
+    if joints.ndim == 2:
+        joints = joints[None]
+    if joints.ndim != 3 or joints.shape[1:] != (K, 3):
+        raise ValueError(f"target_joints: expected (K, 3) or (L, K, 3) with K = {K} (the bones), found {np.shape(target_joints)}")
+    given = np.isfinite(joints).all(axis=(0, 2))
+    partly = ~given & np.isfinite(joints).any(axis=(0, 2))
+    if partly.any():
+        raise ValueError(f"target_joints: joint {int(np.flatnonzero(partly)[0])} has NaN or infinite values in some frames or "
+                         "coordinates only; give a joint in every frame, or NaN in every frame to leave it free")
+    if np.isinf(joints).any():
+        raise ValueError("target_joints: infinite values (NaN rows leave a joint free)")
+    bones = np.flatnonzero(given)
+    if bones.size == 0:
+        raise ValueError("target_joints: every joint is NaN; nothing to fit")
+    points = Mesh(skeleton.heads[bones], np.zeros((0, 3), dtype=np.int64), source="the targeted joints")
+    weights = np.zeros((bones.size, K))
+    weights[np.arange(bones.size), bones] = 1.0
+    return Skinner(points, weights, skeleton=skeleton, max_influences=1, device=device), joints[:, bones]
 
 
 def _skinner(source, device) -> Skinner:

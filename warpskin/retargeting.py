@@ -12,7 +12,9 @@ bone; the best fit over several, as at the hips), the target joint's world rotat
 A target joint between matched joints (an extra spine joint, a collar the source
 lacks) takes its share of the chain's rotation; other unmatched joints keep their
 rest rotation relative to their parent. The root (hips) moves by the source's
-displacement in the target's axes, scaled by the ratio of the hip heights. Local
+displacement in the target's axes, scaled by the ratio of the hip heights, measured
+from where the source stands (a BVH file's rest often floats the feet below hips at
+the origin: its clip's floor is found first, :func:`_floor_shift`). Local
 rotations follow from the parents' world rotations; the result is an ordinary
 KeyframeClip over the character's rig.
 
@@ -78,8 +80,9 @@ def _retargeted_clip(
     then kernels/retarget.py's retarget_frames, one thread per frame."""
     import warp as wp
 
-    from . import device as dev
     from warpskin.kernels import retarget as kr
+
+    from . import device as dev
 
     rig, parents = character.rig, np.asarray(character.skeleton.parents)
     src_rig = motion.rig
@@ -122,6 +125,7 @@ def _retargeted_clip(
     root = rig.bone_nodes[root_bone]
     moves[root], move_sources[root] = kr.ROOT_DISPLACEMENT, node_of[matched[root_bone]]
     rest_positions[root], src_rest_positions[root] = tp0[root], rest_p[node_of[matched[root_bone]]]
+    src_rest_positions[root] += _floor_shift(motion, t, source, al)
     size = max(float(np.ptp(source.positions, axis=0).max()), 1e-12)
     shifted = _translated_nodes(motion, 1e-6 * size)
     for b, s in matched.items():
@@ -204,6 +208,29 @@ def _retargeted_clip(
         )
         tracks.append(Track("scale", t[:1], rig.rest_scales[k][None], "LINEAR", node=k))
     return KeyframeClip(f"{motion.name} on {character.name}", tracks)
+
+
+#: A source whose clip stands more than this many hip heights above or below its rest pose has a
+#: rest pose off its clip's floor (see _floor_shift).
+OFF_FLOOR_HIP_HEIGHTS = 0.5
+#: _floor_shift samples the clip's lowest joint at this many times at most.
+FLOOR_SAMPLES = 200
+
+
+def _floor_shift(motion, t: np.ndarray, source: Skeleton3, al: Alignment) -> np.ndarray:
+    """(3,) how far the source's clip stands from its rest pose, along its up axis, where
+    that is more than OFF_FLOOR_HIP_HEIGHTS of its hip height (else zero). A BVH file's
+    OFFSETs often put the hips at the origin and the feet below it, while its motion keys
+    the hips at their height above the floor: measured from the rest hips, the root's
+    displacement would lift the character by a hip height. The clip's floor is its
+    lowest joint over the clip; the rest's, its lowest rest joint."""
+    up = np.asarray(al.up_source, dtype=np.float64)
+    heights = source.positions @ up
+    hips = roles(source).get("hips")
+    hip_height = (heights[hips] if hips is not None else heights.max()) - heights.min()
+    picked = t[np.unique(np.linspace(0, t.size - 1, min(t.size, FLOOR_SAMPLES)).round().astype(int))]
+    shift = float((motion.joint_positions(picked) @ up).min() - heights.min())
+    return shift * up if abs(shift) > OFF_FLOOR_HIP_HEIGHTS * max(hip_height, 1e-12) else np.zeros(3)
 
 
 def _nodes_to_compute(rig, src_rig, modes, moves, sources, upper, move_sources, move_parents):
