@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 from .alignment import Alignment, align, best_rotation, unit_vectors
 from .clips import KeyframeClip, Track
 from .joint_matching import Skeleton3, match_joints, roles
+from .rig import LocalPose
 from .rotations import quaternion_conjugate, quaternion_multiply, rotate_vectors
 
 
@@ -125,7 +126,7 @@ def _retargeted_clip(
     root = rig.bone_nodes[root_bone]
     moves[root], move_sources[root] = kr.ROOT_DISPLACEMENT, node_of[matched[root_bone]]
     rest_positions[root], src_rest_positions[root] = tp0[root], rest_p[node_of[matched[root_bone]]]
-    src_rest_positions[root] += _floor_shift(motion, t, source, al)
+    src_rest_positions[root] += _floor_shift(motion, src_pose, source, al)
     size = max(float(np.ptp(source.positions, axis=0).max()), 1e-12)
     shifted = _translated_nodes(motion, 1e-6 * size)
     for b, s in matched.items():
@@ -217,19 +218,24 @@ OFF_FLOOR_HIP_HEIGHTS = 0.5
 FLOOR_SAMPLES = 200
 
 
-def _floor_shift(motion, t: np.ndarray, source: Skeleton3, al: Alignment) -> np.ndarray:
+def _floor_shift(motion, pose: LocalPose, source: Skeleton3, al: Alignment) -> np.ndarray:
     """(3,) how far the source's clip stands from its rest pose, along its up axis, where
     that is more than OFF_FLOOR_HIP_HEIGHTS of its hip height (else zero). A BVH file's
     OFFSETs often put the hips at the origin and the feet below it, while its motion keys
     the hips at their height above the floor: measured from the rest hips, the root's
     displacement would lift the character by a hip height. The clip's floor is its
-    lowest joint over the clip; the rest's, its lowest rest joint."""
+    lowest joint over the clip (``pose``, the source's sampled pose, at FLOOR_SAMPLES of
+    its frames); the rest's, its lowest rest joint."""
+    from .motion import node_positions
+
     up = np.asarray(al.up_source, dtype=np.float64)
     heights = source.positions @ up
     hips = roles(source).get("hips")
     hip_height = (heights[hips] if hips is not None else heights.max()) - heights.min()
-    picked = t[np.unique(np.linspace(0, t.size - 1, min(t.size, FLOOR_SAMPLES)).round().astype(int))]
-    shift = float((motion.joint_positions(picked) @ up).min() - heights.min())
+    L = pose.num_frames
+    picked = np.unique(np.linspace(0, L - 1, min(L, FLOOR_SAMPLES)).round().astype(int))
+    sampled = LocalPose(*(np.asarray(a[picked], dtype=np.float64) for a in (pose.translations, pose.rotations, pose.scales)))
+    shift = float((node_positions(motion.rig, sampled, motion.joints) @ up).min() - heights.min())
     return shift * up if abs(shift) > OFF_FLOOR_HIP_HEIGHTS * max(hip_height, 1e-12) else np.zeros(3)
 
 
