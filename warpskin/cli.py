@@ -440,7 +440,7 @@ def _baked_frames(character, method, args, chunk=16):
     return method_frames(character, method, clip, times, W, None if own else 4, args.device, chunk), times.size
 
 
-BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe", "bvh", "batch", "peers", "locality", "viewer")
+BENCHMARKS = ("run", "gltf", "export", "batched", "faces", "anchoring", "memory", "fitting", "blender_check", "auto_weights", "context", "store_probe", "bvh", "batch", "peers", "locality", "viewer", "repeat")
 
 
 def cmd_batch(args):
