@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 import warpskin as ws
 from warpskin.mesh import face_normals_and_areas
 from warpskin.playback import bone_pose, default_weights, influence_count
-from warpskin.skinning import DEFAULT_SCREENING
+from warpskin.stitching import DEFAULT_SCREENING
 
 
 def edge_distortion(frames, mesh):

@@ -16,7 +16,8 @@ from gltf_spec import SpecGltf
 from scipy.spatial.transform import Rotation
 
 import warpskin as ws
-from warpskin.skinning import BonePose, Skinner
+from warpskin.pose import BonePose
+from warpskin.skinning import Skinner
 
 HEAD, VISOR_NODE, BODY_NODE = "mixamorig:Head", "vanguard_visor", "vanguard_Mesh"
 

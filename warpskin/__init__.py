@@ -85,7 +85,7 @@ _EXPORTS = {
     "demo_character": "demo",
     "animate": "playback",
     "frame_times": "playback",
-    "BonePose": "skinning",
+    "BonePose": "pose",
     "Rig": "rig",
     "LocalPose": "rig",
     "KeyframeClip": "clips",

@@ -12,7 +12,8 @@ import numpy as np
 from .animation import DEFAULT_FPS, Animation
 from .kinematics import root_offsets
 from .memory import TooLarge, check_frames_fit
-from .skinning import BonePose, NonFiniteError, Skinner
+from .pose import BonePose, NonFiniteError
+from .skinning import Skinner
 
 METHODS = ("lbs", "dqs", "face")
 #: Most frames one animate / iter_frames call or bake plays: a day of animation at 100 fps

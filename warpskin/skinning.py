@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import warnings
 from functools import cached_property
-from typing import NamedTuple
 
 import numpy as np
 import warp as wp
@@ -21,12 +20,10 @@ from warpskin.kernels import skinning as ks
 
 from . import device as dev
 from .mesh import Mesh, vertex_normals, weld
-from .operators import face_pieces
-from .rig import SkinningTransforms
+from .pose import BonePose
+from .stitching import ANCHORINGS, DEFAULT_ANCHORING, DEFAULT_SCREENING, Anchors, screening_strengths, select_anchors
 from .weights import face_weights, prune_influences
 
-#: Largest |S - I| (S the scale/shear part of a bone's matrix) still treated as rigid.
-RIGID_TOLERANCE = 1e-5
 #: Batched LBS/DQS: each thread skins its vertex in this many consecutive frames
 #: (kernels skin_*_tiled), reading its ids, weights and rest point once for all of them;
 #: on the CPU that beats one thread per (frame, vertex) (bench/batched.py measures it).
@@ -35,170 +32,6 @@ FRAMES_PER_THREAD = 8
 #: thread pay at 64 frames and cost nothing at 8, while all frames in one thread leave
 #: too few threads to hide memory latency (bench/batched.py, GPU rows).
 PACKED_FRAMES_PER_THREAD = 16
-#: Per-face anchoring (select_anchors): "bones" or "root".
-ANCHORINGS = ("bones", "root")
-DEFAULT_ANCHORING = "bones"
-#: Per-face screening mu (screening_strengths, PoissonStitcher): a free vertex is pulled
-#: toward its DQS position with weight mu_i K_ii, mu_i rising from 0 in the middle of a
-#: joint band to mu where one bone owns it. Stronger pulls bring per-face closer to DQS
-#: everywhere but import DQS's flipped faces at a sharp fold; this value is the sweep's
-#: (bench/anchoring.py) balance: much closer to DQS, and nearly the unscreened flip count.
-DEFAULT_SCREENING = 0.03
-
-
-def _checked_rigid_transforms(rotations, translations):
-    """(L, K, 4) unit quaternions and (L, K, 3) translations, float64, from (L, K, .) or
-    one frame's (K, .); ValueError for other shapes, NaN/inf, or a zero quaternion."""
-    q = np.asarray(rotations, dtype=np.float64)
-    t = np.asarray(translations, dtype=np.float64)
-    if q.ndim == 2:
-        q, t = q[None], t[None]
-    if q.ndim != 3 or q.shape[2] != 4 or t.shape != q.shape[:2] + (3,):
-        raise ValueError(f"bone transforms: expected rotations (L, K, 4) and translations (L, K, 3), found {q.shape} and {t.shape}")
-    norm = np.linalg.norm(q, axis=-1)
-    if not np.all(np.isfinite(q)) or not np.all(np.isfinite(t)):
-        raise ValueError("bone transforms contain NaN or infinite values")
-    if np.any(norm < 1e-12):
-        raise ValueError(f"bone rotation {tuple(int(i) for i in np.argwhere(norm < 1e-12)[0])} has zero length")
-    return q / norm[..., None], t
-
-
-class NonFiniteError(ValueError):
-    """A NaN or infinite bone transform: ``frame`` and ``bone`` say where (the first)."""
-
-    def __init__(self, message: str, frame: int, bone: int):
-        super().__init__(message)
-        self.frame, self.bone = frame, bone
-
-
-class BonePose:
-    """Per-frame bone transforms on a device, in every form the kernels use.
-
-    quats (L, K) wp.quat, matrices (L, K) wp.mat33, translations (L, K) wp.vec3,
-    dual_real / dual_dual (L, K) wp.quat; host copies ``host_rotations`` (L, K, 4),
-    ``host_linear`` (L, K, 3, 3) and ``host_translations`` (L, K, 3) float64.
-    Bones that scale (:meth:`from_matrices`) also carry ``scale_linear`` (L, K)
-    wp.mat33 and ``scale_offset`` (L, K) wp.vec3, and ``scaled`` is True; then
-    quats and the dual quaternions are the rigid parts.
-    """
-
-    def __init__(self, rotations, translations, *, device):
-        q, t = _checked_rigid_transforms(rotations, translations)
-        self._host_rotations = q
-        self._host_translations = t
-        self._host_linear = None
-        self._linear_from_rotations = True  # the host rotations are exact (float64); the device matrices are their float32 images
-        self.num_frames, self.num_bones = q.shape[:2]
-        self.scaled = False
-        self.scale_linear = self.scale_offset = None
-        L, K = q.shape[:2]
-        self.quats = dev.to_warp(self._host_rotations, wp.quat, device=device).reshape((L, K))
-        self.translations = dev.to_warp(t, wp.vec3, device=device).reshape((L, K))
-        self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
-        self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
-        self.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
-        self._convert()
-
-    def _convert(self) -> None:
-        """matrices and dual quaternions from quats and translations, on the device."""
-        if self.num_frames * self.num_bones:
-            wp.launch(
-                ks.convert_bone_transforms,
-                dim=self.num_frames * self.num_bones,
-                inputs=[self.quats.flatten(), self.translations.flatten()],
-                outputs=[self.matrices.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
-                device=self.quats.device,
-            )
-
-    def update(self, rotations, translations) -> None:
-        """Overwrite this pose in place with new transforms of the same shape, (L, K, 4)
-        and (L, K, 3) (the device arrays keep their addresses, so work recorded on them,
-        a :class:`warpskin.replay.FrameReplay`, reads the new frame). Rigid poses only."""
-        if self.scaled or not self._linear_from_rotations:
-            raise ValueError("BonePose.update: this pose was built from matrices; build a new one (BonePose.from_matrices)")
-        q, t = _checked_rigid_transforms(rotations, translations)
-        if q.shape[:2] != (self.num_frames, self.num_bones):
-            raise ValueError(f"BonePose.update: expected {self.num_frames} frames x {self.num_bones} bones, found {q.shape[0]} x {q.shape[1]}")
-        self._host_rotations, self._host_translations, self._host_linear = q, t, None
-        self.quats.assign(q.astype(np.float32))
-        self.translations.assign(t.astype(np.float32))
-        self._convert()
-
-    @classmethod
-    def from_matrices(cls, transforms, pivots, *, device, rigid_tolerance: float = RIGID_TOLERANCE) -> BonePose:
-        """Bone transforms from 3x4 affine skinning matrices (glTF joints may scale).
-
-        transforms : a :class:`warpskin.rig.SkinningTransforms` (device arrays, used
-            as they are) or (L, K, 3, 4) float64 host matrices
-        pivots : (K, 3) float64 each bone's joint in bind space; a bone's scale and
-            shear act about it when DQS splits A = Q S (kernels/skinning.py)
-        ``scaled`` is False when every S is the identity within ``rigid_tolerance``;
-        then DQS is plain DQS of the rigid parts.
-        """
-        device = dev.get_device(device)
-        if isinstance(transforms, SkinningTransforms):
-            linear, offsets = transforms.linear, transforms.offsets
-        else:
-            M = np.asarray(transforms, dtype=np.float64)
-            if M.ndim != 4 or M.shape[2:] != (3, 4):
-                raise ValueError(f"bone matrices: expected (L, K, 3, 4), found {M.shape}")
-            linear = dev.to_warp(M[..., :3], wp.mat33, device=device, name="bone matrices").reshape(M.shape[:2])
-            offsets = dev.to_warp(M[..., 3], wp.vec3, device=device, name="bone matrices").reshape(M.shape[:2])
-        L, K = linear.shape
-        h = np.asarray(pivots, dtype=np.float64)
-        if h.shape != (K, 3):
-            raise ValueError(f"pivots: expected ({K}, 3) for {K} bones, found {h.shape}")
-        pose = cls.__new__(cls)
-        pose.num_frames, pose.num_bones = L, K
-        pose.matrices, pose.translations = linear, offsets
-        pose.quats = wp.empty((L, K), dtype=wp.quat, device=device)
-        pose.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
-        pose.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
-        scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
-        scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
-        # frames x bones polar decompositions: chunked over the CPU's threads
-        dev.launch(ks.split_bone_transforms, L * K, [linear.flatten(), offsets.flatten(), dev.to_warp(h, wp.vec3, device=device, name="pivots")],
-                   [pose.quats.flatten(), pose.dual_real.flatten(), pose.dual_dual.flatten(), scale_linear.flatten(), scale_offset.flatten()],
-                   device=device)
-        # the host copies are made when asked for (host_linear, ...); the checks read
-        # the float32 arrays as they are (views on the CPU)
-        bad = ~(np.isfinite(linear.numpy()).all(axis=(-2, -1)) & np.isfinite(offsets.numpy()).all(axis=-1))
-        if bad.any():
-            frame, bone = (int(i) for i in np.argwhere(bad)[0])
-            raise NonFiniteError(f"bone matrices: bone {bone} of frame {frame} is NaN or infinite", frame, bone)
-        pose._host_linear = pose._host_rotations = pose._host_translations = None
-        pose._linear_from_rotations = False  # the matrices may scale: only they hold the linear part
-        S = scale_linear.numpy()
-        pose.scaled = bool(S.size) and float(np.abs(S - np.eye(3, dtype=np.float32)).max()) > rigid_tolerance
-        pose.scale_linear, pose.scale_offset = (scale_linear, scale_offset) if pose.scaled else (None, None)
-        return pose
-
-    @property
-    def host_linear(self) -> np.ndarray:
-        """(L, K, 3, 3) float64 linear part of each bone transform: from the host
-        rotations of a pose built from quaternions, else the device matrices."""
-        if self._host_linear is None:
-            from .rotations import quaternion_to_matrix
-
-            if self._linear_from_rotations:
-                self._host_linear = quaternion_to_matrix(self.host_rotations)
-            else:
-                self._host_linear = self.matrices.numpy().astype(np.float64)
-        return self._host_linear
-
-    @property
-    def host_rotations(self) -> np.ndarray:
-        """(L, K, 4) float64 unit xyzw (the rigid parts, for bones that scale)."""
-        if self._host_rotations is None:
-            self._host_rotations = self.quats.numpy().astype(np.float64)
-        return self._host_rotations
-
-    @property
-    def host_translations(self) -> np.ndarray:
-        """(L, K, 3) float64 translation of each bone transform."""
-        if self._host_translations is None:
-            self._host_translations = self.translations.numpy().astype(np.float64)
-        return self._host_translations
 
 
 class Skinner:
@@ -638,70 +471,6 @@ def _bone_ids(ids, num_bones: int) -> np.ndarray:
         bad = np.argwhere((a < 0) | (a >= num_bones))[0]
         raise ValueError(f"influences: bone id at {tuple(int(i) for i in bad)} is {a[tuple(bad)]}, expected 0..{num_bones - 1}")
     return a.astype(np.int32)
-
-
-class Anchors(NamedTuple):
-    """Vertices the Poisson stitching fixes: ``vertices`` (c,) int64 ids and ``bones``
-    (c,) int64 the bone whose transform places each."""
-
-    vertices: np.ndarray
-    bones: np.ndarray
-
-
-def screening_strengths(weights, screening: float) -> np.ndarray:
-    """(n,) mu_i = screening * ramp: 0 where a vertex's heaviest weight is 1/2 or less
-    (the middle of a joint band stays free for the per-face rotations), rising
-    linearly to ``screening`` for a vertex one bone owns. weights (n, K)."""
-    heaviest = np.asarray(weights, dtype=np.float64).max(axis=1)
-    return screening * np.clip(2.0 * heaviest - 1.0, 0.0, 1.0)
-
-
-def select_anchors(mesh: Mesh, weights, skeleton, anchoring: str = DEFAULT_ANCHORING) -> Anchors:
-    """The vertices per-face stitching fixes, each placed by its bone's transform.
-
-    anchoring "root" (the handout's formulation): in each connected piece, the
-    vertices fully owned (weight 1) by the shallowest bone that fully owns any.
-    "bones": the fully owned vertices of every bone, so that blending and stitching
-    act in the joint bands only and limbs stay on their bones; a bone that owns no
-    vertex fully (artist weights often split a whole limb 0.6 / 0.4) is held at the
-    vertices it dominates with its largest weight. Either way a piece with no fully
-    owned vertex is held by its single heaviest vertex.
-    """
-    W = np.asarray(weights, dtype=np.float64)
-    dominant = W.argmax(axis=1)
-    heaviest = W[np.arange(W.shape[0]), dominant]
-    full = heaviest >= 1.0 - 1e-9
-    if anchoring == "bones":
-        full |= most_owned_by_unanchored_bones(dominant, heaviest, full)
-    depth = skeleton.depths()
-    pieces = face_pieces(mesh.num_vertices, mesh.faces, mesh.vertices)
-    order = np.argsort(pieces, kind="stable")
-    bounds = np.flatnonzero(np.diff(pieces[order])) + 1
-    anchors = []
-    for members in np.split(order, bounds):
-        owned = members[full[members]]
-        if owned.size and anchoring == "bones":
-            anchors.append(owned)
-        elif owned.size:
-            shallow = depth[dominant[owned]].min()
-            anchors.append(owned[depth[dominant[owned]] == shallow])
-        else:
-            anchors.append(members[[np.argmax(W[members].max(axis=1))]])
-    vertices = np.sort(np.concatenate(anchors))
-    return Anchors(vertices, dominant[vertices])
-
-
-def most_owned_by_unanchored_bones(dominant, heaviest, full, *, tolerance: float = 1e-3) -> np.ndarray:
-    """(n,) bool: for each bone that dominates some vertex but owns none fully, the
-    vertices it dominates with (within ``tolerance`` relative) its largest weight.
-    dominant (n,) each vertex's heaviest bone, heaviest (n,) that weight, full (n,) bool.
-    On Fox.glb (legs weighted 0.6 / 0.4 from hip to paw) this holds 8 more bones and
-    brings per-face's mean distance to DQS from 0.38% to 0.30% of the size."""
-    K = int(dominant.max()) + 1 if dominant.size else 0
-    anchored = np.bincount(dominant[full], minlength=K) > 0
-    best = np.zeros(K)
-    np.maximum.at(best, dominant, heaviest)
-    return ~anchored[dominant] & (heaviest >= (1.0 - tolerance) * best[dominant])
 
 
 def skin_lbs(mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:

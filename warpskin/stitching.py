@@ -1,5 +1,7 @@
 """Poisson stitching: vertex positions whose per-face gradients best match the
-rest gradients rotated per face (docs/math.md, section 6).
+rest gradients rotated per face (docs/math.md, section 6), and which vertices it
+fixes (:func:`select_anchors`) and how strongly it pulls the others toward DQS
+(:func:`screening_strengths`).
 
 minimize sum_f A_f || G_f V - G_f V0 R_f^T ||^2 with Dirichlet rows, i.e.
 K V = G^T A T with K = G^T A G = -L (the cotangent Laplacian). K restricted to
@@ -23,6 +25,8 @@ either, SuperLU back-substitutes on the host.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import scipy.sparse as sp
 import warp as wp
@@ -33,6 +37,16 @@ from . import device as dev
 from .mesh import Mesh
 from .operators import cotangent_edges, cotangent_laplacian_blocks, face_pieces, hat_gradients
 from .sparse_solve import CHOLESPY_MAX_COLUMNS, DenseInverse, device_cholesky, superlu_spd
+
+#: Per-face anchoring (select_anchors): "bones" or "root".
+ANCHORINGS = ("bones", "root")
+DEFAULT_ANCHORING = "bones"
+#: Per-face screening mu (screening_strengths, PoissonStitcher): a free vertex is pulled
+#: toward its DQS position with weight mu_i K_ii, mu_i rising from 0 in the middle of a
+#: joint band to mu where one bone owns it. Stronger pulls bring per-face closer to DQS
+#: everywhere but import DQS's flipped faces at a sharp fold; this value is the sweep's
+#: (bench/anchoring.py) balance: much closer to DQS, and nearly the unscreened flip count.
+DEFAULT_SCREENING = 0.03
 
 #: On the CPU, "auto" uses cholespy from this many free vertices on (see PoissonStitcher).
 CHOLESPY_MIN_FREE = 50_000
@@ -278,3 +292,68 @@ class PoissonStitcher:
             else:
                 raise ValueError(f"face transforms: expected ({L}, {m}, 4) quaternions or ({L}, {m}, 3, 3) matrices, found {a.shape}")
         return face_transforms
+
+
+# ------------------------------------------------------------ anchors and screening
+class Anchors(NamedTuple):
+    """Vertices the Poisson stitching fixes: ``vertices`` (c,) int64 ids and ``bones``
+    (c,) int64 the bone whose transform places each."""
+
+    vertices: np.ndarray
+    bones: np.ndarray
+
+
+def screening_strengths(weights, screening: float) -> np.ndarray:
+    """(n,) mu_i = screening * ramp: 0 where a vertex's heaviest weight is 1/2 or less
+    (the middle of a joint band stays free for the per-face rotations), rising
+    linearly to ``screening`` for a vertex one bone owns. weights (n, K)."""
+    heaviest = np.asarray(weights, dtype=np.float64).max(axis=1)
+    return screening * np.clip(2.0 * heaviest - 1.0, 0.0, 1.0)
+
+
+def select_anchors(mesh: Mesh, weights, skeleton, anchoring: str = DEFAULT_ANCHORING) -> Anchors:
+    """The vertices per-face stitching fixes, each placed by its bone's transform.
+
+    anchoring "root" (the handout's formulation): in each connected piece, the
+    vertices fully owned (weight 1) by the shallowest bone that fully owns any.
+    "bones": the fully owned vertices of every bone, so that blending and stitching
+    act in the joint bands only and limbs stay on their bones; a bone that owns no
+    vertex fully (artist weights often split a whole limb 0.6 / 0.4) is held at the
+    vertices it dominates with its largest weight. Either way a piece with no fully
+    owned vertex is held by its single heaviest vertex.
+    """
+    W = np.asarray(weights, dtype=np.float64)
+    dominant = W.argmax(axis=1)
+    heaviest = W[np.arange(W.shape[0]), dominant]
+    full = heaviest >= 1.0 - 1e-9
+    if anchoring == "bones":
+        full |= most_owned_by_unanchored_bones(dominant, heaviest, full)
+    depth = skeleton.depths()
+    pieces = face_pieces(mesh.num_vertices, mesh.faces, mesh.vertices)
+    order = np.argsort(pieces, kind="stable")
+    bounds = np.flatnonzero(np.diff(pieces[order])) + 1
+    anchors = []
+    for members in np.split(order, bounds):
+        owned = members[full[members]]
+        if owned.size and anchoring == "bones":
+            anchors.append(owned)
+        elif owned.size:
+            shallow = depth[dominant[owned]].min()
+            anchors.append(owned[depth[dominant[owned]] == shallow])
+        else:
+            anchors.append(members[[np.argmax(W[members].max(axis=1))]])
+    vertices = np.sort(np.concatenate(anchors))
+    return Anchors(vertices, dominant[vertices])
+
+
+def most_owned_by_unanchored_bones(dominant, heaviest, full, *, tolerance: float = 1e-3) -> np.ndarray:
+    """(n,) bool: for each bone that dominates some vertex but owns none fully, the
+    vertices it dominates with (within ``tolerance`` relative) its largest weight.
+    dominant (n,) each vertex's heaviest bone, heaviest (n,) that weight, full (n,) bool.
+    On Fox.glb (legs weighted 0.6 / 0.4 from hip to paw) this holds 8 more bones and
+    brings per-face closer to DQS (bench/anchoring.py)."""
+    K = int(dominant.max()) + 1 if dominant.size else 0
+    anchored = np.bincount(dominant[full], minlength=K) > 0
+    best = np.zeros(K)
+    np.maximum.at(best, dominant, heaviest)
+    return ~anchored[dominant] & (heaviest >= (1.0 - tolerance) * best[dominant])
