@@ -96,7 +96,7 @@ def main():
             default = " (the default)" if anchoring == "bones" and mu == DEFAULT_SCREENING else ""
             harness.record(device="cpu", case=label, method=f"per-face, anchoring={anchoring}, screening={mu:g}{default}", vertices=c.mesh.num_vertices,
                            bones=c.skeleton.num_bones, frames=len(times), ratio=edges / dqs_edges,
-                           note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; {sk.anchors.size} anchors; "
+                           note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; {sk.face_blender.anchors.size} anchors; "
                                 f"ratio = edge distortion p99 {edges:.3g} / DQS's {dqs_edges:.3g}")
     fold_flips(screenings)
     harness.write(args, ["cpu"])

@@ -51,15 +51,15 @@ def bench_context(device, c):
     harness.record(device=str(device), case=c.name, method="context per face: unpose examples", ms_per_frame=1e3 * build,
            note="once per character: face rotations, J Poisson stitches, gradients, polar factors")
     per_face_rows(device, c, cd, R, t, rot, rootpos, a)
-    if not wp.get_device(device).is_cpu and cd.skinner.stitcher.solves_on_device:
+    if not wp.get_device(device).is_cpu and cd.skinner.face_blender.stitcher.solves_on_device:
         # the other device engine on the same frames: what "auto" chose against
-        other = "cholespy" if cd.skinner.stitcher.engine == "dense" else "dense"
+        other = "cholespy" if cd.skinner.face_blender.stitcher.engine == "dense" else "dense"
         twin = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples, device=device, stitch_engine=other)
         per_face_rows(device, c, twin, R, t, rot, rootpos, a)
         # the two engines on the same 8 frames: one result to float32 rounding
         frames = slice(0, 8)
         ours, theirs = (d.deform(rot[frames], rootpos[frames], method="face") for d in (cd, twin))
-        harness.record(device=str(device), case=c.name, method=f"context per face: {cd.skinner.stitcher.engine} against {other}", vertices=n,
+        harness.record(device=str(device), case=c.name, method=f"context per face: {cd.skinner.face_blender.stitcher.engine} against {other}", vertices=n,
                        frames=ours.shape[0], note=f"max difference {np.abs(ours - theirs).max() / c.mesh.size:.1e} of the size")
 
 
@@ -67,9 +67,9 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
     """Context per face, one frame: the blend kernel, the whole frame with a host result,
     and (device stitch engines) the whole frame with everything on the device."""
     n = c.mesh.num_vertices
-    engine = cd.skinner.stitcher.engine
+    engine = cd.skinner.face_blender.stitcher.engine
     pose = cd.skinner.pose(R[:1], t[:1])
-    face_q = cd.skinner.face_rotations_device(pose)
+    face_q = cd.skinner.face_blender.face_rotations_device(pose)
     a1 = a[:1]
     for blend in ("polar", "linear"):
         blend_t = harness.timeit(lambda: cd.face_matrices_device(face_q, a1, face_blend=blend), device=device)
@@ -77,8 +77,8 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
         harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): blend kernel", vertices=n, frames=1, ms_per_frame=1e3 * blend_t,
                note=f"{c.mesh.num_faces} faces")
         harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, {engine} engine", vertices=n, frames=1,
-                       ms_per_frame=1e3 * whole, note=f"FK + weights + kernels + transfers + solve; {cd.skinner.stitcher.free.size} free vertices")
-        if cd.skinner.stitcher.solves_on_device:
+                       ms_per_frame=1e3 * whole, note=f"FK + weights + kernels + transfers + solve; {cd.skinner.face_blender.stitcher.free.size} free vertices")
+        if cd.skinner.face_blender.stitcher.solves_on_device:
             a_dev1 = wp.array(a1.astype(np.float32), dtype=wp.float32, device=device)
             on_device = harness.timeit(lambda: cd.faces_device(pose, a_dev1, face_blend=blend), device=device)
             harness.record(device=str(device), case=c.name, method=f"context per face ({blend}): whole frame, result on the device, {engine} engine",
@@ -88,7 +88,7 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
             # the same frame recorded once and replayed (one CUDA graph where every kernel is warp's own)
             try:
                 replay = ws.FrameReplay(lambda blend=blend: cd.faces_device(pose, a_dev1, face_blend=blend), device=device,
-                                        record=cd.skinner.stitcher.graph_capturable)
+                                        record=cd.skinner.face_blender.stitcher.graph_capturable)
                 replayed = harness.timeit(replay.launch, device=device)
                 diff = np.abs(replay.launch().numpy() - cd.faces_device(pose, a_dev1, face_blend=blend).numpy()).max() / c.mesh.size
             except Exception as error:  # a row that says why, and the other rows still written

@@ -42,7 +42,7 @@ def launch_floor(device, label, sk, pose):
     empty = harness.timeit(lambda: [wp.launch(do_nothing, 1, inputs=[dummy], device=device) for _ in range(count[0])], device=device)
     harness.record(device=str(device), case=label, method="face: launch floor of one frame", vertices=sk.mesh.num_vertices, frames=1,
                    ms_per_frame=1e3 * empty,
-                   note=f"faces_device launches {count[0]} kernels per frame ({sk.face_stitcher.engine} engine; "
+                   note=f"faces_device launches {count[0]} kernels per frame ({sk.face_blender.face_stitcher.engine} engine; "
                         f"an external solver's own launches not counted); as many empty launches take this long")
 
 
@@ -70,14 +70,14 @@ def replay_rows(device, label, sk, pose, resident):
 
 def bench_faces(device, label, sk, pose):
     """Per-face: rotation kernel, rhs kernel, and the solve, against one back-substitution."""
-    st = sk.face_stitcher
+    st = sk.face_blender.face_stitcher
     m, n = sk.mesh.num_faces, sk.mesh.num_vertices
     face_q = wp.empty(m, dtype=wp.quat, device=sk.device)
-    rot = harness.timeit(lambda: sk.face_rotations_device(pose, face_q), device=sk.device)
+    rot = harness.timeit(lambda: sk.face_blender.face_rotations_device(pose, face_q), device=sk.device)
     # screening (the default) pulls toward DQS positions: their kernel is timed in the whole-frame rows
-    targets = sk.screening_targets_device(pose)
+    targets = sk.face_blender.screening_targets_device(pose)
     rhs = harness.timeit(lambda: st.right_hand_side(face_q, 1, targets), device=sk.device)
-    fixed = sk.anchor_positions(pose)
+    fixed = sk.face_blender.anchor_positions(pose)
     rhs_host = st.right_hand_side(face_q, 1, targets).numpy().reshape(1, n, 3).astype(np.float64)
     solve = harness.host_time(lambda: st.solve(rhs_host, fixed))
     B = np.random.default_rng(0).normal(size=(st.free.size, 3))
@@ -109,10 +109,10 @@ def bench_faces(device, label, sk, pose):
                            note=harness.failure_note(error))
     # the same frame with the host SuperLU engine (the stitch before cholespy)
     lu_stitcher = ws.Skinner(sk.mesh, sk.weights, skeleton=sk.skeleton, device=sk.device, anchoring=sk.anchoring, stitch_engine="superlu",
-                             screening=sk.screening).face_stitcher
+                             screening=sk.screening).face_blender.face_stitcher
 
     def superlu_frame():
-        return lu_stitcher.stitch(sk.face_transforms_device(pose), fixed, sk.screening_targets_device(pose))
+        return lu_stitcher.stitch(sk.face_blender.face_transforms_device(pose), fixed, sk.face_blender.screening_targets_device(pose))
 
     whole_lu = harness.host_time(superlu_frame)
     harness.record(device=str(device), case=label, method="face: whole frame, SuperLU engine", vertices=n, frames=1, ms_per_frame=1e3 * whole_lu,

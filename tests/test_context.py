@@ -370,7 +370,7 @@ def test_face_context_device_path_matches_host_path(device, rng, engine):
     got = {}
     for name in (engine, "superlu"):
         cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device, stitch_engine=name)
-        assert cd.skinner.stitcher.engine == name
+        assert cd.skinner.face_blender.stitcher.engine == name
         got[name] = cd.deform(poses, method="face")
     np.testing.assert_allclose(got[engine], got["superlu"], atol=1e-5 * c.mesh.size)
     with pytest.raises(ValueError, match="device stitch engine"):

@@ -369,7 +369,7 @@ def test_screened_per_face_against_dense_least_squares(device, rng, screening):
     got = sk.faces(q, t)[0]
     mu = screening * np.clip(2 * W.max(axis=1) - 1, 0, 1)
     targets = dense_dqs(c.mesh.vertices, W, q, t)[0]
-    ref = dense_stitch(c.mesh, sk.face_rotations(q)[0], sk.anchors, sk.anchor_positions(sk.pose(q, t))[0],
+    ref = dense_stitch(c.mesh, sk.face_rotations(q)[0], sk.face_blender.anchors, sk.face_blender.anchor_positions(sk.pose(q, t))[0],
                        screening=mu if screening else None, targets=targets)
     np.testing.assert_allclose(got, ref, atol=1e-5 * c.mesh.size)
     if screening:
@@ -608,7 +608,7 @@ def test_anchoring_fixes_fully_owned_vertices_at_their_bones(device, rng, anchor
     owned = np.flatnonzero(W.max(1) >= 1 - 1e-9)
     depth = c.skeleton.depths()[W.argmax(1)]
     expected = owned if anchoring == "bones" else owned[depth[owned] == depth[owned].min()]
-    np.testing.assert_array_equal(sk.anchors, expected)
+    np.testing.assert_array_equal(sk.face_blender.anchors, expected)
     q = random_quaternions(rng, (1, c.skeleton.num_bones)) * 0.2 + [0, 0, 0, 1]
     R, t = forward_kinematics(c.skeleton, q / np.linalg.norm(q, axis=-1, keepdims=True))
     out = sk.faces(R, t)[0]
@@ -670,7 +670,7 @@ def test_device_per_face_path_matches_host_path(device, rng, anchoring, engine):
     R, t = forward_kinematics(c.skeleton, q / np.linalg.norm(q, axis=-1, keepdims=True))
     on_device = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring, stitch_engine=engine)
     on_host = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, anchoring=anchoring, stitch_engine="superlu")
-    assert on_device.stitcher.engine == engine and on_host.stitcher.engine == "superlu"
+    assert on_device.face_blender.stitcher.engine == engine and on_host.face_blender.stitcher.engine == "superlu"
     a, b = on_device.faces(R, t), on_host.faces(R, t)
     assert a.shape == b.shape == (3, c.mesh.num_vertices, 3)
     np.testing.assert_allclose(a, b, atol=1e-5 * c.mesh.size)
@@ -690,19 +690,19 @@ def test_anchor_positions_device_against_numpy(device, rng):
     q = random_quaternions(rng, (L, c.skeleton.num_bones))
     R, t = forward_kinematics(c.skeleton, q)
     pose = sk.pose(R, t)
-    ids, bones = sk.anchors, W.argmax(1)[sk.anchors]
+    ids, bones = sk.face_blender.anchors, W.argmax(1)[sk.face_blender.anchors]
     d = 0.01 * c.mesh.size * rng.normal(size=(J, n, 3))
     a = rng.uniform(size=(L, J))
     for corrected in (False, True):
         rest = c.mesh.vertices[ids][None] + (np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else 0.0)
         ref = np.stack([Rotation.from_quat(R[f, bones]).apply(rest[f if corrected else 0]) + t[f, bones] for f in range(L)])
         if corrected:
-            got = sk.anchor_positions_device(pose, wp.array(d.astype(np.float32), dtype=wp.vec3, device=sk.device),
+            got = sk.face_blender.anchor_positions_device(pose, wp.array(d.astype(np.float32), dtype=wp.vec3, device=sk.device),
                                              wp.array(a.astype(np.float32), dtype=wp.float32, device=sk.device))
         else:
-            got = sk.anchor_positions_device(pose)
+            got = sk.face_blender.anchor_positions_device(pose)
         np.testing.assert_allclose(got.numpy().reshape(L, -1, 3), ref, atol=2e-6 * c.mesh.size)
-        np.testing.assert_allclose(sk.anchor_positions(pose, np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else None), ref,
+        np.testing.assert_allclose(sk.face_blender.anchor_positions(pose, np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else None), ref,
                                    atol=1e-9 * c.mesh.size)
 
 
@@ -726,7 +726,7 @@ def test_device_per_face_on_a_welded_gltf_mesh(device, engine):
     for name in (engine, "superlu"):
         sk = Skinner(c.mesh, W, skeleton=c.skeleton, device=device, stitch_engine=name)
         out.append(sk.faces(bone_pose(c, clip, [0.5, 1.5], device=sk.device)))
-    assert sk.stitch_mesh[0].num_vertices < c.mesh.num_vertices
+    assert sk.face_blender.stitch_mesh[0].num_vertices < c.mesh.num_vertices
     np.testing.assert_allclose(out[0], out[1], atol=1e-5 * c.mesh.size)
 
 

@@ -330,18 +330,18 @@ class ContextDeformer:
     def unpose_examples_per_face(self) -> ExampleFaces:
         """Unpose the examples per face, stitch them, and take their deformation
         gradients with polar factors, on the host and the device (not cached)."""
-        sk, pose, J = self.skinner, self._example_pose, self.num_examples
+        blender, pose, J = self.skinner.face_blender, self._example_pose, self.num_examples
         m = self.mesh.num_faces
         V0, F = self.mesh.vertices, self.mesh.faces
-        if sk.stitch_mesh[0] is not self.mesh:
+        if blender.stitch_mesh[0] is not self.mesh:
             raise ValueError(f"{self.mesh.source}: context-aware per-face deformation needs a mesh without duplicated vertices "
                              "(the examples' corrections are per vertex); weld it first (warpskin.mesh.weld)")
-        stitcher = sk.stitcher
-        face_q = sk.face_rotations_device(pose).numpy().astype(np.float64).reshape(J, m, 4)
+        stitcher = blender.stitcher
+        face_q = blender.face_rotations_device(pose).numpy().astype(np.float64).reshape(J, m, 4)
         R_f = quaternion_to_matrix(face_q / np.linalg.norm(face_q, axis=-1, keepdims=True))
         to_example = deformation_gradients(V0, np.stack([e.mesh.vertices for e in self.examples]), F)
         unposing = np.swapaxes(R_f, -1, -2) @ to_example  # R_f^-1 D_jf
-        anchors = sk.anchors
+        anchors = blender.anchors
         unposed = stitcher.stitch(unposing, V0[anchors][None] + self.displacements[:, anchors])
         T = deformation_gradients(V0, unposed, F)
         Q, S = polar_decomposition(T)
@@ -385,23 +385,23 @@ class ContextDeformer:
         of global transforms (L frames), pose_weights (L, J) float32 on the device. Face
         rotations, blended example maps, anchors, right-hand side and solve all stay
         on the device (the stitcher's engine must be cholespy or dense)."""
-        sk = self.skinner
-        if not sk.stitcher.solves_on_device:
+        blender = self.skinner.face_blender
+        if not blender.stitcher.solves_on_device:
             raise ValueError("faces_device needs a device stitch engine (cholespy or dense); this stitcher solves with SuperLU on the host")
-        matrices = self.face_matrices_device(sk.face_rotations_device(pose), pose_weights, face_blend=face_blend)
+        matrices = self.face_matrices_device(blender.face_rotations_device(pose), pose_weights, face_blend=face_blend)
         # the anchors move with their own per-vertex correction, so examples stay reproduced there
-        return sk.stitch_device(pose, matrices, sk.anchor_positions_device(pose, self.displacements_device, pose_weights))
+        return blender.stitch_device(pose, matrices, blender.anchor_positions_device(pose, self.displacements_device, pose_weights))
 
     def _deform_faces(self, pose, a, face_blend) -> np.ndarray:
-        sk = self.skinner
+        blender = self.skinner.face_blender
         if not self.num_examples:
-            return sk.faces(pose)
+            return blender.faces(pose)
         a_dev = dev.to_warp(a, wp.float32, device=self.device, name="pose weights")
-        if sk.stitcher.solves_on_device:
+        if blender.stitcher.solves_on_device:
             return self.faces_device(pose, a_dev, face_blend=face_blend).numpy().astype(np.float64).reshape(pose.num_frames, -1, 3)
-        matrices = self.face_matrices_device(sk.face_rotations_device(pose), a_dev, face_blend=face_blend)
-        corrections = np.einsum("lj,jcd->lcd", a, self.displacements[:, sk.anchors])
-        return sk.stitcher.stitch(matrices, sk.anchor_positions(pose, corrections))
+        matrices = self.face_matrices_device(blender.face_rotations_device(pose), a_dev, face_blend=face_blend)
+        corrections = np.einsum("lj,jcd->lcd", a, self.displacements[:, blender.anchors])
+        return blender.stitcher.stitch(matrices, blender.anchor_positions(pose, corrections))
 
 
 def context_deform(character, weights, rotations=None, root_positions=None, *, method: str = "vertex", device=None, **options) -> np.ndarray:

@@ -240,7 +240,7 @@ def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose
     """(L, n, 3) frames of ``method`` with a ready Skinner (see :func:`animate`);
     ``pose``: the bone_pose of these times, when the caller has it already."""
     rest = rest_shapes(character, clip, times)
-    if method == "face" and rest is None and pose is None and len(times) > 1 and not skinner.face_stitcher.solves_on_device:
+    if method == "face" and rest is None and pose is None and len(times) > 1 and not skinner.face_blender.face_stitcher.solves_on_device:
         return check_finite_frames(_faces_in_chunks(skinner, character, clip, times, dtype), times, skinner.weights, character, method)
     pose = bone_pose(character, clip, times, device=skinner.device) if pose is None else pose
     if method == "lbs":
