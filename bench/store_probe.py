@@ -31,7 +31,7 @@ frame):
   plain loads it had before (which the compiler may not hoist above the
   previous frame's store), and both kernels two frames a step, LBS with either load (a frame's loads issued before the other
   frame's store in program order), from the same inputs; their outputs are compared.
-- packed4 LBS and DQS two consecutive vertices a thread (kernels/packed.py, skin_*_pairs4),
+- packed4 LBS and DQS two consecutive vertices a thread (bench/pair_kernels.py, skin_*_pairs4),
   a bone both vertices hold in the same slot loaded once: fewer floats per vertex and
   frame through L1 (here every pair shares all four bones: 24 floats for LBS, 16 for DQS),
   and, against packed4, their worst case: the rig's influences shuffled over its vertices.
@@ -68,6 +68,7 @@ from pathlib import Path
 import batched
 import harness
 import numpy as np
+import pair_kernels as pk
 import skinning
 import warp as wp
 
@@ -611,10 +612,10 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
             ("DQS quaternion loads alone (8 a frame)", lambda: dev.launch(quat_loads_only, tiles, [ids, pose.dual_real, pose.dual_dual, T], [sums],
                                                                     device=device), None),
             ("lbs packed4, as dispatched", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-            ("lbs pairs4, two vertices a thread", lambda: dev.launch(kp.skin_lbs_pairs4, pair_tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
+            ("lbs pairs4, two vertices a thread", lambda: dev.launch(pk.skin_lbs_pairs4, pair_tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
             ("dqs packed4, as dispatched", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
                                                               device=device), "dqs"),
-            ("dqs pairs4, two vertices a thread", lambda: dev.launch(kp.skin_dqs_pairs4, pair_tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
+            ("dqs pairs4, two vertices a thread", lambda: dev.launch(pk.skin_dqs_pairs4, pair_tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
                                                                      [out], device=device), "dqs"),
             ("lbs packed4, all four slots loaded (before 2026-12-20)", lambda: dev.launch(lbs_packed4_all_slots, tiles, [rest, ids, w, packed, T],
                                                                                           [out], device=device), "lbs"),
@@ -674,8 +675,8 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
                 "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
                 "dqs_packed4_two_frames": dqs_packed4_two_frames, "lbs_packed4_all_slots": lbs_packed4_all_slots,
                 "dqs_packed4_used_slots": dqs_packed4_used_slots, "dqs_packed4_interleaved": dqs_packed4_interleaved,
-                "dqs_packed4_interleaved_select": dqs_packed4_interleaved_select, "skin_lbs_pairs4": kp.skin_lbs_pairs4,
-                "skin_dqs_pairs4": kp.skin_dqs_pairs4})
+                "dqs_packed4_interleaved_select": dqs_packed4_interleaved_select, "skin_lbs_pairs4": pk.skin_lbs_pairs4,
+                "skin_dqs_pairs4": pk.skin_dqs_pairs4})
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 

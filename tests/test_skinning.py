@@ -563,13 +563,13 @@ def test_packed_lbs_on_soldier_against_dense(device, rng):
 
 @pytest.mark.parametrize("per_frame_rest", [False, True])
 def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
-    """kernels/packed.skin_*_pairs4 (two consecutive vertices a thread, a shared bone's
+    """bench/pair_kernels.skin_*_pairs4 (two consecutive vertices a thread, a shared bone's
     rows loaded once) against the dense references, on an odd vertex count whose pairs
     share all four bones, the first two, or none, over 11 frames (not a multiple of T)."""
     import warp as wp
 
     from warpskin import device as dev
-    from warpskin.kernels import packed as kp
+    from warpskin.bench import pair_kernels as pk
 
     n, K, L = 257, 9, 11
     V = rng.normal(size=(n, 3))
@@ -591,10 +591,10 @@ def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
     for T in (1, 3, 16):
         threads = -(-L // T) * ((n + 1) // 2)
         out = wp.zeros(L * n, dtype=wp.vec3, device=device)
-        dev.launch(kp.skin_lbs_pairs4, threads, [rest, bone_ids, weights, rows, T], [out], device=device)
+        dev.launch(pk.skin_lbs_pairs4, threads, [rest, bone_ids, weights, rows, T], [out], device=device)
         np.testing.assert_allclose(out.numpy().reshape(L, n, 3), expected_lbs, atol=2e-5 * (1 + np.abs(V).max()))
         out.zero_()
-        dev.launch(kp.skin_dqs_pairs4, threads, [rest, bone_ids, weights, pose.dual_real, pose.dual_dual, 1, T], [out], device=device)
+        dev.launch(pk.skin_dqs_pairs4, threads, [rest, bone_ids, weights, pose.dual_real, pose.dual_dual, 1, T], [out], device=device)
         np.testing.assert_allclose(out.numpy().reshape(L, n, 3), expected_dqs, atol=2e-5 * (1 + np.abs(V).max()))
 
 
