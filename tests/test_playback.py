@@ -40,6 +40,41 @@ def test_a_second_call_builds_nothing(counts, device):
     np.testing.assert_allclose(fresh.faces(pose), first["face"], atol=1e-6 * c.mesh.size)
 
 
+@pytest.mark.parametrize("name", ["demo", "gltf/Fox.glb"])
+def test_a_second_call_uploads_only_its_pose(name, device, monkeypatch):
+    """The second ws.animate(method="face") of a character sends the device only what
+    changes with the times asked for (the times, the rig's local transforms at them):
+    no weights, no fixed array of the rig or of the clip's keyframes, no factorization."""
+    from conftest import load_shared
+
+    from warpskin import device as dev
+
+    c = ws.demo_character() if name == "demo" else load_shared(name)
+    ws.animate(c, method="face", times=[0.1], device=device)
+    uploads, to_warp = [], dev.to_warp
+
+    def spy(array, dtype, *, device, name="array"):
+        uploads.append((name, np.shape(array)))
+        return to_warp(array, dtype, device=device, name=name)
+
+    monkeypatch.setattr(dev, "to_warp", spy)
+    built = {"stitchers": 0}
+    stitcher_init = stitching.PoissonStitcher.__init__
+
+    def count_stitcher(self, *args, **kwargs):
+        built["stitchers"] += 1
+        stitcher_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(stitching.PoissonStitcher, "__init__", count_stitcher)
+    ws.animate(c, method="face", times=[0.3], device=device)
+    nodes = c.rig.num_nodes
+    per_call = {("local translations", (1, nodes, 3)), ("local rotations", (1, nodes, 4)), ("local scales", (1, nodes, 3))}
+    if name == "demo":  # a course animation is sampled at the times first
+        per_call.add(("array", (1,)))
+    assert set(uploads) <= per_call and len(uploads) == len(per_call), uploads
+    assert built["stitchers"] == 0
+
+
 def test_other_weights_get_their_own_skinner(counts, rng):
     c = ws.demo_character()
     W = playback.default_weights(c)

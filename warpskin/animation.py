@@ -25,7 +25,10 @@ class Animation:
         q = np.asarray(rotations, dtype=np.float64)
         if q.ndim != 3 or q.shape[2] != 4 or q.shape[0] < 1:
             raise ValueError(f"{name}: rotations must be (L, K, 4) with L >= 1, found {q.shape}")
-        self.rotations = validate_quaternions(q, name=f"{name} rotations")
+        # read-only copies: their device copies are kept (_keys_on), so an edit in place
+        # would go unseen; assigning new arrays is seen
+        self.rotations = np.array(validate_quaternions(q, name=f"{name} rotations"))
+        self.rotations.setflags(write=False)
         L = q.shape[0]
         if root_positions is None:
             root_positions = np.zeros((L, 3))
@@ -34,7 +37,9 @@ class Animation:
             raise ValueError(f"{name}: root_positions must be ({L}, 3) to match {L} rotation frames, found {r.shape}")
         if not np.all(np.isfinite(r)):
             raise ValueError(f"{name}: root_positions contain NaN or infinite values")
-        self.root_positions = r
+        self.root_positions = r.copy()
+        self.root_positions.setflags(write=False)
+        self._on_device = {}  # device -> (arrays' ids, keyframes on the device)
         if duration is None:
             if fps <= 0:
                 raise ValueError(f"{name}: fps must be positive, found {fps}")
@@ -76,12 +81,13 @@ class Animation:
         out_q = wp.empty((T, K), dtype=wp.quat, device=device)
         out_r = wp.empty(T, dtype=wp.vec3, device=device)
         if T:
+            key_rotations, key_roots = self._keys_on(device)
             wp.launch(
                 kin.sample_animation,
                 dim=(T, K),
                 inputs=[
-                    dev.to_warp(self.rotations, wp.quat, device=device),
-                    dev.to_warp(self.root_positions, wp.vec3, device=device),
+                    key_rotations,
+                    key_roots,
                     dev.to_warp(t, wp.float32, device=device),
                     float(self.duration),
                 ],
@@ -91,6 +97,22 @@ class Animation:
         q = out_q.numpy().astype(np.float64).reshape(T, K, 4)
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
         return q, out_r.numpy().astype(np.float64).reshape(T, 3)
+
+    def __getstate__(self):
+        """Pickled (a batch's worker, a copy) without the device copies, made again on use."""
+        state = dict(self.__dict__)
+        state["_on_device"] = {}
+        return state
+
+    def _keys_on(self, device):
+        """The keyframes ((L, K) quats flattened, (L,) vec3) on ``device``, uploaded once
+        while the same arrays are assigned."""
+        ids = (id(self.rotations), id(self.root_positions))
+        held = self._on_device.get(str(device))
+        if held is None or held[0] != ids:
+            held = (ids, (dev.to_warp(self.rotations, wp.quat, device=device), dev.to_warp(self.root_positions, wp.vec3, device=device)))
+            self._on_device[str(device)] = held
+        return held[1]
 
     def resample(self, *, duration: float | None = None, fps: float = DEFAULT_FPS, device=None) -> Animation:
         """The same motion played over ``duration`` (default: this one's) at ``fps``.

@@ -63,7 +63,7 @@ def bone_pose(character, clip, times, *, device=None) -> BonePose:
     local = clip_local_pose(rig, character.skeleton, clip, t, device=device)
     transforms = rig.skinning_transforms(local, device=device)
     try:
-        return BonePose.from_matrices(transforms, rig.bind_positions, device=device)
+        return BonePose.from_matrices(transforms, rig.device_arrays(device).bind_positions, device=device)
     except NonFiniteError as err:
         raise ValueError(f"{character.name}: the skinning matrix of bone {err.bone} ({bone_name(character, err.bone)}) "
                          f"is NaN or infinite at t = {t[err.frame]:g} s") from None

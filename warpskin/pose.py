@@ -101,7 +101,8 @@ class BonePose:
 
         transforms : a :class:`warpskin.rig.SkinningTransforms` (device arrays, used
             as they are) or (L, K, 3, 4) float64 host matrices
-        pivots : (K, 3) float64 each bone's joint in bind space; a bone's scale and
+        pivots : (K, 3) float64 each bone's joint in bind space (or (K,) wp.vec3 on
+            ``device``, as Rig.device_arrays keeps them); a bone's scale and
             shear act about it when DQS splits A = Q S (kernels/skinning.py)
         ``scaled`` is False when every S is the identity within ``rigid_tolerance``;
         then DQS is plain DQS of the rigid parts.
@@ -116,9 +117,15 @@ class BonePose:
             linear = dev.to_warp(M[..., :3], wp.mat33, device=device, name="bone matrices").reshape(M.shape[:2])
             offsets = dev.to_warp(M[..., 3], wp.vec3, device=device, name="bone matrices").reshape(M.shape[:2])
         L, K = linear.shape
-        h = np.asarray(pivots, dtype=np.float64)
-        if h.shape != (K, 3):
-            raise ValueError(f"pivots: expected ({K}, 3) for {K} bones, found {h.shape}")
+        if isinstance(pivots, wp.array):  # already on the device (Rig.device_arrays)
+            if pivots.shape != (K,) or pivots.dtype != wp.vec3:
+                raise ValueError(f"pivots: expected ({K},) wp.vec3 for {K} bones, found {pivots.shape} {pivots.dtype}")
+            pivots_device = pivots
+        else:
+            h = np.asarray(pivots, dtype=np.float64)
+            if h.shape != (K, 3):
+                raise ValueError(f"pivots: expected ({K}, 3) for {K} bones, found {h.shape}")
+            pivots_device = dev.to_warp(h, wp.vec3, device=device, name="pivots")
         pose = cls.__new__(cls)
         pose.num_frames, pose.num_bones = L, K
         pose.matrices, pose.translations = linear, offsets
@@ -128,7 +135,7 @@ class BonePose:
         scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
         scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
         # frames x bones polar decompositions: chunked over the CPU's threads
-        dev.launch(ks.split_bone_transforms, L * K, [linear.flatten(), offsets.flatten(), dev.to_warp(h, wp.vec3, device=device, name="pivots")],
+        dev.launch(ks.split_bone_transforms, L * K, [linear.flatten(), offsets.flatten(), pivots_device],
                    [pose.quats.flatten(), pose.dual_real.flatten(), pose.dual_dual.flatten(), scale_linear.flatten(), scale_offset.flatten()],
                    device=device)
         # the host copies are made when asked for (host_linear, ...); the checks read

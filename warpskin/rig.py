@@ -14,6 +14,7 @@ IBM_k a translation by -head_k, and a frame's rotation of k its pose rotation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import warp as wp
@@ -66,6 +67,19 @@ class SkinningTransforms:
         return np.concatenate([A, t[..., None]], axis=-1)
 
 
+class RigArrays(NamedTuple):
+    """A rig's fixed arrays on one device (:meth:`Rig.device_arrays`): parents, order
+    (N,) and bone_nodes (B,) wp.int32; inverse_bind_linear (B,) wp.mat33 and
+    inverse_bind_offset (B,) wp.vec3; bind_positions (B,) wp.vec3."""
+
+    parents: wp.array
+    order: wp.array
+    bone_nodes: wp.array
+    inverse_bind_linear: wp.array
+    inverse_bind_offset: wp.array
+    bind_positions: wp.array
+
+
 class Rig:
     """A node forest with rest transforms and B skinning bones.
 
@@ -100,6 +114,7 @@ class Rig:
             default_pose = (self.rest_translations, self.rest_rotations, self.rest_scales)
         t, r, s = (np.asarray(a, dtype=np.float64) for a in default_pose)
         self.default_translations, self.default_rotations, self.default_scales = t.reshape(N, 3), r.reshape(N, 4), s.reshape(N, 3)
+        self._on_device = {}  # device -> RigArrays, uploaded on first use
 
     @property
     def num_nodes(self) -> int:
@@ -108,6 +123,28 @@ class Rig:
     @property
     def num_bones(self) -> int:
         return int(self.bone_nodes.shape[0])
+
+    def __getstate__(self):
+        """Pickled (a batch's worker, a copy) without the device copies, made again on use."""
+        state = dict(self.__dict__)
+        state["_on_device"] = {}
+        return state
+
+    def device_arrays(self, device) -> RigArrays:
+        """The rig's fixed arrays on ``device``, uploaded once a device: every call of
+        :meth:`skinning_transforms` and every BonePose built from its matrices reads them."""
+        device = dev.get_device(device)
+        key = str(device)
+        if key not in self._on_device:
+            self._on_device[key] = RigArrays(
+                parents=dev.to_warp(self.parents, wp.int32, device=device),
+                order=dev.to_warp(self.order, wp.int32, device=device),
+                bone_nodes=dev.to_warp(self.bone_nodes, wp.int32, device=device),
+                inverse_bind_linear=dev.to_warp(self.inverse_bind[:, :, :3], wp.mat33, device=device),
+                inverse_bind_offset=dev.to_warp(self.inverse_bind[:, :, 3], wp.vec3, device=device),
+                bind_positions=dev.to_warp(self.bind_positions, wp.vec3, device=device, name="pivots"),
+            )
+        return self._on_device[key]
 
     @property
     def bind_positions(self) -> np.ndarray:
@@ -195,6 +232,7 @@ class Rig:
             if np.shape(a) != (L, N, c):
                 raise ValueError(f"{self.source}: local {name} must be ({L}, {N}, {c}), found {np.shape(a)}")
         device = dev.get_device(device)
+        fixed = self.device_arrays(device)
         world_linear = wp.empty((L, N), dtype=wp.mat33, device=device)
         world_offset = wp.empty((L, N), dtype=wp.vec3, device=device)
         linear = wp.empty((L, B), dtype=wp.mat33, device=device)
@@ -203,11 +241,11 @@ class Rig:
             dev.to_warp(pose.translations, wp.vec3, device=device, name="local translations").reshape((L, N)),
             dev.to_warp(pose.rotations, wp.quat, device=device, name="local rotations").reshape((L, N)),
             dev.to_warp(pose.scales, wp.vec3, device=device, name="local scales").reshape((L, N)),
-            dev.to_warp(self.parents, wp.int32, device=device),
-            dev.to_warp(self.order, wp.int32, device=device),
-            dev.to_warp(self.bone_nodes, wp.int32, device=device),
-            dev.to_warp(self.inverse_bind[:, :, :3], wp.mat33, device=device),
-            dev.to_warp(self.inverse_bind[:, :, 3], wp.vec3, device=device),
+            fixed.parents,
+            fixed.order,
+            fixed.bone_nodes,
+            fixed.inverse_bind_linear,
+            fixed.inverse_bind_offset,
             world_linear,  # scratch the kernel writes and reads back
             world_offset,
         ]
