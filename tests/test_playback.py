@@ -103,3 +103,29 @@ def test_loaded_characters_own_read_only_arrays():
     for a in (c.weights, c.mesh.vertices, c.mesh.faces):
         with pytest.raises(ValueError, match="read-only"):
             a[0] = a[0]
+
+
+def test_lbs_of_a_rig_skips_the_rigid_split(device, monkeypatch):
+    """A glTF clip's pose is built from matrices; LBS reads them alone, so the polar
+    split into rigid and scale parts (for DQS and per-face) runs only when asked for."""
+    from conftest import load_shared
+
+    from warpskin import pose as pose_module
+    from warpskin.kernels import skinning as ks
+
+    c = load_shared("gltf/Soldier.glb")
+    splits, launch = [], pose_module.dev.launch
+
+    def spy(kernel, *args, **kwargs):
+        splits.append(kernel is ks.split_bone_transforms)
+        return launch(kernel, *args, **kwargs)
+
+    monkeypatch.setattr(pose_module.dev, "launch", spy)
+    lbs = ws.animate(c, method="lbs", times=[0.2, 0.4], device=device)
+    assert not any(splits)
+    ws.animate(c, method="dqs", times=[0.2, 0.4], device=device)
+    assert sum(splits) == 1
+    rigid = playback.bone_pose(c, c.clip(), [0.2, 0.4], device=device)
+    assert not rigid.scaled  # Soldier's bones do not scale: LBS of its rotations is the same
+    np.testing.assert_allclose(lbs, ws.Skinner(c.mesh, c.weights, device=device).lbs(rigid.host_rotations, rigid.host_translations),
+                               atol=1e-5 * c.mesh.size)

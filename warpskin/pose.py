@@ -60,14 +60,14 @@ class BonePose:
         self._host_linear = None
         self._linear_from_rotations = True  # the host rotations are exact (float64); the device matrices are their float32 images
         self.num_frames, self.num_bones = q.shape[:2]
-        self.scaled = False
-        self.scale_linear = self.scale_offset = None
+        self._split_inputs = None  # only from_matrices defers a split
+        self._scaled, self._scale_linear, self._scale_offset = False, None, None
         L, K = q.shape[:2]
-        self.quats = dev.to_warp(self._host_rotations, wp.quat, device=device).reshape((L, K))
+        self._quats = dev.to_warp(self._host_rotations, wp.quat, device=device).reshape((L, K))
         self.translations = dev.to_warp(t, wp.vec3, device=device).reshape((L, K))
         self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
-        self.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
-        self.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
+        self._dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
+        self._dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
         self._convert()
 
     def _convert(self) -> None:
@@ -85,7 +85,7 @@ class BonePose:
         """Overwrite this pose in place with new transforms of the same shape, (L, K, 4)
         and (L, K, 3) (the device arrays keep their addresses, so work recorded on them,
         a :class:`warpskin.replay.FrameReplay`, reads the new frame). Rigid poses only."""
-        if self.scaled or not self._linear_from_rotations:
+        if not self._linear_from_rotations or self.scaled:
             raise ValueError("BonePose.update: this pose was built from matrices; build a new one (BonePose.from_matrices)")
         q, t = _checked_rigid_transforms(rotations, translations)
         if q.shape[:2] != (self.num_frames, self.num_bones):
@@ -129,15 +129,6 @@ class BonePose:
         pose = cls.__new__(cls)
         pose.num_frames, pose.num_bones = L, K
         pose.matrices, pose.translations = linear, offsets
-        pose.quats = wp.empty((L, K), dtype=wp.quat, device=device)
-        pose.dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
-        pose.dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
-        scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
-        scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
-        # frames x bones polar decompositions: chunked over the CPU's threads
-        dev.launch(ks.split_bone_transforms, L * K, [linear.flatten(), offsets.flatten(), pivots_device],
-                   [pose.quats.flatten(), pose.dual_real.flatten(), pose.dual_dual.flatten(), scale_linear.flatten(), scale_offset.flatten()],
-                   device=device)
         # the host copies are made when asked for (host_linear, ...); the checks read
         # the float32 arrays as they are (views on the CPU)
         bad = ~(np.isfinite(linear.numpy()).all(axis=(-2, -1)) & np.isfinite(offsets.numpy()).all(axis=-1))
@@ -146,10 +137,66 @@ class BonePose:
             raise NonFiniteError(f"bone matrices: bone {bone} of frame {frame} is NaN or infinite", frame, bone)
         pose._host_linear = pose._host_rotations = pose._host_translations = None
         pose._linear_from_rotations = False  # the matrices may scale: only they hold the linear part
-        S = scale_linear.numpy()
-        pose.scaled = bool(S.size) and float(np.abs(S - np.eye(3, dtype=np.float32)).max()) > rigid_tolerance
-        pose.scale_linear, pose.scale_offset = (scale_linear, scale_offset) if pose.scaled else (None, None)
+        # LBS reads the matrices alone: the rigid and scale parts are split when first asked for
+        pose._split_inputs = (pivots_device, float(rigid_tolerance), device)
+        pose._quats = pose._dual_real = pose._dual_dual = pose._scale_linear = pose._scale_offset = pose._scaled = None
         return pose
+
+    def _split(self) -> None:
+        """The rigid parts (quats, dual quaternions) and the scale parts of a pose built
+        from matrices: one polar decomposition a (frame, bone), chunked over CPU threads."""
+        if self._split_inputs is None:
+            return
+        pivots, rigid_tolerance, device = self._split_inputs
+        L, K = self.num_frames, self.num_bones
+        self._quats = wp.empty((L, K), dtype=wp.quat, device=device)
+        self._dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
+        self._dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
+        scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
+        scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
+        dev.launch(ks.split_bone_transforms, L * K, [self.matrices.flatten(), self.translations.flatten(), pivots],
+                   [self._quats.flatten(), self._dual_real.flatten(), self._dual_dual.flatten(), scale_linear.flatten(),
+                    scale_offset.flatten()], device=device)
+        S = scale_linear.numpy()
+        self._scaled = bool(S.size) and float(np.abs(S - np.eye(3, dtype=np.float32)).max()) > rigid_tolerance
+        self._scale_linear, self._scale_offset = (scale_linear, scale_offset) if self._scaled else (None, None)
+        self._split_inputs = None
+
+    @property
+    def quats(self) -> wp.array:
+        """(L, K) wp.quat each bone's rotation (the rigid part, for bones that scale)."""
+        self._split()
+        return self._quats
+
+    @property
+    def dual_real(self) -> wp.array:
+        """(L, K) wp.quat the real parts of the bones' unit dual quaternions."""
+        self._split()
+        return self._dual_real
+
+    @property
+    def dual_dual(self) -> wp.array:
+        """(L, K) wp.quat the dual parts of the bones' unit dual quaternions."""
+        self._split()
+        return self._dual_dual
+
+    @property
+    def scaled(self) -> bool:
+        """Whether some bone's scale/shear part differs from the identity (RIGID_TOLERANCE)."""
+        self._split()
+        return self._scaled
+
+    @property
+    def scale_linear(self) -> wp.array | None:
+        """(L, K) wp.mat33 the bones' scale/shear parts S (None for a rigid pose)."""
+        self._split()
+        return self._scale_linear
+
+    @property
+    def scale_offset(self) -> wp.array | None:
+        """(L, K) wp.vec3 the translations the scale parts add about the pivots (None for a rigid pose)."""
+        self._split()
+        return self._scale_offset
 
     @property
     def host_linear(self) -> np.ndarray:
