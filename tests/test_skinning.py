@@ -1,6 +1,8 @@
 """LBS, DQS and their batched kernels (warpskin.skinning, kernels/skinning.py and
 kernels/packed.py) against dense references written here (numpy, scipy Rotation)."""
+import importlib.util
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -374,7 +376,12 @@ def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
     import warp as wp
 
     from warpskin import device as dev
-    from warpskin.bench import pair_kernels as pk
+    try:
+        from warpskin.bench import pair_kernels as pk
+    except ModuleNotFoundError:  # a source tree imported without installing: bench/ beside tests/
+        spec = importlib.util.spec_from_file_location("pair_kernels", Path(__file__).resolve().parent.parent / "bench" / "pair_kernels.py")
+        pk = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(pk)
 
     n, K, L = 257, 9, 11
     V = rng.normal(size=(n, 3))
