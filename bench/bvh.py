@@ -99,9 +99,9 @@ def peer_read(name, module, path):
 
 
 def bench_read(path: Path, found: dict):
-    data = ws.read_bvh(path)
+    data = ws.bvh.read_bvh(path)
     J, L = len(data.names), data.num_frames
-    ours = harness.host_time(lambda: ws.read_bvh(path), repeats=7)
+    ours = harness.host_time(lambda: ws.bvh.read_bvh(path), repeats=7)
     harness.record(
         device="cpu",
         case=path.name,
@@ -114,7 +114,7 @@ def bench_read(path: Path, found: dict):
     for name, module in found.items():
         read = peer_read(name, module, path)
         repeats = 3 if name == "bvhio" and L > 1000 else 7
-        a, b, ratio = harness.paired(lambda: ws.read_bvh(path), read, device="cpu", repeats=repeats, warmup=1)
+        a, b, ratio = harness.paired(lambda: ws.bvh.read_bvh(path), read, device="cpu", repeats=repeats, warmup=1)
         note = (
             f"{name} {getattr(module, '__version__', '')}: {1e3 * b:.4g} ms against warpskin's {1e3 * a:.4g} ms, paired"
         )

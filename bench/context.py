@@ -87,7 +87,7 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
                                 "ratio = the host-result frame (FK, weights, float64 result) / this")
             # the same frame recorded once and replayed (one CUDA graph where every kernel is warp's own)
             try:
-                replay = ws.FrameReplay(lambda blend=blend: cd.faces_device(pose, a_dev1, face_blend=blend), device=device,
+                replay = ws.replay.FrameReplay(lambda blend=blend: cd.faces_device(pose, a_dev1, face_blend=blend), device=device,
                                         record=cd.skinner.face_blender.stitcher.graph_capturable)
                 replayed = harness.timeit(replay.launch, device=device)
                 diff = np.abs(replay.launch().numpy() - cd.faces_device(pose, a_dev1, face_blend=blend).numpy()).max() / c.mesh.size

@@ -91,7 +91,7 @@ def soldier_mesh():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         c = ws.load_character(path)
-    ids, w = ws.prune_influences(c.weights, int(np.count_nonzero(c.weights, axis=1).max()))
+    ids, w = ws.weights.prune_influences(c.weights, int(np.count_nonzero(c.weights, axis=1).max()))
     return parents_first(
         "Soldier", c.mesh.vertices, c.mesh.faces, ids, w, np.asarray(c.skeleton.parents), c.skeleton.heads
     )

@@ -69,7 +69,7 @@ def numpy_dense_lbs(V, W, A):
 
 
 def bone_matrices(q, t):
-    R = ws.quaternion_to_matrix(q)
+    R = ws.rotations.quaternion_to_matrix(q)
     return np.concatenate([R, t[..., None]], axis=-1)  # (L, K, 3, 4)
 
 

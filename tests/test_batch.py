@@ -158,7 +158,7 @@ def test_read_jobs_names_the_bad_line(tmp_path):
     path = tmp_path / "jobs.jsonl"
     path.write_text('# a comment\n{"character": "a.glb", "motion": 0, "method": "lbs", "output": "a.npz"}\n\n{oops\n')
     with pytest.raises(JobError, match=r"jobs.jsonl:4: not a JSON object"):
-        ws.read_jobs(path)
+        ws.jobs.read_jobs(path)
 
 
 # ---------------------------------------------------------------- the local engine

@@ -165,7 +165,7 @@ def test_written_and_read_back(tmp_path, rng):
         path = SHARED_DATA / "bvh" / name
         if not path.is_file():
             continue
-        data = ws.read_bvh(path)
+        data = ws.bvh.read_bvh(path)
         q, t = data.local_transforms()
         positioned = np.array([any(c.endswith("position") for c in chans) for chans in data.channels])
         out = write_bvh(
@@ -182,7 +182,7 @@ def test_written_and_read_back(tmp_path, rng):
     ).as_quat()
     rot = np.stack([q, q[::-1]], axis=1)
     path = write_bvh(tmp_path / "lock.bvh", names, parents, offsets, rot, np.zeros((20, 2, 3)), 0.1)
-    back, _ = ws.read_bvh(path).local_transforms()
+    back, _ = ws.bvh.read_bvh(path).local_transforms()
     assert np.abs(np.abs(np.einsum("lji,lji->lj", back, rot)) - 1).max() < 1e-9
 
 

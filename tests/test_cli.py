@@ -279,19 +279,19 @@ def test_fit_command_recovers_a_pose(demo_folder, tmp_path):
     paths = []
     for j, shape in enumerate(targets):
         paths.append(tmp_path / f"target{j}.obj")
-        ws.write_obj(paths[-1], shape, c.mesh.faces)
+        ws.io.write_obj(paths[-1], shape, c.mesh.faces)
     out = tmp_path / "fitted.dmat"
     r = run("fit", str(demo_folder), *map(str, paths), "--out", str(out), "--no-progress")
     assert r.returncode == 0, r.stderr
     assert "after" in r.stdout and "fitted-rootpos.dmat" in r.stdout
-    q = ws.read_dmat(out).reshape(2, c.skeleton.num_bones, 4)
-    root = ws.read_dmat(tmp_path / "fitted-rootpos.dmat")
+    q = ws.io.read_dmat(out).reshape(2, c.skeleton.num_bones, 4)
+    root = ws.io.read_dmat(tmp_path / "fitted-rootpos.dmat")
     fitted = sk.lbs(*ws.forward_kinematics(c.skeleton, q, root, root_motion="root_head"))
     assert np.abs(fitted - targets).max() <= 1e-4 * c.skeleton.size
 
     r = run("fit", str(demo_folder), str(paths[0]), "--out", str(tmp_path / "x.txt"))
     assert r.returncode == 2 and "must end in .dmat" in r.stderr
-    ws.write_obj(tmp_path / "small.obj", c.mesh.vertices[:10], np.array([[0, 1, 2]]))
+    ws.io.write_obj(tmp_path / "small.obj", c.mesh.vertices[:10], np.array([[0, 1, 2]]))
     r = run("fit", str(demo_folder), str(tmp_path / "small.obj"), "--out", str(out))
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "10 vertices" in r.stderr
 

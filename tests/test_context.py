@@ -8,17 +8,8 @@ import pytest
 from conftest import load_shared, random_quaternions
 from scipy.spatial.transform import Rotation
 
-from warpskin import (
-    ContextDeformer,
-    Example,
-    Mesh,
-    PoseSpaceWeights,
-    demo_character,
-    forward_kinematics,
-    harmonic_weights,
-    pose_distance,
-)
-from warpskin.context import deformation_gradients, polar_decomposition
+from warpskin import ContextDeformer, Example, Mesh, demo_character, forward_kinematics, harmonic_weights
+from warpskin.context import PoseSpaceWeights, deformation_gradients, polar_decomposition, pose_distance
 from warpskin.weights import prune_influences
 
 

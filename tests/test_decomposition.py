@@ -70,7 +70,7 @@ def test_context_aware_weights_recovered(device, rng):
     from warpskin.playback import default_weights
 
     W0 = default_weights(c)
-    ids, w = ws.prune_influences(W0, 4)
+    ids, w = ws.weights.prune_influences(W0, 4)
     W_true = np.zeros_like(W0)
     np.put_along_axis(W_true, ids.astype(np.int64), w, 1)
     q = random_poses(rng, 30, c.skeleton.num_bones, scale=0.5)

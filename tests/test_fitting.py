@@ -257,8 +257,8 @@ def test_character_pose_recovered_from_rest(device, rng, name, method):
             continue
         errors = angle_errors(c.skeleton, fit.rotations, fit.root_position, q_true, root_true)[0]
         assert errors[weighted_bones(W)].max() <= 1e-3
-        heads_fit, _ = ws.posed_bones(c.skeleton, *ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))
-        heads_true, _ = ws.posed_bones(c.skeleton, R, t)
+        heads_fit, _ = ws.kinematics.posed_bones(c.skeleton, *ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))
+        heads_true, _ = ws.kinematics.posed_bones(c.skeleton, R, t)
         assert np.abs(heads_fit - heads_true).max() <= 1e-4 * size
         recovered.append(fit.residual)
     assert len(recovered) >= RECOVERY_TRIES - 1

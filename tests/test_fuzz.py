@@ -56,7 +56,7 @@ def loaded_values(value) -> np.ndarray:
 def test_fuzz_text_readers(tmp_path, name, data, reader, edits):
     path = tmp_path / name
     path.write_bytes(mutate(data, edits))
-    value = check(getattr(ws, reader), path)
+    value = check(getattr(ws.io, reader), path)
     if value is not None:
         values = loaded_values(value)
         assert np.all(np.isfinite(values)) and np.all(np.abs(values) <= np.finfo(np.float32).max)

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from conftest import CHARACTERS, load_shared, shared_folder
 
-from warpskin import Skeleton, load_character, read_dmat, read_obj, read_skel, write_dmat, write_skel
-from warpskin.io import write_obj
+from warpskin import Skeleton, load_character
+from warpskin.io import read_dmat, read_obj, read_skel, write_dmat, write_obj, write_skel
 
 
 @pytest.mark.parametrize("binary", [False, True])
@@ -256,7 +256,7 @@ def test_interrupted_write_leaves_nothing(tmp_path):
     ("g.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", ["g.obj:2", "NaN"]),
 ])
 def test_reader_errors_name_the_file_and_place(tmp_path, name, content, words):
-    from warpskin import read_dmat, read_obj, read_skel
+    from warpskin.io import read_dmat, read_obj, read_skel
 
     path = tmp_path / name
     path.write_bytes(content)

@@ -5,8 +5,8 @@ import pytest
 from conftest import CHARACTERS, load_shared, random_forest, random_quaternions
 from scipy.spatial.transform import Rotation
 
-from warpskin import Skeleton, forward_kinematics, posed_bones
-from warpskin.kinematics import root_offsets
+from warpskin import Skeleton, forward_kinematics
+from warpskin.kinematics import posed_bones, root_offsets
 
 
 def reference_fk(heads, tails, parents, rel, offset):

@@ -8,7 +8,8 @@ imageio = pytest.importorskip("imageio.v2")
 
 from conftest import load_shared  # noqa: E402
 
-from warpskin import demo_character, forward_kinematics, posed_bones  # noqa: E402
+from warpskin import demo_character, forward_kinematics  # noqa: E402
+from warpskin.kinematics import posed_bones  # noqa: E402
 from warpskin.render import (  # noqa: E402
     BACKGROUND,
     BACKGROUND_TOP,

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from conftest import load_shared, random_quaternions
 
-from warpskin import BonePose, FrameReplay, Skinner, forward_kinematics, harmonic_weights
+from warpskin import BonePose, Skinner, forward_kinematics, harmonic_weights
+from warpskin.replay import FrameReplay
 
 
 def random_pose(rng, skeleton, frames):

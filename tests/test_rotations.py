@@ -115,7 +115,7 @@ def test_kernel_helpers_against_scipy(device, rng):
 def test_only_deviations_that_matter_warn():
     import warnings
 
-    from warpskin import validate_quaternions
+    from warpskin.rotations import validate_quaternions
 
     q = np.array([[0.0, 0.0, 0.0, 1.0 + 1e-6]])
     with warnings.catch_warnings():

@@ -7,20 +7,11 @@ import pytest
 import scipy.sparse as sp
 from conftest import SHARED_DATA, load_shared
 
-from warpskin import (
-    Mesh,
-    demo_character,
-    face_weights,
-    harmonic_weights,
-    load_weights,
-    prune_influences,
-    save_weights,
-    select_handles,
-)
+from warpskin import Mesh, demo_character, harmonic_weights, load_weights, save_weights, select_handles
 from warpskin.handles import jaccard_per_bone
 from warpskin.operators import barycentric_mass, cotangent_laplacian, cotangent_laplacian_blocks
 from warpskin.sparse_solve import cholesky, superlu_spd
-from warpskin.weights import HarmonicSolver, UnhandledPiecesError
+from warpskin.weights import HarmonicSolver, UnhandledPiecesError, face_weights, prune_influences
 
 
 def dense_reference(mesh, handles, K, order=1):

@@ -47,49 +47,21 @@ _EXPORTS = {
     "Example": "character",
     "load_character": "character",
     "save_character": "character",
-    "read_dmat": "io",
-    "write_dmat": "io",
-    "read_skel": "io",
-    "write_skel": "io",
-    "read_obj": "io",
-    "write_obj": "io",
     "forward_kinematics": "kinematics",
-    "posed_bones": "kinematics",
-    "validate_quaternions": "rotations",
-    "quaternion_to_matrix": "rotations",
-    "matrix_to_quaternion": "rotations",
-    "euler_to_quaternion": "rotations",
-    "quaternion_to_euler": "rotations",
-    "axis_angle_to_quaternion": "rotations",
-    "quaternion_to_axis_angle": "rotations",
-    "to_dual_quaternion": "rotations",
-    "from_dual_quaternion": "rotations",
     "select_handles": "handles",
     "auto_weights": "automatic_weights",
     "harmonic_weights": "weights",
     "HarmonicSolver": "weights",
-    "face_weights": "weights",
-    "prune_influences": "weights",
     "save_weights": "weights",
     "load_weights": "weights",
     "Skinner": "skinning",
-    "FrameReplay": "replay",
-    "skin_lbs": "skinning",
-    "skin_dqs": "skinning",
-    "skin_faces": "skinning",
-    "PoissonStitcher": "stitching",
     "ContextDeformer": "context",
-    "PoseSpaceWeights": "context",
-    "pose_distance": "context",
-    "context_deform": "context",
     "demo_character": "demo",
     "animate": "playback",
     "frame_times": "playback",
     "BonePose": "pose",
     "Rig": "rig",
-    "LocalPose": "rig",
     "KeyframeClip": "clips",
-    "read_gltf": "gltf",
     "GltfError": "gltf",
     "save_gltf": "gltf_export",
     "save_usd": "usd_export",
@@ -98,7 +70,6 @@ _EXPORTS = {
     "clip_pose": "pose_clips",
     "pose_clip": "pose_clips",
     "PoseFit": "fitting",
-    "PoseFitter": "fitting",
     "fit_weights": "decomposition",
     "WeightFit": "decomposition",
     "Motion": "motion",
@@ -108,9 +79,43 @@ _EXPORTS = {
     "retarget": "retargeting",
     "batch": "batches",
     "run_job": "jobs",
+    "view": "viewer",
+}
+
+# names that were top-level and now live only in their modules: the old spelling
+# still works for one release, with a DeprecationWarning naming the new one
+_MOVED = {
+    "axis_angle_to_quaternion": "rotations",
+    "euler_to_quaternion": "rotations",
+    "from_dual_quaternion": "rotations",
+    "matrix_to_quaternion": "rotations",
+    "quaternion_to_axis_angle": "rotations",
+    "quaternion_to_euler": "rotations",
+    "quaternion_to_matrix": "rotations",
+    "to_dual_quaternion": "rotations",
+    "validate_quaternions": "rotations",
+    "read_dmat": "io",
+    "write_dmat": "io",
+    "read_obj": "io",
+    "write_obj": "io",
+    "read_skel": "io",
+    "write_skel": "io",
+    "face_weights": "weights",
+    "prune_influences": "weights",
+    "posed_bones": "kinematics",
+    "skin_lbs": "skinning",
+    "skin_dqs": "skinning",
+    "skin_faces": "skinning",
+    "PoissonStitcher": "stitching",
+    "PoseFitter": "fitting",
+    "context_deform": "context",
+    "pose_distance": "context",
+    "PoseSpaceWeights": "context",
+    "read_gltf": "gltf",
     "read_jobs": "jobs",
     "read_bvh": "bvh",
-    "view": "viewer",
+    "FrameReplay": "replay",
+    "LocalPose": "rig",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
@@ -118,11 +123,19 @@ __all__ = sorted(_EXPORTS) + ["__version__"]
 
 def __getattr__(name):
     module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'warpskin' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+    if module is not None:
+        value = getattr(importlib.import_module(f".{module}", __name__), name)
+        globals()[name] = value
+        return value
+    if name in _MOVED:
+        import warnings
+
+        warnings.warn(f"warpskin.{name} moves to warpskin.{_MOVED[name]}.{name}; the top-level name goes in the next release",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module(f".{_MOVED[name]}", __name__), name)
+    if importlib.util.find_spec(f"{__name__}.{name}") is not None:  # a module: ws.io, ws.rotations, ...
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module 'warpskin' has no attribute {name!r}")
 
 
 def __dir__():
