@@ -138,8 +138,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    label = "cpu" if args.device == "cpu" else "gpu"
-    args.out = args.out or harness.default_out(f"batch-{label}")
+    args.out = args.out or harness.default_out("batch")
     print(harness.TABLE_HEADER)
     counts = [int(w) for w in args.workers.split(",")]
     ray = None

@@ -89,7 +89,7 @@ def packed_rows(method, device, L, n, rest, ids, w, pose, out):
 
 def main(bench_rows=None, name="batched", doc=__doc__):
     """Run bench_rows(device, n, L) (default: this module's bench) over --sizes x --frames
-    on each device, after the copy row; results to --out (default bench/results/<date>-name)."""
+    on each device, after the copy row; results to --out (default bench/results/<name>-<device label>)."""
     bench_rows = bench_rows or bench
     def sizes_and_frames(parser):
         parser.add_argument("--sizes", default="1000000,4000000")

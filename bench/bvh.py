@@ -164,7 +164,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    args.out = args.out or harness.default_out("bvh-cpu")
+    args.out = args.out or harness.default_out("bvh")
     print(harness.TABLE_HEADER)
     found = peers()
     with tempfile.TemporaryDirectory() as tmp:

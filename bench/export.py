@@ -80,7 +80,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    args.out = args.out or harness.default_out("export-cpu")
+    args.out = args.out or harness.default_out("export")
     print(harness.TABLE_HEADER)
     for name in ("hand", "context-aware"):
         c = harness.load(name)

@@ -134,7 +134,7 @@ def main():
     blender, why = (None, "skipped") if args.no_blender else blender_peer(soldier, "Run", FRAMES)
     if why:
         print(f"note: {why}", file=sys.stderr)
-    args.out = args.out or harness.default_out(f"gltf-{'gpu' if any(d != 'cpu' for d in devices) else 'cpu'}")
+    args.out = args.out or harness.default_out("gltf")
     print(harness.TABLE_HEADER)
     bench_load(soldier)
     for device in devices:

@@ -12,7 +12,9 @@ import dataclasses
 import json
 import os
 import platform
+import re
 import statistics
+import subprocess
 import sys
 import time
 import warnings
@@ -37,9 +39,35 @@ def devices_from(option: str | None) -> list[str]:
     return ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
 
 
+#: In a default results path, replaced by the run's device label when the table is written.
+DEVICE_FIELD = "{device}"
+
+
 def default_out(name: str) -> str:
-    """Results path without suffix for a benchmark: bench/results/<date>-<name>."""
-    return str(results_dir() / f"{time.strftime('%Y-%m-%d')}-{name}")
+    """Results path without suffix for a benchmark: bench/results/<name>-<device label>
+    (:func:`device_label`), one current table per benchmark and device that the next run
+    overwrites; the table's header gives its date, command and commit, and git its history."""
+    return str(results_dir() / f"{name}-{DEVICE_FIELD}")
+
+
+def device_label(devices) -> str:
+    """"cpu", or the first GPU's model in lower case ("h100", "h200"; "gpu" if none is found)."""
+    for d in devices:
+        device = wp.get_device(d)
+        if not device.is_cpu:
+            found = re.search(r"\b([A-Z]+\d+)\b", device.name)
+            return found.group(1).lower() if found else "gpu"
+    return "cpu"
+
+
+def git_commit() -> str | None:
+    """The short commit of the source checkout the benchmark runs from (None outside one)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=10, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
 
 
 #: The header line of every table a benchmark prints.
@@ -48,11 +76,11 @@ TABLE_HEADER = "device | case | method | vertices | bones | frames | ms/frame | 
 
 def command_line(doc: str, name: str, configure=None):
     """A device benchmark's command line: --devices and --out, plus what configure(parser)
-    adds. Returns (args, devices) with args.out defaulting to bench/results/<date>-<name>,
+    adds. Returns (args, devices) with args.out defaulting to bench/results/<name>-<device label>,
     Warp initialized and the table header printed."""
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)")
-    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/<date>-<name>)")
+    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/<name>-<device label>)")
     if configure is not None:
         configure(parser)
     args = parser.parse_args()
@@ -184,18 +212,18 @@ class Results:
         return row
 
     def write(self, args, devices):
-        """NAME.md and NAME.json at args.out (default bench/results/<date>-<cpu|gpu>)."""
+        """NAME.md and NAME.json at args.out (default bench/results/run-<device label>)."""
         names = []
         for d in devices:
             dd = wp.get_device(d)
             names.append(dd.name if not dd.is_cpu else _cpu_name())
         stamp = time.strftime("%Y-%m-%d")
-        label = "gpu" if any(not wp.get_device(d).is_cpu for d in devices) else "cpu"
-        out = Path(args.out) if args.out else results_dir() / f"{stamp}-{label}"
+        label = device_label(devices)
+        out = Path(args.out.replace(DEVICE_FIELD, label)) if args.out else results_dir() / f"run-{label}"
         out.parent.mkdir(parents=True, exist_ok=True)
         meta = dict(date=stamp, devices=devices, device_names=names, warp=wp.config.version, numpy=np.__version__,
                     torch=getattr(torch_or_none(), "__version__", None), cpu_threads=dev.cpu_threads(), command=" ".join(sys.argv),
-                    python=platform.python_version())
+                    python=platform.python_version(), commit=git_commit())
         rows = [{k: v for k, v in dataclasses.asdict(r).items() if v is not None} for r in self.rows]
         out.with_suffix(".json").write_text(json.dumps(dict(meta=meta, rows=rows), indent=1))
         lines = [f"# warpskin benchmark, {stamp}", "", "| " + " | ".join(f"{k}: {v}" for k, v in meta.items()) + " |", "",

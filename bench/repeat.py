@@ -23,7 +23,7 @@ CASES = (("gltf/Soldier.glb", "lbs"), ("gltf/Soldier.glb", "dqs"), ("gltf/Soldie
 
 
 def main():
-    args, devices = harness.command_line(__doc__, "repeat-cpu")
+    args, devices = harness.command_line(__doc__, "repeat")
     for device in devices:
         for name, method in CASES:  # Warp loads its kernel modules once a process: not counted
             ws.animate(harness.load(name), method=method, times=[0.0], device=device)

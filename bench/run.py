@@ -35,7 +35,7 @@ def main():
     parser.add_argument("--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)")
     parser.add_argument("--quick", action="store_true", help="small sizes only (a minute on a laptop)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/<date>-<device>)")
+    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/run-<device label>)")
     parser.add_argument("--gpu-sizes", default="1000000,4000000,16000000")
     parser.add_argument("--cpu-sizes", default="1000000")
     parser.add_argument("--bones", default="20,50,100")

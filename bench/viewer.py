@@ -55,7 +55,7 @@ def main():
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     dev.init()
-    args.out = args.out or harness.default_out("viewer-cpu")
+    args.out = args.out or harness.default_out("viewer")
     print(harness.TABLE_HEADER)
     c = harness.load("gltf/Soldier.glb")
     idle = c.clip("Idle")
