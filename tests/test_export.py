@@ -83,12 +83,13 @@ def test_export_errors_and_atomic_write(tmp_path, monkeypatch):
         ws.save_gltf(tmp_path / "x.fbx", c)
     with pytest.raises(ValueError, match="does not exist"):
         ws.save_gltf(tmp_path / "missing" / "x.glb", c)
-    import warpskin.gltf_export as ge
+    import warpskin.gltf_buffer as gb
 
     def broken(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(ge.json, "dumps", broken)
+    # interrupted while the buffer is copied in, after the header and the JSON are written
+    monkeypatch.setattr(gb.shutil, "copyfileobj", broken)
     with pytest.raises(KeyboardInterrupt):
         ws.save_gltf(tmp_path / "x.glb", c)
     assert list(tmp_path.iterdir()) == []

@@ -18,63 +18,15 @@ appears under its name only when complete.
 
 from __future__ import annotations
 
-import base64
-import json
-import shutil
-import struct
 import tempfile
 from array import array
 from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_open, frame_chunks
+from .gltf_buffer import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, UNSIGNED_INT, GltfBuffer, write_gltf
+from .io import frame_chunks
 from .mesh import Mesh, vertex_normals
-
-FLOAT, UNSIGNED_INT = 5126, 5125
-ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
-
-
-class _StreamedBuffer:
-    """A glTF buffer written to a file as it grows: 4-byte aligned views, their accessors."""
-
-    def __init__(self, fh):
-        self.fh, self.length = fh, 0
-        self.views, self.accessors = [], []
-
-    def write(self, data: bytes) -> int:
-        """Append ``data`` 4-byte aligned, with no view yet; returns its byte offset."""
-        pad = -self.length % 4
-        self.fh.write(b"\0" * pad)
-        offset = self.length + pad
-        self.fh.write(data)
-        self.length = offset + len(data)
-        return offset
-
-    def view_at(self, offset: int, length: int, target=None) -> int:
-        """A view of ``length`` bytes already written at ``offset``; returns its index."""
-        view = {"buffer": 0, "byteOffset": int(offset), "byteLength": int(length)}
-        if target is not None:
-            view["target"] = target
-        self.views.append(view)
-        return len(self.views) - 1
-
-    def view(self, data: bytes, target=None) -> int:
-        return self.view_at(self.write(data), len(data), target)
-
-    def accessor_of(self, view: int, component: int, count: int, kind: str, low=None, high=None) -> int:
-        acc = {"bufferView": view, "componentType": component, "count": int(count), "type": kind}
-        if low is not None:
-            cast = float if component == FLOAT else int
-            acc["min"], acc["max"] = [cast(x) for x in low], [cast(x) for x in high]
-        self.accessors.append(acc)
-        return len(self.accessors) - 1
-
-    def accessor(self, array: np.ndarray, component: int, kind: str, *, target=None, min_max: bool = True) -> int:
-        a = np.ascontiguousarray(array, dtype="<f4" if component == FLOAT else "<u4")
-        flat = a.reshape(a.shape[0], -1)
-        low, high = (flat.min(axis=0), flat.max(axis=0)) if min_max and a.shape[0] else (None, None)
-        return self.accessor_of(self.view(a.tobytes(), target), component, a.shape[0], kind, low, high)
 
 
 class _StreamedTargets:
@@ -85,7 +37,7 @@ class _StreamedTargets:
 
     ROW = 8  # position offset, normal offset (-1: none), min x y z, max x y z
 
-    def __init__(self, buf: _StreamedBuffer, source: np.ndarray, rest: np.ndarray, faces: np.ndarray, rest_normals=None):
+    def __init__(self, buf: GltfBuffer, source: np.ndarray, rest: np.ndarray, faces: np.ndarray, rest_normals=None):
         """source (n',) mesh vertex of each written vertex; rest (n', 3); faces (m, 3) of the
         mesh; rest_normals (n', 3), or None for no NORMAL offsets"""
         self.buf, self.faces, self.rest_normals = buf, faces, rest_normals
@@ -122,24 +74,6 @@ class _StreamedTargets:
         return targets
 
 
-def _write_glb(fh, doc: dict, blob, length: int):
-    """A .glb of ``doc`` and the buffer in ``blob`` (``length`` bytes, 4-aligned), the
-    JSON encoded piece by piece and the lengths filled in after: never all in memory."""
-    start = fh.tell()
-    fh.write(b"\0" * 20)  # the header and the JSON chunk's header, filled in below
-    text = 0
-    for piece in json.JSONEncoder(separators=(",", ":")).iterencode(doc):
-        data = piece.encode()
-        fh.write(data)
-        text += len(data)
-    fh.write(b" " * (-text % 4))  # the JSON chunk pads with spaces
-    text += -text % 4
-    fh.write(struct.pack("<II", length, 0x004E4942))
-    shutil.copyfileobj(blob, fh, 1 << 18)
-    fh.seek(start)
-    fh.write(struct.pack("<4sII", b"glTF", 2, 12 + 8 + text + 8 + length) + struct.pack("<II", text, 0x4E4F534A))
-
-
 def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, normals: bool = False,
                     name: str = "character", progress=None) -> Path:
     """Write ``frames`` of ``mesh`` as a baked glTF (module docstring); returns the path.
@@ -164,14 +98,14 @@ def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, 
     source, V, F, uvs = split_by_uv(mesh)
     rest_normals = vertex_normals(mesh.vertices, mesh.faces)[source] if normals else None
     with tempfile.TemporaryFile(dir=path.parent) as blob:  # removed when closed, whatever happens
-        buf = _StreamedBuffer(blob)
-        attributes = {"POSITION": buf.accessor(V, FLOAT, "VEC3", target=ARRAY_BUFFER)}
+        buf = GltfBuffer(blob)
+        attributes = {"POSITION": buf.accessor(V, FLOAT, target=ARRAY_BUFFER)}
         if normals:
-            attributes["NORMAL"] = buf.accessor(rest_normals, FLOAT, "VEC3", target=ARRAY_BUFFER, min_max=False)
+            attributes["NORMAL"] = buf.accessor(rest_normals, FLOAT, target=ARRAY_BUFFER, min_max=False)
         if uvs is not None:
-            attributes["TEXCOORD_0"] = buf.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, "VEC2", target=ARRAY_BUFFER, min_max=False)
+            attributes["TEXCOORD_0"] = buf.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, target=ARRAY_BUFFER, min_max=False)
         primitive = {"attributes": attributes, "mode": 4,
-                     "indices": buf.accessor(F.reshape(-1), UNSIGNED_INT, "SCALAR", target=ELEMENT_ARRAY_BUFFER)}
+                     "indices": buf.accessor(F.reshape(-1, 1), UNSIGNED_INT, target=ELEMENT_ARRAY_BUFFER)}
         stream = _StreamedTargets(buf, source, V, mesh.faces, rest_normals)
         del V, F, uvs, rest_normals  # written; the stream keeps what it needs
         for chunk in frame_chunks(frames, mesh.num_vertices):
@@ -192,7 +126,7 @@ def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, 
         keys32 = t.astype(np.float32)
         late = keys32.astype(np.float64) > t
         keys32[late] = np.nextafter(keys32[late], np.float32(-np.inf))
-        keys = buf.accessor(keys32.reshape(-1, 1), FLOAT, "SCALAR")
+        keys = buf.accessor(keys32.reshape(-1, 1), FLOAT)
         if L * L >= 2**32:
             raise ValueError(f"{path}: {L} frames are more than a baked glTF's weights can index (65,535 at most)")
         # weights: L x L, one 1 per frame at l * L + l over an implicit zero array
@@ -213,18 +147,6 @@ def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, 
                         "extras": {"targetNames": [f"frame {i}" for i in range(L)]}}],
             "animations": [{"name": "baked", "samplers": [{"input": keys, "output": weights, "interpolation": "STEP"}],
                             "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]}],
-            "bufferViews": buf.views,
-            "accessors": buf.accessors,
         }
-        blob.write(b"\0" * (-buf.length % 4))
-        length = buf.length + (-buf.length % 4)
-        blob.seek(0)
-        if path.suffix.lower() == ".glb":
-            doc["buffers"] = [{"byteLength": length}]
-            with atomic_open(path, "wb") as fh:
-                _write_glb(fh, doc, blob, length)
-        else:
-            doc["buffers"] = [{"byteLength": length, "uri": "data:application/octet-stream;base64," + base64.b64encode(blob.read()).decode()}]
-            with atomic_open(path, "w") as fh:
-                fh.write(json.dumps(doc))
+        write_gltf(path, doc, buf)
     return path

@@ -18,53 +18,25 @@ The write is atomic: an interrupted export leaves no file under the final name.
 """
 from __future__ import annotations
 
-import base64
-import json
-import struct
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .animation import Animation
-from .io import atomic_open
+from .gltf_buffer import (
+    ARRAY_BUFFER,
+    ELEMENT_ARRAY_BUFFER,
+    FLOAT,
+    UNSIGNED_BYTE,
+    UNSIGNED_INT,
+    UNSIGNED_SHORT,
+    GltfBuffer,
+    write_gltf,
+)
 from .kinematics import root_offsets
 from .mesh import vertex_normals
 from .weights import prune_influences
-
-ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
-FLOAT, UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5121, 5123, 5125
-TYPES = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4", 16: "MAT4"}
-
-
-class _Buffer:
-    """One binary buffer of 4-byte aligned views and the accessors that read them."""
-
-    def __init__(self):
-        self.blob = bytearray()
-        self.views, self.accessors = [], []
-
-    def view(self, data: bytes, target=None) -> int:
-        self.blob += b"\0" * (-len(self.blob) % 4)
-        view = {"buffer": 0, "byteOffset": len(self.blob), "byteLength": len(data)}
-        if target is not None:
-            view["target"] = target
-        self.blob += data
-        self.views.append(view)
-        return len(self.views) - 1
-
-    def accessor(self, array, component, *, target=None, min_max=True) -> int:
-        """An accessor of (count, c) ``array`` as ``component`` (c in 1, 2, 3, 4, 16),
-        with min/max (which the spec requires for POSITION and animation inputs)."""
-        dtype = {FLOAT: "<f4", UNSIGNED_BYTE: "<u1", UNSIGNED_SHORT: "<u2", UNSIGNED_INT: "<u4"}[component]
-        a = np.ascontiguousarray(np.asarray(array).reshape(len(array), -1), dtype=dtype)
-        acc = {"bufferView": self.view(a.tobytes(), target), "componentType": component, "count": int(a.shape[0]),
-               "type": TYPES[a.shape[1]]}
-        if min_max and a.shape[0]:
-            cast = float if component == FLOAT else int
-            acc["min"] = [cast(x) for x in a.min(axis=0)]
-            acc["max"] = [cast(x) for x in a.max(axis=0)]
-        self.accessors.append(acc)
-        return len(self.accessors) - 1
 
 
 def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: float | None = None, animations=None,
@@ -112,67 +84,68 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     w = w.astype(np.float64)
     w /= w.sum(axis=1, keepdims=True)  # in float64, so the float32 sums stay within 1e-6 of 1
 
-    buf = _Buffer()
-    source, V, F, uvs = split_by_uv(mesh)
-    normals = vertex_normals(mesh.vertices, mesh.faces)[source]
-    k = ids.shape[1]
-    attributes = {"POSITION": buf.accessor(V, FLOAT, target=ARRAY_BUFFER),
-                  "NORMAL": buf.accessor(normals, FLOAT, target=ARRAY_BUFFER, min_max=False)}
-    if uvs is not None:
-        attributes["TEXCOORD_0"] = buf.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, target=ARRAY_BUFFER, min_max=False)
-    joint_type = UNSIGNED_BYTE if B <= 256 else UNSIGNED_SHORT
-    for s in range((k + 3) // 4):
-        cols = slice(4 * s, 4 * s + 4)
-        J = np.zeros((n, 4), dtype=np.int64)
-        Wt = np.zeros((n, 4))
-        J[:, : ids[:, cols].shape[1]] = ids[:, cols]
-        Wt[:, : w[:, cols].shape[1]] = w[:, cols]
-        attributes[f"JOINTS_{s}"] = buf.accessor(J[source], joint_type, target=ARRAY_BUFFER)
-        attributes[f"WEIGHTS_{s}"] = buf.accessor(Wt[source], FLOAT, target=ARRAY_BUFFER)
-    primitive = {"attributes": attributes, "indices": buf.accessor(F.reshape(-1, 1), UNSIGNED_INT, target=ELEMENT_ARRAY_BUFFER), "mode": 4}
-    mesh_json = {"name": character.name, "primitives": [primitive]}
-    morphs = character.morph_targets
-    if morphs is not None and morphs.shape[0]:
-        primitive["targets"] = [{"POSITION": buf.accessor(d[source], FLOAT, target=ARRAY_BUFFER)} for d in morphs]
-        mesh_json["weights"] = [float(x) for x in character.morph_default_weights]
+    with tempfile.TemporaryFile(dir=path.parent) as blob:  # the buffer as it grows; removed when closed
+        buf = GltfBuffer(blob)
+        source, V, F, uvs = split_by_uv(mesh)
+        normals = vertex_normals(mesh.vertices, mesh.faces)[source]
+        k = ids.shape[1]
+        attributes = {"POSITION": buf.accessor(V, FLOAT, target=ARRAY_BUFFER),
+                      "NORMAL": buf.accessor(normals, FLOAT, target=ARRAY_BUFFER, min_max=False)}
+        if uvs is not None:
+            attributes["TEXCOORD_0"] = buf.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, target=ARRAY_BUFFER, min_max=False)
+        joint_type = UNSIGNED_BYTE if B <= 256 else UNSIGNED_SHORT
+        for s in range((k + 3) // 4):
+            cols = slice(4 * s, 4 * s + 4)
+            J = np.zeros((n, 4), dtype=np.int64)
+            Wt = np.zeros((n, 4))
+            J[:, : ids[:, cols].shape[1]] = ids[:, cols]
+            Wt[:, : w[:, cols].shape[1]] = w[:, cols]
+            attributes[f"JOINTS_{s}"] = buf.accessor(J[source], joint_type, target=ARRAY_BUFFER)
+            attributes[f"WEIGHTS_{s}"] = buf.accessor(Wt[source], FLOAT, target=ARRAY_BUFFER)
+        primitive = {"attributes": attributes, "indices": buf.accessor(F.reshape(-1, 1), UNSIGNED_INT, target=ELEMENT_ARRAY_BUFFER), "mode": 4}
+        mesh_json = {"name": character.name, "primitives": [primitive]}
+        morphs = character.morph_targets
+        if morphs is not None and morphs.shape[0]:
+            primitive["targets"] = [{"POSITION": buf.accessor(d[source], FLOAT, target=ARRAY_BUFFER)} for d in morphs]
+            mesh_json["weights"] = [float(x) for x in character.morph_default_weights]
 
-    # nodes: the rig's, then the mesh node
-    nodes = []
-    for k_node in range(rig.num_nodes):
-        node = {"name": rig.node_names[k_node]}
-        # the default transforms, so that channels a clip leaves out play as in the source file
-        t, r, s = rig.default_translations[k_node], rig.default_rotations[k_node], rig.default_scales[k_node]
-        if np.any(t != 0):
-            node["translation"] = [float(x) for x in t]
-        if np.any(r != [0, 0, 0, 1]):
-            node["rotation"] = [float(x) for x in r / np.linalg.norm(r)]
-        if np.any(s != 1):
-            node["scale"] = [float(x) for x in s]
-        children = np.flatnonzero(rig.parents == k_node)
-        if children.size:
-            node["children"] = [int(c) for c in children]
-        nodes.append(node)
-    mesh_node = len(nodes)
-    nodes.append({"name": f"{character.name} mesh", "mesh": 0, "skin": 0})
-    ibm = np.concatenate([rig.inverse_bind, np.tile([[[0.0, 0.0, 0.0, 1.0]]], (B, 1, 1))], axis=1)
-    skin = {"joints": [int(j) for j in rig.bone_nodes],
-            "inverseBindMatrices": buf.accessor(ibm.transpose(0, 2, 1).reshape(B, 16), FLOAT, min_max=False)}
-    clips = character.animations if animations is None else dict(animations)
-    animations = [_animation(buf, name, clip, character, mesh_node, fps) for name, clip in clips.items()]
-    doc = {
-        "asset": {"version": "2.0", "generator": "warpskin"},
-        "scene": 0,
-        "scenes": [{"nodes": [int(r) for r in np.flatnonzero(rig.parents < 0)] + [mesh_node]}],
-        "nodes": nodes,
-        "meshes": [mesh_json],
-        "skins": [skin],
-    }
-    animations = [a for a in animations if a["channels"]]
-    if animations:
-        doc["animations"] = animations
-    if uvs is not None and character.texture is not None:
-        _embed_texture(buf, doc, Path(character.texture), primitive)
-    _write(path, doc, buf)
+        # nodes: the rig's, then the mesh node
+        nodes = []
+        for k_node in range(rig.num_nodes):
+            node = {"name": rig.node_names[k_node]}
+            # the default transforms, so that channels a clip leaves out play as in the source file
+            t, r, s = rig.default_translations[k_node], rig.default_rotations[k_node], rig.default_scales[k_node]
+            if np.any(t != 0):
+                node["translation"] = [float(x) for x in t]
+            if np.any(r != [0, 0, 0, 1]):
+                node["rotation"] = [float(x) for x in r / np.linalg.norm(r)]
+            if np.any(s != 1):
+                node["scale"] = [float(x) for x in s]
+            children = np.flatnonzero(rig.parents == k_node)
+            if children.size:
+                node["children"] = [int(c) for c in children]
+            nodes.append(node)
+        mesh_node = len(nodes)
+        nodes.append({"name": f"{character.name} mesh", "mesh": 0, "skin": 0})
+        ibm = np.concatenate([rig.inverse_bind, np.tile([[[0.0, 0.0, 0.0, 1.0]]], (B, 1, 1))], axis=1)
+        skin = {"joints": [int(j) for j in rig.bone_nodes],
+                "inverseBindMatrices": buf.accessor(ibm.transpose(0, 2, 1).reshape(B, 16), FLOAT, min_max=False)}
+        clips = character.animations if animations is None else dict(animations)
+        animations = [_animation(buf, name, clip, character, mesh_node, fps) for name, clip in clips.items()]
+        doc = {
+            "asset": {"version": "2.0", "generator": "warpskin"},
+            "scene": 0,
+            "scenes": [{"nodes": [int(r) for r in np.flatnonzero(rig.parents < 0)] + [mesh_node]}],
+            "nodes": nodes,
+            "meshes": [mesh_json],
+            "skins": [skin],
+        }
+        animations = [a for a in animations if a["channels"]]
+        if animations:
+            doc["animations"] = animations
+        if uvs is not None and character.texture is not None:
+            _embed_texture(buf, doc, Path(character.texture), primitive)
+        write_gltf(path, doc, buf)
     return path
 
 
@@ -195,7 +168,7 @@ def split_by_uv(mesh):
     return unique[:, 0], mesh.vertices[unique[:, 0]], inverse.reshape(-1, 3), uvs
 
 
-def _animation(buf: _Buffer, name: str, clip, character, mesh_node: int, fps):
+def _animation(buf: GltfBuffer, name: str, clip, character, mesh_node: int, fps):
     channels, samplers = [], []
 
     def channel(node, path, times, values, interpolation="LINEAR"):
@@ -227,7 +200,7 @@ def _animation(buf: _Buffer, name: str, clip, character, mesh_node: int, fps):
     return {"name": name, "channels": channels, "samplers": samplers}
 
 
-def _embed_texture(buf: _Buffer, doc: dict, image: Path, primitive: dict):
+def _embed_texture(buf: GltfBuffer, doc: dict, image: Path, primitive: dict):
     mime = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}.get(image.suffix.lower())
     if mime is None or not image.is_file():
         return
@@ -235,20 +208,3 @@ def _embed_texture(buf: _Buffer, doc: dict, image: Path, primitive: dict):
     doc["textures"] = [{"source": 0}]
     doc["materials"] = [{"name": image.stem, "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0}}]
     primitive["material"] = 0
-
-
-def _write(path: Path, doc: dict, buf: _Buffer):
-    buf.blob += b"\0" * (-len(buf.blob) % 4)
-    doc["bufferViews"], doc["accessors"] = buf.views, buf.accessors
-    if path.suffix.lower() == ".glb":
-        doc["buffers"] = [{"byteLength": len(buf.blob)}]
-        text = json.dumps(doc, separators=(",", ":")).encode()
-        text += b" " * (-len(text) % 4)  # the JSON chunk pads with spaces
-        chunks = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(buf.blob), 0x004E4942) + bytes(buf.blob)
-        with atomic_open(path, "wb") as fh:
-            fh.write(struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)))
-            fh.write(chunks)
-    else:
-        doc["buffers"] = [{"byteLength": len(buf.blob), "uri": "data:application/octet-stream;base64," + base64.b64encode(bytes(buf.blob)).decode()}]
-        with atomic_open(path, "w") as fh:
-            fh.write(json.dumps(doc))

@@ -27,27 +27,20 @@ def clip_pose(character, animation=None, times=None) -> tuple[np.ndarray, np.nda
     head position (T, 3), as PoseFit.rotations and PoseFit.root_position give them.
     ``animation``: a name, an index or a clip (None: the first); ``times`` None: the
     clip's frame_times."""
-    from .playback import _checked_times, clip_local_pose, frame_times
+    from .playback import _checked_times, bone_pose, frame_times
 
     clip = character.clip(animation)
     t = frame_times(clip) if times is None else _checked_times(times)
-    rig, skeleton = character.rig, character.skeleton
-    world = rig.world_matrices(clip_local_pose(rig, skeleton, clip, t))[:, rig.bone_nodes]  # (T, K, 4, 4)
-    skinning = world @ _inverse_binds(rig)  # M_k = W_k IBM_k
-    linear = skinning[..., :3, :3]
-    u, _, vt = np.linalg.svd(linear)  # the rotation of each (possibly scaled) linear part
-    rotation = u @ vt
-    flip = np.linalg.det(rotation) < 0
-    if np.any(flip):
-        u[flip, :, -1] *= -1
-        rotation = u @ vt
-    q = matrix_to_quaternion(rotation)
+    skeleton = character.skeleton
+    pose = bone_pose(character, clip, t, device="cpu")  # the skinning transforms, split into rigid and scale parts
+    q = pose.host_rotations  # (T, K, 4) each bone's rigid part, from float32
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     parents = skeleton.parents
     local = q.copy()
     has_parent = parents >= 0
     local[:, has_parent] = quaternion_multiply(quaternion_conjugate(q[:, parents[has_parent]]), q[:, has_parent])
     root = int(skeleton.roots[0])
-    root_position = np.einsum("tij,j->ti", skinning[:, root, :3, :3], skeleton.heads[root]) + skinning[:, root, :3, 3]
+    root_position = np.einsum("tij,j->ti", pose.host_linear[:, root], skeleton.heads[root]) + pose.host_translations[:, root]
     return local, root_position
 
 
@@ -77,13 +70,7 @@ def pose_clip(character, rotations, root_positions, times, *, base=None, name: s
     skinning[..., :3, 3] = shift
     skinning[..., 3, 3] = 1.0
     bone_world = skinning @ np.linalg.inv(_inverse_binds(rig))  # W_k = M_k B_k
-    if base is None:
-        pose = rig.rest_pose(t.size)
-        pose.translations[:] = rig.default_translations
-        pose.rotations[:] = rig.default_rotations
-        pose.scales[:] = rig.default_scales
-    else:
-        pose = clip_local_pose(rig, character.skeleton, character.clip(base), t)
+    pose = rig.default_pose(t.size) if base is None else clip_local_pose(rig, character.skeleton, character.clip(base), t)
     world = rig.world_matrices(pose)
     bone_of = np.full(rig.num_nodes, -1)
     bone_of[rig.bone_nodes] = np.arange(rig.num_bones)
