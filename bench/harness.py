@@ -3,7 +3,7 @@
 Every timing: warm-up first (Warp compiles on first launch), synchronize before
 reading the clock, median of repeats; :func:`paired` alternates two calls so that a
 machine whose speed drifts affects both sides of a ratio alike. Rows go to
-:data:`RESULTS`, which writes NAME.md (a table) and NAME.json.
+:data:`RESULTS`, which writes NAME.md (a table: the run's metadata, then its rows).
 """
 from __future__ import annotations
 
@@ -212,7 +212,7 @@ class Results:
         return row
 
     def write(self, args, devices):
-        """NAME.md and NAME.json at args.out (default bench/results/run-<device label>)."""
+        """NAME.md at args.out (default bench/results/run-<device label>), written whole or not at all."""
         names = []
         for d in devices:
             dd = wp.get_device(d)
@@ -224,13 +224,14 @@ class Results:
         meta = dict(date=stamp, devices=devices, device_names=names, warp=wp.config.version, numpy=np.__version__,
                     torch=getattr(torch_or_none(), "__version__", None), cpu_threads=dev.cpu_threads(), command=" ".join(sys.argv),
                     python=platform.python_version(), commit=git_commit())
-        rows = [{k: v for k, v in dataclasses.asdict(r).items() if v is not None} for r in self.rows]
-        out.with_suffix(".json").write_text(json.dumps(dict(meta=meta, rows=rows), indent=1))
         lines = [f"# warpskin benchmark, {stamp}", "", "| " + " | ".join(f"{k}: {v}" for k, v in meta.items()) + " |", "",
                  "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
         lines += ["| " + " | ".join(r.cells()) + " |" for r in self.rows]
-        out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-        print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.json')}")
+        table = out.with_suffix(".md")
+        partial = table.with_name(table.name + ".partial")
+        partial.write_text("\n".join(lines) + "\n")
+        partial.replace(table)  # an interrupted write leaves no table that looks complete
+        print(f"wrote {table}")
 
 
 #: The run's results: every bench module records here.

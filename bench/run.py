@@ -10,7 +10,7 @@ the same run: NumPy dense LBS, PyTorch dense LBS in the smplx style (when torch
 is installed), igl.harmonic, and one scipy back-substitution of the prefactored
 Poisson system. Bytes count inputs read once and outputs written once, float32:
 LBS/DQS per vertex and frame 12 (rest) + 8k (ids, weights) + 12 (out).
-Writes NAME.md (a table) and NAME.json.
+Writes NAME.md (a table).
 
 The cases live by concept: skinning.py, faces.py, context.py, weights.py; the timers
 and the table in harness.py.
