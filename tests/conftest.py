@@ -1,11 +1,11 @@
-"""Shared fixtures: devices to run on, and the real characters in ../shared/data."""
+"""Shared fixtures: devices to run on, and the real characters of the shared data folder."""
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-# ../shared/data beside the checkout; WARPSKIN_SHARED_DATA, when set and not empty, points elsewhere (the GPU machine)
+# the shared data folder (shared/data beside the checkout); WARPSKIN_SHARED_DATA, when set and not empty, points elsewhere (the GPU machine)
 SHARED_DATA = Path(os.environ.get("WARPSKIN_SHARED_DATA") or Path(__file__).resolve().parent.parent.parent / "shared" / "data")
 CHARACTERS = ["hand", "cylinder", "sphere", "context-aware"]
 

@@ -376,7 +376,7 @@ def test_merge_co_headed_against_a_loop(rng):
     np.testing.assert_array_equal(merged.parents, [-1, -1, -1, 0, 0, 3])
 
 
-@pytest.mark.skipif(SHARED_DATA is None, reason="needs ../shared/data")
+@pytest.mark.skipif(SHARED_DATA is None, reason="needs the shared data folder")
 def test_co_headed_groups_of_the_course_characters():
     """Context-aware's pelvis (three roots out of one point) and chest (neck and both
     clavicles) are groups; the hand's five metacarpals out of the wrist and the cylinder's

@@ -1,6 +1,6 @@
 """Context-aware deformation against a dense float64 reference written here
 (numpy blends and inverses, scipy Rotation for pose distances and log/exp),
-on random example shapes of the demo arm and on ../shared/data/context-aware."""
+on random example shapes of the demo arm and on the shared context-aware character."""
 import warnings
 
 import numpy as np

@@ -13,7 +13,7 @@ from warpskin.fitting import FitState, PoseFitter, fit_pose
 # ---------------------------------------------------------------- the reference
 def reference_globals(skeleton, local, increments, offset):
     """Global (R (K, 3, 3), t (K, 3)) in float64: G_k = exp(w_k) G_p L_k, the head
-    following the parent, offset added to every root (../shared/MATH.md, section 2)."""
+    following the parent, offset added to every root (docs/math.md)."""
     K = skeleton.num_bones
     R, t = np.zeros((K, 3, 3)), np.zeros((K, 3))
     for k in skeleton.order:

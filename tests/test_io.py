@@ -164,7 +164,7 @@ def test_shared_characters_load(name):
 
 
 def test_shared_facts():
-    """The quirks ../shared/data/README.md lists are what the loader sees."""
+    """The quirks of the shared characters (sizes, roots, bad quaternions) are what the loader sees."""
     assert load_shared("hand").skeleton.roots.tolist() == [10]
     assert len(load_shared("cylinder").skeleton.roots) == 2
     ca = load_shared("context-aware")
