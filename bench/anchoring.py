@@ -9,6 +9,7 @@ counted (per-face's advantage there: fewer flips than LBS and DQS).
 
     python bench/anchoring.py [--frames 24] [--screening 0,0.03,0.1,0.3,1] [--out NAME]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,7 +25,9 @@ from warpskin.stitching import DEFAULT_SCREENING
 
 
 def edge_distortion(frames, mesh):
-    E = np.unique(np.sort(np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]]), axis=1), axis=0)
+    E = np.unique(
+        np.sort(np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]]), axis=1), axis=0
+    )
     rest = np.linalg.norm(mesh.vertices[E[:, 0]] - mesh.vertices[E[:, 1]], axis=1)
     keep = rest > 1e-9 * mesh.size
     posed = np.linalg.norm(frames[:, E[keep, 0]] - frames[:, E[keep, 1]], axis=2)
@@ -45,11 +48,22 @@ def fold_flips(screenings):
     def flips(posed):
         return int(np.sum(np.sum(face_normals_and_areas(posed, F)[0] * expected, axis=1) < 0))
 
-    counts = {f"per-face mu={mu:g}": flips(ws.Skinner(c.mesh, W, skeleton=c.skeleton, device="cpu", screening=mu).faces(pose)[0])
-              for mu in screenings}
+    counts = {
+        f"per-face mu={mu:g}": flips(
+            ws.Skinner(c.mesh, W, skeleton=c.skeleton, device="cpu", screening=mu).faces(pose)[0]
+        )
+        for mu in screenings
+    }
     counts["LBS"], counts["DQS"] = flips(blends.lbs(pose)[0]), flips(blends.dqs(pose)[0])
-    harness.record(device="cpu", case="cylinder fold (frame 1)", method="flipped faces by screening", vertices=c.mesh.num_vertices,
-                   bones=c.skeleton.num_bones, frames=1, note="; ".join(f"{k}: {v}" for k, v in counts.items()) + f" of {len(F)} faces")
+    harness.record(
+        device="cpu",
+        case="cylinder fold (frame 1)",
+        method="flipped faces by screening",
+        vertices=c.mesh.num_vertices,
+        bones=c.skeleton.num_bones,
+        frames=1,
+        note="; ".join(f"{k}: {v}" for k, v in counts.items()) + f" of {len(F)} faces",
+    )
 
 
 def characters():
@@ -73,8 +87,11 @@ def main():
     for label, c in characters():
         clip = c.clip()
         # a folder's reference frames (2 for hand and cylinder), else frames spread over the clip
-        times = clip.times[np.unique(np.linspace(0, clip.num_frames - 1, args.frames).round().astype(int))] if hasattr(clip, "times") \
+        times = (
+            clip.times[np.unique(np.linspace(0, clip.num_frames - 1, args.frames).round().astype(int))]
+            if hasattr(clip, "times")
             else np.linspace(clip.start, clip.end, args.frames)
+        )
         W = default_weights(c)
         k = influence_count(W) if c.weights is not None else 4
         pose = bone_pose(c, clip, times, device="cpu")
@@ -84,20 +101,36 @@ def main():
         # how far two standard blends lie apart: a scale for the per-face rows' distances to DQS
         lbs = blends.lbs(pose)
         d = np.linalg.norm(lbs - dqs, axis=-1) / c.mesh.size
-        harness.record(device="cpu", case=label, method="LBS (the spread between two blends)", vertices=c.mesh.num_vertices,
-                       bones=c.skeleton.num_bones, frames=len(times), ratio=np.percentile(edge_distortion(lbs, c.mesh), 99) / dqs_edges,
-                       note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; ratio = edge distortion p99 / DQS's")
+        harness.record(
+            device="cpu",
+            case=label,
+            method="LBS (the spread between two blends)",
+            vertices=c.mesh.num_vertices,
+            bones=c.skeleton.num_bones,
+            frames=len(times),
+            ratio=np.percentile(edge_distortion(lbs, c.mesh), 99) / dqs_edges,
+            note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; ratio = edge distortion p99 / DQS's",
+        )
         # the root anchoring of the handout, unscreened; then "bones" with each screening
         for anchoring, mu in [("root", 0.0)] + [("bones", mu) for mu in screenings]:
-            sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=k, device="cpu", anchoring=anchoring, screening=mu)
+            sk = ws.Skinner(
+                c.mesh, W, skeleton=c.skeleton, max_influences=k, device="cpu", anchoring=anchoring, screening=mu
+            )
             face = sk.faces(pose)
             d = np.linalg.norm(face - dqs, axis=-1) / c.mesh.size
             edges = np.percentile(edge_distortion(face, c.mesh), 99)
             default = " (the default)" if anchoring == "bones" and mu == DEFAULT_SCREENING else ""
-            harness.record(device="cpu", case=label, method=f"per-face, anchoring={anchoring}, screening={mu:g}{default}", vertices=c.mesh.num_vertices,
-                           bones=c.skeleton.num_bones, frames=len(times), ratio=edges / dqs_edges,
-                           note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; {sk.face_blender.anchors.size} anchors; "
-                                f"ratio = edge distortion p99 {edges:.3g} / DQS's {dqs_edges:.3g}")
+            harness.record(
+                device="cpu",
+                case=label,
+                method=f"per-face, anchoring={anchoring}, screening={mu:g}{default}",
+                vertices=c.mesh.num_vertices,
+                bones=c.skeleton.num_bones,
+                frames=len(times),
+                ratio=edges / dqs_edges,
+                note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; {sk.face_blender.anchors.size} anchors; "
+                f"ratio = edge distortion p99 {edges:.3g} / DQS's {dqs_edges:.3g}",
+            )
     fold_flips(screenings)
     harness.write(args, ["cpu"])
 

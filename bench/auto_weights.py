@@ -17,6 +17,7 @@ Automatic Weights") on the same glTF files, measured the same way.
 
     python bench/auto_weights.py [--upsampled 306000] [--no-blender] [--out NAME]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -128,9 +129,16 @@ def bench_blender_heat(name, c):
     W[unweighted, 0] = 1.0  # placeholder rows (LBS needs weights); those vertices are held at rest
     d = distances_to_artist(c, W, at_rest=unweighted)
     frames = sum(len(frame_times(c.clip(a))) for a in c.animations)
-    harness.record(device="cpu", case=f"{name}, all animations", method=f"Blender {version} bone heat (peer)", vertices=c.mesh.num_vertices,
-                   bones=c.skeleton.num_bones, frames=frames, ms_per_frame=None,
-                   note=f"{distance_note(d)}; {unweighted.sum()} of {len(W)} vertices unweighted (left at rest, as Blender plays them)")
+    harness.record(
+        device="cpu",
+        case=f"{name}, all animations",
+        method=f"Blender {version} bone heat (peer)",
+        vertices=c.mesh.num_vertices,
+        bones=c.skeleton.num_bones,
+        frames=frames,
+        ms_per_frame=None,
+        note=f"{distance_note(d)}; {unweighted.sum()} of {len(W)} vertices unweighted (left at rest, as Blender plays them)",
+    )
 
 
 def distances_to_artist(c, W, *, at_rest=None):
@@ -149,8 +157,10 @@ def distances_to_artist(c, W, *, at_rest=None):
 
 def distance_note(d) -> str:
     """The mean, p99 and max of distances_to_artist, for a row's note."""
-    return (f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
-            f"of the size")
+    return (
+        f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
+        f"of the size"
+    )
 
 
 def bench_gltf(name, c):
@@ -160,9 +170,16 @@ def bench_gltf(name, c):
         W = ws.auto_weights(c.mesh, c.skeleton, handles=rule)
         seconds = time.perf_counter() - start
         d = distances_to_artist(c, W)
-        harness.record(device="cpu", case=f"{name}, all animations", method=f"auto_weights(handles={rule!r})", vertices=c.mesh.num_vertices,
-                       bones=c.skeleton.num_bones, frames=frames, ms_per_frame=None,
-                       note=f"{distance_note(d)}; weights in [{W.min():.3g}, {W.max():.12g}]; {seconds:.3g} s")
+        harness.record(
+            device="cpu",
+            case=f"{name}, all animations",
+            method=f"auto_weights(handles={rule!r})",
+            vertices=c.mesh.num_vertices,
+            bones=c.skeleton.num_bones,
+            frames=frames,
+            ms_per_frame=None,
+            note=f"{distance_note(d)}; weights in [{W.min():.3g}, {W.max():.12g}]; {seconds:.3g} s",
+        )
 
 
 def bench_artist_handles(name, c, thresholds=(0.99, 0.9)):
@@ -173,12 +190,19 @@ def bench_artist_handles(name, c, thresholds=(0.99, 0.9)):
     artist = c.weights[representatives]
     for t in thresholds:
         h = np.where(artist.max(axis=1) >= t, artist.argmax(axis=1), -1)
-        W = ws.harmonic_weights(welded, h, num_bones=c.skeleton.num_bones, skeleton=c.skeleton, unhandled="nearest",
-                                laplacian="intrinsic")[vertex_map]
+        W = ws.harmonic_weights(
+            welded, h, num_bones=c.skeleton.num_bones, skeleton=c.skeleton, unhandled="nearest", laplacian="intrinsic"
+        )[vertex_map]
         d = distances_to_artist(c, W)
-        harness.record(device="cpu", case=f"{name}, all animations", method=f"harmonic weights, artist handles (w >= {t})",
-                       vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones, ms_per_frame=None,
-                       note=f"{distance_note(d)}; {100 * np.mean(h >= 0):.3g}% of the welded vertices held")
+        harness.record(
+            device="cpu",
+            case=f"{name}, all animations",
+            method=f"harmonic weights, artist handles (w >= {t})",
+            vertices=c.mesh.num_vertices,
+            bones=c.skeleton.num_bones,
+            ms_per_frame=None,
+            note=f"{distance_note(d)}; {100 * np.mean(h >= 0):.3g}% of the welded vertices held",
+        )
 
 
 def bench_jaccard(name):
@@ -186,8 +210,15 @@ def bench_jaccard(name):
     K = c.skeleton.num_bones
     today = np.nanmean(jaccard_per_bone(ws.select_handles(c.mesh, c.skeleton), c.handles, K))
     ours = np.nanmean(jaccard_per_bone(auto_handles(c.mesh, c.skeleton), c.handles, K))
-    harness.record(device="cpu", case=name, method="handles vs reference (mean per-bone Jaccard)", vertices=c.mesh.num_vertices, bones=K,
-                   ratio=ours / today, note=f"auto_weights' handles {ours:.3f}, select_handles {today:.3f}; ratio = auto / today")
+    harness.record(
+        device="cpu",
+        case=name,
+        method="handles vs reference (mean per-bone Jaccard)",
+        vertices=c.mesh.num_vertices,
+        bones=K,
+        ratio=ours / today,
+        note=f"auto_weights' handles {ours:.3f}, select_handles {today:.3f}; ratio = auto / today",
+    )
 
 
 def bench_time(label, mesh, skeleton):
@@ -198,9 +229,16 @@ def bench_time(label, mesh, skeleton):
         return ws.auto_weights(mesh, skeleton)
 
     ours, ref, ratio = harness.paired(auto, today, device="cpu", repeats=3, warmup=1)
-    harness.record(device="cpu", case=label, method="auto_weights time", vertices=mesh.num_vertices, bones=skeleton.num_bones,
-                   ms_per_frame=1e3 * ours, ratio=ratio,
-                   note=f"{ours:.3g} s; ratio = select_handles + harmonic_weights (cotan, {ref:.3g} s) / auto_weights, median of paired runs")
+    harness.record(
+        device="cpu",
+        case=label,
+        method="auto_weights time",
+        vertices=mesh.num_vertices,
+        bones=skeleton.num_bones,
+        ms_per_frame=1e3 * ours,
+        ratio=ratio,
+        note=f"{ours:.3g} s; ratio = select_handles + harmonic_weights (cotan, {ref:.3g} s) / auto_weights, median of paired runs",
+    )
 
 
 def bench_intrinsic_laplacian(label, mesh):
@@ -212,8 +250,13 @@ def bench_intrinsic_laplacian(label, mesh):
     from warpskin.intrinsic import intrinsic_delaunay_weights
 
     V, F = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-    ours, ref, ratio = harness.paired(lambda: intrinsic_delaunay_weights(V, F), lambda: robust_laplacian.mesh_laplacian(V, F),
-                                      device="cpu", repeats=3, warmup=1)
+    ours, ref, ratio = harness.paired(
+        lambda: intrinsic_delaunay_weights(V, F),
+        lambda: robust_laplacian.mesh_laplacian(V, F),
+        device="cpu",
+        repeats=3,
+        warmup=1,
+    )
     i, j, w = intrinsic_delaunay_weights(V, F)
     n = len(V)
     A = sp.coo_matrix((w, (i, j)), shape=(n, n)).tocsr()
@@ -222,14 +265,26 @@ def bench_intrinsic_laplacian(label, mesh):
     used = np.unique(F)
     off = (L_ref - sp.diags(L_ref.diagonal()))[used][:, used]
     difference = abs(L_ours[used][:, used] - off).max()
-    harness.record(device="cpu", case=label, method="intrinsic Delaunay Laplacian", vertices=n, ms_per_frame=1e3 * ours, ratio=ratio,
-                   note=f"{ours:.3g} s; ratio = robust_laplacian.mesh_laplacian ({ref:.3g} s) / warpskin.intrinsic, median of paired runs; "
-                        f"largest weight difference {difference:.2g}")
+    harness.record(
+        device="cpu",
+        case=label,
+        method="intrinsic Delaunay Laplacian",
+        vertices=n,
+        ms_per_frame=1e3 * ours,
+        ratio=ratio,
+        note=f"{ours:.3g} s; ratio = robust_laplacian.mesh_laplacian ({ref:.3g} s) / warpskin.intrinsic, median of paired runs; "
+        f"largest weight difference {difference:.2g}",
+    )
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--upsampled", type=int, default=300000, help="upsample the hand to at least this many vertices for the time row (300000: 305,794; 0: skip)")
+    parser.add_argument(
+        "--upsampled",
+        type=int,
+        default=300000,
+        help="upsample the hand to at least this many vertices for the time row (300000: 305,794; 0: skip)",
+    )
     parser.add_argument("--no-blender", action="store_true", help="skip the Blender bone-heat peer")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()

@@ -8,6 +8,7 @@ frame, bone transforms once per frame.
 Uses the timing harness and table writer of bench/run.py (GPU rows: 20 launches
 back to back, as there).
 """
+
 from __future__ import annotations
 
 import harness
@@ -33,8 +34,10 @@ def bench(device, n, L, K=50, k=4):
     nbytes = skinning.lbs_bytes(n, k, L, K)
     inner = 1 if wp.get_device(device).is_cpu else harness.STREAMED_LAUNCHES
     copy = harness.RESULTS.copy_bandwidth.get(str(device))
-    for method, plain, tiled, extra in (("lbs", ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
-                                        ("dqs", ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
+    for method, plain, tiled, extra in (
+        ("lbs", ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
+        ("dqs", ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1]),
+    ):
         rows = []
         for T in TILES:
             if T == 1:
@@ -45,9 +48,19 @@ def bench(device, n, L, K=50, k=4):
                 label = f"tiled, {T} frames per thread"
             rows.append((method, label, fn))
         if method == "lbs" and k == 4:
-            rows.append((method, f"tiled4 (ids and weights in registers), {FRAMES_PER_THREAD} frames per thread",
-                         lambda: dev.launch(ks.skin_lbs_tiled4, -(-L // FRAMES_PER_THREAD) * n, [rest, ids, w, *extra, FRAMES_PER_THREAD], [out],
-                                            device=device)))
+            rows.append(
+                (
+                    method,
+                    f"tiled4 (ids and weights in registers), {FRAMES_PER_THREAD} frames per thread",
+                    lambda: dev.launch(
+                        ks.skin_lbs_tiled4,
+                        -(-L // FRAMES_PER_THREAD) * n,
+                        [rest, ids, w, *extra, FRAMES_PER_THREAD],
+                        [out],
+                        device=device,
+                    ),
+                )
+            )
         if k == 4:
             rows += packed_rows(method, device, L, n, rest, ids, w, pose, out)
         reference = None
@@ -55,34 +68,56 @@ def bench(device, n, L, K=50, k=4):
             sec = harness.timeit(fn, device=device, inner=inner)
             gbs = nbytes / sec / 1e9
             # every kernel checked against the first (one thread per (frame, vertex)) on the first and last frames
-            sample = np.concatenate([out[:n].numpy(), out[(L - 1) * n:].numpy()])
+            sample = np.concatenate([out[:n].numpy(), out[(L - 1) * n :].numpy()])
             reference = sample if reference is None else reference
-            harness.record(device=str(device), case="synthetic, coherent bones", method=f"{method} {label}", vertices=n, bones=K, frames=L,
-                           ms_per_frame=1e3 * sec / L, mvert_per_s=n * L / sec / 1e6, gb_per_s=gbs,
-                           pct_copy=100 * gbs / copy if copy else None,
-                           note=f"{1e3 * sec:.3g} ms for all {L} frames; max diff from the first row {np.abs(sample - reference).max():.1e}")
+            harness.record(
+                device=str(device),
+                case="synthetic, coherent bones",
+                method=f"{method} {label}",
+                vertices=n,
+                bones=K,
+                frames=L,
+                ms_per_frame=1e3 * sec / L,
+                mvert_per_s=n * L / sec / 1e6,
+                gb_per_s=gbs,
+                pct_copy=100 * gbs / copy if copy else None,
+                note=f"{1e3 * sec:.3g} ms for all {L} frames; max diff from the first row {np.abs(sample - reference).max():.1e}",
+            )
 
 
 def packed_rows(method, device, L, n, rest, ids, w, pose, out):
     """(method, label, launch) of the 16-byte-row kernels of kernels/packed.py at
     several tile lengths, and of their two-vertices-a-thread forms (skin_*_pairs4, a bone
     both vertices share loaded once); the LBS launches include packing the rows (L*K threads)."""
-    kernels = {"lbs": (kp.skin_lbs_packed4, kp.skin_lbs_pairs4), "dqs": (kp.skin_dqs_packed4, kp.skin_dqs_pairs4)}[method]
-    variants = [(f"packed4 (16-byte rows), {T} frames per thread", kernels[0], n, T)
-                for T in sorted({FRAMES_PER_THREAD, 16, L})]  # a set: with L = 8 the tile of all frames is the first one
-    variants.append((f"pairs4 (two vertices a thread), {PACKED_FRAMES_PER_THREAD} frames per thread", kernels[1], (n + 1) // 2,
-                     PACKED_FRAMES_PER_THREAD))
+    kernels = {"lbs": (kp.skin_lbs_packed4, kp.skin_lbs_pairs4), "dqs": (kp.skin_dqs_packed4, kp.skin_dqs_pairs4)}[
+        method
+    ]
+    variants = [
+        (f"packed4 (16-byte rows), {T} frames per thread", kernels[0], n, T) for T in sorted({FRAMES_PER_THREAD, 16, L})
+    ]  # a set: with L = 8 the tile of all frames is the first one
+    variants.append(
+        (
+            f"pairs4 (two vertices a thread), {PACKED_FRAMES_PER_THREAD} frames per thread",
+            kernels[1],
+            (n + 1) // 2,
+            PACKED_FRAMES_PER_THREAD,
+        )
+    )
     rows = []
     for label, kernel, threads_per_tile, T in variants:
         if method == "lbs":
             packed = wp.empty((L, 3 * pose.matrices.shape[1]), dtype=wp.vec4, device=device)
 
             def fn(kernel=kernel, count=-(-L // T) * threads_per_tile, T=T, packed=packed):
-                wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device)
+                wp.launch(
+                    kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device
+                )
                 dev.launch(kernel, count, [rest, ids, w, packed, T], [out], device=device)
         else:
+
             def fn(kernel=kernel, count=-(-L // T) * threads_per_tile, T=T):
                 dev.launch(kernel, count, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out], device=device)
+
         rows.append((method, label, fn))
     return rows
 
@@ -91,6 +126,7 @@ def main(bench_rows=None, name="batched", doc=__doc__):
     """Run bench_rows(device, n, L) (default: this module's bench) over --sizes x --frames
     on each device, after the copy row; results to --out (default bench/results/<name>-<device label>)."""
     bench_rows = bench_rows or bench
+
     def sizes_and_frames(parser):
         parser.add_argument("--sizes", default="1000000,4000000")
         parser.add_argument("--frames", default="8,64")

@@ -9,6 +9,7 @@ file's size and the writer's peak memory against the frames, and Blender's playb
 
     WARPSKIN_BPY_PYTHON=/path/to/python-with-bpy python bench/blender_check.py [--out bench/results/NAME]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -58,7 +59,12 @@ def blender_frames(path: Path, times):
     with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
         f.write(BLENDER)
     try:
-        r = subprocess.run([python, f.name, str(path), json.dumps([float(t) for t in times])], capture_output=True, text=True, timeout=900)
+        r = subprocess.run(
+            [python, f.name, str(path), json.dumps([float(t) for t in times])],
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
     finally:
         os.unlink(f.name)
     line = next((ln for ln in r.stdout.splitlines() if ln.startswith("RESULT")), None)
@@ -91,13 +97,25 @@ def main():
             ours = ws.animate(back, method="lbs", times=times, device="cpu")
             theirs = blender_frames(path, times)
             if theirs.shape != ours.shape:
-                harness.record(device="cpu", case=label, method="Blender armature vs warpskin LBS", vertices=back.mesh.num_vertices,
-                               note=f"Blender's mesh has {theirs.shape[1]} vertices, ours {ours.shape[1]}: not comparable vertex by vertex")
+                harness.record(
+                    device="cpu",
+                    case=label,
+                    method="Blender armature vs warpskin LBS",
+                    vertices=back.mesh.num_vertices,
+                    note=f"Blender's mesh has {theirs.shape[1]} vertices, ours {ours.shape[1]}: not comparable vertex by vertex",
+                )
                 continue
             err = np.linalg.norm(theirs - ours, axis=-1) / back.mesh.size
-            harness.record(device="cpu", case=label, method="Blender armature vs warpskin LBS", vertices=back.mesh.num_vertices,
-                           bones=back.skeleton.num_bones, frames=len(times), ratio=float(err.max()),
-                           note=f"ratio = largest vertex distance / size over {len(times)} keyframe times of {clip.name!r}; mean {err.mean():.2g}")
+            harness.record(
+                device="cpu",
+                case=label,
+                method="Blender armature vs warpskin LBS",
+                vertices=back.mesh.num_vertices,
+                bones=back.skeleton.num_bones,
+                frames=len(times),
+                ratio=float(err.max()),
+                note=f"ratio = largest vertex distance / size over {len(times)} keyframe times of {clip.name!r}; mean {err.mean():.2g}",
+            )
         bake_cases(Path(tmp))
         long_bake_case(Path(tmp))
     harness.write(args, ["cpu"])
@@ -118,14 +136,24 @@ def bake_cases(tmp: Path, frames: int = 8, fps: float = 10.0):
             theirs = blender_frames(path, (np.arange(frames) + 0.5) / fps)  # STEP: each frame held until the next
             label = f"{Path(name).name} baked {method} ({frames} frames)"
             if theirs.shape[1] != source.size:
-                harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=c.mesh.num_vertices,
-                               note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex")
+                harness.record(
+                    device="cpu",
+                    case=label,
+                    method="Blender shape keys vs warpskin's frames",
+                    vertices=c.mesh.num_vertices,
+                    note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex",
+                )
                 continue
             err = np.linalg.norm(theirs - baked[:, source], axis=-1) / c.mesh.size
-            harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=c.mesh.num_vertices,
-                           frames=frames, ratio=float(err.max()),
-                           note=f"ratio = largest vertex distance / size, at the middle of each frame's time; mean {err.mean():.2g}")
-
+            harness.record(
+                device="cpu",
+                case=label,
+                method="Blender shape keys vs warpskin's frames",
+                vertices=c.mesh.num_vertices,
+                frames=frames,
+                ratio=float(err.max()),
+                note=f"ratio = largest vertex distance / size, at the middle of each frame's time; mean {err.mean():.2g}",
+            )
 
 
 def long_bake_case(tmp: Path, frames: int = 1000, fps: float = 30.0, chunk: int = 16):
@@ -143,7 +171,7 @@ def long_bake_case(tmp: Path, frames: int = 1000, fps: float = 30.0, chunk: int 
 
     def chunks():
         for start in range(0, frames, chunk):
-            yield baked[start:start + chunk].copy()
+            yield baked[start : start + chunk].copy()
 
     path = tmp / "baked-long.glb"
     tracemalloc.start()
@@ -153,24 +181,47 @@ def long_bake_case(tmp: Path, frames: int = 1000, fps: float = 30.0, chunk: int 
     finally:
         tracemalloc.stop()
     float32_frames = frames * n * 3 * 4
-    harness.record(device="cpu", case=label, method="file size / float32 frames", vertices=n, frames=frames,
-                   ratio=path.stat().st_size / float32_frames,
-                   note=f"{path.stat().st_size / 1e6:.1f} MB against {float32_frames / 1e6:.1f} MB of float32 positions (target <= 1.2)")
+    harness.record(
+        device="cpu",
+        case=label,
+        method="file size / float32 frames",
+        vertices=n,
+        frames=frames,
+        ratio=path.stat().st_size / float32_frames,
+        note=f"{path.stat().st_size / 1e6:.1f} MB against {float32_frames / 1e6:.1f} MB of float32 positions (target <= 1.2)",
+    )
     one_chunk = baked[:chunk].nbytes
-    harness.record(device="cpu", case=label, method="save_gltf peak traced memory / one chunk", vertices=n, frames=frames,
-                   ratio=peak / one_chunk,
-                   note=f"peak {peak / 1e6:.2f} MB, one chunk of {chunk} float64 frames {one_chunk / 1e6:.2f} MB (target <= 1.3)")
+    harness.record(
+        device="cpu",
+        case=label,
+        method="save_gltf peak traced memory / one chunk",
+        vertices=n,
+        frames=frames,
+        ratio=peak / one_chunk,
+        note=f"peak {peak / 1e6:.2f} MB, one chunk of {chunk} float64 frames {one_chunk / 1e6:.2f} MB (target <= 1.3)",
+    )
     picked = np.unique(np.linspace(0, frames - 1, 5).round().astype(int))
     theirs = blender_frames(path, (picked + 0.5) / fps)
     source = split_by_uv(c.mesh)[0]
     if theirs.shape[1] != source.size:
-        harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=n,
-                       note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex")
+        harness.record(
+            device="cpu",
+            case=label,
+            method="Blender shape keys vs warpskin's frames",
+            vertices=n,
+            note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex",
+        )
         return
     err = np.linalg.norm(theirs - baked[picked][:, source], axis=-1) / c.mesh.size
-    harness.record(device="cpu", case=label, method="Blender shape keys vs warpskin's frames", vertices=n, frames=len(picked),
-                   ratio=float(err.max()),
-                   note=f"ratio = largest vertex distance / size at the middle of frames {picked.tolist()} (target 1e-5); mean {err.mean():.2g}")
+    harness.record(
+        device="cpu",
+        case=label,
+        method="Blender shape keys vs warpskin's frames",
+        vertices=n,
+        frames=len(picked),
+        ratio=float(err.max()),
+        note=f"ratio = largest vertex distance / size at the middle of frames {picked.tolist()} (target 1e-5); mean {err.mean():.2g}",
+    )
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ internal module builder (``warp.context.ModuleBuilder``), not a public API.
 
 On the device: extract it to a folder and point WARP_CACHE_PATH at the .kcache inside.
 """
+
 from __future__ import annotations
 
 import json
@@ -57,7 +58,11 @@ def build_cuda(module) -> None:
     if module.hasher is None:
         module.hasher = wc.ModuleHasher(module)
     folder = Path(wp.config.kernel_cache_dir) / f"wp_{module.name}_{module.hasher.module_hash.hex()[:7]}"
-    missing = [(arch, folder / binary_name(arch, kind)) for arch, kind in TARGETS if not (folder / binary_name(arch, kind)).exists()]
+    missing = [
+        (arch, folder / binary_name(arch, kind))
+        for arch, kind in TARGETS
+        if not (folder / binary_name(arch, kind)).exists()
+    ]
     if not missing:  # Warp calls load before every launch
         return
     folder.mkdir(parents=True, exist_ok=True)
@@ -68,11 +73,17 @@ def build_cuda(module) -> None:
         # written under a temporary name, renamed once whole; Warp's compiler picks PTX or
         # cubin by the name's last suffix, so the temporary name keeps it
         partial = binary.with_name(f"{binary.stem}.partial{os.getpid()}{binary.suffix}")
-        warp.build.build_cuda(str(source), arch, str(partial), config=module.options["mode"],
-                              fast_math=module.options["fast_math"], verify_fp=wp.config.verify_fp,
-                              ltoirs=builder.ltoirs.values())
+        warp.build.build_cuda(
+            str(source),
+            arch,
+            str(partial),
+            config=module.options["mode"],
+            fast_math=module.options["fast_math"],
+            verify_fp=wp.config.verify_fp,
+            ltoirs=builder.ltoirs.values(),
+        )
         expected = OUTPUT_STARTS[binary.suffix]
-        start = partial.read_bytes()[:len(expected)]
+        start = partial.read_bytes()[: len(expected)]
         if start != expected:
             raise RuntimeError(f"{partial} starts with {start!r}, not {expected!r} as {binary.suffix} should")
         os.replace(partial, binary)
@@ -89,7 +100,10 @@ def run_with_cuda_builds(target: str, args: list[str]) -> int:
 
     cache_root()
     if hasattr(wp, "compile_aot_module"):
-        print(f"note: warp-lang {wp.config.version} has wp.compile_aot_module; this tool is written for 1.5.1", file=sys.stderr)
+        print(
+            f"note: warp-lang {wp.config.version} has wp.compile_aot_module; this tool is written for 1.5.1",
+            file=sys.stderr,
+        )
     load = wc.Module.load
     failed = {}  # module name -> the build's error: reported at the end, the workload goes on
 
@@ -100,7 +114,11 @@ def run_with_cuda_builds(target: str, args: list[str]) -> int:
                 build_cuda(self)
             except Exception as error:
                 failed[self.name] = str(error).splitlines()[0] if str(error) else type(error).__name__
-                print(f"[cuda_cache] CUDA build of module {self.name} failed: {failed[self.name]}", file=sys.stderr, flush=True)
+                print(
+                    f"[cuda_cache] CUDA build of module {self.name} failed: {failed[self.name]}",
+                    file=sys.stderr,
+                    flush=True,
+                )
         return loaded
 
     wc.Module.load = load_and_build
@@ -117,7 +135,9 @@ def run_with_cuda_builds(target: str, args: list[str]) -> int:
         except SystemExit as done:
             status = done.code if isinstance(done.code, int) else (0 if done.code is None else 1)
     if failed:
-        print(f"[cuda_cache] {len(failed)} module(s) have no CUDA binaries: {', '.join(sorted(failed))}", file=sys.stderr)
+        print(
+            f"[cuda_cache] {len(failed)} module(s) have no CUDA binaries: {', '.join(sorted(failed))}", file=sys.stderr
+        )
         return status or 1
     return status
 

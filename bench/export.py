@@ -6,6 +6,7 @@
 Uses the timing harness and table writer of bench/run.py. The bake runs in a
 child process so that its peak resident memory is its own.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,26 +52,43 @@ def bench_gltf_export(c, weights):
         path = Path(tmp) / f"{c.name}.glb"
         seconds = harness.host_time(lambda: ws.save_gltf(path, c, weights=weights), repeats=5)
         size = path.stat().st_size
-    harness.record(device="cpu", case=c.name, method="save_gltf (.glb)", vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones,
-                   frames=c.animation.num_frames, ms_per_frame=1e3 * seconds / c.animation.num_frames,
-                   note=f"whole export {1e3 * seconds:.3g} ms after weights (target <= 1 s), {size / 1e6:.2f} MB, median of 5")
+    harness.record(
+        device="cpu",
+        case=c.name,
+        method="save_gltf (.glb)",
+        vertices=c.mesh.num_vertices,
+        bones=c.skeleton.num_bones,
+        frames=c.animation.num_frames,
+        ms_per_frame=1e3 * seconds / c.animation.num_frames,
+        note=f"whole export {1e3 * seconds:.3g} ms after weights (target <= 1 s), {size / 1e6:.2f} MB, median of 5",
+    )
 
 
 def bench_usd_bake(n, frames, hand_folder):
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bake.usdc"
-        r = subprocess.run([sys.executable, "-c", BAKE, str(n), str(frames), str(out), str(hand_folder)], capture_output=True, text=True)
+        r = subprocess.run(
+            [sys.executable, "-c", BAKE, str(n), str(frames), str(out), str(hand_folder)],
+            capture_output=True,
+            text=True,
+        )
         if r.returncode:
             print(r.stderr[-2000:], file=sys.stderr)
             return
         res = json.loads(r.stdout.strip().splitlines()[-1])
         size = out.stat().st_size
     all_frames = res["vertices"] * res["frames"] * 12
-    harness.record(device="cpu", case="hand upsampled", method="save_usd (.usdc), DQS streamed in chunks of 8 frames", vertices=res["vertices"],
-                   frames=res["frames"], ms_per_frame=1e3 * res["seconds"] / res["frames"],
-                   ratio=(res["peak"] - res["before"]) / all_frames,
-                   note=f"ratio = peak memory growth during the bake ({(res['peak'] - res['before']) / 1e9:.2f} GB) / all frames once in float32 "
-                   f"({all_frames / 1e9:.2f} GB); process peak {res['peak'] / 1e9:.2f} GB; file {size / 1e9:.2f} GB; {res['seconds']:.1f} s (DQS and writing)")
+    harness.record(
+        device="cpu",
+        case="hand upsampled",
+        method="save_usd (.usdc), DQS streamed in chunks of 8 frames",
+        vertices=res["vertices"],
+        frames=res["frames"],
+        ms_per_frame=1e3 * res["seconds"] / res["frames"],
+        ratio=(res["peak"] - res["before"]) / all_frames,
+        note=f"ratio = peak memory growth during the bake ({(res['peak'] - res['before']) / 1e9:.2f} GB) / all frames once in float32 "
+        f"({all_frames / 1e9:.2f} GB); process peak {res['peak'] / 1e9:.2f} GB; file {size / 1e9:.2f} GB; {res['seconds']:.1f} s (DQS and writing)",
+    )
 
 
 def main():

@@ -12,6 +12,7 @@ Last, the 394 frames of context-aware fitted in batches from a perturbed start.
 
     python bench/fitting.py [--devices cpu,cuda:0] [--adam-steps 2000] [--sequence-frames 394] [--out NAME]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -66,7 +67,7 @@ class TorchFit:
     def residual(self, x):
         """x (3K + 3,): axis-angle per bone, then the root position -> (n, 3)."""
         torch = self.torch
-        theta, root = x[: 3 * self.K].reshape(self.K, 3), x[3 * self.K:]
+        theta, root = x[: 3 * self.K].reshape(self.K, 3), x[3 * self.K :]
         Rrel = self.rodrigues(theta)
         R, T = [None] * self.K, [None] * self.K
         for k in self.order:
@@ -84,7 +85,7 @@ class TorchFit:
 
     def start(self):
         x = self.torch.zeros(3 * self.K + 3, device=self.device)
-        x[3 * self.K:] = self.root_head
+        x[3 * self.K :] = self.root_head
         return x
 
     def sync(self):
@@ -158,6 +159,7 @@ def bench_case(device, name, c, adam_steps):
 
     per_step = {}
     for gradient in ("closed-form", "tape"):
+
         def fit():
             return fitter.fit(target[None], rest, np.zeros((1, 3)), gradient=gradient)
 
@@ -172,10 +174,18 @@ def bench_case(device, name, c, adam_steps):
         if gradient == "closed-form":
             from_rest_steps = int(steps[0])
         rms = history[:, 0] / size
-        harness.record(device=str(device), case=name, method=f"fit LBS: warpskin LM step ({gradient} gradient)", vertices=n, bones=K, frames=1,
-                       ms_per_frame=1e3 * per_step[gradient], ratio=per_step[gradient] / per_step["closed-form"],
-                       note=f"ratio = this / closed-form per step; {int(steps[0])} steps to {100 * rms[-1]:.2g}% of the size RMS "
-                            f"(from {100 * rms[0]:.3g}%), whole fit {1e3 * min(times):.1f} ms")
+        harness.record(
+            device=str(device),
+            case=name,
+            method=f"fit LBS: warpskin LM step ({gradient} gradient)",
+            vertices=n,
+            bones=K,
+            frames=1,
+            ms_per_frame=1e3 * per_step[gradient],
+            ratio=per_step[gradient] / per_step["closed-form"],
+            note=f"ratio = this / closed-form per step; {int(steps[0])} steps to {100 * rms[-1]:.2g}% of the size RMS "
+            f"(from {100 * rms[0]:.3g}%), whole fit {1e3 * min(times):.1f} ms",
+        )
     ours = per_step["closed-form"]
     # fit_pose's default: LM from the per-bone Procrustes estimate of the target (above: from rest)
     ws.fit_pose(sk, target)  # compile
@@ -185,10 +195,18 @@ def bench_case(device, name, c, adam_steps):
         estimated = ws.fit_pose(sk, target)
         wp.synchronize_device(device)
         times.append(time.perf_counter() - start)
-    harness.record(device=str(device), case=name, method="fit LBS: fit_pose (LM from its Procrustes start)", vertices=n, bones=K, frames=1,
-                   ms_per_frame=1e3 * min(times) / estimated.iterations, ratio=min(times) / (ours * from_rest_steps),
-                   note=f"{estimated.iterations} steps (from rest: {from_rest_steps}) to {100 * estimated.residual / size:.2g}% of the size RMS; "
-                        f"whole fit with the start {1e3 * min(times):.1f} ms; ratio = this whole fit / the closed-form fit from rest")
+    harness.record(
+        device=str(device),
+        case=name,
+        method="fit LBS: fit_pose (LM from its Procrustes start)",
+        vertices=n,
+        bones=K,
+        frames=1,
+        ms_per_frame=1e3 * min(times) / estimated.iterations,
+        ratio=min(times) / (ours * from_rest_steps),
+        note=f"{estimated.iterations} steps (from rest: {from_rest_steps}) to {100 * estimated.residual / size:.2g}% of the size RMS; "
+        f"whole fit with the start {1e3 * min(times):.1f} ms; ratio = this whole fit / the closed-form fit from rest",
+    )
     torch = harness.torch_or_none()
     if torch is None:
         return
@@ -202,9 +220,17 @@ def bench_case(device, name, c, adam_steps):
     peer.sync()
     peer_time = time.perf_counter() - start
     peer_steps = len(peer_history) - 1
-    harness.record(device=str(device), case=name, method="fit LBS: torch LM step (jacfwd, dense LBS)", vertices=n, bones=K, frames=1,
-                   ms_per_frame=1e3 * peer_time / peer_steps, ratio=(peer_time / peer_steps) / ours,
-                   note=f"ratio = torch / warpskin (closed-form) per step; {peer_steps} steps to {100 * peer_history[-1] / size:.2g}% of the size")
+    harness.record(
+        device=str(device),
+        case=name,
+        method="fit LBS: torch LM step (jacfwd, dense LBS)",
+        vertices=n,
+        bones=K,
+        frames=1,
+        ms_per_frame=1e3 * peer_time / peer_steps,
+        ratio=(peer_time / peer_steps) / ours,
+        note=f"ratio = torch / warpskin (closed-form) per step; {peer_steps} steps to {100 * peer_history[-1] / size:.2g}% of the size",
+    )
     best = None
     for lr in (0.003, 0.01, 0.03):
         peer.sync()
@@ -220,11 +246,19 @@ def bench_case(device, name, c, adam_steps):
     level = adam.min()
     adam_to = int(np.argmax(adam <= level)) + 1
     ours_to = int(np.argmax(rms <= level)) if np.any(rms <= level) else None
-    harness.record(device=str(device), case=name, method="fit LBS: torch Adam step (autograd, dense LBS)", vertices=n, bones=K, frames=1,
-                   ms_per_frame=1e3 * per_step, ratio=per_step / ours,
-                   note=f"ratio = torch / warpskin (closed-form) per step; best of lr 0.003/0.01/0.03 (lr {lr}): {100 * level:.2g}% of the size "
-                        f"after {adam_to} of {adam_steps} steps ({1e3 * adam_to * per_step:.0f} ms); warpskin passes it after {ours_to} steps "
-                        f"({'-' if ours_to is None else f'{1e3 * ours_to * ours:.0f}'} ms)")
+    harness.record(
+        device=str(device),
+        case=name,
+        method="fit LBS: torch Adam step (autograd, dense LBS)",
+        vertices=n,
+        bones=K,
+        frames=1,
+        ms_per_frame=1e3 * per_step,
+        ratio=per_step / ours,
+        note=f"ratio = torch / warpskin (closed-form) per step; best of lr 0.003/0.01/0.03 (lr {lr}): {100 * level:.2g}% of the size "
+        f"after {adam_to} of {adam_steps} steps ({1e3 * adam_to * per_step:.0f} ms); warpskin passes it after {ours_to} steps "
+        f"({'-' if ours_to is None else f'{1e3 * ours_to * ours:.0f}'} ms)",
+    )
 
 
 def bench_sequence(device, c, frames):
@@ -245,10 +279,17 @@ def bench_sequence(device, c, frames):
     wp.synchronize_device(device)
     seconds = time.perf_counter() - begin
     size = c.skeleton.size
-    harness.record(device=str(device), case=c.name, method="fit LBS: batched frames, perturbed start", vertices=c.mesh.num_vertices, bones=K,
-                   frames=L, ms_per_frame=1e3 * seconds / L,
-                   note=f"{L} frames in batches of {PoseFitter(sk).frames_per_batch}: steps per frame median {int(np.median(fit.iterations))}, "
-                        f"max {int(fit.iterations.max())}; RMS after: max {100 * fit.residual.max() / size:.2g}% of the size; {seconds:.2f} s in all")
+    harness.record(
+        device=str(device),
+        case=c.name,
+        method="fit LBS: batched frames, perturbed start",
+        vertices=c.mesh.num_vertices,
+        bones=K,
+        frames=L,
+        ms_per_frame=1e3 * seconds / L,
+        note=f"{L} frames in batches of {PoseFitter(sk).frames_per_batch}: steps per frame median {int(np.median(fit.iterations))}, "
+        f"max {int(fit.iterations.max())}; RMS after: max {100 * fit.residual.max() / size:.2g}% of the size; {seconds:.2f} s in all",
+    )
 
 
 def main():

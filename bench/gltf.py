@@ -6,6 +6,7 @@ peer run in its own interpreter: $WARPSKIN_BPY_PYTHON, else this one if it has b
 
 Uses the timing harness and table writer of bench/run.py.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -63,16 +64,29 @@ def random_chain_rig(num_nodes: int, seed: int = 0):
     parents = np.array([-1] + [int(rng.integers(0, k)) for k in range(1, num_nodes)])
     q = rng.normal(size=(num_nodes, 4))
     ibm = np.tile(np.eye(4)[:3], (num_nodes, 1, 1))
-    return ws.Rig(parents, rng.normal(size=(num_nodes, 3)), q / np.linalg.norm(q, axis=1, keepdims=True),
-                  rng.uniform(0.9, 1.1, (num_nodes, 3)), np.arange(num_nodes), ibm)
+    return ws.Rig(
+        parents,
+        rng.normal(size=(num_nodes, 3)),
+        q / np.linalg.norm(q, axis=1, keepdims=True),
+        rng.uniform(0.9, 1.1, (num_nodes, 3)),
+        np.arange(num_nodes),
+        ibm,
+    )
 
 
 def bench_load(path: Path):
     ws.load_character(path)  # the first load imports pygltflib
     seconds = harness.host_time(lambda: ws.load_character(path), repeats=5)
     c = ws.load_character(path)
-    harness.record(device="cpu", case=path.name, method="load .glb", vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones,
-                   ms_per_frame=1e3 * seconds, note=f"whole load (container, accessors, rig, {len(c.animations)} clips), median of 5; target <= 300 ms")
+    harness.record(
+        device="cpu",
+        case=path.name,
+        method="load .glb",
+        vertices=c.mesh.num_vertices,
+        bones=c.skeleton.num_bones,
+        ms_per_frame=1e3 * seconds,
+        note=f"whole load (container, accessors, rig, {len(c.animations)} clips), median of 5; target <= 300 ms",
+    )
 
 
 def bench_fk(device, num_nodes=65, frames=FRAMES):
@@ -85,16 +99,33 @@ def bench_fk(device, num_nodes=65, frames=FRAMES):
     from warpskin.kernels import kinematics as kin
 
     L, N = frames, num_nodes
-    args = [dev.to_warp(pose.translations, wp.vec3, device=device).reshape((L, N)), dev.to_warp(pose.rotations, wp.quat, device=device).reshape((L, N)),
-            dev.to_warp(pose.scales, wp.vec3, device=device).reshape((L, N)), dev.to_warp(rig.parents, wp.int32, device=device),
-            dev.to_warp(rig.order, wp.int32, device=device), dev.to_warp(rig.bone_nodes, wp.int32, device=device),
-            dev.to_warp(rig.inverse_bind[:, :, :3], wp.mat33, device=device), dev.to_warp(rig.inverse_bind[:, :, 3], wp.vec3, device=device),
-            wp.empty((L, N), dtype=wp.mat33, device=device), wp.empty((L, N), dtype=wp.vec3, device=device)]
+    args = [
+        dev.to_warp(pose.translations, wp.vec3, device=device).reshape((L, N)),
+        dev.to_warp(pose.rotations, wp.quat, device=device).reshape((L, N)),
+        dev.to_warp(pose.scales, wp.vec3, device=device).reshape((L, N)),
+        dev.to_warp(rig.parents, wp.int32, device=device),
+        dev.to_warp(rig.order, wp.int32, device=device),
+        dev.to_warp(rig.bone_nodes, wp.int32, device=device),
+        dev.to_warp(rig.inverse_bind[:, :, :3], wp.mat33, device=device),
+        dev.to_warp(rig.inverse_bind[:, :, 3], wp.vec3, device=device),
+        wp.empty((L, N), dtype=wp.mat33, device=device),
+        wp.empty((L, N), dtype=wp.vec3, device=device),
+    ]
     outs = [wp.empty((L, N), dtype=wp.mat33, device=device), wp.empty((L, N), dtype=wp.vec3, device=device)]
-    launch = harness.timeit(lambda: dev.launch(kin.compose_skinning_matrices, L, args, outs, device=device, min_items=FK_CHUNK_MIN_FRAMES), device=device)
-    harness.record(device=device, case=f"random rig, {num_nodes} joints", method="FK (compose_skinning_matrices)", bones=num_nodes, frames=frames,
-                   ms_per_frame=1e3 * launch / frames, note=f"all {frames} frames in one launch ({dev.cpu_threads() if wp.get_device(device).is_cpu else 1} chunks): {1e3 * launch:.3g} ms (target <= 2 ms on the CPU); "
-                   f"with the host upload of the local transforms {1e3 * whole:.3g} ms")
+    launch = harness.timeit(
+        lambda: dev.launch(kin.compose_skinning_matrices, L, args, outs, device=device, min_items=FK_CHUNK_MIN_FRAMES),
+        device=device,
+    )
+    harness.record(
+        device=device,
+        case=f"random rig, {num_nodes} joints",
+        method="FK (compose_skinning_matrices)",
+        bones=num_nodes,
+        frames=frames,
+        ms_per_frame=1e3 * launch / frames,
+        note=f"all {frames} frames in one launch ({dev.cpu_threads() if wp.get_device(device).is_cpu else 1} chunks): {1e3 * launch:.3g} ms (target <= 2 ms on the CPU); "
+        f"with the host upload of the local transforms {1e3 * whole:.3g} ms",
+    )
 
 
 def bench_soldier_run(device, path: Path, frames=FRAMES, blender=None):
@@ -107,17 +138,32 @@ def bench_soldier_run(device, path: Path, frames=FRAMES, blender=None):
     kernel = harness.timeit(lambda: sk.lbs_device(pose, out), device=device)
     n = c.mesh.num_vertices
     for dtype in (np.float64, np.float32):
-        whole = harness.timeit(lambda: ws.animate(c, method="lbs", animation="Run", times=times, device=device, dtype=dtype), device=device,
-                               repeats=5, warmup=1)
-        note = (f"{frames} frames in one call, {np.dtype(dtype).name} result: kernel {1e3 * kernel:.3g} ms (into an output already "
-                f"written once), the whole ws.animate (clip sampling, FK, upload, skinning into fresh memory, host copy) {1e3 * whole:.3g} ms")
+        whole = harness.timeit(
+            lambda: ws.animate(c, method="lbs", animation="Run", times=times, device=device, dtype=dtype),
+            device=device,
+            repeats=5,
+            warmup=1,
+        )
+        note = (
+            f"{frames} frames in one call, {np.dtype(dtype).name} result: kernel {1e3 * kernel:.3g} ms (into an output already "
+            f"written once), the whole ws.animate (clip sampling, FK, upload, skinning into fresh memory, host copy) {1e3 * whole:.3g} ms"
+        )
         ratio = None
         if blender is not None:
             ratio = blender["seconds_per_frame"] / (whole / frames)
             note += f"; ratio = Blender {blender['version']} armature ({1e3 * blender['seconds_per_frame']:.3g} ms/frame) / whole ws.animate per frame"
-        harness.record(device=device, case="Soldier.glb Run", method=f"lbs (ws.animate, {np.dtype(dtype).name})", vertices=n,
-                       bones=c.skeleton.num_bones, frames=frames, ms_per_frame=1e3 * whole / frames, mvert_per_s=n * frames / whole / 1e6,
-                       ratio=ratio, note=note)
+        harness.record(
+            device=device,
+            case="Soldier.glb Run",
+            method=f"lbs (ws.animate, {np.dtype(dtype).name})",
+            vertices=n,
+            bones=c.skeleton.num_bones,
+            frames=frames,
+            ms_per_frame=1e3 * whole / frames,
+            mvert_per_s=n * frames / whole / 1e6,
+            ratio=ratio,
+            note=note,
+        )
 
 
 def main():

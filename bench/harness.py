@@ -5,6 +5,7 @@ reading the clock, median of repeats; :func:`paired` alternates two calls so tha
 machine whose speed drifts affects both sides of a ratio alike. Rows go to
 :data:`RESULTS`, which writes NAME.md (a table: the run's metadata, then its rows).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,7 +28,9 @@ import warp as wp
 import warpskin as ws
 from warpskin import device as dev
 
-SHARED = Path(os.environ.get("WARPSKIN_SHARED_DATA") or Path(__file__).resolve().parent.parent.parent / "shared" / "data")
+SHARED = Path(
+    os.environ.get("WARPSKIN_SHARED_DATA") or Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+)
 #: GPU skinning rows time this many launches back to back, then synchronize
 STREAMED_LAUNCHES = 20
 
@@ -51,7 +54,7 @@ def default_out(name: str) -> str:
 
 
 def device_label(devices) -> str:
-    """"cpu", or the first GPU's model in lower case ("h100", "h200"; "gpu" if none is found)."""
+    """ "cpu", or the first GPU's model in lower case ("h100", "h200"; "gpu" if none is found)."""
     for d in devices:
         device = wp.get_device(d)
         if not device.is_cpu:
@@ -63,8 +66,14 @@ def device_label(devices) -> str:
 def git_commit() -> str | None:
     """The short commit of the source checkout the benchmark runs from (None outside one)."""
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=10, check=False)
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None
@@ -79,8 +88,12 @@ def command_line(doc: str, name: str, configure=None):
     adds. Returns (args, devices) with args.out defaulting to bench/results/<name>-<device label>,
     Warp initialized and the table header printed."""
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)")
-    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/<name>-<device label>)")
+    parser.add_argument(
+        "--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)"
+    )
+    parser.add_argument(
+        "--out", default=None, help="results path without suffix (default bench/results/<name>-<device label>)"
+    )
     if configure is not None:
         configure(parser)
     args = parser.parse_args()
@@ -174,7 +187,9 @@ class Row:
     note: str | None = None
 
     def cells(self) -> list[str]:
-        return [f"{v:.4g}" if isinstance(v, float) else ("" if v is None else str(v)) for v in dataclasses.astuple(self)]
+        return [
+            f"{v:.4g}" if isinstance(v, float) else ("" if v is None else str(v)) for v in dataclasses.astuple(self)
+        ]
 
 
 COLUMNS = tuple(f.name for f in dataclasses.fields(Row))
@@ -221,11 +236,26 @@ class Results:
         label = device_label(devices)
         out = Path(args.out.replace(DEVICE_FIELD, label)) if args.out else results_dir() / f"run-{label}"
         out.parent.mkdir(parents=True, exist_ok=True)
-        meta = dict(date=stamp, devices=devices, device_names=names, warp=wp.config.version, numpy=np.__version__,
-                    torch=getattr(torch_or_none(), "__version__", None), cpu_threads=dev.cpu_threads(), command=" ".join(sys.argv),
-                    python=platform.python_version(), commit=git_commit())
-        lines = [f"# warpskin benchmark, {stamp}", "", "| " + " | ".join(f"{k}: {v}" for k, v in meta.items()) + " |", "",
-                 "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+        meta = dict(
+            date=stamp,
+            devices=devices,
+            device_names=names,
+            warp=wp.config.version,
+            numpy=np.__version__,
+            torch=getattr(torch_or_none(), "__version__", None),
+            cpu_threads=dev.cpu_threads(),
+            command=" ".join(sys.argv),
+            python=platform.python_version(),
+            commit=git_commit(),
+        )
+        lines = [
+            f"# warpskin benchmark, {stamp}",
+            "",
+            "| " + " | ".join(f"{k}: {v}" for k, v in meta.items()) + " |",
+            "",
+            "| " + " | ".join(COLUMNS) + " |",
+            "|" + "---|" * len(COLUMNS),
+        ]
         lines += ["| " + " | ".join(r.cells()) + " |" for r in self.rows]
         table = out.with_suffix(".md")
         partial = table.with_name(table.name + ".partial")
@@ -248,8 +278,9 @@ def bench_copy(device):
     sec = timeit(lambda: wp.copy(b, a), device=device, repeats=11, inner=5)
     bw = 2 * n * 4 / sec / 1e9
     RESULTS.copy_bandwidth[str(device)] = bw
-    record(device=str(device), case="copy 256 MiB", method="wp.copy", gb_per_s=bw, note="device-to-device, read + write")
-
+    record(
+        device=str(device), case="copy 256 MiB", method="wp.copy", gb_per_s=bw, note="device-to-device, read + write"
+    )
 
 
 def torch_or_none():
@@ -280,7 +311,10 @@ def run_blender(script: str, *args: str, timeout: float = 900):
         os.unlink(f.name)
     lines = [line for line in r.stdout.splitlines() if line.startswith("{")]
     if r.returncode or not lines:
-        return None, f"Blender peer unavailable ({python}: {(r.stderr.strip().splitlines() or ['no output'])[-1][:120]})"
+        return (
+            None,
+            f"Blender peer unavailable ({python}: {(r.stderr.strip().splitlines() or ['no output'])[-1][:120]})",
+        )
     return json.loads(lines[-1]), None
 
 
@@ -299,7 +333,9 @@ def character_weights(c):
     if c.name not in _CHARACTER_WEIGHTS:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            _CHARACTER_WEIGHTS[c.name] = ws.harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest")
+            _CHARACTER_WEIGHTS[c.name] = ws.harmonic_weights(
+                c.mesh, c.handles, skeleton=c.skeleton, unhandled="nearest"
+            )
     return _CHARACTER_WEIGHTS[c.name]
 
 
@@ -312,5 +348,3 @@ def _cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or "cpu"
-
-

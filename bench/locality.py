@@ -117,21 +117,35 @@ def scatter_call(method, k, device, L, n, arrays, pose, slots, out):
         packed = wp.empty((L, 3 * pose.num_bones), dtype=wp.vec4, device=device)
 
         def call():
-            wp.launch(kp.pack_lbs_rows, (L, pose.num_bones), [pose.matrices, pose.translations], [packed], device=device)
+            wp.launch(
+                kp.pack_lbs_rows, (L, pose.num_bones), [pose.matrices, pose.translations], [packed], device=device
+            )
             T = PACKED_FRAMES_PER_THREAD
-            dev.launch(skin_lbs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, packed, slots, T], [out], device=device)
+            dev.launch(
+                skin_lbs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, packed, slots, T], [out], device=device
+            )
     elif method == "dqs":
 
         def call():
             T = PACKED_FRAMES_PER_THREAD
-            dev.launch(skin_dqs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, pose.dual_real, pose.dual_dual, slots, T],
-                       [out], device=device)
+            dev.launch(
+                skin_dqs_packed4_to,
+                -(-L // T) * n,
+                [rest_s, ids_s, w_s, pose.dual_real, pose.dual_dual, slots, T],
+                [out],
+                device=device,
+            )
     else:
 
         def call():
             T = FRAMES_PER_THREAD
-            dev.launch(skin_lbs_tiled_to, -(-L // T) * n, [rest_s, ids_s, w_s, pose.matrices, pose.translations, slots, T],
-                       [out], device=device)
+            dev.launch(
+                skin_lbs_tiled_to,
+                -(-L // T) * n,
+                [rest_s, ids_s, w_s, pose.matrices, pose.translations, slots, T],
+                [out],
+                device=device,
+            )
 
     return call
 
@@ -150,50 +164,91 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
     nbytes = peers.lbs_bytes(n, k, L, K, False)
     case = f"{name} ({n} vertices x {k} influences)"
     orders = {window: bone_order(ids, w, window) for window in WINDOWS}
-    sorted_skinners = {window: ws.Skinner(ws.Mesh(V[o], no_faces), None, influences=(ids[o], w[o], K), device=device)
-                       for window, o in orders.items()}
+    sorted_skinners = {
+        window: ws.Skinner(ws.Mesh(V[o], no_faces), None, influences=(ids[o], w[o], K), device=device)
+        for window, o in orders.items()
+    }
 
     def record(method, label, seconds, base, note=""):
         gb = nbytes / seconds / 1e9
-        harness.record(device=device, case=case, vertices=n, bones=K, frames=L, method=f"{method}, {label}",
-                       ms_per_frame=1e3 * seconds / L, mvert_per_s=n * L / seconds / 1e6, gb_per_s=gb,
-                       pct_copy=100 * gb / copy if copy else None, ratio=base / seconds, note=note)
+        harness.record(
+            device=device,
+            case=case,
+            vertices=n,
+            bones=K,
+            frames=L,
+            method=f"{method}, {label}",
+            ms_per_frame=1e3 * seconds / L,
+            mvert_per_s=n * L / seconds / 1e6,
+            gb_per_s=gb,
+            pct_copy=100 * gb / copy if copy else None,
+            ratio=base / seconds,
+            note=note,
+        )
 
     if k == 4:  # the two kernels alone, on the same packed rows: what the sort itself buys
         rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
         wp.launch(kp.pack_lbs_rows, (L, K), [pose.matrices, pose.translations], [rows], device=device)
         T = PACKED_FRAMES_PER_THREAD
         rest, ids_d, w_d = file_order.device_arrays()
-        base = clock(lambda: dev.launch(kp.skin_lbs_packed4, -(-L // T) * n, [rest, ids_d, w_d, rows, T], [out], device=device))
+        base = clock(
+            lambda: dev.launch(kp.skin_lbs_packed4, -(-L // T) * n, [rest, ids_d, w_d, rows, T], [out], device=device)
+        )
         reference = out.numpy().copy()
         record("lbs", "kernel alone: skin_lbs_packed4, file order", base, base)
         s_rest, s_ids, s_w = sorted_skinners[32].device_arrays()
         s_slots = wp.array(orders[32].astype(np.int32), dtype=wp.int32, device=device)
-        seconds = clock(lambda: dev.launch(skin_lbs_packed4_to, -(-L // T) * n, [s_rest, s_ids, s_w, rows, s_slots, T], [out],
-                                           device=device))
-        record("lbs", "kernel alone: sorted by bone within windows of 32 vertices, written through", seconds, base,
-               f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}")
+        seconds = clock(
+            lambda: dev.launch(
+                skin_lbs_packed4_to, -(-L // T) * n, [s_rest, s_ids, s_w, rows, s_slots, T], [out], device=device
+            )
+        )
+        record(
+            "lbs",
+            "kernel alone: sorted by bone within windows of 32 vertices, written through",
+            seconds,
+            base,
+            f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}",
+        )
         seconds = clock(lambda: file_order.lbs_device(pose, out))
-        record("lbs", "Skinner.lbs_device (packs the rows, then the file-order kernel)", seconds, base,
-               f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}")
+        record(
+            "lbs",
+            "Skinner.lbs_device (packs the rows, then the file-order kernel)",
+            seconds,
+            base,
+            f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}",
+        )
     for method in ("lbs", "dqs") if k == 4 else ("lbs",):
+
         def plain(skinner, method=method):
-            return (lambda: skinner.lbs_device(pose, out)) if method == "lbs" else (lambda: skinner.dqs_device(pose, out))
+            return (
+                (lambda: skinner.lbs_device(pose, out)) if method == "lbs" else (lambda: skinner.dqs_device(pose, out))
+            )
 
         base = clock(plain(file_order))
         reference = out.numpy().copy()
         record(method, "file order", base, base)
         seconds = clock(plain(sorted_skinners[None]))
         in_sorted_order = reference.reshape(L, n, 3)[:, orders[None]].reshape(-1, 3)
-        record(method, "sorted by bone, results in sorted order", seconds, base,
-               f"max difference from file order's {np.abs(out.numpy() - in_sorted_order).max():.2g}")
+        record(
+            method,
+            "sorted by bone, results in sorted order",
+            seconds,
+            base,
+            f"max difference from file order's {np.abs(out.numpy() - in_sorted_order).max():.2g}",
+        )
         for window in WINDOWS:
             slots = wp.array(orders[window].astype(np.int32), dtype=wp.int32, device=device)
             call = scatter_call(method, k, device, L, n, sorted_skinners[window].device_arrays(), pose, slots, out)
             seconds = clock(call)
             where = "sorted by bone" if window is None else f"sorted by bone within windows of {window} vertices"
-            record(method, f"{where}, written through the permutation", seconds, base,
-                   f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}")
+            record(
+                method,
+                f"{where}, written through the permutation",
+                seconds,
+                base,
+                f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}",
+            )
 
 
 def main():

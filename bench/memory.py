@@ -3,6 +3,7 @@ against its inputs and outputs, each case in a child process of its own.
 
     python bench/memory.py [--vertices 4000000] [--bones 50] [--out NAME]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,15 +43,24 @@ def main():
     args.out = args.out or harness.default_out("memory")
     print(harness.TABLE_HEADER)
     for case, label in (("prune", "prune_influences(W, 4)"), ("skinner", "Skinner(mesh, W)")):
-        r = subprocess.run([sys.executable, "-c", CASE, str(args.vertices), str(args.bones), case], capture_output=True, text=True)
+        r = subprocess.run(
+            [sys.executable, "-c", CASE, str(args.vertices), str(args.bones), case], capture_output=True, text=True
+        )
         if r.returncode:
             print(r.stderr[-1500:], file=sys.stderr)
             continue
         res = json.loads(r.stdout.strip().splitlines()[-1])
         io = res["inputs"] + res["outputs"]
-        harness.record(device="cpu", case=f"dense weights {args.vertices} x {args.bones}", method=label, vertices=args.vertices, bones=args.bones,
-                       ratio=res["peak"] / io, note=f"ratio = process peak {res['peak'] / 1e9:.2f} GB / inputs + outputs {io / 1e9:.2f} GB "
-                       f"(target <= 1.3); {res['before'] / 1e9:.2f} GB before the call")
+        harness.record(
+            device="cpu",
+            case=f"dense weights {args.vertices} x {args.bones}",
+            method=label,
+            vertices=args.vertices,
+            bones=args.bones,
+            ratio=res["peak"] / io,
+            note=f"ratio = process peak {res['peak'] / 1e9:.2f} GB / inputs + outputs {io / 1e9:.2f} GB "
+            f"(target <= 1.3); {res['before'] / 1e9:.2f} GB before the call",
+        )
     harness.write(args, ["cpu"])
 
 

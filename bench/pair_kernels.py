@@ -10,6 +10,7 @@ Not dispatched: they measured slower than packed4 on the GPU (bench/store_probe.
 their higher register count holding fewer warps per SM. They live here, with the
 probes that measure them, not in the package.
 """
+
 import warp as wp
 
 from warpskin.kernels.indexing import frame_tile
@@ -29,25 +30,37 @@ def pair_lbs_row(rows: wp.array2d(dtype=wp.vec4), frame: int, bone_a: int, bone_
 
 
 @wp.func
-def blend_pair_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, ba: wp.vec4i, wa: wp.vec4, bb: wp.vec4i, wb: wp.vec4):
+def blend_pair_row(
+    rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, ba: wp.vec4i, wa: wp.vec4, bb: wp.vec4i, wb: wp.vec4
+):
     """blend_row for two vertices (ids ba, bb; weights wa, wb), each shared bone loaded once."""
     a0, b0 = pair_lbs_row(rows, frame, ba[0], bb[0], r)
     a1, b1 = pair_lbs_row(rows, frame, ba[1], bb[1], r)
     a2, b2 = pair_lbs_row(rows, frame, ba[2], bb[2], r)
     a3, b3 = pair_lbs_row(rows, frame, ba[3], bb[3], r)
-    return (wa[0] * a0 + wa[1] * a1 + wa[2] * a2 + wa[3] * a3,
-            wb[0] * b0 + wb[1] * b1 + wb[2] * b2 + wb[3] * b3)
+    return (wa[0] * a0 + wa[1] * a1 + wa[2] * a2 + wa[3] * a3, wb[0] * b0 + wb[1] * b1 + wb[2] * b2 + wb[3] * b3)
 
 
 @wp.func
-def lbs_pair(rows: wp.array2d(dtype=wp.vec4), frame: int, ba: wp.vec4i, wa: wp.vec4, va: wp.vec3, bb: wp.vec4i, wb: wp.vec4, vb: wp.vec3):
+def lbs_pair(
+    rows: wp.array2d(dtype=wp.vec4),
+    frame: int,
+    ba: wp.vec4i,
+    wa: wp.vec4,
+    va: wp.vec3,
+    bb: wp.vec4i,
+    wb: wp.vec4,
+    vb: wp.vec3,
+):
     """lbs_point of two rest points va, vb in one frame: 12 to 24 row loads for both."""
     pa = wp.vec4(va[0], va[1], va[2], 1.0)
     pb = wp.vec4(vb[0], vb[1], vb[2], 1.0)
     a0, b0 = blend_pair_row(rows, frame, 0, ba, wa, bb, wb)
     a1, b1 = blend_pair_row(rows, frame, 1, ba, wa, bb, wb)
     a2, b2 = blend_pair_row(rows, frame, 2, ba, wa, bb, wb)
-    return wp.vec3(wp.dot(a0, pa), wp.dot(a1, pa), wp.dot(a2, pa)), wp.vec3(wp.dot(b0, pb), wp.dot(b1, pb), wp.dot(b2, pb))
+    return wp.vec3(wp.dot(a0, pa), wp.dot(a1, pa), wp.dot(a2, pa)), wp.vec3(
+        wp.dot(b0, pb), wp.dot(b1, pb), wp.dot(b2, pb)
+    )
 
 
 @wp.func
@@ -99,7 +112,9 @@ def pair_quat(quats: wp.array2d(dtype=wp.quat), frame: int, bone_a: int, bone_b:
 
 
 @wp.func
-def blend_pair_quats(quats: wp.array2d(dtype=wp.quat), frame: int, ba: wp.vec4i, sa: wp.vec4, bb: wp.vec4i, sb: wp.vec4):
+def blend_pair_quats(
+    quats: wp.array2d(dtype=wp.quat), frame: int, ba: wp.vec4i, sa: wp.vec4, bb: wp.vec4i, sb: wp.vec4
+):
     """sum_j s_j quats[frame, b_j] for two vertices (ids ba, bb; signed weights sa, sb)."""
     a0, b0 = pair_quat(quats, frame, ba[0], bb[0])
     a1, b1 = pair_quat(quats, frame, ba[1], bb[1])
@@ -109,25 +124,50 @@ def blend_pair_quats(quats: wp.array2d(dtype=wp.quat), frame: int, ba: wp.vec4i,
 
 
 @wp.func
-def hemisphere_weights(dual_real: wp.array2d(dtype=wp.quat), frame: int, ba: wp.vec4i, wa: wp.vec4, bb: wp.vec4i, wb: wp.vec4,
-                       hemisphere_check: int):
+def hemisphere_weights(
+    dual_real: wp.array2d(dtype=wp.quat),
+    frame: int,
+    ba: wp.vec4i,
+    wa: wp.vec4,
+    bb: wp.vec4i,
+    wb: wp.vec4,
+    hemisphere_check: int,
+):
     """Both vertices' weights, signed as dqs_point signs them, and their blended real parts."""
     ra0, rb0 = pair_quat(dual_real, frame, ba[0], bb[0])
     ra1, rb1 = pair_quat(dual_real, frame, ba[1], bb[1])
     ra2, rb2 = pair_quat(dual_real, frame, ba[2], bb[2])
     ra3, rb3 = pair_quat(dual_real, frame, ba[3], bb[3])
-    sa = wp.vec4(wa[0], signed_weight(wa[1], ra1, ra0, hemisphere_check), signed_weight(wa[2], ra2, ra0, hemisphere_check),
-                 signed_weight(wa[3], ra3, ra0, hemisphere_check))
-    sb = wp.vec4(wb[0], signed_weight(wb[1], rb1, rb0, hemisphere_check), signed_weight(wb[2], rb2, rb0, hemisphere_check),
-                 signed_weight(wb[3], rb3, rb0, hemisphere_check))
+    sa = wp.vec4(
+        wa[0],
+        signed_weight(wa[1], ra1, ra0, hemisphere_check),
+        signed_weight(wa[2], ra2, ra0, hemisphere_check),
+        signed_weight(wa[3], ra3, ra0, hemisphere_check),
+    )
+    sb = wp.vec4(
+        wb[0],
+        signed_weight(wb[1], rb1, rb0, hemisphere_check),
+        signed_weight(wb[2], rb2, rb0, hemisphere_check),
+        signed_weight(wb[3], rb3, rb0, hemisphere_check),
+    )
     real_a = sa[0] * ra0 + sa[1] * ra1 + sa[2] * ra2 + sa[3] * ra3
     real_b = sb[0] * rb0 + sb[1] * rb1 + sb[2] * rb2 + sb[3] * rb3
     return sa, sb, real_a, real_b
 
 
 @wp.func
-def dqs_pair(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, ba: wp.vec4i, wa: wp.vec4,
-             va: wp.vec3, bb: wp.vec4i, wb: wp.vec4, vb: wp.vec3, hemisphere_check: int):
+def dqs_pair(
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frame: int,
+    ba: wp.vec4i,
+    wa: wp.vec4,
+    va: wp.vec3,
+    bb: wp.vec4i,
+    wb: wp.vec4,
+    vb: wp.vec3,
+    hemisphere_check: int,
+):
     """dqs_point of two rest points in one frame: 8 to 16 quaternion loads for both."""
     sa, sb, real_a, real_b = hemisphere_weights(dual_real, frame, ba, wa, bb, wb, hemisphere_check)
     dual_a, dual_b = blend_pair_quats(dual_dual, frame, ba, sa, bb, sb)
@@ -160,6 +200,8 @@ def skin_dqs_pairs4(
             posed[frame * n + j] = pb
     else:
         for frame in range(first, last):
-            pa, pb = dqs_pair(dual_real, dual_dual, frame, ba, wa, rest[frame * n + i], bb, wb, rest[frame * n + j], hemisphere_check)
+            pa, pb = dqs_pair(
+                dual_real, dual_dual, frame, ba, wa, rest[frame * n + i], bb, wb, rest[frame * n + j], hemisphere_check
+            )
             posed[frame * n + i] = pa
             posed[frame * n + j] = pb

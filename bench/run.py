@@ -15,6 +15,7 @@ Writes NAME.md (a table).
 The cases live by concept: skinning.py, faces.py, context.py, weights.py; the timers
 and the table in harness.py.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,10 +33,14 @@ from warpskin import device as dev
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)")
+    parser.add_argument(
+        "--devices", default=None, help="comma-separated Warp devices (default: cpu, and cuda:0 when present)"
+    )
     parser.add_argument("--quick", action="store_true", help="small sizes only (a minute on a laptop)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--out", default=None, help="results path without suffix (default bench/results/run-<device label>)")
+    parser.add_argument(
+        "--out", default=None, help="results path without suffix (default bench/results/run-<device label>)"
+    )
     parser.add_argument("--gpu-sizes", default="1000000,4000000,16000000")
     parser.add_argument("--cpu-sizes", default="1000000")
     parser.add_argument("--bones", default="20,50,100")
@@ -57,13 +62,17 @@ def main():
         skinning.bench_small_batched(device, chars[0])
         sizes = [20000] if args.quick else [int(s) for s in (args.cpu_sizes if is_cpu else args.gpu_sizes).split(",")]
         for n in sizes:
-            for K in (bones if not args.quick else bones[:1]):
+            for K in bones if not args.quick else bones[:1]:
                 for L in (1, 8):
                     if is_cpu and L > 1 and n * L > 8e6:
                         continue
-                    skinning.bench_skinning(device, n, K, L, label="synthetic", peers=(K == 50 or len(bones) == 1 or args.quick) and L == 1)
+                    skinning.bench_skinning(
+                        device, n, K, L, label="synthetic", peers=(K == 50 or len(bones) == 1 or args.quick) and L == 1
+                    )
                 if not is_cpu and n >= 4_000_000:
-                    skinning.bench_skinning(device, n, K, 1, label="synthetic, coherent bones", peers=False, coherent=True)
+                    skinning.bench_skinning(
+                        device, n, K, 1, label="synthetic, coherent bones", peers=False, coherent=True
+                    )
             harness.write(args, devices)
         for c in chars if not args.quick else chars[-1:]:
             sk, pose = skinning.bench_character(device, c)
@@ -90,8 +99,6 @@ def main():
             R, t = ws.forward_kinematics(hand.skeleton, hand.animation.rotations[1:2], device=device)
             faces.bench_faces(device, "hand upsampled", sk, sk.pose(R, t))
     harness.write(args, devices)
-
-
 
 
 if __name__ == "__main__":

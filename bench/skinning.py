@@ -5,6 +5,7 @@ and chunked CPU launches.
 Bytes count inputs read once and outputs written once, float32: LBS/DQS per vertex
 and frame 12 (rest) + 8k (ids, weights) + 12 (out).
 """
+
 from __future__ import annotations
 
 import functools
@@ -98,8 +99,17 @@ def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=
     lbs, dqs, ratio = harness.paired(calls["lbs"], calls["dqs"], device=device, repeats=repeats, inner=inner)
     results = {"lbs": lbs, "dqs": dqs}
     for method, sec in results.items():
-        row = dict(device=str(device), case=label, method=method, vertices=n, bones=K, frames=L, ms_per_frame=1e3 * sec / L,
-                   mvert_per_s=n * L / sec / 1e6, gb_per_s=nbytes / sec / 1e9)
+        row = dict(
+            device=str(device),
+            case=label,
+            method=method,
+            vertices=n,
+            bones=K,
+            frames=L,
+            ms_per_frame=1e3 * sec / L,
+            mvert_per_s=n * L / sec / 1e6,
+            gb_per_s=nbytes / sec / 1e9,
+        )
         row["pct_copy"] = harness.RESULTS.pct_copy(device, row["gb_per_s"])
         notes = []
         if method == "dqs":
@@ -115,8 +125,18 @@ def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=
         W = dense_weights(n, K, influences)
         if str(device) == "cpu" and W is not None:
             sec = harness.host_time(lambda: numpy_dense_lbs(V, W, A), repeats=3)
-            harness.record(device="cpu", case=label, method="numpy-dense-lbs", vertices=n, bones=K, frames=1, ms_per_frame=1e3 * sec,
-                   mvert_per_s=n / sec / 1e6, ratio=sec / results["lbs"], note="ratio = peer / warpskin LBS")
+            harness.record(
+                device="cpu",
+                case=label,
+                method="numpy-dense-lbs",
+                vertices=n,
+                bones=K,
+                frames=1,
+                ms_per_frame=1e3 * sec,
+                mvert_per_s=n / sec / 1e6,
+                ratio=sec / results["lbs"],
+                note="ratio = peer / warpskin LBS",
+            )
         torch = harness.torch_or_none()
         if torch is not None and W is not None:
             tdev = "cpu" if str(device) == "cpu" else "cuda"
@@ -131,8 +151,18 @@ def bench_skinning(device, n, K, L, *, label, peers=True, threads=None, repeats=
                     torch.cuda.synchronize()
 
             sec = harness.host_time(call, repeats=7, warmup=2)
-            harness.record(device=str(device), case=label, method="torch-dense-lbs", vertices=n, bones=K, frames=1, ms_per_frame=1e3 * sec,
-                   mvert_per_s=n / sec / 1e6, ratio=sec / results["lbs"], note="ratio = peer / warpskin LBS")
+            harness.record(
+                device=str(device),
+                case=label,
+                method="torch-dense-lbs",
+                vertices=n,
+                bones=K,
+                frames=1,
+                ms_per_frame=1e3 * sec,
+                mvert_per_s=n / sec / 1e6,
+                ratio=sec / results["lbs"],
+                note="ratio = peer / warpskin LBS",
+            )
     return results
 
 
@@ -145,11 +175,20 @@ def bench_threads(device_cpu, n, K):
     for threads in (1, None):
         sk = ws.Skinner(mesh, None, influences=influences, device="cpu", threads=threads)
         pose = sk.pose(q, t)
-        runs[threads] = (lambda sk=sk, pose=pose: sk.lbs_device(pose, out))
+        runs[threads] = lambda sk=sk, pose=pose: sk.lbs_device(pose, out)
     chunked, single, speedup = harness.paired(runs[None], runs[1], device="cpu", repeats=15)  # ratio = single / chunked
     res = {1: single, None: chunked}
-    harness.record(device="cpu", case=f"threads ({dev.cpu_threads()} cores)", method="lbs chunked vs single launch", vertices=n, bones=K, frames=1,
-           ms_per_frame=1e3 * res[None], ratio=speedup, note=f"ratio = single-launch / chunked time, median of paired runs ({1e3 * res[1]:.3g} ms single)")
+    harness.record(
+        device="cpu",
+        case=f"threads ({dev.cpu_threads()} cores)",
+        method="lbs chunked vs single launch",
+        vertices=n,
+        bones=K,
+        frames=1,
+        ms_per_frame=1e3 * res[None],
+        ratio=speedup,
+        note=f"ratio = single-launch / chunked time, median of paired runs ({1e3 * res[1]:.3g} ms single)",
+    )
 
 
 def bench_small_batched(device, character):
@@ -172,8 +211,17 @@ def bench_small_batched(device, character):
             graph = capture.graph
             g = harness.timeit(lambda: wp.capture_launch(graph), device=device, repeats=21) / 10
             note += f"; CUDA graph replay {1e3 * g:.3g} ms"
-        harness.record(device=str(device), case=f"{c.name} x {L} frames", method=method, vertices=c.mesh.num_vertices, bones=c.skeleton.num_bones, frames=L,
-               ms_per_frame=1e3 * sec / L, mvert_per_s=c.mesh.num_vertices * L / sec / 1e6, note=note + f"; {1e3 * sec:.3g} ms total")
+        harness.record(
+            device=str(device),
+            case=f"{c.name} x {L} frames",
+            method=method,
+            vertices=c.mesh.num_vertices,
+            bones=c.skeleton.num_bones,
+            frames=L,
+            ms_per_frame=1e3 * sec / L,
+            mvert_per_s=c.mesh.num_vertices * L / sec / 1e6,
+            note=note + f"; {1e3 * sec:.3g} ms total",
+        )
 
 
 def bench_character(device, c):
@@ -184,10 +232,29 @@ def bench_character(device, c):
     sk = ws.Skinner(c.mesh, W, skeleton=c.skeleton, device=device)
     pose1 = sk.pose(R[:1], t[:1])
     out = wp.empty(n, dtype=wp.vec3, device=device)
-    lbs, dqs, ratio = harness.paired(lambda: sk.lbs_device(pose1, out), lambda: sk.dqs_device(pose1, out), device=device)
-    harness.record(device=str(device), case=c.name, method="lbs", vertices=n, bones=c.skeleton.num_bones, frames=1, ms_per_frame=1e3 * lbs, mvert_per_s=n / lbs / 1e6)
-    harness.record(device=str(device), case=c.name, method="dqs", vertices=n, bones=c.skeleton.num_bones, frames=1, ms_per_frame=1e3 * dqs, mvert_per_s=n / dqs / 1e6,
-           ratio=ratio, note="ratio = DQS / LBS time (median of paired runs)")
+    lbs, dqs, ratio = harness.paired(
+        lambda: sk.lbs_device(pose1, out), lambda: sk.dqs_device(pose1, out), device=device
+    )
+    harness.record(
+        device=str(device),
+        case=c.name,
+        method="lbs",
+        vertices=n,
+        bones=c.skeleton.num_bones,
+        frames=1,
+        ms_per_frame=1e3 * lbs,
+        mvert_per_s=n / lbs / 1e6,
+    )
+    harness.record(
+        device=str(device),
+        case=c.name,
+        method="dqs",
+        vertices=n,
+        bones=c.skeleton.num_bones,
+        frames=1,
+        ms_per_frame=1e3 * dqs,
+        mvert_per_s=n / dqs / 1e6,
+        ratio=ratio,
+        note="ratio = DQS / LBS time (median of paired runs)",
+    )
     return sk, pose1
-
-

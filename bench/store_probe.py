@@ -59,6 +59,7 @@ and stays here, for the traffic rows.
 
     python bench/store_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -124,8 +125,16 @@ def store_vec3_coalesced(out: wp.array(dtype=wp.vec3), index: int, value: wp.vec
 
 
 @wp.kernel(enable_backward=False)
-def traffic_only(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                 frames_per_thread: int, num_frames: int, coalesced: int, start: int, posed: wp.array(dtype=wp.vec3)):
+def traffic_only(
+    rest: wp.array(dtype=wp.vec3),
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    frames_per_thread: int,
+    num_frames: int,
+    coalesced: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),
+):
     """The loads and stores of a frame tile: inputs once, a point per frame."""
     n = bone_ids.shape[0]
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, num_frames)
@@ -144,8 +153,12 @@ def summed_rows(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i):
     """skin_lbs_packed4's 12 row loads of one frame (bones b), added up without weights."""
     total = wp.vec4(0.0)
     for r in range(3):
-        total += (kp.load_lbs_row(rows, frame, b[0], r) + kp.load_lbs_row(rows, frame, b[1], r)
-                  + kp.load_lbs_row(rows, frame, b[2], r) + kp.load_lbs_row(rows, frame, b[3], r))
+        total += (
+            kp.load_lbs_row(rows, frame, b[0], r)
+            + kp.load_lbs_row(rows, frame, b[1], r)
+            + kp.load_lbs_row(rows, frame, b[2], r)
+            + kp.load_lbs_row(rows, frame, b[3], r)
+        )
     return total
 
 
@@ -159,8 +172,15 @@ def summed_quats(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dty
 
 
 @wp.kernel(enable_backward=False)
-def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                          rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+def traffic_and_row_loads(
+    rest: wp.array(dtype=wp.vec3),
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    rows: wp.array2d(dtype=wp.vec4),
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),
+):
     """traffic_only's loads and stores plus skin_lbs_packed4's 12 row loads per frame, added up."""
     n = bone_ids.shape[0]
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, rows.shape[0])
@@ -172,9 +192,16 @@ def traffic_and_row_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dt
 
 
 @wp.kernel(enable_backward=False)
-def traffic_and_quat_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                           dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frames_per_thread: int, start: int,
-                           posed: wp.array(dtype=wp.vec3)):
+def traffic_and_quat_loads(
+    rest: wp.array(dtype=wp.vec3),
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),
+):
     """traffic_only's loads and stores plus skin_dqs_packed4's 8 quaternion loads per frame, added up."""
     n = bone_ids.shape[0]
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
@@ -210,17 +237,33 @@ def traffic_and_quat_loads(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
         posed.data[frame * n + vertex] = wp::vec3(point.c[0] + sum[0] + sum[3], point.c[1] + sum[1], point.c[2] + sum[2]);
     }
 """)
-def store_summed_quat_frames(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), bones: wp.vec4i, point: wp.vec3,
-                             vertex: int, n: int, first: int, last: int, posed: wp.array(dtype=wp.vec3)):
+def store_summed_quat_frames(
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    bones: wp.vec4i,
+    point: wp.vec3,
+    vertex: int,
+    n: int,
+    first: int,
+    last: int,
+    posed: wp.array(dtype=wp.vec3),
+):
     """For frame in first..last-1: posed[frame n + vertex] = point + summed_quats(frame) (its
     x + w, y, z), one frame a step (the loop not unrolled on CUDA)."""
     ...
 
 
 @wp.kernel(enable_backward=False)
-def traffic_and_quat_loads_one_frame(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                                     dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frames_per_thread: int,
-                                     start: int, posed: wp.array(dtype=wp.vec3)):
+def traffic_and_quat_loads_one_frame(
+    rest: wp.array(dtype=wp.vec3),
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),
+):
     """traffic_and_quat_loads with its frame loop kept to one frame a step, as skin_dqs_packed4's is."""
     n = bone_ids.shape[0]
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
@@ -229,8 +272,13 @@ def traffic_and_quat_loads_one_frame(rest: wp.array(dtype=wp.vec3), bone_ids: wp
 
 
 @wp.kernel(enable_backward=False)
-def row_loads_only(bone_ids: wp.array2d(dtype=wp.int32), rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int,
-                   sums: wp.array(dtype=wp.vec4)):
+def row_loads_only(
+    bone_ids: wp.array2d(dtype=wp.int32),
+    rows: wp.array2d(dtype=wp.vec4),
+    frames_per_thread: int,
+    start: int,
+    sums: wp.array(dtype=wp.vec4),
+):
     """skin_lbs_packed4's 12 row loads per vertex and frame, added up, and nothing else per
     frame. The sum is stored only if it equals -1e30, which these rows never give; the
     comparison keeps the loads from being compiled away. DRAM traffic is the ids once
@@ -248,8 +296,14 @@ def row_loads_only(bone_ids: wp.array2d(dtype=wp.int32), rows: wp.array2d(dtype=
 
 
 @wp.kernel(enable_backward=False)
-def quat_loads_only(bone_ids: wp.array2d(dtype=wp.int32), dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat),
-                    frames_per_thread: int, start: int, sums: wp.array(dtype=wp.vec4)):
+def quat_loads_only(
+    bone_ids: wp.array2d(dtype=wp.int32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frames_per_thread: int,
+    start: int,
+    sums: wp.array(dtype=wp.vec4),
+):
     """row_loads_only for skin_dqs_packed4's 8 quaternion loads per vertex and frame."""
     n = bone_ids.shape[0]
     index = wp.tid() + start
@@ -283,8 +337,12 @@ def lbs_point_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i,
     p = wp.vec4(v[0], v[1], v[2], 1.0)
     out = wp.vec3()
     for r in range(3):
-        row = (w[0] * load_lbs_row_coherent(rows, frame, b[0], r) + w[1] * load_lbs_row_coherent(rows, frame, b[1], r)
-               + w[2] * load_lbs_row_coherent(rows, frame, b[2], r) + w[3] * load_lbs_row_coherent(rows, frame, b[3], r))
+        row = (
+            w[0] * load_lbs_row_coherent(rows, frame, b[0], r)
+            + w[1] * load_lbs_row_coherent(rows, frame, b[1], r)
+            + w[2] * load_lbs_row_coherent(rows, frame, b[2], r)
+            + w[3] * load_lbs_row_coherent(rows, frame, b[3], r)
+        )
         out[r] = wp.dot(row, p)
     return out
 
@@ -293,15 +351,24 @@ def lbs_one_frame_kernel(lbs_point):
     """kernels/packed.skin_lbs_packed4 for a shared rest shape, one frame a step, each point
     from lbs_point (lbs_point_coherent: the kernel before 2026-12-17; lbs_point_all_slots:
     before 2026-12-20)."""
+
     @wp.kernel(enable_backward=False)
-    def lbs_packed4_one_frame(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                              rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    def lbs_packed4_one_frame(
+        rest: wp.array(dtype=wp.vec3),
+        bone_ids: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        rows: wp.array2d(dtype=wp.vec4),
+        frames_per_thread: int,
+        start: int,
+        posed: wp.array(dtype=wp.vec3),
+    ):
         i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
         n = bone_ids.shape[0]
         b, w = four_influences(bone_ids, weights, i)
         v = rest[i]
         for frame in range(first, last):
             posed[frame * n + i] = lbs_point(rows, frame, b, w, v)
+
     return lbs_packed4_one_frame
 
 
@@ -309,9 +376,17 @@ def lbs_two_frames_kernel(lbs_point):
     """kernels/packed.skin_lbs_packed4 (shared rest points) two frames a step, each point
     from lbs_point (lbs_point_all_slots or lbs_point_coherent): both frames' 24 row loads come
     before the two stores in program order, so no load need pass a store."""
+
     @wp.kernel(enable_backward=False)
-    def lbs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                               rows: wp.array2d(dtype=wp.vec4), frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+    def lbs_packed4_two_frames(
+        rest: wp.array(dtype=wp.vec3),
+        bone_ids: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        rows: wp.array2d(dtype=wp.vec4),
+        frames_per_thread: int,
+        start: int,
+        posed: wp.array(dtype=wp.vec3),
+    ):
         i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
         n = bone_ids.shape[0]
         b, w = four_influences(bone_ids, weights, i)
@@ -325,6 +400,7 @@ def lbs_two_frames_kernel(lbs_point):
             frame += 2
         if frame < last:
             posed[frame * n + i] = lbs_point(rows, frame, b, w, v)
+
     return lbs_packed4_two_frames
 
 
@@ -335,15 +411,25 @@ def lbs_point_all_slots(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i
 
 
 lbs_packed4_coherent_loads = lbs_one_frame_kernel(lbs_point_coherent)
-lbs_packed4_all_slots = lbs_one_frame_kernel(lbs_point_all_slots)  # 12 row loads per vertex and frame whatever its weights
+lbs_packed4_all_slots = lbs_one_frame_kernel(
+    lbs_point_all_slots
+)  # 12 row loads per vertex and frame whatever its weights
 lbs_packed4_two_frames = lbs_two_frames_kernel(lbs_point_all_slots)
 lbs_packed4_coherent_two_frames = lbs_two_frames_kernel(lbs_point_coherent)
 
 
 @wp.kernel(enable_backward=False)
-def dqs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                           dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int,
-                           frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+def dqs_packed4_two_frames(
+    rest: wp.array(dtype=wp.vec3),
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    hemisphere_check: int,
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),
+):
     """kernels/packed.skin_dqs_packed4 (shared rest points) two frames a step."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
@@ -361,8 +447,17 @@ def dqs_packed4_two_frames(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(d
 
 
 @wp.func
-def add_used_slot(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, bone: int, weight: float,
-                  pivot: wp.quat, hemisphere_check: int, real: wp.quat, dual: wp.quat):
+def add_used_slot(
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frame: int,
+    bone: int,
+    weight: float,
+    pivot: wp.quat,
+    hemisphere_check: int,
+    real: wp.quat,
+    dual: wp.quat,
+):
     """(real, dual) plus one slot's dual quaternion, signed against the pivot as kp.dqs_point signs it."""
     r = kp.load_quat(dual_real, frame, bone)
     s = kp.signed_weight(weight, r, pivot, hemisphere_check)
@@ -370,9 +465,17 @@ def add_used_slot(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dt
 
 
 @wp.kernel(enable_backward=False)
-def dqs_packed4_used_slots(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                           dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int,
-                           frames_per_thread: int, start: int, posed: wp.array(dtype=wp.vec3)):
+def dqs_packed4_used_slots(
+    rest: wp.array(dtype=wp.vec3),
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    hemisphere_check: int,
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),
+):
     """kernels/packed.skin_dqs_packed4 (shared rest points) loading only the bones of a
     vertex's nonzero weights: 2 quaternion loads per used slot and frame instead of 8."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
@@ -428,10 +531,18 @@ def dqs_interleaved_kernel(weight_sign):
     """kernels/packed.skin_dqs_packed4 (shared rest points) reading (L, 2K) interleaved dual
     quaternions (load_dual_part), the hemisphere signs from weight_sign (kp.signed_weight or
     flipped_weight)."""
+
     @wp.kernel(enable_backward=False)
-    def dqs_packed4_interleaved(rest: wp.array(dtype=wp.vec3), bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                                duals: wp.array2d(dtype=wp.quat), hemisphere_check: int, frames_per_thread: int, start: int,
-                                posed: wp.array(dtype=wp.vec3)):
+    def dqs_packed4_interleaved(
+        rest: wp.array(dtype=wp.vec3),
+        bone_ids: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        duals: wp.array2d(dtype=wp.quat),
+        hemisphere_check: int,
+        frames_per_thread: int,
+        start: int,
+        posed: wp.array(dtype=wp.vec3),
+    ):
         i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, duals.shape[0])
         n = bone_ids.shape[0]
         b, w = four_influences(bone_ids, weights, i)
@@ -445,9 +556,14 @@ def dqs_interleaved_kernel(weight_sign):
             s2 = weight_sign(w[2], r2, r0, hemisphere_check)
             s3 = weight_sign(w[3], r3, r0, hemisphere_check)
             real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-            dual = (w[0] * load_dual_part(duals, frame, b[0], 1) + s1 * load_dual_part(duals, frame, b[1], 1)
-                    + s2 * load_dual_part(duals, frame, b[2], 1) + s3 * load_dual_part(duals, frame, b[3], 1))
+            dual = (
+                w[0] * load_dual_part(duals, frame, b[0], 1)
+                + s1 * load_dual_part(duals, frame, b[1], 1)
+                + s2 * load_dual_part(duals, frame, b[2], 1)
+                + s3 * load_dual_part(duals, frame, b[3], 1)
+            )
             posed[frame * n + i] = kp.blended_dual_quat_transform_point(real, dual, v)
+
     return dqs_packed4_interleaved
 
 
@@ -478,7 +594,10 @@ def record_registers(device, kernels):
     for module_name in sorted({kernel.module.name for kernel in kernels.values()}):
         for path in sorted(Path(wp.config.kernel_cache_dir).glob(f"wp_{module_name}_*/*")):
             module = ctypes.c_void_p()
-            if path.suffix not in (".ptx", ".cubin") or cuda.cuModuleLoad(ctypes.byref(module), str(path).encode()) != 0:
+            if (
+                path.suffix not in (".ptx", ".cubin")
+                or cuda.cuModuleLoad(ctypes.byref(module), str(path).encode()) != 0
+            ):
                 continue
             count = ctypes.c_uint()
             cuda.cuModuleGetFunctionCount(ctypes.byref(count), module)
@@ -491,12 +610,18 @@ def record_registers(device, kernels):
                     continue
                 registers, local_bytes = ctypes.c_int(), ctypes.c_int()
                 cuda.cuFuncGetAttribute(ctypes.byref(registers), CU_FUNC_ATTRIBUTE_NUM_REGS, ctypes.c_void_p(function))
-                cuda.cuFuncGetAttribute(ctypes.byref(local_bytes), CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, ctypes.c_void_p(function))
+                cuda.cuFuncGetAttribute(
+                    ctypes.byref(local_bytes), CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES, ctypes.c_void_p(function)
+                )
                 # registers are allotted 8 per thread at a time; an SM has 65,536 and holds 64 warps at most
                 blocks = min(65536 // (-(-registers.value // 8) * 8 * threads_per_block), 2048 // threads_per_block)
-                harness.record(device=str(device), case="registers", method=labels[name.value],
-                               note=f"{registers.value} registers per thread, {local_bytes.value} local bytes, "
-                                    f"{blocks * threads_per_block // 32} warps per SM at {threads_per_block}-thread blocks ({path.parent.name}/{path.name})")
+                harness.record(
+                    device=str(device),
+                    case="registers",
+                    method=labels[name.value],
+                    note=f"{registers.value} registers per thread, {local_bytes.value} local bytes, "
+                    f"{blocks * threads_per_block // 32} warps per SM at {threads_per_block}-thread blocks ({path.parent.name}/{path.name})",
+                )
             cuda.cuModuleUnload(module)
 
 
@@ -510,7 +635,15 @@ def time_rows(device, case, rows, out, n, K, L, T):
         try:
             sec = harness.timeit(fn, device=device, inner=harness.STREAMED_LAUNCHES)
         except Exception as error:  # a kernel that does not build on this warp-lang: say so, time the others
-            harness.record(device=str(device), case=case, method=label, vertices=n, bones=K, frames=L, note=harness.failure_note(error))
+            harness.record(
+                device=str(device),
+                case=case,
+                method=label,
+                vertices=n,
+                bones=K,
+                frames=L,
+                note=harness.failure_note(error),
+            )
             continue
         result = out.numpy()
         tiling = "" if method == "memset" else f", {T} frames per thread"  # the memset row has no threads of its own
@@ -521,8 +654,18 @@ def time_rows(device, case, rows, out, n, K, L, T):
         else:
             reference[key] = result
         gbs = nbytes / sec / 1e9
-        harness.record(device=str(device), case=case, method=label, vertices=n, bones=K, frames=L,
-                       ms_per_frame=1e3 * sec / L, gb_per_s=gbs, pct_copy=harness.RESULTS.pct_copy(device, gbs), note=note)
+        harness.record(
+            device=str(device),
+            case=case,
+            method=label,
+            vertices=n,
+            bones=K,
+            frames=L,
+            ms_per_frame=1e3 * sec / L,
+            gb_per_s=gbs,
+            pct_copy=harness.RESULTS.pct_copy(device, gbs),
+            note=note,
+        )
 
 
 def distinct_per_warp(values: np.ndarray) -> np.ndarray:
@@ -560,7 +703,9 @@ def case_name(description: str, ids: np.ndarray) -> str:
     key = (description, ids.shape[0])
     if key not in CASE_NAMES:
         lbs, dqs = lines_per_warp_frame(ids)
-        CASE_NAMES[key] = f"{description} ({rows_per_warp_load(ids):.2f} rows a warp load; L1 lines a warp and frame: LBS {lbs:.1f}, DQS {dqs:.1f})"
+        CASE_NAMES[key] = (
+            f"{description} ({rows_per_warp_load(ids):.2f} rows a warp load; L1 lines a warp and frame: LBS {lbs:.1f}, DQS {dqs:.1f})"
+        )
     return CASE_NAMES[key]
 
 
@@ -600,7 +745,9 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
     packed = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
     wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device)
     tiles = -(-L // T) * n
-    sums = wp.empty(tiles, dtype=wp.vec4, device=device)  # row_loads_only and quat_loads_only write it only on a sum of -1e30: never
+    sums = wp.empty(
+        tiles, dtype=wp.vec4, device=device
+    )  # row_loads_only and quat_loads_only write it only on a sum of -1e30: never
     pair_tiles = -(-L // T) * ((n + 1) // 2)
     duals = interleaved_duals(pose, device)
 
@@ -608,51 +755,152 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         """packed4 LBS and DQS as dispatched (each method's reference row), their pairs4 forms, and their bone loads
         alone, on influences ids, w."""
         return [
-            ("LBS row loads alone (12 a frame)", lambda: dev.launch(row_loads_only, tiles, [ids, packed, T], [sums], device=device), None),
-            ("DQS quaternion loads alone (8 a frame)", lambda: dev.launch(quat_loads_only, tiles, [ids, pose.dual_real, pose.dual_dual, T], [sums],
-                                                                    device=device), None),
-            ("lbs packed4, as dispatched", lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-            ("lbs pairs4, two vertices a thread", lambda: dev.launch(pk.skin_lbs_pairs4, pair_tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-            ("dqs packed4, as dispatched", lambda: dev.launch(kp.skin_dqs_packed4, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out],
-                                                              device=device), "dqs"),
-            ("dqs pairs4, two vertices a thread", lambda: dev.launch(pk.skin_dqs_pairs4, pair_tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
-                                                                     [out], device=device), "dqs"),
-            ("lbs packed4, all four slots loaded (before 2026-12-20)", lambda: dev.launch(lbs_packed4_all_slots, tiles, [rest, ids, w, packed, T],
-                                                                                          [out], device=device), "lbs"),
-            ("dqs packed4, real and dual parts interleaved", lambda: dev.launch(dqs_packed4_interleaved, tiles, [rest, ids, w, duals, 1, T], [out],
-                                                                                device=device), "dqs"),
-            ("dqs packed4, interleaved, signs by select", lambda: dev.launch(dqs_packed4_interleaved_select, tiles, [rest, ids, w, duals, 1, T], [out],
-                                                                             device=device), "dqs"),
-            ("dqs packed4, zero-weight slots not loaded", lambda: dev.launch(dqs_packed4_used_slots, tiles, [rest, ids, w, pose.dual_real,
-                                                                             pose.dual_dual, 1, T], [out], device=device), "dqs"),
+            (
+                "LBS row loads alone (12 a frame)",
+                lambda: dev.launch(row_loads_only, tiles, [ids, packed, T], [sums], device=device),
+                None,
+            ),
+            (
+                "DQS quaternion loads alone (8 a frame)",
+                lambda: dev.launch(
+                    quat_loads_only, tiles, [ids, pose.dual_real, pose.dual_dual, T], [sums], device=device
+                ),
+                None,
+            ),
+            (
+                "lbs packed4, as dispatched",
+                lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device),
+                "lbs",
+            ),
+            (
+                "lbs pairs4, two vertices a thread",
+                lambda: dev.launch(pk.skin_lbs_pairs4, pair_tiles, [rest, ids, w, packed, T], [out], device=device),
+                "lbs",
+            ),
+            (
+                "dqs packed4, as dispatched",
+                lambda: dev.launch(
+                    kp.skin_dqs_packed4,
+                    tiles,
+                    [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
+                    [out],
+                    device=device,
+                ),
+                "dqs",
+            ),
+            (
+                "dqs pairs4, two vertices a thread",
+                lambda: dev.launch(
+                    pk.skin_dqs_pairs4,
+                    pair_tiles,
+                    [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
+                    [out],
+                    device=device,
+                ),
+                "dqs",
+            ),
+            (
+                "lbs packed4, all four slots loaded (before 2026-12-20)",
+                lambda: dev.launch(lbs_packed4_all_slots, tiles, [rest, ids, w, packed, T], [out], device=device),
+                "lbs",
+            ),
+            (
+                "dqs packed4, real and dual parts interleaved",
+                lambda: dev.launch(dqs_packed4_interleaved, tiles, [rest, ids, w, duals, 1, T], [out], device=device),
+                "dqs",
+            ),
+            (
+                "dqs packed4, interleaved, signs by select",
+                lambda: dev.launch(
+                    dqs_packed4_interleaved_select, tiles, [rest, ids, w, duals, 1, T], [out], device=device
+                ),
+                "dqs",
+            ),
+            (
+                "dqs packed4, zero-weight slots not loaded",
+                lambda: dev.launch(
+                    dqs_packed4_used_slots,
+                    tiles,
+                    [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
+                    [out],
+                    device=device,
+                ),
+                "dqs",
+            ),
         ]
 
     rows = [
         # the DRAM's write rate: the L frames' outputs alone, written by the driver's memset (no reads)
         ("outputs alone, memset", lambda: out.zero_(), "memset"),
-        ("traffic only, plain vec3 stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device), None),
-        ("traffic only, coalesced stores", lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device), None),
-        ("traffic + row loads, plain vec3 stores", lambda: dev.launch(traffic_and_row_loads, tiles, [rest, ids, w, packed, T], [out], device=device), None),
-        ("traffic + quaternion loads, plain vec3 stores", lambda: dev.launch(traffic_and_quat_loads, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, T],
-                                                                             [out], device=device), None),
-        ("traffic + quaternion loads, one frame a step", lambda: dev.launch(traffic_and_quat_loads_one_frame, tiles,
-                                                                            [rest, ids, w, pose.dual_real, pose.dual_dual, T], [out], device=device), None),
+        (
+            "traffic only, plain vec3 stores",
+            lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 0], [out], device=device),
+            None,
+        ),
+        (
+            "traffic only, coalesced stores",
+            lambda: dev.launch(traffic_only, tiles, [rest, ids, w, T, L, 1], [out], device=device),
+            None,
+        ),
+        (
+            "traffic + row loads, plain vec3 stores",
+            lambda: dev.launch(traffic_and_row_loads, tiles, [rest, ids, w, packed, T], [out], device=device),
+            None,
+        ),
+        (
+            "traffic + quaternion loads, plain vec3 stores",
+            lambda: dev.launch(
+                traffic_and_quat_loads, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, T], [out], device=device
+            ),
+            None,
+        ),
+        (
+            "traffic + quaternion loads, one frame a step",
+            lambda: dev.launch(
+                traffic_and_quat_loads_one_frame,
+                tiles,
+                [rest, ids, w, pose.dual_real, pose.dual_dual, T],
+                [out],
+                device=device,
+            ),
+            None,
+        ),
         *dispatched_and_pairs(ids, w),
-        ("lbs packed4, coherent row loads (before)", lambda: dev.launch(lbs_packed4_coherent_loads, tiles, [rest, ids, w, packed, T], [out],
-                                                                        device=device), "lbs"),
-        ("lbs packed4, two frames a step", lambda: dev.launch(lbs_packed4_two_frames, tiles, [rest, ids, w, packed, T], [out], device=device), "lbs"),
-        ("lbs packed4, coherent row loads, two frames a step", lambda: dev.launch(lbs_packed4_coherent_two_frames, tiles, [rest, ids, w, packed, T], [out],
-                                                                                  device=device), "lbs"),
-        ("dqs packed4, two frames a step", lambda: dev.launch(dqs_packed4_two_frames, tiles, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
-                                                              [out], device=device), "dqs"),
+        (
+            "lbs packed4, coherent row loads (before)",
+            lambda: dev.launch(lbs_packed4_coherent_loads, tiles, [rest, ids, w, packed, T], [out], device=device),
+            "lbs",
+        ),
+        (
+            "lbs packed4, two frames a step",
+            lambda: dev.launch(lbs_packed4_two_frames, tiles, [rest, ids, w, packed, T], [out], device=device),
+            "lbs",
+        ),
+        (
+            "lbs packed4, coherent row loads, two frames a step",
+            lambda: dev.launch(lbs_packed4_coherent_two_frames, tiles, [rest, ids, w, packed, T], [out], device=device),
+            "lbs",
+        ),
+        (
+            "dqs packed4, two frames a step",
+            lambda: dev.launch(
+                dqs_packed4_two_frames,
+                tiles,
+                [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
+                [out],
+                device=device,
+            ),
+            "dqs",
+        ),
     ]
     time_rows(device, case_name("synthetic, coherent bones", ids.numpy()), rows, out, n, K, L, T)
     # the pairs' worst case: the same rig with its vertices' influences shuffled, so that
     # neighbours hold the same bone in a slot 1 time in 50 and a pair loads both vertices' rows
     order = np.random.default_rng(1).permutation(n)
     ids_s, w_s = (dev.to_warp(a.numpy()[order], a.dtype, device=device) for a in (ids, w))
-    time_rows(device, case_name("synthetic, shuffled bones", ids_s.numpy()), dispatched_and_pairs(ids_s, w_s),
-              out, n, K, L, T)
+    time_rows(
+        device, case_name("synthetic, shuffled bones", ids_s.numpy()), dispatched_and_pairs(ids_s, w_s), out, n, K, L, T
+    )
     # a real rig's vertex order, between the two: Soldier's influences (49 of the 50 bones) in its file's order, then
     # the same vertices sorted by bone: what reordering a real rig's vertices by bone would win back
     for arrangement, sort_by_bone in (("in file order", False), ("sorted by bone", True)):
@@ -660,23 +908,46 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
         if soldier is None:
             break
         soldier_ids, soldier_w = soldier
-        time_rows(device, case_name(f"Soldier's influences {arrangement}, repeated", soldier_ids),
-                  dispatched_and_pairs(dev.to_warp(soldier_ids, wp.int32, device=device), dev.to_warp(soldier_w, wp.float32, device=device)),
-                  out, n, K, L, T)
-    if wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED:  # once per device, the kernels being built by now
+        time_rows(
+            device,
+            case_name(f"Soldier's influences {arrangement}, repeated", soldier_ids),
+            dispatched_and_pairs(
+                dev.to_warp(soldier_ids, wp.int32, device=device), dev.to_warp(soldier_w, wp.float32, device=device)
+            ),
+            out,
+            n,
+            K,
+            L,
+            T,
+        )
+    if (
+        wp.get_device(device).is_cuda and str(device) not in REGISTERS_RECORDED
+    ):  # once per device, the kernels being built by now
         REGISTERS_RECORDED.add(str(device))
         try:
-            record_registers(wp.get_device(device), {
-                "traffic_only": traffic_only, "traffic_and_row_loads": traffic_and_row_loads,
-                "traffic_and_quat_loads": traffic_and_quat_loads,
-                "traffic_and_quat_loads_one_frame": traffic_and_quat_loads_one_frame, "row_loads_only": row_loads_only,
-                "quat_loads_only": quat_loads_only, "skin_lbs_packed4": kp.skin_lbs_packed4,
-                "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads, "lbs_packed4_two_frames": lbs_packed4_two_frames,
-                "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames, "skin_dqs_packed4": kp.skin_dqs_packed4,
-                "dqs_packed4_two_frames": dqs_packed4_two_frames, "lbs_packed4_all_slots": lbs_packed4_all_slots,
-                "dqs_packed4_used_slots": dqs_packed4_used_slots, "dqs_packed4_interleaved": dqs_packed4_interleaved,
-                "dqs_packed4_interleaved_select": dqs_packed4_interleaved_select, "skin_lbs_pairs4": pk.skin_lbs_pairs4,
-                "skin_dqs_pairs4": pk.skin_dqs_pairs4})
+            record_registers(
+                wp.get_device(device),
+                {
+                    "traffic_only": traffic_only,
+                    "traffic_and_row_loads": traffic_and_row_loads,
+                    "traffic_and_quat_loads": traffic_and_quat_loads,
+                    "traffic_and_quat_loads_one_frame": traffic_and_quat_loads_one_frame,
+                    "row_loads_only": row_loads_only,
+                    "quat_loads_only": quat_loads_only,
+                    "skin_lbs_packed4": kp.skin_lbs_packed4,
+                    "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads,
+                    "lbs_packed4_two_frames": lbs_packed4_two_frames,
+                    "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames,
+                    "skin_dqs_packed4": kp.skin_dqs_packed4,
+                    "dqs_packed4_two_frames": dqs_packed4_two_frames,
+                    "lbs_packed4_all_slots": lbs_packed4_all_slots,
+                    "dqs_packed4_used_slots": dqs_packed4_used_slots,
+                    "dqs_packed4_interleaved": dqs_packed4_interleaved,
+                    "dqs_packed4_interleaved_select": dqs_packed4_interleaved_select,
+                    "skin_lbs_pairs4": pk.skin_lbs_pairs4,
+                    "skin_dqs_pairs4": pk.skin_dqs_pairs4,
+                },
+            )
         except Exception as error:  # a driver without the 12.4 module-enumeration calls: say so
             harness.record(device=str(device), case="registers", method="all", note=harness.failure_note(error))
 

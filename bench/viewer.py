@@ -9,6 +9,7 @@ frames' bytes), the time to write it, and the time from opening the file:// URL 
 under 5 s), beside the same browser opening a page of three.js alone (ratio = the
 viewer's time / that page's). Needs playwright and a Chromium (Debian's /usr/bin/chromium).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,16 @@ import warpskin as ws
 from warpskin import device as dev
 from warpskin.viewer import page_vertex_sources
 
-ARGS = ["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 THREE_ALONE = """<!doctype html><html><body><canvas id="c"></canvas><script>{three}</script><script>
 const {{ THREE }} = window.WarpskinThree; const r = new THREE.WebGLRenderer({{ canvas: document.getElementById("c") }});
 r.render(new THREE.Scene(), new THREE.PerspectiveCamera()); window.warpskin = {{ ready: Promise.resolve(true) }};
@@ -68,12 +77,22 @@ def main():
         m = page_vertex_sources(c).size
         baked = (len(methods) - 1) * args.frames * m * 12
         size = page.stat().st_size
-        harness.record(device="cpu", case=c.name, method="ws.view: write the page", vertices=c.mesh.num_vertices,
-                       bones=c.skeleton.num_bones, frames=args.frames, ms_per_frame=1e3 * write / args.frames, ratio=size / baked,
-                       note=f"{', '.join(methods)}; page {size / 1e6:.1f} MB; ratio = page / the {len(methods) - 1} baked methods' "
-                            f"float32 frames ({baked / 1e6:.1f} MB; base64 is 4/3); {write:.2f} s, median of 3")
+        harness.record(
+            device="cpu",
+            case=c.name,
+            method="ws.view: write the page",
+            vertices=c.mesh.num_vertices,
+            bones=c.skeleton.num_bones,
+            frames=args.frames,
+            ms_per_frame=1e3 * write / args.frames,
+            ratio=size / baked,
+            note=f"{', '.join(methods)}; page {size / 1e6:.1f} MB; ratio = page / the {len(methods) - 1} baked methods' "
+            f"float32 frames ({baked / 1e6:.1f} MB; base64 is 4/3); {write:.2f} s, median of 3",
+        )
         alone = Path(tmp) / "three.html"
-        bundle = resources.files("warpskin").joinpath("viewer_assets", "three.bundle.min.js").read_text(encoding="utf-8")
+        bundle = (
+            resources.files("warpskin").joinpath("viewer_assets", "three.bundle.min.js").read_text(encoding="utf-8")
+        )
         alone.write_text(THREE_ALONE.format(three=bundle), encoding="utf-8")
         executable = shutil.which("chromium") or shutil.which("chromium-browser")
         with sync_playwright() as pw:
@@ -83,10 +102,17 @@ def main():
             viewer = open_seconds(browser, page, args.repeats)
             blank = open_seconds(browser, alone, args.repeats)
             browser.close()
-        harness.record(device="cpu", case=c.name, method="open in headless Chromium until ready", vertices=c.mesh.num_vertices,
-                       frames=args.frames, ms_per_frame=1e3 * viewer / args.frames, ratio=viewer / blank,
-                       note=f"{viewer:.2f} s (target < 5 s), median of {args.repeats} fresh pages; ratio = / three.js alone "
-                            f"({blank:.3f} s); Chromium {version}, SwiftShader WebGL")
+        harness.record(
+            device="cpu",
+            case=c.name,
+            method="open in headless Chromium until ready",
+            vertices=c.mesh.num_vertices,
+            frames=args.frames,
+            ms_per_frame=1e3 * viewer / args.frames,
+            ratio=viewer / blank,
+            note=f"{viewer:.2f} s (target < 5 s), median of {args.repeats} fresh pages; ratio = / three.js alone "
+            f"({blank:.3f} s); Chromium {version}, SwiftShader WebGL",
+        )
     harness.write(args, ["cpu"])
 
 

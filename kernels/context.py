@@ -9,6 +9,7 @@ the examples' deformation gradients, linearly (Eq. 9) or as polar factors
 Bytes per vertex and frame for ``deform_vertices`` (k influences, J examples,
 float32): rest 12, ids and weights 8k, displacements 12 J, output 12.
 """
+
 import warp as wp
 
 from .indexing import frame_tile, split_index
@@ -41,7 +42,13 @@ def unpose_vertices(
 
 
 @wp.func
-def corrected_rest(v0: wp.vec3, i: int, frame: int, displacements: wp.array2d(dtype=wp.vec3), pose_weights: wp.array2d(dtype=wp.float32)):
+def corrected_rest(
+    v0: wp.vec3,
+    i: int,
+    frame: int,
+    displacements: wp.array2d(dtype=wp.vec3),
+    pose_weights: wp.array2d(dtype=wp.float32),
+):
     """v0_i + sum_j a_j(P) d_ji: the rest point with the pose-space blend of the corrections."""
     corrected = v0
     for j in range(displacements.shape[0]):

@@ -1,5 +1,6 @@
 """A dense symmetric matrix times a block of columns: the solve of the small Poisson
 systems whose inverse is kept on the device (warpskin.sparse_solve.DenseInverse)."""
+
 import warp as wp
 
 from .indexing import split_index
@@ -25,7 +26,9 @@ def multiply_symmetric_chunks(
     for g in range(columns.shape[1] // 3):
         total = wp.vec3(0.0)
         for j in range(lo, hi):
-            total += matrix[j, i] * wp.vec3(float(columns[j, 3 * g]), float(columns[j, 3 * g + 1]), float(columns[j, 3 * g + 2]))
+            total += matrix[j, i] * wp.vec3(
+                float(columns[j, 3 * g]), float(columns[j, 3 * g + 1]), float(columns[j, 3 * g + 2])
+            )
         wp.atomic_add(product, i, 3 * g, wp.float64(total[0]))
         wp.atomic_add(product, i, 3 * g + 1, wp.float64(total[1]))
         wp.atomic_add(product, i, 3 * g + 2, wp.float64(total[2]))

@@ -1,4 +1,5 @@
 """Per-face kernels: rotation averaging (Markley) and the Poisson right-hand side."""
+
 from typing import Any
 
 import warp as wp
@@ -195,7 +196,8 @@ def unpack_free_solution(
     f = free.shape[0]
     ll, r = split_index(index, f)
     positions[(first_frame + ll) * num_vertices + free[r]] = wp.vec3(
-        float(solution[r, 3 * ll]), float(solution[r, 3 * ll + 1]), float(solution[r, 3 * ll + 2]))
+        float(solution[r, 3 * ll]), float(solution[r, 3 * ll + 1]), float(solution[r, 3 * ll + 2])
+    )
 
 
 @wp.kernel
@@ -226,8 +228,15 @@ def place_constrained(
 
 
 @wp.func
-def anchor_position(linear: wp.array(dtype=wp.mat33), translations: wp.array(dtype=wp.vec3), bones: wp.array(dtype=wp.int32),
-                    frame: int, j: int, num_bones: int, point: wp.vec3):
+def anchor_position(
+    linear: wp.array(dtype=wp.mat33),
+    translations: wp.array(dtype=wp.vec3),
+    bones: wp.array(dtype=wp.int32),
+    frame: int,
+    j: int,
+    num_bones: int,
+    point: wp.vec3,
+):
     b = frame * num_bones + bones[j]
     return linear[b] * point + translations[b]
 

@@ -20,6 +20,7 @@ The taped kernels (compose_level, residual_*) are 2-D launches without the chunk
 must not race across CPU threads. The Jacobian kernels are 1-D over frames x vertices
 with ``start``, chunked on whole frames.
 """
+
 import warp as wp
 
 from .indexing import split_index
@@ -219,8 +220,14 @@ def blended_point_derivative(r: wp.quat, d: wp.quat, dr: wp.quat, dd: wp.quat, v
     n2 = wp.dot(u, u) + w * w
     twice = (wp.dot(u, v) - d[3]) * u + w * dv + wp.cross(u, w * v + dv)
     numerator = (w * w - wp.dot(u, u)) * v + 2.0 * twice
-    d_twice = ((wp.dot(du, v) - dd[3]) * u + (wp.dot(u, v) - d[3]) * du + dw * dv + w * ddv
-               + wp.cross(du, w * v + dv) + wp.cross(u, dw * v + ddv))
+    d_twice = (
+        (wp.dot(du, v) - dd[3]) * u
+        + (wp.dot(u, v) - d[3]) * du
+        + dw * dv
+        + w * ddv
+        + wp.cross(du, w * v + dv)
+        + wp.cross(u, dw * v + ddv)
+    )
     d_numerator = (2.0 * w * dw - 2.0 * wp.dot(u, du)) * v + 2.0 * d_twice
     d_n2 = 2.0 * wp.dot(u, du) + 2.0 * w * dw
     return d_numerator / n2 - numerator * (d_n2 / (n2 * n2))

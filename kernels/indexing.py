@@ -1,5 +1,6 @@
 """Flat-index helpers (@wp.func) shared by the kernels that warpskin.device.launch
 runs over a 1-D ``frames x items`` range (and splits into chunks on the CPU)."""
+
 import warp as wp
 
 

@@ -10,6 +10,7 @@ twice (a Delta-complex): the flips only read lengths, never positions.
 Float64 throughout: the flipped length comes from a 2D layout of two triangles, and
 float32 cancels there on the thin triangles that need flipping.
 """
+
 import warp as wp
 
 
@@ -17,7 +18,12 @@ import warp as wp
 def corner_cotangent(opposite: wp.float64, side_a: wp.float64, side_b: wp.float64) -> wp.float64:
     """cot of a triangle's angle between sides a and b (opposite the side ``opposite``),
     from its three lengths: (a^2 + b^2 - o^2) / (4 area), area by Heron's formula."""
-    s = (opposite + side_a + side_b) * (-opposite + side_a + side_b) * (opposite - side_a + side_b) * (opposite + side_a - side_b)
+    s = (
+        (opposite + side_a + side_b)
+        * (-opposite + side_a + side_b)
+        * (opposite - side_a + side_b)
+        * (opposite + side_a - side_b)
+    )
     area4 = wp.sqrt(wp.max(s, wp.float64(1e-300)))  # 4 * area
     return (side_a * side_a + side_b * side_b - opposite * opposite) / area4
 
@@ -55,10 +61,16 @@ def layout_apex(base: wp.float64, from_start: wp.float64, from_end: wp.float64, 
 
 
 @wp.kernel
-def flip_to_delaunay(tolerance: wp.float64, max_flips: int, corner_vertices: wp.array(dtype=wp.int32),
-                     twins: wp.array(dtype=wp.int32), lengths: wp.array(dtype=wp.float64),
-                     stack: wp.array(dtype=wp.int32), queued: wp.array(dtype=wp.int32),
-                     counts: wp.array(dtype=wp.int32)):
+def flip_to_delaunay(
+    tolerance: wp.float64,
+    max_flips: int,
+    corner_vertices: wp.array(dtype=wp.int32),
+    twins: wp.array(dtype=wp.int32),
+    lengths: wp.array(dtype=wp.float64),
+    stack: wp.array(dtype=wp.int32),
+    queued: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
     """Lawson's flips, one thread (launch dim 1): an edge whose cotangent weight
     1/2 (cot alpha + cot beta) is below -tolerance is flipped, and its quad's four outer
     edges are checked again, until none is left (or max_flips: counts[1] = 1).

@@ -1,4 +1,5 @@
 """Forward kinematics and animation sampling kernels."""
+
 import warp as wp
 
 from .quaternion import rotate_point, slerp_shortest
@@ -80,9 +81,17 @@ def compose_skinning_matrices(
         s = local_scales[frame, k]
         r = wp.quat_to_matrix(wp.normalize(local_rotations[frame, k]))
         # R diag(s): scale the columns
-        linear = wp.mat33(r[0, 0] * s[0], r[0, 1] * s[1], r[0, 2] * s[2],
-                          r[1, 0] * s[0], r[1, 1] * s[1], r[1, 2] * s[2],
-                          r[2, 0] * s[0], r[2, 1] * s[1], r[2, 2] * s[2])
+        linear = wp.mat33(
+            r[0, 0] * s[0],
+            r[0, 1] * s[1],
+            r[0, 2] * s[2],
+            r[1, 0] * s[0],
+            r[1, 1] * s[1],
+            r[1, 2] * s[2],
+            r[2, 0] * s[0],
+            r[2, 1] * s[1],
+            r[2, 2] * s[2],
+        )
         offset = local_translations[frame, k]
         p = parents[k]
         if p >= 0:

@@ -24,6 +24,7 @@ Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate t
 ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
 ``dual_real``/``dual_dual`` (L, K) quat.
 """
+
 import warp as wp
 
 from .indexing import frame_tile
@@ -122,8 +123,11 @@ def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, 
 def lbs_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, used: int, v: wp.vec3):
     """LBS of rest point v in one frame: 3 row loads and 15 multiply-adds per used slot."""
     p = wp.vec4(v[0], v[1], v[2], 1.0)
-    return wp.vec3(wp.dot(blend_row(rows, frame, 0, b, w, used), p), wp.dot(blend_row(rows, frame, 1, b, w, used), p),
-                   wp.dot(blend_row(rows, frame, 2, b, w, used), p))
+    return wp.vec3(
+        wp.dot(blend_row(rows, frame, 0, b, w, used), p),
+        wp.dot(blend_row(rows, frame, 1, b, w, used), p),
+        wp.dot(blend_row(rows, frame, 2, b, w, used), p),
+    )
 
 
 @wp.kernel(enable_backward=False)
@@ -161,8 +165,15 @@ def signed_weight(w: float, r: wp.quat, pivot: wp.quat, hemisphere_check: int):
 
 
 @wp.func
-def dqs_point(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, b: wp.vec4i, w: wp.vec4,
-              hemisphere_check: int, v: wp.vec3):
+def dqs_point(
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frame: int,
+    b: wp.vec4i,
+    w: wp.vec4,
+    hemisphere_check: int,
+    v: wp.vec3,
+):
     """DQS of rest point v in one frame (b[0] the pivot): 8 quaternion loads."""
     r0 = load_quat(dual_real, frame, b[0])
     r1 = load_quat(dual_real, frame, b[1])
@@ -172,8 +183,12 @@ def dqs_point(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=
     s2 = signed_weight(w[2], r2, r0, hemisphere_check)
     s3 = signed_weight(w[3], r3, r0, hemisphere_check)
     real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-    dual = (w[0] * load_quat(dual_dual, frame, b[0]) + s1 * load_quat(dual_dual, frame, b[1])
-            + s2 * load_quat(dual_dual, frame, b[2]) + s3 * load_quat(dual_dual, frame, b[3]))
+    dual = (
+        w[0] * load_quat(dual_dual, frame, b[0])
+        + s1 * load_quat(dual_dual, frame, b[1])
+        + s2 * load_quat(dual_dual, frame, b[2])
+        + s3 * load_quat(dual_dual, frame, b[3])
+    )
     return blended_dual_quat_transform_point(real, dual, v)
 
 

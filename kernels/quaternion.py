@@ -4,6 +4,7 @@ A dual quaternion is carried as two ``wp.quat``: the real part ``r`` (the
 rotation) and the dual part ``d = 1/2 t r`` (t the translation as a pure
 quaternion). See docs/math.md, section 1.
 """
+
 import warp as wp
 
 

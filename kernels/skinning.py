@@ -9,6 +9,7 @@ DQS pivot -- the influence of largest weight -- is column 0.
 Bytes per vertex and frame (k influences, float32): rest point 12, ids 4k,
 weights 4k, output 12; the per-bone transforms are small and stay in cache.
 """
+
 import warp as wp
 
 from .indexing import frame_tile, split_index
@@ -44,8 +45,14 @@ def convert_bone_transforms(
 
 
 @wp.func
-def blend_affine(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                 matrices: wp.array2d(dtype=wp.mat33), translations: wp.array2d(dtype=wp.vec3)):
+def blend_affine(
+    i: int,
+    frame: int,
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    matrices: wp.array2d(dtype=wp.mat33),
+    translations: wp.array2d(dtype=wp.vec3),
+):
     """T(P, w(i)) = sum_j w_j [R_j | t_j] of vertex i in ``frame``, as (linear part, offset).
     Zero weights (padding of vertices with fewer influences) are skipped: glTF rigs
     give most vertices 1 to 3 of their 4 slots."""
@@ -100,8 +107,14 @@ def skin_lbs_with_normals(
 
 
 @wp.func
-def dqs_pivot(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-              dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat)):
+def dqs_pivot(
+    i: int,
+    frame: int,
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+):
     """The DQS blend's start: column 0, the heaviest influence, unflipped, as
     (pivot real part, w0 * real, w0 * dual)."""
     pivot = bone_ids[i, 0]
@@ -111,9 +124,19 @@ def dqs_pivot(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights:
 
 
 @wp.func
-def dqs_add(real: wp.quat, dual: wp.quat, pivot_real: wp.quat, i: int, j: int, frame: int,
-            bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-            dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int):
+def dqs_add(
+    real: wp.quat,
+    dual: wp.quat,
+    pivot_real: wp.quat,
+    i: int,
+    j: int,
+    frame: int,
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    hemisphere_check: int,
+):
     """Influence j of vertex i added to the blend: (real, dual) + w (r, d), with w negated
     when r lies across the pivot's hemisphere (hemisphere_check != 0), without a data branch."""
     b = bone_ids[i, j]
@@ -125,13 +148,22 @@ def dqs_add(real: wp.quat, dual: wp.quat, pivot_real: wp.quat, i: int, j: int, f
 
 
 @wp.func
-def blend_dual_quats(i: int, frame: int, bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32),
-                     dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), hemisphere_check: int):
+def blend_dual_quats(
+    i: int,
+    frame: int,
+    bone_ids: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    hemisphere_check: int,
+):
     """The DQS blend of vertex i in ``frame`` over all its influences: (real, dual),
     unnormalized (blended_dual_quat_transform_point normalizes as it applies)."""
     pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, bone_ids.shape[1]):
-        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+        real, dual = dqs_add(
+            real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check
+        )
     return real, dual
 
 
@@ -174,7 +206,9 @@ def skin_dqs4(
     frame, i = split_index(index, n)
     pivot_real, real, dual = dqs_pivot(i, frame, bone_ids, weights, dual_real, dual_dual)
     for j in range(1, 4):
-        real, dual = dqs_add(real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check)
+        real, dual = dqs_add(
+            real, dual, pivot_real, i, j, frame, bone_ids, weights, dual_real, dual_dual, hemisphere_check
+        )
     posed[index] = blended_dual_quat_transform_point(real, dual, rest_point(rest, n, i, index))
 
 
@@ -287,8 +321,10 @@ def skin_lbs_tiled(
 def four_influences(bone_ids: wp.array2d(dtype=wp.int32), weights: wp.array2d(dtype=wp.float32), i: int):
     """Vertex i's 4 bone ids and weights as (wp.vec4i, wp.vec4), read once into registers
     by the kernels that loop over frames (4-influence kernels here and in packed.py)."""
-    return (wp.vec4i(bone_ids[i, 0], bone_ids[i, 1], bone_ids[i, 2], bone_ids[i, 3]),
-            wp.vec4(weights[i, 0], weights[i, 1], weights[i, 2], weights[i, 3]))
+    return (
+        wp.vec4i(bone_ids[i, 0], bone_ids[i, 1], bone_ids[i, 2], bone_ids[i, 3]),
+        wp.vec4(weights[i, 0], weights[i, 1], weights[i, 2], weights[i, 3]),
+    )
 
 
 @wp.kernel
@@ -314,9 +350,18 @@ def skin_lbs_tiled4(
     for frame in range(first, last):
         if not shared_rest:
             v = rest[frame * n + i]
-        blended = w[0] * matrices[frame, b[0]] + w[1] * matrices[frame, b[1]] + w[2] * matrices[frame, b[2]] + w[3] * matrices[frame, b[3]]
-        offset = (w[0] * translations[frame, b[0]] + w[1] * translations[frame, b[1]] + w[2] * translations[frame, b[2]]
-                  + w[3] * translations[frame, b[3]])
+        blended = (
+            w[0] * matrices[frame, b[0]]
+            + w[1] * matrices[frame, b[1]]
+            + w[2] * matrices[frame, b[2]]
+            + w[3] * matrices[frame, b[3]]
+        )
+        offset = (
+            w[0] * translations[frame, b[0]]
+            + w[1] * translations[frame, b[1]]
+            + w[2] * translations[frame, b[2]]
+            + w[3] * translations[frame, b[3]]
+        )
         posed[frame * n + i] = blended * v + offset
 
 

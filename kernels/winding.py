@@ -3,6 +3,7 @@
 Float64: the exact term's atan2 of a triple product loses float32's digits for
 triangles seen nearly edge-on.
 """
+
 import warp as wp
 
 FOUR_PI = wp.constant(wp.float64(12.566370614359172))
@@ -21,9 +22,14 @@ def triangle_solid_angle(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d) -> wp.float64:
 
 
 @wp.kernel
-def measure_triangles(vertices: wp.array(dtype=wp.vec3d), faces: wp.array2d(dtype=wp.int32), start: int,
-                      centroids: wp.array(dtype=wp.vec3d), normals: wp.array(dtype=wp.vec3d),
-                      areas: wp.array(dtype=wp.float64)):
+def measure_triangles(
+    vertices: wp.array(dtype=wp.vec3d),
+    faces: wp.array2d(dtype=wp.int32),
+    start: int,
+    centroids: wp.array(dtype=wp.vec3d),
+    normals: wp.array(dtype=wp.vec3d),
+    areas: wp.array(dtype=wp.float64),
+):
     """Centroid, area-weighted normal 1/2 (b - a) x (c - a) and area of each triangle."""
     t = wp.tid() + start
     a = vertices[faces[t, 0]]
@@ -36,8 +42,14 @@ def measure_triangles(vertices: wp.array(dtype=wp.vec3d), faces: wp.array2d(dtyp
 
 
 @wp.kernel
-def grid_cells(points: wp.array(dtype=wp.vec3d), low: wp.vec3d, cell: wp.float64, span: wp.vec3i, start: int,
-               cells: wp.array(dtype=wp.int64)):
+def grid_cells(
+    points: wp.array(dtype=wp.vec3d),
+    low: wp.vec3d,
+    cell: wp.float64,
+    span: wp.vec3i,
+    start: int,
+    cells: wp.array(dtype=wp.int64),
+):
     """Index of the grid cell (of size ``cell``, from the corner ``low``, span cells per
     axis) that holds each point, x-major."""
     i = wp.tid() + start
@@ -49,11 +61,19 @@ def grid_cells(points: wp.array(dtype=wp.vec3d), low: wp.vec3d, cell: wp.float64
 
 
 @wp.kernel
-def summarize_clusters(vertices: wp.array(dtype=wp.vec3d), faces: wp.array2d(dtype=wp.int32),
-                       centroids: wp.array(dtype=wp.vec3d), normals: wp.array(dtype=wp.vec3d),
-                       areas: wp.array(dtype=wp.float64), order: wp.array(dtype=wp.int32), cluster_starts: wp.array(dtype=wp.int32), start: int,
-                       centers: wp.array(dtype=wp.vec3d), cluster_normals: wp.array(dtype=wp.vec3d),
-                       radii: wp.array(dtype=wp.float64)):
+def summarize_clusters(
+    vertices: wp.array(dtype=wp.vec3d),
+    faces: wp.array2d(dtype=wp.int32),
+    centroids: wp.array(dtype=wp.vec3d),
+    normals: wp.array(dtype=wp.vec3d),
+    areas: wp.array(dtype=wp.float64),
+    order: wp.array(dtype=wp.int32),
+    cluster_starts: wp.array(dtype=wp.int32),
+    start: int,
+    centers: wp.array(dtype=wp.vec3d),
+    cluster_normals: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+):
     """Per cluster (its triangles order[cluster_starts[c]:cluster_starts[c + 1]]): the
     area-weighted center, the summed area-weighted normal, and the radius of the sphere
     about the center that holds its triangles."""
@@ -83,11 +103,19 @@ def summarize_clusters(vertices: wp.array(dtype=wp.vec3d), faces: wp.array2d(dty
 
 
 @wp.kernel
-def sum_solid_angles(points: wp.array(dtype=wp.vec3d), vertices: wp.array(dtype=wp.vec3d), faces: wp.array2d(dtype=wp.int32),
-                     order: wp.array(dtype=wp.int32), cluster_starts: wp.array(dtype=wp.int32),
-                     centers: wp.array(dtype=wp.vec3d), cluster_normals: wp.array(dtype=wp.vec3d),
-                     radii: wp.array(dtype=wp.float64), far_factor: wp.float64, start: int,
-                     winding: wp.array(dtype=wp.float64)):
+def sum_solid_angles(
+    points: wp.array(dtype=wp.vec3d),
+    vertices: wp.array(dtype=wp.vec3d),
+    faces: wp.array2d(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+    cluster_starts: wp.array(dtype=wp.int32),
+    centers: wp.array(dtype=wp.vec3d),
+    cluster_normals: wp.array(dtype=wp.vec3d),
+    radii: wp.array(dtype=wp.float64),
+    far_factor: wp.float64,
+    start: int,
+    winding: wp.array(dtype=wp.float64),
+):
     """Winding number of each point: the exact solid angles of the triangles of near
     clusters, a dipole (area-weighted normal N at the cluster's center p:
     N . (p - q) / |p - q|^3) for a cluster farther than far_factor x its radius.
@@ -107,5 +135,7 @@ def sum_solid_angles(points: wp.array(dtype=wp.vec3d), vertices: wp.array(dtype=
         else:
             for k in range(cluster_starts[cluster], cluster_starts[cluster + 1]):
                 t = order[k]
-                total += triangle_solid_angle(vertices[faces[t, 0]] - q, vertices[faces[t, 1]] - q, vertices[faces[t, 2]] - q)
+                total += triangle_solid_angle(
+                    vertices[faces[t, 0]] - q, vertices[faces[t, 1]] - q, vertices[faces[t, 2]] - q
+                )
     winding[i] = total / FOUR_PI

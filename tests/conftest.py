@@ -1,4 +1,5 @@
 """Shared fixtures: devices to run on, and the real characters of the shared data folder."""
+
 import os
 from pathlib import Path
 
@@ -6,7 +7,9 @@ import numpy as np
 import pytest
 
 # the shared data folder (shared/data beside the checkout); WARPSKIN_SHARED_DATA, when set and not empty, points elsewhere (the GPU machine)
-SHARED_DATA = Path(os.environ.get("WARPSKIN_SHARED_DATA") or Path(__file__).resolve().parent.parent.parent / "shared" / "data")
+SHARED_DATA = Path(
+    os.environ.get("WARPSKIN_SHARED_DATA") or Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+)
 CHARACTERS = ["hand", "cylinder", "sphere", "context-aware"]
 
 

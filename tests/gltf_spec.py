@@ -6,6 +6,7 @@ scipy's Rotation/Slerp for rotations; it shares no code with warpskin.
 Also a small writer of synthetic .gltf/.glb files (GltfWriter) for test cases
 the shared files do not cover.
 """
+
 import base64
 import json
 import struct
@@ -24,11 +25,11 @@ class SpecGltf:
         self.bin = None
         if raw[:4] == b"glTF":
             json_len = struct.unpack("<I", raw[12:16])[0]
-            self.doc = json.loads(raw[20:20 + json_len])
+            self.doc = json.loads(raw[20 : 20 + json_len])
             rest = 20 + json_len
             if rest < len(raw):
-                bin_len = struct.unpack("<I", raw[rest:rest + 4])[0]
-                self.bin = raw[rest + 8:rest + 8 + bin_len]
+                bin_len = struct.unpack("<I", raw[rest : rest + 4])[0]
+                self.bin = raw[rest + 8 : rest + 8 + bin_len]
         else:
             self.doc = json.loads(raw.decode())
         self.buffers = []
@@ -50,7 +51,7 @@ class SpecGltf:
         out = np.empty((count, ncomp))
         for i in range(count):
             start = base + i * stride
-            out[i] = np.frombuffer(buf[start:start + size * ncomp], dtype=CTYPE[ctype])
+            out[i] = np.frombuffer(buf[start : start + size * ncomp], dtype=CTYPE[ctype])
         return out
 
     def accessor(self, index):
@@ -62,8 +63,16 @@ class SpecGltf:
             data = np.zeros((a["count"], ncomp))
         if "sparse" in a:
             s = a["sparse"]
-            ids = self._read(s["indices"]["bufferView"], s["indices"].get("byteOffset", 0), s["count"], s["indices"]["componentType"], 1)[:, 0].astype(int)
-            data[ids] = self._read(s["values"]["bufferView"], s["values"].get("byteOffset", 0), s["count"], a["componentType"], ncomp)
+            ids = self._read(
+                s["indices"]["bufferView"],
+                s["indices"].get("byteOffset", 0),
+                s["count"],
+                s["indices"]["componentType"],
+                1,
+            )[:, 0].astype(int)
+            data[ids] = self._read(
+                s["values"]["bufferView"], s["values"].get("byteOffset", 0), s["count"], a["componentType"], ncomp
+            )
         if a.get("normalized"):
             data = np.maximum(data / NORM_MAX[a["componentType"]], -1.0)
         return data
@@ -98,7 +107,11 @@ class SpecGltf:
             values = self.accessor(s["output"])
             path, node = ch["target"]["path"], ch["target"]["node"]
             interp = s.get("interpolation", "LINEAR")
-            width = values.shape[1] if path != "weights" else values.size // (times.size * (3 if interp == "CUBICSPLINE" else 1))
+            width = (
+                values.shape[1]
+                if path != "weights"
+                else values.size // (times.size * (3 if interp == "CUBICSPLINE" else 1))
+            )
             values = values.reshape(-1, width)
             if interp == "CUBICSPLINE":
                 values = values.reshape(times.size, 3, width)
@@ -111,7 +124,7 @@ class SpecGltf:
             elif interp == "LINEAR":
                 u = (tc - times[k]) / (times[k + 1] - times[k])
                 if path == "rotation":
-                    v = Slerp([0, 1], Rotation.from_quat(values[k:k + 2]))([u]).as_quat()[0]
+                    v = Slerp([0, 1], Rotation.from_quat(values[k : k + 2]))([u]).as_quat()[0]
                 else:
                     v = (1 - u) * values[k] + u * values[k + 1]
             else:
@@ -119,7 +132,12 @@ class SpecGltf:
                 u = (tc - times[k]) / td
                 p0, m0 = values[k, 1], td * values[k, 2]
                 p1, m1 = values[k + 1, 1], td * values[k + 1, 0]
-                v = (2 * u**3 - 3 * u**2 + 1) * p0 + (u**3 - 2 * u**2 + u) * m0 + (-2 * u**3 + 3 * u**2) * p1 + (u**3 - u**2) * m1
+                v = (
+                    (2 * u**3 - 3 * u**2 + 1) * p0
+                    + (u**3 - 2 * u**2 + u) * m0
+                    + (-2 * u**3 + 3 * u**2) * p1
+                    + (u**3 - u**2) * m1
+                )
                 if path == "rotation":
                     v = v / np.linalg.norm(v)
             if path == "weights":
@@ -130,7 +148,11 @@ class SpecGltf:
 
     def scene_mesh_nodes(self):
         scenes = self.doc.get("scenes")
-        roots = scenes[self.doc.get("scene", 0)]["nodes"] if scenes else [i for i in range(len(self.nodes)) if i not in self.parent]
+        roots = (
+            scenes[self.doc.get("scene", 0)]["nodes"]
+            if scenes
+            else [i for i in range(len(self.nodes)) if i not in self.parent]
+        )
         order = []
 
         def visit(k):
@@ -163,7 +185,11 @@ class SpecGltf:
                     continue
                 skin = self.doc["skins"][node["skin"]]
                 joints = skin["joints"]
-                ibm = self.accessor(skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1) if "inverseBindMatrices" in skin else np.repeat(np.eye(4)[None], len(joints), 0)
+                ibm = (
+                    self.accessor(skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
+                    if "inverseBindMatrices" in skin
+                    else np.repeat(np.eye(4)[None], len(joints), 0)
+                )
                 jm = np.stack([self.global_matrix(j, overrides) @ ibm[i] for i, j in enumerate(joints)])
                 acc = np.zeros((len(V), 4))
                 total = np.zeros(len(V))
@@ -197,7 +223,9 @@ class GltfWriter:
         self.views.append(v)
         return len(self.views) - 1
 
-    def accessor(self, data=None, ctype=5126, type_="VEC3", *, view=None, offset=0, count=None, normalized=False, sparse=None) -> int:
+    def accessor(
+        self, data=None, ctype=5126, type_="VEC3", *, view=None, offset=0, count=None, normalized=False, sparse=None
+    ) -> int:
         """Either ``data`` (its own view) or an existing ``view``/``offset``/``count``."""
         if data is not None:
             arr = np.ascontiguousarray(data, dtype=CTYPE[ctype])
@@ -213,9 +241,11 @@ class GltfWriter:
             acc["min"], acc["max"] = flat.min(0).tolist(), flat.max(0).tolist()
         if sparse is not None:
             ids, values = sparse
-            acc["sparse"] = {"count": len(ids),
-                             "indices": {"bufferView": self.view(np.asarray(ids, "<u2").tobytes()), "componentType": 5123},
-                             "values": {"bufferView": self.view(np.ascontiguousarray(values, CTYPE[ctype]).tobytes())}}
+            acc["sparse"] = {
+                "count": len(ids),
+                "indices": {"bufferView": self.view(np.asarray(ids, "<u2").tobytes()), "componentType": 5123},
+                "values": {"bufferView": self.view(np.ascontiguousarray(values, CTYPE[ctype]).tobytes())},
+            }
         self.accessors.append(acc)
         return len(self.accessors) - 1
 
@@ -228,10 +258,19 @@ class GltfWriter:
             doc["buffers"] = [{"byteLength": len(self.blob)}]
             text = json.dumps(doc).encode()
             text += b" " * (-len(text) % 4)
-            body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(self.blob), 0x004E4942) + bytes(self.blob)
+            body = (
+                struct.pack("<II", len(text), 0x4E4F534A)
+                + text
+                + struct.pack("<II", len(self.blob), 0x004E4942)
+                + bytes(self.blob)
+            )
             open(path, "wb").write(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
         else:
-            doc["buffers"] = [{"byteLength": len(self.blob),
-                               "uri": "data:application/octet-stream;base64," + base64.b64encode(bytes(self.blob)).decode()}]
+            doc["buffers"] = [
+                {
+                    "byteLength": len(self.blob),
+                    "uri": "data:application/octet-stream;base64," + base64.b64encode(bytes(self.blob)).decode(),
+                }
+            ]
             open(path, "w").write(json.dumps(doc))
         return path

@@ -1,4 +1,5 @@
 """Playback: reference frames, scipy's Slerp, constant angular speed, shortest arc."""
+
 import numpy as np
 import pytest
 from conftest import load_shared, random_quaternions

@@ -1,6 +1,7 @@
 """Automatic weights: the inside test against an analytic box, stub bones, the
 bones= restriction of select_handles, and LBS with automatic weights against LBS
 with the artist weights of the shared glTF files."""
+
 import warnings
 
 import numpy as np
@@ -32,8 +33,22 @@ def box_mesh(lo, hi):
     """A closed axis-aligned box, 8 vertices and 12 outward triangles."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     V = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    F = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return Mesh(V, F)
 
 
@@ -84,8 +99,12 @@ def joint_rule_by_loops(dist, param, skeleton):
             p = parents[b]
             if p >= 0 and len(children[p]) >= 2 and param[i, b] <= BRANCH_REACH:
                 out[i, b] = np.inf  # near its own start at a branching joint: the parent's
-            elif len(children[b]) == 1 and angle(b, children[b][0]) >= BEND_MIN_DEGREES and param[i, children[b][0]] <= 0 \
-                    and param[i, b] >= 1:
+            elif (
+                len(children[b]) == 1
+                and angle(b, children[b][0]) >= BEND_MIN_DEGREES
+                and param[i, children[b][0]] <= 0
+                and param[i, b] >= 1
+            ):
                 out[i, b] = np.inf  # past its tail and behind its only child's head at a bent joint: the child's
             else:
                 credit = [dist[i, c] for c in children[b] if len(children[b]) >= 2 and param[i, c] <= BRANCH_REACH]
@@ -99,8 +118,7 @@ def test_joint_aware_distances_against_loops(rng):
         skel = random_forest(rng, 9, num_roots=2)
         P = rng.normal(size=(300, 3))
         dist, param = segment_distances(P, skel.heads, skel.tails, with_parameter=True)
-        np.testing.assert_array_equal(joint_aware_distances(dist, param, skel),
-                                      joint_rule_by_loops(dist, param, skel))
+        np.testing.assert_array_equal(joint_aware_distances(dist, param, skel), joint_rule_by_loops(dist, param, skel))
 
 
 def connected_forest(rng, num_bones, num_roots=2):
@@ -122,7 +140,9 @@ def test_joint_vertices_against_a_loop(rng):
     for _ in range(5):
         skel = connected_forest(rng, 8)
         joints = skel.heads[skel.parents >= 0]
-        P = np.concatenate([joints[rng.integers(0, len(joints), 600)] + 0.03 * rng.normal(size=(600, 3)), rng.normal(size=(100, 3))])
+        P = np.concatenate(
+            [joints[rng.integers(0, len(joints), 600)] + 0.03 * rng.normal(size=(600, 3)), rng.normal(size=(100, 3))]
+        )
         dist, param = segment_distances(P, skel.heads, skel.tails, with_parameter=True)
         handles = np.where(rng.random(len(P)) < 0.3, rng.integers(0, 8, len(P)), -1)
         expected = []
@@ -132,11 +152,18 @@ def test_joint_vertices_against_a_loop(rng):
                 continue
             for parent, child in ((a, b), (b, a)):
                 leaf = not np.any(skel.parents == child)
-                if skel.parents[child] == parent and not leaf and param[i, child] <= JOINT_REACH and param[i, parent] >= 1 - JOINT_REACH:
+                if (
+                    skel.parents[child] == parent
+                    and not leaf
+                    and param[i, child] <= JOINT_REACH
+                    and param[i, parent] >= 1 - JOINT_REACH
+                ):
                     expected.append((i, parent, child))
         got = joint_vertices(handles, dist, param, skel)
         found += len(expected)
-        assert list(zip(got.vertices.tolist(), got.parents.tolist(), got.children.tolist())) == [(int(i), int(p), int(c)) for i, p, c in expected]
+        assert list(zip(got.vertices.tolist(), got.parents.tolist(), got.children.tolist())) == [
+            (int(i), int(p), int(c)) for i, p, c in expected
+        ]
     assert found > 0  # the rule was exercised
 
 
@@ -220,13 +247,18 @@ def test_auto_weights_hold_joint_vertices_at_half_of_each_bone():
     V, F = ws.mesh.upsample(V, F, 3000)
     mesh = Mesh(V, F)
     # a hand (2) at the end of the forearm (1): the elbow's child is no leaf
-    skel = Skeleton(np.array([[0, 0, 0], [1.7, 0, 0], [1.7, 2.0, 0]], float), np.array([[1.7, 0, 0], [1.7, 2.0, 0], [1.7, 2.6, 0]], float),
-                    np.array([-1, 0, 1]))
+    skel = Skeleton(
+        np.array([[0, 0, 0], [1.7, 0, 0], [1.7, 2.0, 0]], float),
+        np.array([[1.7, 0, 0], [1.7, 2.0, 0], [1.7, 2.6, 0]], float),
+        np.array([-1, 0, 1]),
+    )
     W = auto_weights(mesh, skel, blend=0)
     # the blend acts on the welded surface (the two tubes share vertices where they meet)
     welded, vertex_map, representatives = ws.mesh.weld(mesh)
     harmonic = W[representatives]
-    blended = (1 - NEIGHBOUR_BLEND) * harmonic + NEIGHBOUR_BLEND * clamped_cotangent_average(welded.vertices, welded.faces, harmonic)
+    blended = (1 - NEIGHBOUR_BLEND) * harmonic + NEIGHBOUR_BLEND * clamped_cotangent_average(
+        welded.vertices, welded.faces, harmonic
+    )
     np.testing.assert_allclose(auto_weights(mesh, skel), blended[vertex_map], atol=1e-12)
     # every bone lies wholly inside the tubes (none is a stub), so the joint rule reads the plain distances
     dist, param = segment_distances(mesh.vertices, skel.heads, skel.tails, with_parameter=True)
@@ -248,10 +280,14 @@ def y_skeleton():
 
 def test_joint_rules_give_the_pelvis_to_the_parent_and_the_bend_to_the_child():
     skel = y_skeleton()
-    points = np.array([[-1.0, 0.4, 0.8],     # beside the hip joint, above the leg's head: the pelvis
-                       [-1.0, -1.5, 0.8],    # along leg 2
-                       [-1.0, -3.6, -0.3],   # below and behind the knee, past the leg's tail: the shin's
-                       [-1.0, -3.0, 1.5]])   # along the shin
+    points = np.array(
+        [
+            [-1.0, 0.4, 0.8],  # beside the hip joint, above the leg's head: the pelvis
+            [-1.0, -1.5, 0.8],  # along leg 2
+            [-1.0, -3.6, -0.3],  # below and behind the knee, past the leg's tail: the shin's
+            [-1.0, -3.0, 1.5],
+        ]
+    )  # along the shin
     dist, param = segment_distances(points, skel.heads, skel.tails, with_parameter=True)
     plain = dist.argmin(axis=1)
     aware = joint_aware_distances(dist, param, skel).argmin(axis=1)
@@ -293,8 +329,11 @@ def test_a_root_outside_the_mesh_hands_its_vertices_to_its_child():
 
     V, F = ws.mesh.upsample(V, F, 2000)
     mesh = Mesh(V, F)
-    skel = Skeleton(np.array([[0, -1, 0], [0, 0.6, 0], [0, 1.3, 0]], float), np.array([[0, 0.6, 0], [0, 1.3, 0], [0, 1.9, 0]], float),
-                    np.array([-1, 0, 1]))
+    skel = Skeleton(
+        np.array([[0, -1, 0], [0, 0.6, 0], [0, 1.3, 0]], float),
+        np.array([[0, 0.6, 0], [0, 1.3, 0], [0, 1.9, 0]], float),
+        np.array([-1, 0, 1]),
+    )
     h = surface_aware_handles(mesh, skel)
     assert not np.any(h == 0) and np.any(h == 1) and np.any(h == 2)
     low = V[:, 1] < 0.3

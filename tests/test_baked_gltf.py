@@ -18,7 +18,7 @@ def glb_json(path):
     raw = path.read_bytes()
     assert raw[:4] == b"glTF" and struct.unpack("<I", raw[8:12])[0] == len(raw)
     n = struct.unpack("<I", raw[12:16])[0]
-    return json.loads(raw[20:20 + n])
+    return json.loads(raw[20 : 20 + n])
 
 
 @pytest.mark.parametrize("name", ["gltf/Soldier.glb", "gltf/Fox.glb", "hand"])
@@ -102,7 +102,7 @@ def test_a_stream_holds_one_chunk_at_a_time(tmp_path, rng):
     def chunks(dtype):
         for start in range(0, len(frames), 2):
             assert not any(ref() is not None for ref in alive), "an earlier chunk is still held"
-            chunk = frames[start:start + 2].astype(dtype)
+            chunk = frames[start : start + 2].astype(dtype)
             alive.append(weakref.ref(chunk))
             yield chunk
             del chunk
@@ -122,8 +122,24 @@ def test_command_line_bakes_to_gltf(tmp_path):
 
     c = load_shared("hand")
     out = tmp_path / "hand_face.glb"
-    assert cli.main(["export", str(c_path("hand")), "--method", "face", "--fps", "10", "--duration", "0.3", "--out", str(out),
-                     "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "export",
+                str(c_path("hand")),
+                "--method",
+                "face",
+                "--fps",
+                "10",
+                "--duration",
+                "0.3",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     t = ws.frame_times(c.clip(None), fps=10.0, duration=0.3)
     expected = ws.animate(c, method="face", times=t)
     spec = SpecGltf(out)

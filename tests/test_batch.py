@@ -497,7 +497,9 @@ def test_weights_maps_devices_and_videos(tmp_path, rng):
     t4 = ws.frame_times(c.clip(0), fps=4.0)
     expected = ws.animate(c, method="dqs", times=t4)
     for k in range(len(t4)):
-        np.testing.assert_allclose(np.asarray(baked.deform(0, k / 4.0)).reshape(-1, 3), expected[k], atol=1e-5 * c.mesh.size)
+        np.testing.assert_allclose(
+            np.asarray(baked.deform(0, k / 4.0)).reshape(-1, 3), expected[k], atol=1e-5 * c.mesh.size
+        )
     import imageio.v3 as iio
 
     video = iio.imread(tmp_path / "video.mp4")

@@ -1,4 +1,5 @@
 """The warpskin command as a subprocess, on good and on bad input."""
+
 import subprocess
 import sys
 
@@ -8,7 +9,9 @@ from conftest import shared_folder
 
 
 def run(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +56,16 @@ def test_weights_command(demo_folder, tmp_path):
     r = run("weights", str(demo_folder), "--out", str(tmp_path / "w.npz"))
     assert r.returncode == 0, r.stderr
     c = load_character(demo_folder)
-    np.testing.assert_allclose(load_weights(tmp_path / "w.npz"), harmonic_weights(c.mesh, c.handles, num_bones=3), atol=1e-12)
+    np.testing.assert_allclose(
+        load_weights(tmp_path / "w.npz"), harmonic_weights(c.mesh, c.handles, num_bones=3), atol=1e-12
+    )
     r = run("weights", str(demo_folder), "--laplacian", "intrinsic", "--out", str(tmp_path / "wi.npz"))
     assert r.returncode == 0, r.stderr
-    np.testing.assert_allclose(load_weights(tmp_path / "wi.npz"), harmonic_weights(c.mesh, c.handles, num_bones=3, laplacian="intrinsic"), atol=1e-12)
+    np.testing.assert_allclose(
+        load_weights(tmp_path / "wi.npz"),
+        harmonic_weights(c.mesh, c.handles, num_bones=3, laplacian="intrinsic"),
+        atol=1e-12,
+    )
 
 
 def test_weights_command_auto(demo_folder, tmp_path):
@@ -88,7 +97,24 @@ def test_render_compare(demo_folder, tmp_path):
     from test_render import _read_video
 
     out = tmp_path / "arm.mp4"
-    r = run("render", str(demo_folder), "--method", "dqs", "--compare", "lbs", "face", "--duration", "1", "--fps", "6", "--size", "96x64", "--no-progress", "--out", str(out))
+    r = run(
+        "render",
+        str(demo_folder),
+        "--method",
+        "dqs",
+        "--compare",
+        "lbs",
+        "face",
+        "--duration",
+        "1",
+        "--fps",
+        "6",
+        "--size",
+        "96x64",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     frames = _read_video(out)
     assert len(frames) == 7 and frames[0].shape[:2] == (64, 3 * 96)
@@ -98,8 +124,24 @@ def test_render_context_against_lbs(context_folder, tmp_path):
     from test_render import _read_video
 
     out = tmp_path / "ctx.mp4"
-    r = run("render", str(context_folder), "--method", "context", "--compare", "lbs", "context-face", "--duration", "1", "--fps", "4",
-            "--size", "96x64", "--no-progress", "--out", str(out))
+    r = run(
+        "render",
+        str(context_folder),
+        "--method",
+        "context",
+        "--compare",
+        "lbs",
+        "context-face",
+        "--duration",
+        "1",
+        "--fps",
+        "4",
+        "--size",
+        "96x64",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     assert "context (per vertex) | LBS | context (per face)" in r.stdout
     frames = _read_video(out)
@@ -110,7 +152,21 @@ def test_render_context_against_lbs(context_folder, tmp_path):
 
 def test_multi_piece_render(multi_piece_folder, tmp_path):
     out = tmp_path / "pieces.gif"
-    r = run("render", str(multi_piece_folder), "--method", "face", "--fps", "2", "--duration", "1", "--size", "64x64", "--no-progress", "--out", str(out))
+    r = run(
+        "render",
+        str(multi_piece_folder),
+        "--method",
+        "face",
+        "--fps",
+        "2",
+        "--duration",
+        "1",
+        "--size",
+        "64x64",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     warn_lines = [l for l in r.stderr.splitlines() if "no handle vertex" in l]
     assert len(warn_lines) == 1 and warn_lines[0].startswith("warpskin: warning:") and "-> bone 2" in warn_lines[0]
@@ -131,7 +187,9 @@ def test_multi_piece_render(multi_piece_folder, tmp_path):
 )
 def test_bad_input_is_one_line(demo_folder, tmp_path, args, message):
     args = [a.replace("{demo}", str(demo_folder)) for a in args]
-    r = subprocess.run([sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "warpskin.cli", *args], capture_output=True, text=True, cwd=tmp_path, timeout=300
+    )
     assert r.returncode == 2
     errors = [l for l in r.stderr.splitlines() if l.startswith("warpskin: error:")]
     assert len(errors) == 1 and message in errors[0]
@@ -150,7 +208,19 @@ def test_malformed_file_named(demo_folder, tmp_path):
 
 def test_hand_render_fps():
     folder = shared_folder("hand")
-    r = run("render", str(folder), "--method", "lbs", "--fps", "10", "--size", "160x120", "--no-progress", "--out", "/tmp/warpskin-test-hand.gif")
+    r = run(
+        "render",
+        str(folder),
+        "--method",
+        "lbs",
+        "--fps",
+        "10",
+        "--size",
+        "160x120",
+        "--no-progress",
+        "--out",
+        "/tmp/warpskin-test-hand.gif",
+    )
     assert r.returncode == 0, r.stderr
     assert "21 frames" in r.stdout
 
@@ -181,8 +251,26 @@ def test_info_and_render_gltf(tmp_path):
     assert "Idle (1.96 s), Run (0.667 s), TPose (0 s), Walk (1 s)" in r.stdout
     assert "vanguard_visor (1 primitive, 109 vertices)" in r.stdout
     out = tmp_path / "run.gif"
-    r = run("render", str(gltf_file("SimpleSkin.gltf")), "--animation", "0", "--method", "dqs", "--compare", "lbs", "face",
-            "--out", str(out), "--duration", "0.5", "--fps", "8", "--size", "64x48", "--no-progress")
+    r = run(
+        "render",
+        str(gltf_file("SimpleSkin.gltf")),
+        "--animation",
+        "0",
+        "--method",
+        "dqs",
+        "--compare",
+        "lbs",
+        "face",
+        "--out",
+        str(out),
+        "--duration",
+        "0.5",
+        "--fps",
+        "8",
+        "--size",
+        "64x48",
+        "--no-progress",
+    )
     assert r.returncode == 0, r.stderr
     assert out.is_file() and "5 frames, DQS | LBS | per-face" in r.stdout
     r = run("render", str(soldier), "--animation", "Dance", "--out", str(tmp_path / "x.gif"))
@@ -204,7 +292,9 @@ def test_export_command(demo_folder, context_folder, tmp_path):
     assert r.returncode == 2 and "does not exist" in r.stderr
     pytest.importorskip("pxr")
     for method in ("dqs", "context-face"):
-        r = run("export", str(context_folder), "--method", method, "--out", str(tmp_path / f"{method}.usdc"), "--fps", "10")
+        r = run(
+            "export", str(context_folder), "--method", method, "--out", str(tmp_path / f"{method}.usdc"), "--fps", "10"
+        )
         assert r.returncode == 0, r.stderr
         assert (tmp_path / f"{method}.usdc").is_file() and "frames of" in r.stdout
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
@@ -253,9 +343,27 @@ def test_ctrl_c_exits_130_and_leaves_no_file(demo_folder, tmp_path, delay):
     import signal
     import time
 
-    p = subprocess.Popen([sys.executable, "-m", "warpskin.cli", "render", str(demo_folder), "--method", "face", "--compare", "dqs",
-                          "--out", str(tmp_path / "x.mp4"), "--duration", "30", "--no-progress"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "warpskin.cli",
+            "render",
+            str(demo_folder),
+            "--method",
+            "face",
+            "--compare",
+            "dqs",
+            "--out",
+            str(tmp_path / "x.mp4"),
+            "--duration",
+            "30",
+            "--no-progress",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)

@@ -1,6 +1,7 @@
 """Context-aware deformation against a dense float64 reference written here
 (numpy blends and inverses, scipy Rotation for pose distances and log/exp),
 on random example shapes of the demo arm and on the shared context-aware character."""
+
 import warnings
 
 import numpy as np
@@ -138,7 +139,9 @@ def test_vertex_context_against_reference(device, rng, frames):
     cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device)
     poses = np.stack([random_pose(rng, 3) for _ in range(frames)])
     got = cd.deform(poses)
-    want = reference_vertex_context(c.mesh.vertices, dense_pruned(W), c.skeleton, examples, poses, IMQ, cd.pose_weights.scale)
+    want = reference_vertex_context(
+        c.mesh.vertices, dense_pruned(W), c.skeleton, examples, poses, IMQ, cd.pose_weights.scale
+    )
     err = np.abs(got - want).max() / c.mesh.size
     print(f"per-vertex context vs float64 reference: max error {err:.2e} of the mesh size")
     assert err < 1e-5
@@ -223,7 +226,9 @@ def test_context_bad_input(rng):
     folded[1] = [0, 0, 1.0, 0]
     half = W.copy()
     half[7] = [0.5, 0.5, 0.0]
-    with pytest.raises(ValueError, match=r"folded: the blended LBS transform is singular at 1 vertices \(first: vertex 7"):
+    with pytest.raises(
+        ValueError, match=r"folded: the blended LBS transform is singular at 1 vertices \(first: vertex 7"
+    ):
         ContextDeformer(c.mesh, half, c.skeleton, [Example(c.mesh, folded, name="folded")], max_influences=None)
     cd = ContextDeformer(c.mesh, W, c.skeleton, examples)
     with pytest.raises(ValueError, match="method must be"):
@@ -295,9 +300,17 @@ def test_face_context_approaches_examples(device, rng):
     plain = cd.skinner.faces(*forward_kinematics(c.skeleton, poses))
     for blend in ("polar", "linear"):
         got = cd.deform(poses, method="face", face_blend=blend)
-        err = np.mean([np.linalg.norm(got[j] - e.mesh.vertices, axis=1).mean() for j, e in enumerate(examples)]) / c.mesh.size
-        base = np.mean([np.linalg.norm(plain[j] - e.mesh.vertices, axis=1).mean() for j, e in enumerate(examples)]) / c.mesh.size
-        print(f"demo arm, per-face context ({blend}) at the example poses: mean error {err:.2e} of the size (plain per-face {base:.2e})")
+        err = (
+            np.mean([np.linalg.norm(got[j] - e.mesh.vertices, axis=1).mean() for j, e in enumerate(examples)])
+            / c.mesh.size
+        )
+        base = (
+            np.mean([np.linalg.norm(plain[j] - e.mesh.vertices, axis=1).mean() for j, e in enumerate(examples)])
+            / c.mesh.size
+        )
+        print(
+            f"demo arm, per-face context ({blend}) at the example poses: mean error {err:.2e} of the size (plain per-face {base:.2e})"
+        )
         assert err < 0.25 * base
 
 
@@ -311,9 +324,13 @@ def test_face_context_shared(device):
     got = cd.deform(poses, method="face")
     plain = cd.skinner.faces(*forward_kinematics(c.skeleton, poses))
     err = np.array([np.linalg.norm(got[j] - e.mesh.vertices, axis=1) for j, e in enumerate(c.examples)]) / c.mesh.size
-    base = np.array([np.linalg.norm(plain[j] - e.mesh.vertices, axis=1) for j, e in enumerate(c.examples)]) / c.mesh.size
-    print(f"context-aware, per-face context at the examples: mean {err.mean():.2e} max {err.max():.2e} of the size "
-          f"(plain per-face mean {base.mean():.2e} max {base.max():.2e})")
+    base = (
+        np.array([np.linalg.norm(plain[j] - e.mesh.vertices, axis=1) for j, e in enumerate(c.examples)]) / c.mesh.size
+    )
+    print(
+        f"context-aware, per-face context at the examples: mean {err.mean():.2e} max {err.max():.2e} of the size "
+        f"(plain per-face mean {base.mean():.2e} max {base.max():.2e})"
+    )
     assert err.mean() < 0.3 * base.mean() and err.max() < base.max()
 
 
@@ -321,7 +338,9 @@ def test_face_context_without_examples_is_per_face(device, rng):
     c, W, _ = arm_with_examples(rng)
     poses = np.stack([random_pose(rng, 3) for _ in range(2)])
     cd = ContextDeformer(c.mesh, W, c.skeleton, [], device=device)
-    np.testing.assert_allclose(cd.deform(poses, method="face"), cd.skinner.faces(*forward_kinematics(c.skeleton, poses)), atol=1e-9)
+    np.testing.assert_allclose(
+        cd.deform(poses, method="face"), cd.skinner.faces(*forward_kinematics(c.skeleton, poses)), atol=1e-9
+    )
 
 
 def test_context_on_a_multi_piece_character(device, rng):
@@ -335,7 +354,10 @@ def test_context_on_a_multi_piece_character(device, rng):
     from warpskin import Skinner
 
     shapes = Skinner(mesh, W).lbs(*forward_kinematics(skeleton, poses))
-    examples = [Example(Mesh(shapes[j] + 0.01 * rng.normal(size=shapes[j].shape), mesh.faces), poses[j], name=f"eg{j}") for j in range(2)]
+    examples = [
+        Example(Mesh(shapes[j] + 0.01 * rng.normal(size=shapes[j].shape), mesh.faces), poses[j], name=f"eg{j}")
+        for j in range(2)
+    ]
     cd = ContextDeformer(mesh, W, skeleton, examples, device=device)
     for method in ("vertex", "face"):
         out = cd.deform(np.stack([random_pose(rng, 3) for _ in range(2)]), method=method)
@@ -357,7 +379,9 @@ def test_face_context_device_path_matches_host_path(device, rng, engine):
     if engine == "cholespy" and importlib.util.find_spec("cholespy") is None:
         pytest.skip("cholespy is not installed")
     c, W, examples = arm_with_examples(rng)
-    poses = np.concatenate([np.stack([e.rotations for e in examples]), np.stack([random_pose(rng, 3) for _ in range(2)])])
+    poses = np.concatenate(
+        [np.stack([e.rotations for e in examples]), np.stack([random_pose(rng, 3) for _ in range(2)])]
+    )
     got = {}
     for name in (engine, "superlu"):
         cd = ContextDeformer(c.mesh, W, c.skeleton, examples, device=device, stitch_engine=name)

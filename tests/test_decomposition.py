@@ -1,5 +1,6 @@
 """Weights fitted to example shapes (warpskin.decomposition) against known weights and
 against a dense float64 reference solved with scipy's SLSQP."""
+
 import numpy as np
 import pytest
 from conftest import load_shared, random_forest
@@ -55,9 +56,15 @@ def test_against_a_dense_reference(device, rng):
     for i in range(n):
         A = (np.einsum("lkij,j->lki", Rm, mesh.vertices[i]) + t).transpose(0, 2, 1).reshape(-1, 5)  # (3L, K)
         b = targets[:, i].reshape(-1)
-        res = minimize(lambda w: np.sum((A @ w - b) ** 2), np.full(5, 0.2), jac=lambda w: 2 * A.T @ (A @ w - b),
-                       bounds=[(0, 1)] * 5, constraints=[{"type": "eq", "fun": lambda w: w.sum() - 1}], method="SLSQP",
-                       options={"ftol": 1e-14, "maxiter": 500})
+        res = minimize(
+            lambda w: np.sum((A @ w - b) ** 2),
+            np.full(5, 0.2),
+            jac=lambda w: 2 * A.T @ (A @ w - b),
+            bounds=[(0, 1)] * 5,
+            constraints=[{"type": "eq", "fun": lambda w: w.sum() - 1}],
+            method="SLSQP",
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
         ours = np.sum((A @ fit.weights[i] - b) ** 2)
         assert ours <= res.fun * (1 + 1e-4) + 1e-9
         np.testing.assert_allclose(fit.weights[i], res.x, atol=2e-3)
@@ -98,7 +105,9 @@ def test_context_aware_examples_fit_better_than_harmonic(device):
     harmonic = ws.Skinner(c.mesh, W0, device=device).lbs(R, t)
     harmonic_rms = np.sqrt(np.mean(np.sum((harmonic - targets) ** 2, axis=-1), axis=1))
     size = c.skeleton.size
-    print(f"RMS per shape, % of the size: fitted {np.round(100 * fit.residual / size, 3)}, harmonic {np.round(100 * harmonic_rms / size, 3)}")
+    print(
+        f"RMS per shape, % of the size: fitted {np.round(100 * fit.residual / size, 3)}, harmonic {np.round(100 * harmonic_rms / size, 3)}"
+    )
     assert np.all(fit.residual[1:] < harmonic_rms[1:])
 
 

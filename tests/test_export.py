@@ -1,5 +1,6 @@
 """glTF export: round trips through load_character, validity checked by the
 independent spec reader (tests/gltf_spec.py), and atomic writes."""
+
 import numpy as np
 import pytest
 from conftest import SHARED_DATA, load_shared
@@ -10,7 +11,15 @@ from warpskin.playback import frame_times
 
 
 def lbs_frames(c, clip_name, times, weights=None, device="cpu"):
-    return ws.animate(c, method="lbs", animation=clip_name, times=times, weights=weights, max_influences=4 if weights is not None else None, device=device)
+    return ws.animate(
+        c,
+        method="lbs",
+        animation=clip_name,
+        times=times,
+        weights=weights,
+        max_influences=4 if weights is not None else None,
+        device=device,
+    )
 
 
 def check_valid(path, num_bones):
@@ -24,7 +33,11 @@ def check_valid(path, num_bones):
             np.testing.assert_allclose(data.max(0), acc["max"], rtol=1e-6, atol=1e-6)
     prim = ref.doc["meshes"][0]["primitives"][0]
     assert "min" in ref.doc["accessors"][prim["attributes"]["POSITION"]]
-    total = sum(ref.accessor(prim["attributes"][f"WEIGHTS_{s}"]).sum(1) for s in range(2) if f"WEIGHTS_{s}" in prim["attributes"])
+    total = sum(
+        ref.accessor(prim["attributes"][f"WEIGHTS_{s}"]).sum(1)
+        for s in range(2)
+        if f"WEIGHTS_{s}" in prim["attributes"]
+    )
     np.testing.assert_allclose(total, 1.0, atol=1e-6)
     for s in range(2):
         if f"JOINTS_{s}" in prim["attributes"]:
@@ -102,7 +115,13 @@ def test_usd_bake_reads_back(tmp_path):
     c = ws.demo_character()
     frames = ws.animate(c, method="dqs", fps=12, device="cpu")
     for suffix in (".usdc", ".usda", ".usd"):
-        path = ws.save_usd(tmp_path / f"arm{suffix}", iter(frames[i:i + 3] for i in range(0, len(frames), 3)), c.mesh, fps=12, normals=True)
+        path = ws.save_usd(
+            tmp_path / f"arm{suffix}",
+            iter(frames[i : i + 3] for i in range(0, len(frames), 3)),
+            c.mesh,
+            fps=12,
+            normals=True,
+        )
         stage = Usd.Stage.Open(str(path))
         assert stage.GetTimeCodesPerSecond() == 12 and UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
         assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, len(frames) - 1)
@@ -154,7 +173,7 @@ def test_texture_is_embedded(tmp_path):
     ref = SpecGltf(path)
     image = ref.doc["images"][0]
     view = ref.doc["bufferViews"][image["bufferView"]]
-    data = ref.buffers[0][view["byteOffset"]:view["byteOffset"] + view["byteLength"]]
+    data = ref.buffers[0][view["byteOffset"] : view["byteOffset"] + view["byteLength"]]
     assert data == c.texture.read_bytes()
     assert ref.doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["index"] == 0
 

@@ -99,11 +99,19 @@ def test_screened_per_face_against_dense_least_squares(device, rng, screening):
     got = sk.faces(q, t)[0]
     mu = screening * np.clip(2 * W.max(axis=1) - 1, 0, 1)
     targets = dense_dqs(c.mesh.vertices, W, q, t)[0]
-    ref = dense_stitch(c.mesh, sk.face_rotations(q)[0], sk.face_blender.anchors, sk.face_blender.anchor_positions(sk.pose(q, t))[0],
-                       screening=mu if screening else None, targets=targets)
+    ref = dense_stitch(
+        c.mesh,
+        sk.face_rotations(q)[0],
+        sk.face_blender.anchors,
+        sk.face_blender.anchor_positions(sk.pose(q, t))[0],
+        screening=mu if screening else None,
+        targets=targets,
+    )
     np.testing.assert_allclose(got, ref, atol=1e-5 * c.mesh.size)
     if screening:
-        plain = Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=None, device=device, screening=0.0).faces(q, t)[0]
+        plain = Skinner(c.mesh, W, skeleton=c.skeleton, max_influences=None, device=device, screening=0.0).faces(q, t)[
+            0
+        ]
         assert np.linalg.norm(got - targets, axis=1).mean() < np.linalg.norm(plain - targets, axis=1).mean()
 
 
@@ -164,15 +172,23 @@ def test_anchor_positions_device_against_numpy(device, rng):
     a = rng.uniform(size=(L, J))
     for corrected in (False, True):
         rest = c.mesh.vertices[ids][None] + (np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else 0.0)
-        ref = np.stack([Rotation.from_quat(R[f, bones]).apply(rest[f if corrected else 0]) + t[f, bones] for f in range(L)])
+        ref = np.stack(
+            [Rotation.from_quat(R[f, bones]).apply(rest[f if corrected else 0]) + t[f, bones] for f in range(L)]
+        )
         if corrected:
-            got = sk.face_blender.anchor_positions_device(pose, wp.array(d.astype(np.float32), dtype=wp.vec3, device=sk.device),
-                                             wp.array(a.astype(np.float32), dtype=wp.float32, device=sk.device))
+            got = sk.face_blender.anchor_positions_device(
+                pose,
+                wp.array(d.astype(np.float32), dtype=wp.vec3, device=sk.device),
+                wp.array(a.astype(np.float32), dtype=wp.float32, device=sk.device),
+            )
         else:
             got = sk.face_blender.anchor_positions_device(pose)
         np.testing.assert_allclose(got.numpy().reshape(L, -1, 3), ref, atol=2e-6 * c.mesh.size)
-        np.testing.assert_allclose(sk.face_blender.anchor_positions(pose, np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else None), ref,
-                                   atol=1e-9 * c.mesh.size)
+        np.testing.assert_allclose(
+            sk.face_blender.anchor_positions(pose, np.einsum("lj,jcd->lcd", a, d[:, ids]) if corrected else None),
+            ref,
+            atol=1e-9 * c.mesh.size,
+        )
 
 
 @pytest.mark.parametrize("engine", DEVICE_ENGINES)

@@ -1,6 +1,7 @@
 """Pose fitting: the taped gradients and the closed-form Gauss-Newton matrix against
 central differences of a float64 NumPy reference (scipy's Rotation), and recovery of
 known poses on random rigs and the shared characters."""
+
 import numpy as np
 import pytest
 from conftest import load_shared, random_forest, random_quaternions
@@ -56,7 +57,7 @@ def reference_dqs(rest, ids, weights, R, t):
 def reference_objective(rig, state_local, offset, x, method):
     skeleton, rest, ids, weights, target = rig
     K = skeleton.num_bones
-    R, t = reference_globals(skeleton, state_local, x[: 3 * K].reshape(K, 3), offset + x[3 * K:])
+    R, t = reference_globals(skeleton, state_local, x[: 3 * K].reshape(K, 3), offset + x[3 * K :])
     v = (reference_lbs if method == "lbs" else reference_dqs)(rest, ids, weights, R, t)
     return v - target
 
@@ -88,7 +89,7 @@ def tree_distances(parents):
         if p >= 0:
             hops[b, p] = hops[p, b] = 1
     for m in range(K):  # Floyd-Warshall on a tiny graph
-        hops = np.minimum(hops, hops[:, m:m + 1] + hops[m:m + 1, :])
+        hops = np.minimum(hops, hops[:, m : m + 1] + hops[m : m + 1, :])
     return hops
 
 
@@ -102,8 +103,10 @@ def fitter_for(rig, method, device):
 def device_state(local, offset, device):
     import warp as wp
 
-    return FitState(wp.array(local[None].astype(np.float32), dtype=wp.quat, device=device),
-                    wp.array(offset[None].astype(np.float32), dtype=wp.vec3, device=device))
+    return FitState(
+        wp.array(local[None].astype(np.float32), dtype=wp.quat, device=device),
+        wp.array(offset[None].astype(np.float32), dtype=wp.vec3, device=device),
+    )
 
 
 # ---------------------------------------------------------------- gradients
@@ -137,8 +140,10 @@ def test_taped_gradient_matches_central_differences(device, rng, method):
     for c in range(P):
         e = np.zeros(P)
         e[c] = h
-        fd[c] = (0.5 * np.sum(reference_objective(rig, local, offset, e, method) ** 2)
-                 - 0.5 * np.sum(reference_objective(rig, local, offset, -e, method) ** 2)) / (2 * h)
+        fd[c] = (
+            0.5 * np.sum(reference_objective(rig, local, offset, e, method) ** 2)
+            - 0.5 * np.sum(reference_objective(rig, local, offset, -e, method) ** 2)
+        ) / (2 * h)
     assert np.linalg.norm(grad[0] - fd) <= 1e-3 * np.linalg.norm(fd)
     np.testing.assert_allclose(grad[0], fd, rtol=1e-3, atol=1e-3 * np.abs(fd).max())
 
@@ -160,7 +165,9 @@ def test_gauss_newton_matrix_matches_central_differences(device, rng, method):
     for c in range(P):
         e = np.zeros(P)
         e[c] = 1e-6
-        J[:, c] = (reference_objective(rig, local, offset, e, method) - reference_objective(rig, local, offset, -e, method)).ravel() / 2e-6
+        J[:, c] = (
+            reference_objective(rig, local, offset, e, method) - reference_objective(rig, local, offset, -e, method)
+        ).ravel() / 2e-6
     r = reference_objective(rig, local, offset, np.zeros(P), method).ravel()
     np.testing.assert_allclose(hessian[0], J.T @ J, rtol=1e-3, atol=1e-4 * np.abs(J.T @ J).max())
     np.testing.assert_allclose(gradient[0], J.T @ r, rtol=1e-3, atol=1e-4 * np.abs(J.T @ r).max())
@@ -179,7 +186,11 @@ def angle_errors(skeleton, q_fit, root_fit, q_true, root_true):
     """Per-bone angle (rad) between the fitted and true global rotations."""
     Rf, _ = ws.forward_kinematics(skeleton, q_fit, root_fit, root_motion="root_head")
     Rt, _ = ws.forward_kinematics(skeleton, q_true, root_true, root_motion="root_head")
-    return (Rotation.from_quat(Rf.reshape(-1, 4)) * Rotation.from_quat(Rt.reshape(-1, 4)).inv()).magnitude().reshape(Rf.shape[:2])
+    return (
+        (Rotation.from_quat(Rf.reshape(-1, 4)) * Rotation.from_quat(Rt.reshape(-1, 4)).inv())
+        .magnitude()
+        .reshape(Rf.shape[:2])
+    )
 
 
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
@@ -257,7 +268,9 @@ def test_character_pose_recovered_from_rest(device, rng, name, method):
             continue
         errors = angle_errors(c.skeleton, fit.rotations, fit.root_position, q_true, root_true)[0]
         assert errors[weighted_bones(W)].max() <= 1e-3
-        heads_fit, _ = ws.kinematics.posed_bones(c.skeleton, *ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))
+        heads_fit, _ = ws.kinematics.posed_bones(
+            c.skeleton, *ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head")
+        )
         heads_true, _ = ws.kinematics.posed_bones(c.skeleton, R, t)
         assert np.abs(heads_fit - heads_true).max() <= 1e-4 * size
         recovered.append(fit.residual)
@@ -303,11 +316,17 @@ def test_context_aware_examples(device):
         file_rms = np.sqrt(np.mean(np.sum((sk.lbs(R, t)[0] - example.mesh.vertices) ** 2, axis=1)))
         fit = fit_pose(sk, example.mesh.vertices, root_translation=False)
         assert fit.residual < file_rms
-        fitted = sk.lbs(*ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))[0]
-        assert np.sqrt(np.mean(np.sum((fitted - example.mesh.vertices) ** 2, axis=1))) == pytest.approx(fit.residual, rel=1e-3)
+        fitted = sk.lbs(*ws.forward_kinematics(c.skeleton, fit.rotations, fit.root_position, root_motion="root_head"))[
+            0
+        ]
+        assert np.sqrt(np.mean(np.sum((fitted - example.mesh.vertices) ** 2, axis=1))) == pytest.approx(
+            fit.residual, rel=1e-3
+        )
         errors = angle_errors(c.skeleton, fit.rotations, fit.root_position, example.rotations, c.skeleton.heads[0])[0]
-        print(f"{example.name}: RMS fit {fit.residual / size:.3%} vs file pose {file_rms / size:.3%} of the size; "
-              f"angle error vs the file's pose: median {np.median(errors[weighted]):.3f}, max {errors[weighted].max():.3f} rad")
+        print(
+            f"{example.name}: RMS fit {fit.residual / size:.3%} vs file pose {file_rms / size:.3%} of the size; "
+            f"angle error vs the file's pose: median {np.median(errors[weighted]):.3f}, max {errors[weighted].max():.3f} rad"
+        )
         assert np.median(errors[weighted]) < 0.2
 
 

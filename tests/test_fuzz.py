@@ -1,6 +1,7 @@
 """Fuzzing the readers: mutated files must fail with one ValueError or OSError whose
 message names the file, never a NumPy traceback, and values that load are finite
 float32 values."""
+
 import numpy as np
 import pytest
 from gltf_spec import GltfWriter
@@ -14,7 +15,24 @@ SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[Heal
 DMAT = b"3 2\n0.5\n1\n-2\n3e2\n4\n5\n"
 SKEL = b"# bones\nb 0 0 0 0 1 0\nb 0 1 0 0 2 0\np 0 1\n"
 OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n"
-TOKENS = [b"--1", b"\xc2\xb2", b"1e39", b"-1e39", b"nan", b"inf", b"-0", b"0", b"x", b"", b" ", b"\n", b"#", b"4294967296", b"1.5", b"/"]
+TOKENS = [
+    b"--1",
+    b"\xc2\xb2",
+    b"1e39",
+    b"-1e39",
+    b"nan",
+    b"inf",
+    b"-0",
+    b"0",
+    b"x",
+    b"",
+    b" ",
+    b"\n",
+    b"#",
+    b"4294967296",
+    b"1.5",
+    b"/",
+]
 
 
 def mutations():
@@ -26,7 +44,7 @@ def mutations():
 def mutate(data: bytes, edits) -> bytes:
     for where, token in edits:
         i = int(where * len(data))
-        data = data[:i] + token + data[i + 1:]
+        data = data[:i] + token + data[i + 1 :]
     return data
 
 
@@ -64,14 +82,32 @@ def test_fuzz_text_readers(tmp_path, name, data, reader, edits):
 
 def small_glb(tmp_path):
     w = GltfWriter()
-    prim = {"attributes": {"POSITION": w.accessor(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)),
-                           "JOINTS_0": w.accessor(np.zeros((3, 4)), 5121, "VEC4"), "WEIGHTS_0": w.accessor(np.tile([1.0, 0, 0, 0], (3, 1)), 5126, "VEC4")},
-            "indices": w.accessor(np.array([[0], [1], [2]]), 5123, "SCALAR")}
-    doc = {"scene": 0, "scenes": [{"nodes": [0, 1]}], "nodes": [{"name": "j"}, {"mesh": 0, "skin": 0}],
-           "meshes": [{"primitives": [prim]}], "skins": [{"joints": [0]}],
-           "animations": [{"samplers": [{"input": w.accessor(np.array([[0.0], [1.0]]), 5126, "SCALAR"),
-                                         "output": w.accessor(np.array([[0, 0, 0, 1.0], [0, 0, 1, 0.0]]), 5126, "VEC4")}],
-                           "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}]}]}
+    prim = {
+        "attributes": {
+            "POSITION": w.accessor(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)),
+            "JOINTS_0": w.accessor(np.zeros((3, 4)), 5121, "VEC4"),
+            "WEIGHTS_0": w.accessor(np.tile([1.0, 0, 0, 0], (3, 1)), 5126, "VEC4"),
+        },
+        "indices": w.accessor(np.array([[0], [1], [2]]), 5123, "SCALAR"),
+    }
+    doc = {
+        "scene": 0,
+        "scenes": [{"nodes": [0, 1]}],
+        "nodes": [{"name": "j"}, {"mesh": 0, "skin": 0}],
+        "meshes": [{"primitives": [prim]}],
+        "skins": [{"joints": [0]}],
+        "animations": [
+            {
+                "samplers": [
+                    {
+                        "input": w.accessor(np.array([[0.0], [1.0]]), 5126, "SCALAR"),
+                        "output": w.accessor(np.array([[0, 0, 0, 1.0], [0, 0, 1, 0.0]]), 5126, "VEC4"),
+                    }
+                ],
+                "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+            }
+        ],
+    }
     return w.save(tmp_path / "good.glb", doc, glb=True).read_bytes()
 
 

@@ -2,6 +2,7 @@
 independent spec reference in gltf_spec.py, on the shared files and on synthetic
 files covering what those lack; the unified rig against today's course path;
 and the bad inputs the reader must name."""
+
 import json
 import struct
 
@@ -39,7 +40,11 @@ def test_shared_files_lbs_matches_the_spec_reference(name, device):
     """LBS of every animation at several times, within 1e-5 of the model size."""
     c = gltf_character(name)
     ref = SpecGltf(shared_gltf(name))
-    bind = [ref.accessor(p["attributes"]["POSITION"]) for k in ref.scene_mesh_nodes() for p in ref.doc["meshes"][ref.nodes[k]["mesh"]]["primitives"]]
+    bind = [
+        ref.accessor(p["attributes"]["POSITION"])
+        for k in ref.scene_mesh_nodes()
+        for p in ref.doc["meshes"][ref.nodes[k]["mesh"]]["primitives"]
+    ]
     np.testing.assert_array_equal(c.mesh.vertices, np.concatenate(bind))
     assert len(c.animations) == len(ref.doc.get("animations", []))
     for a, (anim_name, clip) in enumerate(c.animations.items()):
@@ -98,7 +103,9 @@ def test_course_character_through_the_rig_matches_todays_path(name, device):
     tol = 2e-6 * c.mesh.size
     np.testing.assert_allclose(sk.lbs(pose), sk.lbs(R, t), atol=tol)
     np.testing.assert_allclose(sk.dqs(pose), sk.dqs(R, t), atol=tol)
-    np.testing.assert_allclose(ws.animate(c, method="lbs", times=times, weights=W, device=device), sk.lbs(R, t), atol=tol)
+    np.testing.assert_allclose(
+        ws.animate(c, method="lbs", times=times, weights=W, device=device), sk.lbs(R, t), atol=tol
+    )
     if name != "context-aware":  # the stitch is slow there; hand and cylinder cover it
         np.testing.assert_allclose(sk.faces(pose), sk.faces(R, t), atol=1e-5 * c.mesh.size)
 
@@ -136,8 +143,12 @@ def test_scaled_dqs_against_a_dense_reference(device, rng):
     V = rng.normal(size=(n, 3))
     W = rng.dirichlet(np.ones(K) * 0.6, size=n)
     q = random_quaternions(rng, (K,))
-    S = np.einsum("kij,kj,klj->kil", Rotation.random(K, random_state=rng.integers(1 << 31)).as_matrix(),
-                  rng.uniform(0.5, 2.0, (K, 3)), Rotation.random(K, random_state=rng.integers(1 << 31)).as_matrix())
+    S = np.einsum(
+        "kij,kj,klj->kil",
+        Rotation.random(K, random_state=rng.integers(1 << 31)).as_matrix(),
+        rng.uniform(0.5, 2.0, (K, 3)),
+        Rotation.random(K, random_state=rng.integers(1 << 31)).as_matrix(),
+    )
     A = Rotation.from_quat(q).as_matrix() @ S
     A[0] = -A[0]  # a reflection: det < 0
     M = np.concatenate([A, rng.normal(size=(K, 3, 1))], axis=2)
@@ -168,7 +179,11 @@ def synthetic_rig(tmp_path, rng, *, glb):
     rest = {  # node TRS
         0: dict(translation=[1.0, 2.0, 3.0], scale=[0.01, 0.01, 0.01]),
         1: dict(translation=[0.0, 50.0, 0.0], rotation=Rotation.from_euler("z", 10, degrees=True).as_quat().tolist()),
-        3: dict(translation=[0.0, 40.0, 0.0], rotation=Rotation.from_euler("x", 20, degrees=True).as_quat().tolist(), scale=[1.0, 1.2, 1.0]),
+        3: dict(
+            translation=[0.0, 40.0, 0.0],
+            rotation=Rotation.from_euler("x", 20, degrees=True).as_quat().tolist(),
+            scale=[1.0, 1.2, 1.0],
+        ),
         4: dict(translation=[5.0, 10.0, 0.0]),
     }
     spine = np.eye(4)
@@ -194,7 +209,10 @@ def synthetic_rig(tmp_path, rng, *, glb):
     ibm1 = np.stack([np.linalg.inv(world[3]) @ other_bind, np.linalg.inv(world[2]) @ other_bind])
     ibm0_acc = w.accessor(ibm0.transpose(0, 2, 1).reshape(-1, 16), 5126, "MAT4")
     ibm1_acc = w.accessor(ibm1.transpose(0, 2, 1).reshape(-1, 16), 5126, "MAT4")
-    doc["skins"] = [{"joints": [1, 2, 3], "inverseBindMatrices": ibm0_acc}, {"joints": [3, 2], "inverseBindMatrices": ibm1_acc}]
+    doc["skins"] = [
+        {"joints": [1, 2, 3], "inverseBindMatrices": ibm0_acc},
+        {"joints": [3, 2], "inverseBindMatrices": ibm1_acc},
+    ]
 
     def points(count):
         return rng.uniform(-0.5, 0.5, (count, 3)) + [1.0, 3.0, 3.0]
@@ -217,28 +235,54 @@ def synthetic_rig(tmp_path, rng, *, glb):
     w1 = w.accessor(rng.uniform(0, 0.3, (n0, 4)), 5126, "VEC4")
     idx = w.accessor(rng.integers(0, n0, (24 * 3, 1)), 5123, "SCALAR")
     morph = w.accessor(rng.normal(size=(n0, 3)) * 0.05, 5126, "VEC3")
-    prim0 = {"attributes": {"POSITION": pos, "JOINTS_0": j0, "WEIGHTS_0": w0, "JOINTS_1": j1, "WEIGHTS_1": w1},
-             "indices": idx, "targets": [{"POSITION": morph}]}
+    prim0 = {
+        "attributes": {"POSITION": pos, "JOINTS_0": j0, "WEIGHTS_0": w0, "JOINTS_1": j1, "WEIGHTS_1": w1},
+        "indices": idx,
+        "targets": [{"POSITION": morph}],
+    }
     # body primitive 1: a non-indexed triangle strip with float weights
     n1 = 12
-    prim1 = {"mode": 5, "attributes": {"POSITION": w.accessor(points(n1)), "JOINTS_0": w.accessor(rng.integers(0, 3, (n1, 4)), 5121, "VEC4"),
-                                       "WEIGHTS_0": w.accessor(rng.dirichlet(np.ones(4), n1), 5126, "VEC4")},
-             "targets": [{"POSITION": w.accessor(rng.normal(size=(n1, 3)) * 0.05)}]}
+    prim1 = {
+        "mode": 5,
+        "attributes": {
+            "POSITION": w.accessor(points(n1)),
+            "JOINTS_0": w.accessor(rng.integers(0, 3, (n1, 4)), 5121, "VEC4"),
+            "WEIGHTS_0": w.accessor(rng.dirichlet(np.ones(4), n1), 5126, "VEC4"),
+        },
+        "targets": [{"POSITION": w.accessor(rng.normal(size=(n1, 3)) * 0.05)}],
+    }
     # cape (skin 1): a fan
     n2 = 9
-    prim2 = {"mode": 6, "attributes": {"POSITION": w.accessor(points(n2)), "JOINTS_0": w.accessor(rng.integers(0, 2, (n2, 4)), 5121, "VEC4"),
-                                       "WEIGHTS_0": w.accessor(rng.dirichlet(np.ones(4), n2), 5126, "VEC4")}}
+    prim2 = {
+        "mode": 6,
+        "attributes": {
+            "POSITION": w.accessor(points(n2)),
+            "JOINTS_0": w.accessor(rng.integers(0, 2, (n2, 4)), 5121, "VEC4"),
+            "WEIGHTS_0": w.accessor(rng.dirichlet(np.ones(4), n2), 5126, "VEC4"),
+        },
+    }
     # prop: a rigid attachment (no skin) under the arm
-    prim3 = {"attributes": {"POSITION": w.accessor(rng.normal(size=(6, 3)))}, "indices": w.accessor(np.array([[0], [1], [2], [3], [4], [5]]), 5121, "SCALAR")}
-    doc["meshes"] = [{"name": "body", "primitives": [prim0, prim1], "weights": [0.25]}, {"name": "cape", "primitives": [prim2]},
-                     {"name": "prop", "primitives": [prim3]}]
+    prim3 = {
+        "attributes": {"POSITION": w.accessor(rng.normal(size=(6, 3)))},
+        "indices": w.accessor(np.array([[0], [1], [2], [3], [4], [5]]), 5121, "SCALAR"),
+    }
+    doc["meshes"] = [
+        {"name": "body", "primitives": [prim0, prim1], "weights": [0.25]},
+        {"name": "cape", "primitives": [prim2]},
+        {"name": "prop", "primitives": [prim3]},
+    ]
 
     def sampler(times, values, interpolation="LINEAR"):
         values = np.asarray(values, dtype=float)
-        return {"input": w.accessor(np.asarray(times, float)[:, None], 5126, "SCALAR"),
-                "output": w.accessor(values.reshape(-1, values.shape[-1]) if values.shape[-1] > 1 else values.reshape(-1, 1), 5126,
-                                     {1: "SCALAR", 3: "VEC3", 4: "VEC4"}[values.shape[-1]]),
-                "interpolation": interpolation}
+        return {
+            "input": w.accessor(np.asarray(times, float)[:, None], 5126, "SCALAR"),
+            "output": w.accessor(
+                values.reshape(-1, values.shape[-1]) if values.shape[-1] > 1 else values.reshape(-1, 1),
+                5126,
+                {1: "SCALAR", 3: "VEC3", 4: "VEC4"}[values.shape[-1]],
+            ),
+            "interpolation": interpolation,
+        }
 
     hips_q = random_quaternions(rng, (4,))
     hips_q[1] *= -1  # hemisphere flips between keys
@@ -268,8 +312,14 @@ def synthetic_rig(tmp_path, rng, *, glb):
         {"sampler": 8, "target": {"node": 1, "path": "scale"}},
     ]
     still = [sampler([0.0, 2.0], [[1.0, 2.0, 3.0], [1.5, 2.5, 2.0]])]
-    doc["animations"] = [{"name": "move", "samplers": samplers, "channels": channels},
-                         {"name": "slide", "samplers": still, "channels": [{"sampler": 0, "target": {"node": 0, "path": "translation"}}]}]
+    doc["animations"] = [
+        {"name": "move", "samplers": samplers, "channels": channels},
+        {
+            "name": "slide",
+            "samplers": still,
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "translation"}}],
+        },
+    ]
     return w.save(tmp_path / ("rig.glb" if glb else "rig.gltf"), doc, glb=glb)
 
 
@@ -295,7 +345,9 @@ def test_synthetic_rig_against_the_spec_reference(tmp_path, rng, device, glb):
     times = np.linspace(0, 1.5, 7)
     assert bone_pose(c, c.clip("move"), times, device=device).scaled
     lbs1 = ws.animate(c, method="lbs", times=times, weights=one, device=device)
-    np.testing.assert_allclose(ws.animate(c, method="dqs", times=times, weights=one, device=device), lbs1, atol=2e-6 * size)
+    np.testing.assert_allclose(
+        ws.animate(c, method="dqs", times=times, weights=one, device=device), lbs1, atol=2e-6 * size
+    )
     with pytest.raises(ValueError, match="morph targets"):
         ws.animate(c, method="face", times=times, device=device)
 
@@ -325,18 +377,31 @@ def test_animate_playback_options():
 
 
 # ---------------------------------------------------------------- bad input
-def small_file(tmp_path, name="bad.glb", *, mutate=None, positions=None, weights=None, joints=None, indices=None, mode=None):
+def small_file(
+    tmp_path, name="bad.glb", *, mutate=None, positions=None, weights=None, joints=None, indices=None, mode=None
+):
     w = GltfWriter()
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float) if positions is None else positions
     J = np.zeros((4, 4), np.uint8) if joints is None else joints
     W = np.tile([1.0, 0, 0, 0], (4, 1)) if weights is None else weights
     I = np.array([[0], [1], [2], [2], [1], [3]]) if indices is None else indices
-    prim = {"attributes": {"POSITION": w.accessor(V), "JOINTS_0": w.accessor(J, 5121, "VEC4"), "WEIGHTS_0": w.accessor(W, 5126, "VEC4")},
-            "indices": w.accessor(I, 5123, "SCALAR")}
+    prim = {
+        "attributes": {
+            "POSITION": w.accessor(V),
+            "JOINTS_0": w.accessor(J, 5121, "VEC4"),
+            "WEIGHTS_0": w.accessor(W, 5126, "VEC4"),
+        },
+        "indices": w.accessor(I, 5123, "SCALAR"),
+    }
     if mode is not None:
         prim["mode"] = mode
-    doc = {"scene": 0, "scenes": [{"nodes": [0, 1]}], "nodes": [{"name": "root"}, {"mesh": 0, "skin": 0}],
-           "meshes": [{"name": "quad", "primitives": [prim]}], "skins": [{"joints": [0]}]}
+    doc = {
+        "scene": 0,
+        "scenes": [{"nodes": [0, 1]}],
+        "nodes": [{"name": "root"}, {"mesh": 0, "skin": 0}],
+        "meshes": [{"name": "quad", "primitives": [prim]}],
+        "skins": [{"joints": [0]}],
+    }
     if mutate:
         mutate(doc, w)
     return w.save(tmp_path / name, doc, glb=name.endswith(".glb"))
@@ -366,8 +431,14 @@ def test_bad_files_get_one_line_naming_the_part(tmp_path):
         path = tmp_path / name
         path.write_bytes(content)
         expect_error(path, *words)
-    expect_error(small_file(tmp_path, "range.glb", indices=np.array([[0], [1], [9]])), "quad", "index 9", "out of range")
-    expect_error(small_file(tmp_path, "joints.glb", joints=np.array([[0, 0, 0, 0]] * 3 + [[3, 0, 0, 0]], np.uint8)), "JOINTS_0 of vertex 3", "1 joints")
+    expect_error(
+        small_file(tmp_path, "range.glb", indices=np.array([[0], [1], [9]])), "quad", "index 9", "out of range"
+    )
+    expect_error(
+        small_file(tmp_path, "joints.glb", joints=np.array([[0, 0, 0, 0]] * 3 + [[3, 0, 0, 0]], np.uint8)),
+        "JOINTS_0 of vertex 3",
+        "1 joints",
+    )
     nan_v = np.array([[0, 0, 0], [1, 0, 0], [np.nan, 1, 0], [1, 1, 0]])
     expect_error(small_file(tmp_path, "nanpos.glb", positions=nan_v), "POSITION of vertex 2", "NaN")
     nan_w = np.tile([1.0, 0, 0, 0], (4, 1))
@@ -387,11 +458,19 @@ def test_bad_files_get_one_line_naming_the_part(tmp_path):
         times = writer.accessor(np.array([[0.0], [1.0]], np.float32), 5126, "SCALAR")
         values = writer.accessor(np.tile(np.array([0, 0, 0, 1], np.float32), (2, 1)), 5126, "VEC4")
         writer.accessors[values]["count"] = 0
-        doc["animations"] = [{"name": "spin", "samplers": [{"input": times, "output": values}],
-                              "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}]}]
+        doc["animations"] = [
+            {
+                "name": "spin",
+                "samplers": [{"input": times, "output": values}],
+                "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+            }
+        ]
 
-    expect_error(small_file(tmp_path, "empty.glb", mutate=empty_output), "('spin') channel 0", "output accessor is empty")
+    expect_error(
+        small_file(tmp_path, "empty.glb", mutate=empty_output), "('spin') channel 0", "output accessor is empty"
+    )
     for ext in ("KHR_draco_mesh_compression", "EXT_meshopt_compression"):
+
         def require(doc, writer, ext=ext):
             doc["extensionsRequired"] = [ext]
             doc["extensionsUsed"] = [ext]

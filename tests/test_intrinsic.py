@@ -2,6 +2,7 @@
 plane, the cotangent Laplacian of scipy's Delaunay triangulation of the same points
 (Lawson's flips of any triangulation end there); on real and random surfaces, the
 robust-laplacian package's matrix."""
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -75,8 +76,9 @@ def test_orientation_and_face_order_do_not_matter(rng):
     flip = rng.random(len(F)) < 0.5
     reversed_some[flip] = reversed_some[flip][:, ::-1]
     shuffled = reversed_some[rng.permutation(len(F))]
-    np.testing.assert_allclose(laplacian_of(intrinsic_delaunay_weights(V, shuffled), used.size).toarray(),
-                               reference.toarray(), atol=1e-10)
+    np.testing.assert_allclose(
+        laplacian_of(intrinsic_delaunay_weights(V, shuffled), used.size).toarray(), reference.toarray(), atol=1e-10
+    )
 
 
 def test_random_bumpy_surface_against_robust_laplacian(rng):

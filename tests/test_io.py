@@ -1,4 +1,5 @@
 """File formats and character loading: round trips, real files, and every malformed input."""
+
 import numpy as np
 import pytest
 from conftest import CHARACTERS, load_shared, shared_folder
@@ -246,15 +247,18 @@ def test_interrupted_write_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("name, content, words", [
-    ("a.dmat", b"--1 2\n1\n2\n", ["line 1", "two integers"]),
-    ("b.dmat", b"1 \xc2\xb2\n1\n2\n", ["line 1"]),
-    ("c.dmat", b"1 2\n1e39\n2\n", ["row 0, column 0", "float32"]),
-    ("d.skel", b"b 0 0 0 0 1 0\nb 0 1 0 0 2 0\np --1 1\n", ["d.skel:3", "two bone ids"]),
-    ("e.skel", b"b 0 0 0 0 1e39 0\n", ["e.skel:1", "float32"]),
-    ("f.obj", b"v 0 0 0\nv 1e39 0 0\nv 0 1 0\nf 1 2 3\n", ["f.obj:2", "float32"]),
-    ("g.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", ["g.obj:2", "NaN"]),
-])
+@pytest.mark.parametrize(
+    "name, content, words",
+    [
+        ("a.dmat", b"--1 2\n1\n2\n", ["line 1", "two integers"]),
+        ("b.dmat", b"1 \xc2\xb2\n1\n2\n", ["line 1"]),
+        ("c.dmat", b"1 2\n1e39\n2\n", ["row 0, column 0", "float32"]),
+        ("d.skel", b"b 0 0 0 0 1 0\nb 0 1 0 0 2 0\np --1 1\n", ["d.skel:3", "two bone ids"]),
+        ("e.skel", b"b 0 0 0 0 1e39 0\n", ["e.skel:1", "float32"]),
+        ("f.obj", b"v 0 0 0\nv 1e39 0 0\nv 0 1 0\nf 1 2 3\n", ["f.obj:2", "float32"]),
+        ("g.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", ["g.obj:2", "NaN"]),
+    ],
+)
 def test_reader_errors_name_the_file_and_place(tmp_path, name, content, words):
     from warpskin.io import read_dmat, read_obj, read_skel
 

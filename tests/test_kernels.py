@@ -6,6 +6,7 @@ CPU can still fail to build for a GPU. NVRTC ships inside warp-lang, so
 themselves are tested on CUDA by the device-parametrized tests when a GPU is
 present.
 """
+
 import importlib
 import pkgutil
 

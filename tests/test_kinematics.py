@@ -1,5 +1,6 @@
 """Forward kinematics against an independent scipy walk, on random forests and on
 every frame of the shared characters."""
+
 import numpy as np
 import pytest
 from conftest import CHARACTERS, load_shared, random_forest, random_quaternions
@@ -122,7 +123,9 @@ def test_rig_fk_kernel_against_a_dense_reference(device, rng):
     parents = np.where(parents[order] >= 0, inverse[np.maximum(parents[order], 0)], -1)
     bone_nodes = rng.integers(0, N, 6)
     ibm = rng.normal(size=(6, 3, 4))
-    rig = Rig(parents, rng.normal(size=(N, 3)), random_quaternions(rng, (N,)), rng.uniform(0.5, 2, (N, 3)), bone_nodes, ibm)
+    rig = Rig(
+        parents, rng.normal(size=(N, 3)), random_quaternions(rng, (N,)), rng.uniform(0.5, 2, (N, 3)), bone_nodes, ibm
+    )
     pose = rig.rest_pose(L)
     pose.rotations[:] = random_quaternions(rng, (L, N))
     pose.scales[:] = rng.uniform(0.5, 2, (L, N, 3))

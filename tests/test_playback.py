@@ -1,6 +1,7 @@
 """Repeated calls on one character reuse what the first built: its Skinner (and the
 per-face factorization inside it) is kept per device, weights and influences, and the
 frames stay those of a Skinner built afresh."""
+
 import numpy as np
 import pytest
 from conftest import SHARED_DATA
@@ -68,7 +69,11 @@ def test_a_second_call_uploads_only_its_pose(name, device, monkeypatch):
     monkeypatch.setattr(stitching.PoissonStitcher, "__init__", count_stitcher)
     ws.animate(c, method="face", times=[0.3], device=device)
     nodes = c.rig.num_nodes
-    per_call = {("local translations", (1, nodes, 3)), ("local rotations", (1, nodes, 4)), ("local scales", (1, nodes, 3))}
+    per_call = {
+        ("local translations", (1, nodes, 3)),
+        ("local rotations", (1, nodes, 4)),
+        ("local scales", (1, nodes, 3)),
+    }
     if name == "demo":  # a course animation is sampled at the times first
         per_call.add(("array", (1,)))
     assert set(uploads) <= per_call and len(uploads) == len(per_call), uploads
@@ -91,7 +96,9 @@ def test_other_weights_get_their_own_skinner(counts, rng):
     b = ws.animate(c, times=[0.2], weights=other, device="cpu")
     assert counts["skinners"] == 4 and not np.allclose(a, b)
     for _ in range(playback.SKINNERS_KEPT + 2):  # a bounded number kept
-        ws.animate(c, times=[0.2], weights=rng.dirichlet(np.ones(c.skeleton.num_bones), c.mesh.num_vertices), device="cpu")
+        ws.animate(
+            c, times=[0.2], weights=rng.dirichlet(np.ones(c.skeleton.num_bones), c.mesh.num_vertices), device="cpu"
+        )
     assert len(c.cache["skinners"]) == playback.SKINNERS_KEPT
 
 
@@ -127,5 +134,8 @@ def test_lbs_of_a_rig_skips_the_rigid_split(device, monkeypatch):
     assert sum(splits) == 1
     rigid = playback.bone_pose(c, c.clip(), [0.2, 0.4], device=device)
     assert not rigid.scaled  # Soldier's bones do not scale: LBS of its rotations is the same
-    np.testing.assert_allclose(lbs, ws.Skinner(c.mesh, c.weights, device=device).lbs(rigid.host_rotations, rigid.host_translations),
-                               atol=1e-5 * c.mesh.size)
+    np.testing.assert_allclose(
+        lbs,
+        ws.Skinner(c.mesh, c.weights, device=device).lbs(rigid.host_rotations, rigid.host_translations),
+        atol=1e-5 * c.mesh.size,
+    )

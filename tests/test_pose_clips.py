@@ -1,6 +1,7 @@
 """A clip's pose in fit_pose's terms and back (warpskin.pose_clips), and fit_pose on
 joint positions: joints computed by a forward kinematics written here (scipy's
 Rotation, the heads following their parents), clips played back through the rig."""
+
 import numpy as np
 import pytest
 from conftest import load_shared, random_forest
@@ -58,7 +59,9 @@ def test_clip_pose_and_back_play_the_same(name):
         rotations, root = ws.clip_pose(c, clip, t)
         back = ws.pose_clip(c, rotations, root, t, base=clip)
         size = c.mesh.size
-        np.testing.assert_allclose(ws.animate(c, animation=back, times=t), ws.animate(c, animation=clip, times=t), atol=1e-5 * size)
+        np.testing.assert_allclose(
+            ws.animate(c, animation=back, times=t), ws.animate(c, animation=clip, times=t), atol=1e-5 * size
+        )
         # the pose's own heads (reference FK) are the clip's joints
         joints = ws.joint_positions(c, animation=clip, times=t)
         for l in range(0, t.size, 6):
@@ -85,7 +88,11 @@ def test_feet_pinned_on_a_clip(device):
     got = ws.joint_positions(c, animation=pinned, times=t)
     size = c.skeleton.size
     np.testing.assert_allclose(got[:, [hips] + feet], targets[:, [hips] + feet], atol=1e-5 * size)
-    legs = {names.index(f"mixamorig:{side}{part}") for side in ("Left", "Right") for part in ("UpLeg", "Leg", "Foot", "ToeBase")}
+    legs = {
+        names.index(f"mixamorig:{side}{part}")
+        for side in ("Left", "Right")
+        for part in ("UpLeg", "Leg", "Foot", "ToeBase")
+    }
     untouched = [k for k in range(len(names)) if k not in legs and k != hips]
     dots = np.abs(np.sum(fit.rotations[:, untouched] * start[:, untouched], axis=-1))
     assert dots.min() >= 1 - 1e-9

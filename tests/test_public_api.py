@@ -1,6 +1,7 @@
 """The top-level names (warpskin/__init__.py): each resolves to its module's object,
 the names moved to their modules still work for a release with a DeprecationWarning
 that names the new place, and modules are reachable as attributes."""
+
 import importlib
 import warnings
 

@@ -2,6 +2,7 @@
 would run them: the first on the built-in arm, the rest on the characters their
 "data/..." paths name, read from the shared data folder (skipped without it), in a
 scratch folder."""
+
 import re
 import warnings
 from pathlib import Path

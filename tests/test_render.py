@@ -1,5 +1,6 @@
 """Offscreen rendering: a frame against plain pyvista, not blank and in frame;
 videos read back; textures; weight views; no half-written files."""
+
 import numpy as np
 import pytest
 
@@ -58,7 +59,9 @@ def test_frame_matches_plain_pyvista():
     assert overlap > 0.9, f"silhouettes overlap {overlap:.2f}"
     assert fg.mean() > 0.02, "the frame is blank"
     rows, cols = np.flatnonzero(fg.any(1)), np.flatnonzero(fg.any(0))
-    assert rows.min() > 0 and cols.min() > 0 and rows.max() < SIZE[1] - 1 and cols.max() < SIZE[0] - 1, "mesh leaves the frame"
+    assert rows.min() > 0 and cols.min() > 0 and rows.max() < SIZE[1] - 1 and cols.max() < SIZE[0] - 1, (
+        "mesh leaves the frame"
+    )
     # the character fills most of the panel (height or width, whichever binds)
     assert max((rows.max() - rows.min()) / SIZE[1], (cols.max() - cols.min()) / SIZE[0]) > 0.6
 
@@ -77,7 +80,13 @@ def test_camera_frames_all_frames_and_normals_follow():
 @pytest.mark.parametrize("suffix", [".mp4", ".gif"])
 def test_video_frame_count_and_size(tmp_path, suffix):
     c, frames, heads, tails = _arm_frames(4)
-    out = render_video([Panel(frames, c.mesh.faces, "a", heads, tails), Panel(frames, c.mesh.faces, "b")], tmp_path / f"v{suffix}", fps=5, size=SIZE, progress=False)
+    out = render_video(
+        [Panel(frames, c.mesh.faces, "a", heads, tails), Panel(frames, c.mesh.faces, "b")],
+        tmp_path / f"v{suffix}",
+        fps=5,
+        size=SIZE,
+        progress=False,
+    )
     read = _read_video(out)
     assert len(read) == 4
     assert read[0].shape[:2] == (SIZE[1], 2 * SIZE[0])
@@ -110,7 +119,9 @@ def test_textured_sphere():
     c = load_shared("sphere")
     frames = c.mesh.vertices[None]
     plain = render_image(Panel(frames, c.mesh.faces), size=SIZE)
-    textured = render_image(Panel(frames, c.mesh.faces, uvs=c.mesh.uvs, face_uvs=c.mesh.face_uvs, texture=str(c.texture)), size=SIZE)
+    textured = render_image(
+        Panel(frames, c.mesh.faces, uvs=c.mesh.uvs, face_uvs=c.mesh.face_uvs, texture=str(c.texture)), size=SIZE
+    )
     assert _foreground(textured).mean() > 0.05
     fg = _foreground(plain) & _foreground(textured)
     assert np.abs(plain[fg].astype(int) - textured[fg].astype(int)).mean() > 10, "texture not applied"
@@ -155,8 +166,10 @@ def test_ctrl_c_while_the_plotter_is_built_waits_for_the_setup(monkeypatch):
     monkeypatch.setattr(pv, "Plotter", InterruptedPlotter)
     previous = signal.signal(signal.SIGINT, cli._on_sigint)
     try:
-        for draw in (lambda: render_image(Panel(frames, c.mesh.faces), size=SIZE),
-                     lambda: render_weights(c.mesh, handles=c.handles, size=SIZE)):
+        for draw in (
+            lambda: render_image(Panel(frames, c.mesh.faces), size=SIZE),
+            lambda: render_weights(c.mesh, handles=c.handles, size=SIZE),
+        ):
             with pytest.raises(KeyboardInterrupt):
                 draw()
             assert progress.interrupted.is_set()

@@ -1,5 +1,6 @@
 """FrameReplay (warpskin.replay) and BonePose.update: a recorded per-face frame
 replayed for new poses against faces_device on fresh BonePoses, on every device."""
+
 import numpy as np
 import pytest
 from conftest import load_shared, random_quaternions

@@ -1,5 +1,6 @@
 """Host conversions against scipy, and every kernel-side quaternion helper against a
 dense reference written here, on random inputs, on every device."""
+
 import numpy as np
 import pytest
 import warp as wp
@@ -90,10 +91,18 @@ def test_kernel_helpers_against_scipy(device, rng):
     a, b = random_quaternions(rng, (N,)), random_quaternions(rng, (N,))
     v, t = rng.normal(size=(N, 3)), rng.normal(size=(N, 3))
     s = rng.uniform(size=N)
-    arrays = [wp.array(x.astype(np.float32), dtype=dt, device=device) for x, dt in ((a, wp.quat), (b, wp.quat), (v, wp.vec3), (t, wp.vec3), (s, float))]
-    outs = [wp.empty(N, dtype=dt, device=device) for dt in (wp.quat, wp.vec3, wp.quat, wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.quat, wp.vec3)]
+    arrays = [
+        wp.array(x.astype(np.float32), dtype=dt, device=device)
+        for x, dt in ((a, wp.quat), (b, wp.quat), (v, wp.vec3), (t, wp.vec3), (s, float))
+    ]
+    outs = [
+        wp.empty(N, dtype=dt, device=device)
+        for dt in (wp.quat, wp.vec3, wp.quat, wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.quat, wp.vec3)
+    ]
     wp.launch(_helpers_kernel, N, inputs=arrays, outputs=outs, device=device)
-    product, rotated, aligned, dq_point, dq_t, composed, normalized, slerped, blended = (o.numpy().astype(np.float64) for o in outs)
+    product, rotated, aligned, dq_point, dq_t, composed, normalized, slerped, blended = (
+        o.numpy().astype(np.float64) for o in outs
+    )
     Ra, Rb = Rotation.from_quat(a), Rotation.from_quat(b)
     ref_product = (Ra * Rb).as_quat()
     np.testing.assert_allclose(np.abs(np.sum(product * ref_product, -1)), 1, atol=1e-5)
@@ -106,7 +115,17 @@ def test_kernel_helpers_against_scipy(device, rng):
     np.testing.assert_allclose(blended, Ra.apply(v) + t, atol=1e-4)
     # SLERP: scipy's Slerp between a and the hemisphere-aligned b
     b_short = np.where(np.sum(a * b, -1, keepdims=True) < 0, -b, b)
-    ref = np.array([(Rotation.from_quat(a[i]) * Rotation.from_rotvec(s[i] * (Rotation.from_quat(a[i]).inv() * Rotation.from_quat(b_short[i])).as_rotvec())).as_quat() for i in range(N)])
+    ref = np.array(
+        [
+            (
+                Rotation.from_quat(a[i])
+                * Rotation.from_rotvec(
+                    s[i] * (Rotation.from_quat(a[i]).inv() * Rotation.from_quat(b_short[i])).as_rotvec()
+                )
+            ).as_quat()
+            for i in range(N)
+        ]
+    )
     np.testing.assert_allclose(np.abs(np.sum(slerped * ref, -1)), 1, atol=1e-5)
     # and the kernel's result stays in a's hemisphere (short arc, no sign jump)
     assert np.all(np.sum(slerped * a, -1) > -1e-6)

@@ -1,5 +1,6 @@
 """LBS, DQS and their batched kernels (warpskin.skinning, kernels/skinning.py and
 kernels/packed.py) against dense references written here (numpy, scipy Rotation)."""
+
 import importlib.util
 import warnings
 from pathlib import Path
@@ -30,8 +31,15 @@ def dense_lbs(V, W, q, t):
 
 def dense_dqs(V, W, q, t, check=True):
     """Per vertex: dual quaternions of the bones, sign-aligned to the heaviest, blended."""
+
     def qmul(a, b):
-        return np.concatenate([a[..., 3:] * b[..., :3] + b[..., 3:] * a[..., :3] + np.cross(a[..., :3], b[..., :3]), a[..., 3:] * b[..., 3:] - np.sum(a[..., :3] * b[..., :3], -1, keepdims=True)], -1)
+        return np.concatenate(
+            [
+                a[..., 3:] * b[..., :3] + b[..., 3:] * a[..., :3] + np.cross(a[..., :3], b[..., :3]),
+                a[..., 3:] * b[..., 3:] - np.sum(a[..., :3] * b[..., :3], -1, keepdims=True),
+            ],
+            -1,
+        )
 
     L, K = q.shape[:2]
     out = np.zeros((L, len(V), 3))
@@ -116,11 +124,15 @@ def test_unrolled_dqs_kernel_matches_the_loop(device, rng, check):
     outs = []
     for kernel in (ks.skin_dqs, ks.skin_dqs4):
         out = wp.empty(pose.num_frames * len(V), dtype=wp.vec3, device=device)
-        wp.launch(kernel, out.shape[0], [*sk.device_arrays(), pose.dual_real, pose.dual_dual, check, 0, out], device=device)
+        wp.launch(
+            kernel, out.shape[0], [*sk.device_arrays(), pose.dual_real, pose.dual_dual, check, 0, out], device=device
+        )
         outs.append(out.numpy())
     np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + np.abs(V).max()))
     # and the Skinner's own choice matches the loop too
-    np.testing.assert_allclose(sk.dqs(q, t, hemisphere_check=bool(check)).reshape(-1, 3), outs[0], atol=1e-5 * (1 + np.abs(V).max()))
+    np.testing.assert_allclose(
+        sk.dqs(q, t, hemisphere_check=bool(check)).reshape(-1, 3), outs[0], atol=1e-5 * (1 + np.abs(V).max())
+    )
 
 
 def test_dqs_sign_invariance_and_special_cases(device, rng):
@@ -162,9 +174,13 @@ def testcylinder_fold_hemisphere_check(device):
     good, bad = sk.dqs(R, t)[0], sk.dqs(R, t, hemisphere_check=False)[0]
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     rest = np.linalg.norm(V0[e[:, 0]] - V0[e[:, 1]], axis=1)
-    p99 = [np.quantile(np.abs(np.log(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1) / rest)), 0.99) for V in (good, bad)]
+    p99 = [
+        np.quantile(np.abs(np.log(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1) / rest)), 0.99) for V in (good, bad)
+    ]
     moved = np.abs(good - bad).max() / c.mesh.size
-    print(f"cylinder fold: p99 |log edge ratio| with check {p99[0]:.3f}, without {p99[1]:.3f}; joint moved {moved:.3f} of the size")
+    print(
+        f"cylinder fold: p99 |log edge ratio| with check {p99[0]:.3f}, without {p99[1]:.3f}; joint moved {moved:.3f} of the size"
+    )
     assert p99[1] > 1.1 * p99[0] and moved > 0.02
 
 
@@ -240,11 +256,17 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
     pose = sk.pose(q, t)
     L, n = pose.num_frames, len(V)
     shared_rest, ids, w = sk.device_arrays()
-    rest = dev.to_warp((V[None] + rng.normal(size=(L, n, 3)) * 0.1).reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
+    rest = (
+        dev.to_warp((V[None] + rng.normal(size=(L, n, 3)) * 0.1).reshape(-1, 3), wp.vec3, device=device)
+        if per_frame_rest
+        else shared_rest
+    )
     for T in (1, 3, 8, 16):
-        for plain, tiled, extra in ((ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
-                                    (ks.skin_lbs, ks.skin_lbs_tiled4, [pose.matrices, pose.translations]),
-                                    (ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1])):
+        for plain, tiled, extra in (
+            (ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
+            (ks.skin_lbs, ks.skin_lbs_tiled4, [pose.matrices, pose.translations]),
+            (ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1]),
+        ):
             a = wp.empty(L * n, dtype=wp.vec3, device=device)
             b = wp.empty(L * n, dtype=wp.vec3, device=device)
             dev.launch(plain, L * n, [rest, ids, w, *extra], [a], device=device)
@@ -253,8 +275,15 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
         # the 16-byte-row kernels of kernels/packed.py
         rows = wp.empty((L, 3 * pose.matrices.shape[1]), dtype=wp.vec4, device=device)
         wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
-        for plain, packed, inputs, extra in ((ks.skin_lbs, kp.skin_lbs_packed4, [pose.matrices, pose.translations], [rows]),
-                                             (ks.skin_dqs, kp.skin_dqs_packed4, [pose.dual_real, pose.dual_dual, 1], [pose.dual_real, pose.dual_dual, 1])):
+        for plain, packed, inputs, extra in (
+            (ks.skin_lbs, kp.skin_lbs_packed4, [pose.matrices, pose.translations], [rows]),
+            (
+                ks.skin_dqs,
+                kp.skin_dqs_packed4,
+                [pose.dual_real, pose.dual_dual, 1],
+                [pose.dual_real, pose.dual_dual, 1],
+            ),
+        ):
             a = wp.empty(L * n, dtype=wp.vec3, device=device)
             b = wp.empty(L * n, dtype=wp.vec3, device=device)
             dev.launch(plain, L * n, [rest, ids, w, *inputs], [a], device=device)
@@ -263,8 +292,20 @@ def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
         # and LBS with normals
         normals = dev.to_warp(rng.normal(size=(n, 3)), wp.vec3, device=device)
         outs = [wp.empty(L * n, dtype=wp.vec3, device=device) for _ in range(4)]
-        dev.launch(ks.skin_lbs_with_normals, L * n, [rest, normals, ids, w, pose.matrices, pose.translations], outs[:2], device=device)
-        dev.launch(ks.skin_lbs_with_normals_tiled, -(-L // T) * n, [rest, normals, ids, w, pose.matrices, pose.translations, T], outs[2:], device=device)
+        dev.launch(
+            ks.skin_lbs_with_normals,
+            L * n,
+            [rest, normals, ids, w, pose.matrices, pose.translations],
+            outs[:2],
+            device=device,
+        )
+        dev.launch(
+            ks.skin_lbs_with_normals_tiled,
+            -(-L // T) * n,
+            [rest, normals, ids, w, pose.matrices, pose.translations, T],
+            outs[2:],
+            device=device,
+        )
         np.testing.assert_allclose(outs[2].numpy(), outs[0].numpy(), atol=1e-6 * (1 + np.abs(V).max()))
         np.testing.assert_allclose(outs[3].numpy(), outs[1].numpy(), atol=1e-6)
 
@@ -312,8 +353,8 @@ def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
     w = -np.sort(-rng.dirichlet(np.ones(4), size=n), axis=1)
     used = np.arange(n) % 4 + 1  # 1..4 slots
     for i in range(n):
-        w[i, used[i]:] = 0
-        ids[i, used[i]:] = nan_bone
+        w[i, used[i] :] = 0
+        ids[i, used[i] :] = nan_bone
         w[i] /= w[i].sum()
     gap = np.flatnonzero(used == 4)[::2]  # [w0, 0, w2, w3]: a zero weight before the last nonzero one
     w[gap, 1] = 0
@@ -322,9 +363,9 @@ def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
     t = rng.normal(size=(L, K, 3))
     # padding slots put weight 0 in W's column nan_bone
     _, rest, bone_ids, weights, rows, rest_frames, W = packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest)
-    expected = np.concatenate([dense_lbs(rest_frames[f], W, q[f:f + 1], t[f:f + 1]) for f in range(L)])
+    expected = np.concatenate([dense_lbs(rest_frames[f], W, q[f : f + 1], t[f : f + 1]) for f in range(L)])
     rows_host = rows.numpy().copy()
-    rows_host[:, 3 * nan_bone:3 * nan_bone + 3] = np.nan
+    rows_host[:, 3 * nan_bone : 3 * nan_bone + 3] = np.nan
     rows = wp.array(rows_host, dtype=wp.vec4, device=device)
     for T in (1, 3, 16):
         out = wp.zeros(L * n, dtype=wp.vec3, device=device)
@@ -376,10 +417,13 @@ def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
     import warp as wp
 
     from warpskin import device as dev
+
     try:
         from warpskin.bench import pair_kernels as pk
     except ModuleNotFoundError:  # a source tree imported without installing: bench/ beside tests/
-        spec = importlib.util.spec_from_file_location("pair_kernels", Path(__file__).resolve().parent.parent / "bench" / "pair_kernels.py")
+        spec = importlib.util.spec_from_file_location(
+            "pair_kernels", Path(__file__).resolve().parent.parent / "bench" / "pair_kernels.py"
+        )
         pk = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(pk)
 
@@ -397,16 +441,24 @@ def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
     q = random_quaternions(rng, (L, K))
     q[rng.uniform(size=(L, K)) < 0.5] *= -1
     t = rng.normal(size=(L, K, 3))
-    pose, rest, bone_ids, weights, rows, rest_frames, W = packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest)
-    expected_lbs = np.concatenate([dense_lbs(rest_frames[f], W, q[f:f + 1], t[f:f + 1]) for f in range(L)])
-    expected_dqs = np.concatenate([dense_dqs(rest_frames[f], W, q[f:f + 1], t[f:f + 1]) for f in range(L)])
+    pose, rest, bone_ids, weights, rows, rest_frames, W = packed_kernel_case(
+        device, rng, V, ids, w, q, t, per_frame_rest
+    )
+    expected_lbs = np.concatenate([dense_lbs(rest_frames[f], W, q[f : f + 1], t[f : f + 1]) for f in range(L)])
+    expected_dqs = np.concatenate([dense_dqs(rest_frames[f], W, q[f : f + 1], t[f : f + 1]) for f in range(L)])
     for T in (1, 3, 16):
         threads = -(-L // T) * ((n + 1) // 2)
         out = wp.zeros(L * n, dtype=wp.vec3, device=device)
         dev.launch(pk.skin_lbs_pairs4, threads, [rest, bone_ids, weights, rows, T], [out], device=device)
         np.testing.assert_allclose(out.numpy().reshape(L, n, 3), expected_lbs, atol=2e-5 * (1 + np.abs(V).max()))
         out.zero_()
-        dev.launch(pk.skin_dqs_pairs4, threads, [rest, bone_ids, weights, pose.dual_real, pose.dual_dual, 1, T], [out], device=device)
+        dev.launch(
+            pk.skin_dqs_pairs4,
+            threads,
+            [rest, bone_ids, weights, pose.dual_real, pose.dual_dual, 1, T],
+            [out],
+            device=device,
+        )
         np.testing.assert_allclose(out.numpy().reshape(L, n, 3), expected_dqs, atol=2e-5 * (1 + np.abs(V).max()))
 
 

@@ -1,5 +1,6 @@
 """Poisson stitching (warpskin.stitching) against a dense least-squares reference written
 here, every engine on every device, and the anchors it fixes."""
+
 import importlib.util
 
 import numpy as np
@@ -46,7 +47,7 @@ DEVICE_ENGINES = [e for e in ENGINES if e != "superlu"]
 
 
 def test_auto_stitch_engine_by_device_and_size(device):
-    """"auto": SuperLU for small systems on the CPU, cholespy from CHOLESPY_MIN_FREE on;
+    """ "auto": SuperLU for small systems on the CPU, cholespy from CHOLESPY_MIN_FREE on;
     on CUDA the dense inverse up to DENSE_AUTO_MAX_FREE free vertices, then cholespy."""
     import types
 
@@ -104,7 +105,11 @@ def test_device_stitch_engines_agree_on_batches(device, rng, engine):
     L = 50
     # every bone's handle held (as per-face anchoring does): 1.4k free vertices, a quick dense inverse on the CPU
     anchors = np.flatnonzero(c.handles >= 0)
-    maps = Rotation.from_quat(random_quaternions(rng, (L * c.mesh.num_faces,)) * 0.05 + [0, 0, 0, 1]).as_matrix().reshape(L, -1, 3, 3)
+    maps = (
+        Rotation.from_quat(random_quaternions(rng, (L * c.mesh.num_faces,)) * 0.05 + [0, 0, 0, 1])
+        .as_matrix()
+        .reshape(L, -1, 3, 3)
+    )
     pos = c.mesh.vertices[anchors][None] + rng.normal(size=(L, 1, 3)) * 0.1
     a = PoissonStitcher(c.mesh, anchors, device=device, engine=engine).stitch(maps, pos)
     b = PoissonStitcher(c.mesh, anchors, device=device, engine="superlu").stitch(maps, pos)
@@ -114,7 +119,7 @@ def test_device_stitch_engines_agree_on_batches(device, rng, engine):
 
 @pytest.mark.parametrize("anchoring", ["bones", "root"])
 def test_anchoring_fixes_fully_owned_vertices_at_their_bones(device, rng, anchoring):
-    """"bones": every vertex of weight 1 to some bone is an anchor, placed exactly by
+    """ "bones": every vertex of weight 1 to some bone is an anchor, placed exactly by
     that bone; "root": only those of the shallowest such bone in each piece."""
     c = load_shared("hand")
     W = harmonic_weights(c.mesh, c.handles, skeleton=c.skeleton)

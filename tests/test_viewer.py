@@ -20,15 +20,25 @@ import warpskin as ws
 from warpskin.viewer import page_vertex_sources
 
 TOLERANCE = 1e-5  # of the size (the rest mesh's bounding-box diagonal)
-BROWSER_ARGS = ["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+BROWSER_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 GLTF_CHARACTERS = ["gltf/Fox.glb", "gltf/Soldier.glb", "gltf/SimpleSkin.gltf"]
 COURSE_CHARACTERS = ["hand", "cylinder", "sphere", "context-aware"]
 
 
 @pytest.fixture(scope="module")
 def browser():
-    playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install '.[test]')")
+    playwright_api = pytest.importorskip(
+        "playwright.sync_api", reason="playwright is not installed (pip install '.[test]')"
+    )
     manager = playwright_api.sync_playwright().start()
     executable = shutil.which("chromium") or shutil.which("chromium-browser")
     try:
@@ -136,13 +146,17 @@ def test_baked_dqs_and_face_frames_play_in_threejs_as_warpskin_made_them(browser
         chunks = method_frames(character, method, clip, times, default_weights(character), 4)
         return np.concatenate(list(chunks))
 
-    assert_page_shows(browser, tmp_path, character, methods, None, baked_times(character, None, fps), reference, fps=fps)
+    assert_page_shows(
+        browser, tmp_path, character, methods, None, baked_times(character, None, fps), reference, fps=fps
+    )
 
 
 def test_a_random_animation_of_the_built_in_arm_in_every_method(browser, tmp_path, rng):
     character = ws.demo_character(frames=5)
     K = character.skeleton.num_bones
-    character.animation = ws.Animation(random_quaternions(rng, (6, K)), rng.normal(scale=0.3, size=(6, 3)), duration=1.0)
+    character.animation = ws.Animation(
+        random_quaternions(rng, (6, K)), rng.normal(scale=0.3, size=(6, 3)), duration=1.0
+    )
     character.animations = {"random": character.animation}
 
     def reference(method, times):
@@ -150,7 +164,9 @@ def test_a_random_animation_of_the_built_in_arm_in_every_method(browser, tmp_pat
 
     # between the baked frames the page holds the frame before (a STEP channel); the rig interpolates
     frames = ws.frame_times(character.animation, fps=20.0)
-    assert_page_shows(browser, tmp_path, character, ["lbs", "dqs", "face"], "random", frames[[0, 3, 7, 20]], reference, fps=20.0)
+    assert_page_shows(
+        browser, tmp_path, character, ["lbs", "dqs", "face"], "random", frames[[0, 3, 7, 20]], reference, fps=20.0
+    )
     path = ws.view(character, methods=["dqs", "lbs"], fps=20.0, out=tmp_path / "between.html")
     page = Page(browser, path)
     try:
@@ -159,7 +175,10 @@ def test_a_random_animation_of_the_built_in_arm_in_every_method(browser, tmp_pat
         assert np.abs(shown - held[page_vertex_sources(character)]).max() / size_of(character) <= TOLERANCE
         between = 0.37 * frames[4] + 0.63 * frames[5]
         rig = ws.animate(character, method="lbs", times=[between], max_influences=4)[0]
-        assert np.abs(page.positions("lbs", between) - rig[page_vertex_sources(character)]).max() / size_of(character) <= TOLERANCE
+        assert (
+            np.abs(page.positions("lbs", between) - rig[page_vertex_sources(character)]).max() / size_of(character)
+            <= TOLERANCE
+        )
     finally:
         page.close()
 
@@ -176,13 +195,18 @@ def test_page_controls_and_difference_colours(browser, tmp_path):
         page.page.evaluate("window.warpskin.setColour('difference lbs')")
         legend = page.page.locator("#legend").inner_text()
         shown = float(re.search(r"red: ([0-9.e+-]+) of the size", legend).group(1))
-        frames = {m: ws.animate(character, method=m, animation="Run", times=times[[9]], max_influences=4)[0] for m in ("lbs", "dqs")}
+        frames = {
+            m: ws.animate(character, method=m, animation="Run", times=times[[9]], max_influences=4)[0]
+            for m in ("lbs", "dqs")
+        }
         largest = np.linalg.norm(frames["dqs"] - frames["lbs"], axis=1).max() / size_of(character)
         assert shown == pytest.approx(largest, rel=1e-2)
         with pytest.raises(Exception, match="no method face"):
             page.page.evaluate("window.warpskin.setMethod('face')")
-        page.page.evaluate("window.warpskin.setMethod('dqs'); window.warpskin.setSideBySide(true); "
-                           "window.warpskin.setSkeleton(true); window.warpskin.setColour('weights')")
+        page.page.evaluate(
+            "window.warpskin.setMethod('dqs'); window.warpskin.setSideBySide(true); "
+            "window.warpskin.setSkeleton(true); window.warpskin.setColour('weights')"
+        )
         page.page.wait_for_timeout(200)
         image = page.page.screenshot()
         assert len(image) > 10_000 and not page.errors
@@ -197,12 +221,16 @@ def test_soldier_with_three_methods_of_300_frames_opens_and_draws(browser, tmp_p
 
     character = load_shared("gltf/Soldier.glb")
     idle = character.clip("Idle")
-    path = ws.view(character, methods=["lbs", "dqs", "face"], animation="Idle", fps=299 / idle.duration, out=tmp_path / "idle.html")
+    path = ws.view(
+        character, methods=["lbs", "dqs", "face"], animation="Idle", fps=299 / idle.duration, out=tmp_path / "idle.html"
+    )
     page = Page(browser, path)
     try:
         assert page.page.evaluate("window.warpskin.config.times.length") == 300
-        page.page.evaluate("window.warpskin.setSideBySide(true); window.warpskin.setSkeleton(true); "
-                           "window.warpskin.setColour('difference lbs'); window.warpskin.setTime(1.2)")
+        page.page.evaluate(
+            "window.warpskin.setSideBySide(true); window.warpskin.setSkeleton(true); "
+            "window.warpskin.setColour('difference lbs'); window.warpskin.setTime(1.2)"
+        )
         page.page.set_viewport_size({"width": 1280, "height": 640})
         page.page.wait_for_timeout(300)
         png = page.page.screenshot()
@@ -237,7 +265,24 @@ def test_command_line_writes_a_page(tmp_path, browser):
     from warpskin.cli import main
 
     out = tmp_path / "walk.html"
-    assert main(["view", str(shared_folder("gltf/Soldier.glb")), "--animation", "Walk", "--methods", "lbs", "dqs", "--fps", "10", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "view",
+                str(shared_folder("gltf/Soldier.glb")),
+                "--animation",
+                "Walk",
+                "--methods",
+                "lbs",
+                "dqs",
+                "--fps",
+                "10",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     page = Page(browser, out)
     try:
         assert page.page.evaluate("window.warpskin.methods") == ["lbs", "dqs"]

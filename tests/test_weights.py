@@ -1,5 +1,6 @@
 """Harmonic weights against libigl and a dense solve; handle selection against the
 reference handles; pruning, persistence, and multi-piece characters."""
+
 import warnings
 
 import numpy as np
@@ -209,8 +210,47 @@ def multi_piece_character():
 
 def _icosphere(center, radius):
     t = (1 + 5**0.5) / 2
-    V = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
-    F = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
+    V = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        float,
+    )
+    F = np.array(
+        [
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ]
+    )
     V = V / np.linalg.norm(V, axis=1, keepdims=True) * radius + np.asarray(center)
     return V, F
 
@@ -237,7 +277,10 @@ def test_unhandled_piece_attached_to_nearest_bone():
 
 
 # ---------------------------------------------------------------- handles, face weights, pruning
-@pytest.mark.parametrize("name, min_mean_jaccard, max_mean_weight_diff", [("hand", 0.5, 0.03), ("cylinder", 0.95, 0.01), ("context-aware", 0.2, 0.04)])
+@pytest.mark.parametrize(
+    "name, min_mean_jaccard, max_mean_weight_diff",
+    [("hand", 0.5, 0.03), ("cylinder", 0.95, 0.01), ("context-aware", 0.2, 0.04)],
+)
 def test_selected_handles_near_reference(name, min_mean_jaccard, max_mean_weight_diff):
     c = load_shared(name)
     K = c.skeleton.num_bones
@@ -245,7 +288,9 @@ def test_selected_handles_near_reference(name, min_mean_jaccard, max_mean_weight
     J = jaccard_per_bone(selected, c.handles, K)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        diff = np.abs(harmonic_weights(c.mesh, selected, num_bones=K) - harmonic_weights(c.mesh, c.handles, num_bones=K))
+        diff = np.abs(
+            harmonic_weights(c.mesh, selected, num_bones=K) - harmonic_weights(c.mesh, c.handles, num_bones=K)
+        )
     print(f"{name}: mean Jaccard {np.nanmean(J):.3f}, min {np.nanmin(J):.3f}; weights |diff| mean {diff.mean():.4f}")
     assert np.nanmean(J) >= min_mean_jaccard
     assert diff.mean() <= max_mean_weight_diff
@@ -398,7 +443,9 @@ def test_intrinsic_laplacian_keeps_weights_in_unit_interval(name):
         warnings.simplefilter("ignore")
         cotan = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest")
         intrinsic = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", laplacian="intrinsic")
-    print(f"{name}: cotan weights in [{cotan.min():.3g}, {cotan.max():.4g}], intrinsic in [{intrinsic.min():.3g}, {intrinsic.max():.4g}]")
+    print(
+        f"{name}: cotan weights in [{cotan.min():.3g}, {cotan.max():.4g}], intrinsic in [{intrinsic.min():.3g}, {intrinsic.max():.4g}]"
+    )
     assert cotan.min() < -1e-3  # the failure the intrinsic Laplacian fixes is present
     assert intrinsic.min() >= -1e-9 and intrinsic.max() <= 1 + 1e-9
     np.testing.assert_allclose(intrinsic.sum(1), 1.0, atol=1e-9)

@@ -1,5 +1,6 @@
 """Generalized winding numbers (warpskin.winding) against libigl's exact ones, on real
 meshes, an open mesh and two pieces, at random points and along the bones."""
+
 import numpy as np
 import pytest
 from conftest import load_shared
@@ -14,7 +15,9 @@ TOLERANCE = 0.03
 def exact(V, F, Q):
     import igl
 
-    return igl.winding_number(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), np.asarray(Q, dtype=np.float64))
+    return igl.winding_number(
+        np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), np.asarray(Q, dtype=np.float64)
+    )
 
 
 def box_points(V, rng, count):

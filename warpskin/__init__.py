@@ -3,6 +3,7 @@
 Importing warpskin is light: Warp initializes on the first kernel launch, and
 pyvista loads only when something renders. Public names load on first use.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -27,7 +28,9 @@ def _source_tree_kernels():
         pass
     init = os.path.join(os.path.dirname(here), "kernels", "__init__.py")
     if os.path.isfile(init):
-        spec = importlib.util.spec_from_file_location("warpskin.kernels", init, submodule_search_locations=[os.path.dirname(init)])
+        spec = importlib.util.spec_from_file_location(
+            "warpskin.kernels", init, submodule_search_locations=[os.path.dirname(init)]
+        )
         module = importlib.util.module_from_spec(spec)
         sys.modules["warpskin.kernels"] = module
         spec.loader.exec_module(module)
@@ -130,8 +133,11 @@ def __getattr__(name):
     if name in _MOVED:
         import warnings
 
-        warnings.warn(f"warpskin.{name} moves to warpskin.{_MOVED[name]}.{name}; the top-level name goes in the next release",
-                      DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            f"warpskin.{name} moves to warpskin.{_MOVED[name]}.{name}; the top-level name goes in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return getattr(importlib.import_module(f".{_MOVED[name]}", __name__), name)
     if importlib.util.find_spec(f"{__name__}.{name}") is not None:  # a module: ws.io, ws.rotations, ...
         return importlib.import_module(f".{name}", __name__)

@@ -1,4 +1,5 @@
 """Animation playback: reference frames over a duration, sampled by SLERP."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,7 +22,15 @@ class Animation:
         Default (L - 1) / fps.
     """
 
-    def __init__(self, rotations, root_positions=None, *, duration: float | None = None, fps: float = DEFAULT_FPS, name: str = "animation"):
+    def __init__(
+        self,
+        rotations,
+        root_positions=None,
+        *,
+        duration: float | None = None,
+        fps: float = DEFAULT_FPS,
+        name: str = "animation",
+    ):
         q = np.asarray(rotations, dtype=np.float64)
         if q.ndim != 3 or q.shape[2] != 4 or q.shape[0] < 1:
             raise ValueError(f"{name}: rotations must be (L, K, 4) with L >= 1, found {q.shape}")
@@ -110,7 +119,13 @@ class Animation:
         ids = (id(self.rotations), id(self.root_positions))
         held = self._on_device.get(str(device))
         if held is None or held[0] != ids:
-            held = (ids, (dev.to_warp(self.rotations, wp.quat, device=device), dev.to_warp(self.root_positions, wp.vec3, device=device)))
+            held = (
+                ids,
+                (
+                    dev.to_warp(self.rotations, wp.quat, device=device),
+                    dev.to_warp(self.root_positions, wp.vec3, device=device),
+                ),
+            )
             self._on_device[str(device)] = held
         return held[1]
 

@@ -31,6 +31,7 @@ weights you would rather not use), in four steps:
 
 Measured against the artist weights of the shared glTF files (bench/auto_weights.py).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -175,6 +176,7 @@ class InsideSegments(NamedTuple):
     """Bones clipped to the inside of a mesh (K bones): ``heads``, ``tails`` (K, 3) the
     first and last inside samples, ``inside`` (K,) whether any sample is inside,
     ``head_inside`` (K,) whether the bone's own head (its joint) is."""
+
     heads: np.ndarray
     tails: np.ndarray
     inside: np.ndarray
@@ -258,6 +260,7 @@ def free_between_siblings(handles, dist, parents, margin: float = SIBLING_MARGIN
 class JointVertices(NamedTuple):
     """Free vertices held at half of each bone of a joint (step 3): ``vertices`` (j,)
     ids, ``parents`` and ``children`` (j,) the two bones."""
+
     vertices: np.ndarray
     parents: np.ndarray
     children: np.ndarray
@@ -287,7 +290,9 @@ def joint_vertices(handles, dist, param, skeleton: Skeleton, *, reach: float = J
     return JointVertices(free[chosen], parent[chosen], child[chosen])
 
 
-def surface_aware_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = AUTO_FACTOR, margin: float = AUTO_MARGIN) -> np.ndarray:
+def surface_aware_handles(
+    mesh: Mesh, skeleton: Skeleton, *, factor: float = AUTO_FACTOR, margin: float = AUTO_MARGIN
+) -> np.ndarray:
     """(n,) int64 bone handle per vertex (-1 free) by the rules of steps 1 and 2
     (module docstring); falls back to the plain segments when no bone reaches inside
     the mesh (an open sheet, say)."""
@@ -302,13 +307,17 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     clipped = inside_segments(mesh, skeleton.heads, extended)
     heads, tails, inside = clipped.heads, clipped.tails, clipped.inside
     if not inside.any():
-        warnings.warn(f"{skeleton.source}: no bone lies inside the mesh (is it closed?); handles use the whole bones", stacklevel=2)
+        warnings.warn(
+            f"{skeleton.source}: no bone lies inside the mesh (is it closed?); handles use the whole bones",
+            stacklevel=2,
+        )
         heads, tails, inside = skeleton.heads, extended, np.ones(skeleton.num_bones, dtype=bool)
     plain, param = segment_distances(mesh.vertices, heads, tails, with_parameter=True)
     # bones that share a head inside one blob of the body act as the first of them
     groups = co_headed_groups(skeleton, mesh.vertices)
-    plain, param, segments = merge_co_headed(plain, param, Skeleton(heads, tails, skeleton.parents, source=skeleton.source),
-                                             groups)
+    plain, param, segments = merge_co_headed(
+        plain, param, Skeleton(heads, tails, skeleton.parents, source=skeleton.source), groups
+    )
     merged = np.concatenate([group[1:] for group in groups]) if groups else np.zeros(0, dtype=np.int64)
     inside = inside & ~np.isin(np.arange(skeleton.num_bones), merged)
     parents = segments.parents
@@ -317,8 +326,15 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     dist[:, ~inside] = np.inf
     plain[:, ~inside] = np.inf
     # a leaf's handle reaches to the end of its extremity (context-aware's Jaccard without it: 0.457)
-    handles = handles_by_distance(dist, param, factor=factor, margin=margin, bones=np.flatnonzero(inside),
-                                  ensure_every_bone=ENSURE_EVERY_BONE, unlimited=segments.child_counts() == 0)
+    handles = handles_by_distance(
+        dist,
+        param,
+        factor=factor,
+        margin=margin,
+        bones=np.flatnonzero(inside),
+        ensure_every_bone=ENSURE_EVERY_BONE,
+        unlimited=segments.child_counts() == 0,
+    )
     handles = free_between_siblings(handles, dist, parents)
     # a root joint outside the mesh places the rig (glTF roots at the floor); artists weight
     # nothing to it: the body it reaches into is its child's (Fox without this: 0.342 / 4.28 / 9.89)
@@ -331,10 +347,16 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     joints = joint_vertices(handles, plain, param, segments)
     # a placement root carries nothing, so its joint with its child is no joint
     keep = ~np.isin(joints.parents, placed)
-    return handles, placed + merged.tolist(), JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep])
+    return (
+        handles,
+        placed + merged.tolist(),
+        JointVertices(joints.vertices[keep], joints.parents[keep], joints.children[keep]),
+    )
 
 
-def blend_with_neighbours(mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND, edges: CotangentEdges | None = None) -> np.ndarray:
+def blend_with_neighbours(
+    mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND, edges: CotangentEdges | None = None
+) -> np.ndarray:
     """(n, K) float64 ``weights`` (n, K) of ``mesh`` (n vertices) with each row moved
     ``share`` (in [0, 1]) of the way to the average of its neighbours' rows, an edge
     weighing the cotangents of the corners facing it, each clamped at zero (a corner over
@@ -365,8 +387,13 @@ def blend_with_neighbours(mesh: Mesh, weights, *, share: float = NEIGHBOUR_BLEND
     moving[j[differs]] = True
     # each entry in the rows of its moving ends
     from_i, from_j = moving[i], moving[j]
-    neighbours = sp.csr_matrix((np.concatenate([w[from_i], w[from_j]]),
-                                (np.concatenate([i[from_i], j[from_j]]), np.concatenate([j[from_i], i[from_j]]))), shape=(n, n))
+    neighbours = sp.csr_matrix(
+        (
+            np.concatenate([w[from_i], w[from_j]]),
+            (np.concatenate([i[from_i], j[from_j]]), np.concatenate([j[from_i], i[from_j]])),
+        ),
+        shape=(n, n),
+    )
     total = np.asarray(neighbours.sum(axis=1)).ravel()
     ids = np.flatnonzero(total > 0)
     average = (neighbours[ids] @ W) / total[ids, None]
@@ -380,16 +407,21 @@ def _welded_handles(welded: Mesh, skeleton: Skeleton, rule: str, factor, margin)
     if rule not in HANDLE_RULES:
         raise ValueError(f"handles must be one of {HANDLE_RULES}, found {rule!r}")
     if rule == "inside":
-        return _surface_aware_handles(welded, skeleton, AUTO_FACTOR if factor is None else factor,
-                                      AUTO_MARGIN if margin is None else margin)
+        return _surface_aware_handles(
+            welded, skeleton, AUTO_FACTOR if factor is None else factor, AUTO_MARGIN if margin is None else margin
+        )
     given = {"factor": factor, "margin": margin}
     none = np.zeros(0, dtype=np.int64)
-    return (select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None}), [],
-            JointVertices(none, none, none))
+    return (
+        select_handles(welded, skeleton, **{key: value for key, value in given.items() if value is not None}),
+        [],
+        JointVertices(none, none, none),
+    )
 
 
-def auto_handles(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", factor: float | None = None,
-                 margin: float | None = None) -> np.ndarray:
+def auto_handles(
+    mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", factor: float | None = None, margin: float | None = None
+) -> np.ndarray:
     """(n,) int64 the handles auto_weights solves with (-1 free), per vertex of ``mesh``;
     arguments as for auto_weights (to draw them, say). The joint vertices that step 3
     holds at half of two bones are not handles: they stay -1 here."""
@@ -397,8 +429,17 @@ def auto_handles(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", fac
     return _welded_handles(welded, skeleton, handles, factor, margin)[0][vertex_map]
 
 
-def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", laplacian: str = "intrinsic", factor: float | None = None,
-                 margin: float | None = None, blend: float = NEIGHBOUR_BLEND, progress=None) -> np.ndarray:
+def auto_weights(
+    mesh: Mesh,
+    skeleton: Skeleton,
+    *,
+    handles: str = "inside",
+    laplacian: str = "intrinsic",
+    factor: float | None = None,
+    margin: float | None = None,
+    blend: float = NEIGHBOUR_BLEND,
+    progress=None,
+) -> np.ndarray:
     """(n, K) float64 automatic weights (module docstring), rows summing to 1.
 
     mesh : Mesh (n vertices), in the skeleton's rest (bind) space
@@ -421,8 +462,15 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     with warnings.catch_warnings():
         # bones outside the mesh get no handle by design; say it once, below, in our words
         warnings.filterwarnings("ignore", message="bones without handle vertices")
-        solver = HarmonicSolver(welded, held, num_bones=skeleton.num_bones, skeleton=skeleton, unhandled="nearest",
-                                laplacian=laplacian, edges=edges)
+        solver = HarmonicSolver(
+            welded,
+            held,
+            num_bones=skeleton.num_bones,
+            skeleton=skeleton,
+            unhandled="nearest",
+            laplacian=laplacian,
+            edges=edges,
+        )
     boundary = solver.boundary_values()
     # a joint vertex is held at half of each of its two bones
     rows = np.searchsorted(solver.constrained, joints.vertices)
@@ -433,6 +481,9 @@ def auto_weights(mesh: Mesh, skeleton: Skeleton, *, handles: str = "inside", lap
     # a placement root's or a merged co-headed bone's zero column is by design (step 2), not worth a warning
     unused = np.setdiff1d(np.flatnonzero(~W.any(axis=0)), weightless_by_design)
     if unused.size:
-        warnings.warn(f"{skeleton.source}: {unused.size} of {skeleton.num_bones} bones get no weight (no vertex near them inside "
-                      f"the mesh): {unused[:8].tolist()}{' ...' if unused.size > 8 else ''}", stacklevel=2)
+        warnings.warn(
+            f"{skeleton.source}: {unused.size} of {skeleton.num_bones} bones get no weight (no vertex near them inside "
+            f"the mesh): {unused[:8].tolist()}{' ...' if unused.size > 8 else ''}",
+            stacklevel=2,
+        )
     return W[vertex_map]

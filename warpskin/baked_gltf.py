@@ -69,13 +69,24 @@ class _StreamedTargets:
             view = self.buf.view_at(row[0], length, ARRAY_BUFFER)
             target = {"POSITION": self.buf.accessor_of(view, FLOAT, count, "VEC3", row[2:5], row[5:8])}
             if row[1] >= 0:
-                target["NORMAL"] = self.buf.accessor_of(self.buf.view_at(row[1], length, ARRAY_BUFFER), FLOAT, count, "VEC3")
+                target["NORMAL"] = self.buf.accessor_of(
+                    self.buf.view_at(row[1], length, ARRAY_BUFFER), FLOAT, count, "VEC3"
+                )
             targets.append(target)
         return targets
 
 
-def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, normals: bool = False,
-                    name: str = "character", progress=None) -> Path:
+def save_baked_gltf(
+    path,
+    mesh: Mesh,
+    frames,
+    *,
+    fps: float = 30.0,
+    times=None,
+    normals: bool = False,
+    name: str = "character",
+    progress=None,
+) -> Path:
     """Write ``frames`` of ``mesh`` as a baked glTF (module docstring); returns the path.
 
     frames : (L, n, 3) array, or an iterable of (n, 3) frames / (l, n, 3) chunks
@@ -103,9 +114,14 @@ def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, 
         if normals:
             attributes["NORMAL"] = buf.accessor(rest_normals, FLOAT, target=ARRAY_BUFFER, min_max=False)
         if uvs is not None:
-            attributes["TEXCOORD_0"] = buf.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, target=ARRAY_BUFFER, min_max=False)
-        primitive = {"attributes": attributes, "mode": 4,
-                     "indices": buf.accessor(F.reshape(-1, 1), UNSIGNED_INT, target=ELEMENT_ARRAY_BUFFER)}
+            attributes["TEXCOORD_0"] = buf.accessor(
+                np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, target=ARRAY_BUFFER, min_max=False
+            )
+        primitive = {
+            "attributes": attributes,
+            "mode": 4,
+            "indices": buf.accessor(F.reshape(-1, 1), UNSIGNED_INT, target=ELEMENT_ARRAY_BUFFER),
+        }
         stream = _StreamedTargets(buf, source, V, mesh.faces, rest_normals)
         del V, F, uvs, rest_normals  # written; the stream keeps what it needs
         for chunk in frame_chunks(frames, mesh.num_vertices):
@@ -143,10 +159,21 @@ def save_baked_gltf(path, mesh: Mesh, frames, *, fps: float = 30.0, times=None, 
             "scene": 0,
             "scenes": [{"nodes": [0]}],
             "nodes": [{"name": name, "mesh": 0}],
-            "meshes": [{"name": name, "primitives": [primitive], "weights": [0.0] * L,
-                        "extras": {"targetNames": [f"frame {i}" for i in range(L)]}}],
-            "animations": [{"name": "baked", "samplers": [{"input": keys, "output": weights, "interpolation": "STEP"}],
-                            "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]}],
+            "meshes": [
+                {
+                    "name": name,
+                    "primitives": [primitive],
+                    "weights": [0.0] * L,
+                    "extras": {"targetNames": [f"frame {i}" for i in range(L)]},
+                }
+            ],
+            "animations": [
+                {
+                    "name": "baked",
+                    "samplers": [{"input": keys, "output": weights, "interpolation": "STEP"}],
+                    "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
+                }
+            ],
         }
         write_gltf(path, doc, buf)
     return path

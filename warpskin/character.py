@@ -1,4 +1,5 @@
 """A character: rest mesh, skeleton, handles, animation and example poses."""
+
 from __future__ import annotations
 
 import re
@@ -69,7 +70,9 @@ class Character:
     def __post_init__(self):
         from .rig import Rig
 
-        self.handles = validate_handles(self.handles, self.mesh.num_vertices, self.skeleton.num_bones, source=f"{self.name} handles")
+        self.handles = validate_handles(
+            self.handles, self.mesh.num_vertices, self.skeleton.num_bones, source=f"{self.name} handles"
+        )
         if isinstance(self.animation, Animation) and self.animation.num_bones != self.skeleton.num_bones:
             raise ValueError(
                 f"{self.name}: the animation has {self.animation.num_bones} bones, the skeleton {self.skeleton.num_bones}"
@@ -109,7 +112,9 @@ class Character:
             return self.animations[names[0]]
         if isinstance(animation, (int, np.integer)) and not isinstance(animation, bool):
             if not -len(names) <= animation < len(names):
-                raise ValueError(f"{self.name}: animation index {animation} is out of range; it has {len(names)}: {names}")
+                raise ValueError(
+                    f"{self.name}: animation index {animation} is out of range; it has {len(names)}: {names}"
+                )
             return self.animations[names[animation]]
         if animation not in self.animations:
             raise ValueError(f"{self.name}: no animation {animation!r}; it has {names}")
@@ -122,7 +127,9 @@ def validate_handles(handles, num_vertices: int, num_bones: int, *, source: str 
     if h.ndim == 2 and h.shape[1] == 1:
         h = h[:, 0]
     if h.ndim != 1 or h.shape[0] != num_vertices:
-        raise ValueError(f"{source}: expected one bone id per vertex ({num_vertices},), found shape {np.shape(handles)}")
+        raise ValueError(
+            f"{source}: expected one bone id per vertex ({num_vertices},), found shape {np.shape(handles)}"
+        )
     if h.dtype.kind == "f":
         if not np.all(np.isfinite(h)):
             raise ValueError(f"{source}: entry {int(np.flatnonzero(~np.isfinite(h))[0])} is NaN or infinite")
@@ -132,9 +139,7 @@ def validate_handles(handles, num_vertices: int, num_bones: int, *, source: str 
     h = h.astype(np.int64)
     bad = np.flatnonzero((h < -1) | (h >= num_bones))
     if bad.size:
-        raise ValueError(
-            f"{source}: vertex {bad[0]} has bone id {h[bad[0]]}, expected -1 (free) or 0..{num_bones - 1}"
-        )
+        raise ValueError(f"{source}: vertex {bad[0]} has bone id {h[bad[0]]}, expected -1 (free) or 0..{num_bones - 1}")
     return h
 
 
@@ -158,7 +163,9 @@ def _unit(q, name):
     return validate_quaternions(q, name=name), deviation
 
 
-def load_character(folder, *, duration: float | None = None, fps: float = DEFAULT_FPS, allow_outside: bool = False) -> Character:
+def load_character(
+    folder, *, duration: float | None = None, fps: float = DEFAULT_FPS, allow_outside: bool = False
+) -> Character:
     """Read a character folder (rest.obj, rest.skel, handles.dmat, pose.dmat,
     rootpos.dmat, and any egN.obj + egN.dmat example pairs) or a glTF 2.0 file
     (.gltf / .glb: mesh, rig, the file's weights and every animation).
@@ -182,7 +189,9 @@ def load_character(folder, *, duration: float | None = None, fps: float = DEFAUL
     if (folder / "handles.dmat").is_file():
         raw = read_dmat(folder / "handles.dmat")
         if raw.shape[1] != 1:
-            raise ValueError(f"{folder / 'handles.dmat'}: expected 1 column (a bone id per vertex), found {raw.shape[1]}")
+            raise ValueError(
+                f"{folder / 'handles.dmat'}: expected 1 column (a bone id per vertex), found {raw.shape[1]}"
+            )
         handles = validate_handles(raw[:, 0], mesh.num_vertices, K, source=str(folder / "handles.dmat"))
     else:
         handles = np.full(mesh.num_vertices, -1, dtype=np.int64)
@@ -214,7 +223,8 @@ def load_character(folder, *, duration: float | None = None, fps: float = DEFAUL
             raise ValueError(
                 f"{obj}: an example must share the rest mesh's triangulation "
                 f"({mesh.num_vertices} vertices, {mesh.num_faces} faces), found {ex_mesh.num_vertices} vertices, "
-                f"{ex_mesh.num_faces} faces" + (" with other face indices" if ex_mesh.num_faces == mesh.num_faces else "")
+                f"{ex_mesh.num_faces} faces"
+                + (" with other face indices" if ex_mesh.num_faces == mesh.num_faces else "")
             )
         ex_pose = read_pose(dmat, K)
         if ex_pose.shape[0] != 1:
@@ -225,7 +235,9 @@ def load_character(folder, *, duration: float | None = None, fps: float = DEFAUL
     texture = next((folder / t for t in ("texture.png", "texture.jpg") if (folder / t).is_file()), None)
     _read_only(mesh.vertices)
     _read_only(mesh.faces)
-    return Character(mesh, skeleton, handles, animation, examples, name=folder.name, quaternion_deviation=deviation, texture=texture)
+    return Character(
+        mesh, skeleton, handles, animation, examples, name=folder.name, quaternion_deviation=deviation, texture=texture
+    )
 
 
 def load_gltf_character(path, *, allow_outside: bool = False) -> Character:
@@ -255,9 +267,19 @@ def load_gltf_character(path, *, allow_outside: bool = False) -> Character:
         axis = bind_axes[b] / (np.linalg.norm(bind_axes[b]) or 1.0)
         tails[b] = heads[b] + length * axis
     skeleton = Skeleton(heads, tails, g.bone_parents, source=str(path))
-    return Character(g.mesh, skeleton, np.full(g.mesh.num_vertices, -1, dtype=np.int64), None, name=path.stem,
-                     rig=g.rig, animations=dict(g.clips), weights=_read_only(g.weights), primitives=g.primitives,
-                     morph_targets=g.morph_targets, morph_default_weights=g.morph_default_weights)
+    return Character(
+        g.mesh,
+        skeleton,
+        np.full(g.mesh.num_vertices, -1, dtype=np.int64),
+        None,
+        name=path.stem,
+        rig=g.rig,
+        animations=dict(g.clips),
+        weights=_read_only(g.weights),
+        primitives=g.primitives,
+        morph_targets=g.morph_targets,
+        morph_default_weights=g.morph_default_weights,
+    )
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ Sampling is host NumPy, vectorized over the requested times and over the tracks
 that share keyframe times: a clip has a few hundred tracks at most, while the
 per-frame work over joints and vertices runs in the kernels.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -54,7 +55,9 @@ class Track:
         return sample_keyframes(self.times, values, self.interpolation, self.path == "rotation", t)[:, 0]
 
 
-def sample_keyframes(key_t: np.ndarray, values: np.ndarray, interpolation: str, rotation: bool, t: np.ndarray) -> np.ndarray:
+def sample_keyframes(
+    key_t: np.ndarray, values: np.ndarray, interpolation: str, rotation: bool, t: np.ndarray
+) -> np.ndarray:
     """(T, G, c) values of G tracks that share keyframe times key_t (k,), at times t (T,).
 
     values : (k, G, c), or (k, 3, G, c) for CUBICSPLINE (in-tangent, value, out-tangent)
@@ -130,9 +133,16 @@ def group_tracks(tracks) -> list:
             key = (track.path, track.interpolation, track.times.size, track.times.tobytes())
             groups.setdefault(key, []).append(track)
     # the group axis goes after the keyframe axis (and after CUBICSPLINE's tangent axis)
-    return [TrackGroup(path, interp, members[0].times, np.array([m.node for m in members], dtype=np.int64),
-                       np.stack([m.values for m in members], axis=2 if interp == "CUBICSPLINE" else 1))
-            for (path, interp, _, _), members in groups.items()]
+    return [
+        TrackGroup(
+            path,
+            interp,
+            members[0].times,
+            np.array([m.node for m in members], dtype=np.int64),
+            np.stack([m.values for m in members], axis=2 if interp == "CUBICSPLINE" else 1),
+        )
+        for (path, interp, _, _), members in groups.items()
+    ]
 
 
 class KeyframeClip:
@@ -164,7 +174,11 @@ class KeyframeClip:
         (a glTF file's node transforms, as the spec plays them); ``dtype`` float32 for
         the kernels."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
-        defaults = {"translation": rig.default_translations, "rotation": rig.default_rotations, "scale": rig.default_scales}
+        defaults = {
+            "translation": rig.default_translations,
+            "rotation": rig.default_rotations,
+            "scale": rig.default_scales,
+        }
         fields = {path: np.empty((t.size,) + d.shape, dtype=dtype) for path, d in defaults.items()}
         for path, field in fields.items():  # the channels no track drives keep their default, written once
             free = np.ones(rig.num_nodes, dtype=bool)
@@ -175,8 +189,12 @@ class KeyframeClip:
         for group in self.track_groups:
             n = group.nodes
             # nodes in one run (a BVH's every joint) take a slice: a plain copy, not a scatter
-            where = slice(int(n[0]), int(n[-1]) + 1) if n.size and np.array_equal(n, np.arange(n[0], n[0] + n.size)) else n
-            fields[group.path][:, where] = sample_keyframes(group.times, group.values, group.interpolation, group.path == "rotation", t)
+            where = (
+                slice(int(n[0]), int(n[-1]) + 1) if n.size and np.array_equal(n, np.arange(n[0], n[0] + n.size)) else n
+            )
+            fields[group.path][:, where] = sample_keyframes(
+                group.times, group.values, group.interpolation, group.path == "rotation", t
+            )
         return LocalPose(fields["translation"], fields["rotation"], fields["scale"])
 
     @cached_property

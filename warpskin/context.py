@@ -13,6 +13,7 @@ rest mesh sits: their poses are posed without root motion.
   Poisson stitch, then deformation gradients and their polar factors) and
   deforms batches of frames with Warp kernels.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -90,7 +91,9 @@ class PoseSpaceWeights:
         for i in range(J):
             for j in range(i + 1, J):
                 if D[i, j] < 1e-9:
-                    raise ValueError(f"{names[i]} and {names[j]} have the same pose: the pose-space weights would be undefined")
+                    raise ValueError(
+                        f"{names[i]} and {names[j]} have the same pose: the pose-space weights would be undefined"
+                    )
         if scale is None:
             scale = 0.5 * float(np.mean(np.min(D + np.diag(np.full(J, np.inf)), axis=1))) if J > 1 else 1.0
         if not np.isfinite(scale) or scale <= 0:
@@ -99,7 +102,9 @@ class PoseSpaceWeights:
         phi = POSE_KERNELS[kernel](D / self.scale)
         cond = np.linalg.cond(phi)
         if not np.isfinite(cond) or cond > 1e12:
-            raise ValueError(f"pose-space system is singular (condition {cond:.3g}) with kernel {kernel!r} and scale {self.scale:.3g}; try another scale")
+            raise ValueError(
+                f"pose-space system is singular (condition {cond:.3g}) with kernel {kernel!r} and scale {self.scale:.3g}; try another scale"
+            )
         self.coefficients = np.linalg.solve(phi, np.eye(J))  # (J, J): a(P) = phi(P) @ C
 
     @property
@@ -207,10 +212,30 @@ class ContextDeformer:
     examples Sbar_j (built on first per-face use).
     """
 
-    def __init__(self, mesh: Mesh, weights, skeleton, examples, *, max_influences: int | None = 4, kernel: str = "inverse_multiquadric",
-                 scale: float | None = None, include_rest: bool = False, device=None, threads=None, stitch_engine: str = "auto"):
-        self.skinner = Skinner(mesh, weights, skeleton=skeleton, max_influences=max_influences, device=device, threads=threads,
-                               stitch_engine=stitch_engine)
+    def __init__(
+        self,
+        mesh: Mesh,
+        weights,
+        skeleton,
+        examples,
+        *,
+        max_influences: int | None = 4,
+        kernel: str = "inverse_multiquadric",
+        scale: float | None = None,
+        include_rest: bool = False,
+        device=None,
+        threads=None,
+        stitch_engine: str = "auto",
+    ):
+        self.skinner = Skinner(
+            mesh,
+            weights,
+            skeleton=skeleton,
+            max_influences=max_influences,
+            device=device,
+            threads=threads,
+            stitch_engine=stitch_engine,
+        )
         self.mesh, self.skeleton, self.device = mesh, skeleton, self.skinner.device
         K = skeleton.num_bones
         examples = [self._checked(e, j) for j, e in enumerate(examples)]
@@ -219,8 +244,13 @@ class ContextDeformer:
             examples = [Example(mesh, identity, name="rest")] + examples
         self.examples = examples
         J = len(examples)
-        self.pose_weights = PoseSpaceWeights([e.rotations for e in examples], kernel=kernel, scale=scale,
-                                             names=[e.name for e in examples]) if J else None
+        self.pose_weights = (
+            PoseSpaceWeights(
+                [e.rotations for e in examples], kernel=kernel, scale=scale, names=[e.name for e in examples]
+            )
+            if J
+            else None
+        )
         if not J:
             self.displacements = np.zeros((0, mesh.num_vertices, 3))
             return
@@ -234,8 +264,10 @@ class ContextDeformer:
         n, K = self.mesh.num_vertices, self.skeleton.num_bones
         V = np.asarray(example.mesh.vertices, dtype=np.float64)
         if V.shape != (n, 3) or not np.array_equal(example.mesh.faces, self.mesh.faces):
-            raise ValueError(f"{name}: an example must share the rest mesh's {n} vertices and {self.mesh.num_faces} faces, "
-                             f"found {V.shape[0]} vertices and {example.mesh.num_faces} faces")
+            raise ValueError(
+                f"{name}: an example must share the rest mesh's {n} vertices and {self.mesh.num_faces} faces, "
+                f"found {V.shape[0]} vertices and {example.mesh.num_faces} faces"
+            )
         if not np.all(np.isfinite(V)):
             raise ValueError(f"{name}: vertices contain NaN or infinite values")
         q = np.asarray(example.rotations, dtype=np.float64)
@@ -252,11 +284,15 @@ class ContextDeformer:
         """d_ji = T(P_j, w(i))^-1 v_ji - v0_i in a kernel; (J, n, 3) float64."""
         sk, pose = self.skinner, self._example_pose
         J, n = self.num_examples, self.mesh.num_vertices
-        points = dev.to_warp(np.stack([e.mesh.vertices for e in self.examples]), wp.vec3, device=self.device, name="example vertices")
+        points = dev.to_warp(
+            np.stack([e.mesh.vertices for e in self.examples]), wp.vec3, device=self.device, name="example vertices"
+        )
         disp = wp.empty((J, n), dtype=wp.vec3, device=self.device)
         det = wp.empty((J, n), dtype=wp.float32, device=self.device)
         rest, ids, w = sk.device_arrays()
-        sk.launcher.launch(kc.unpose_vertices, J * n, [rest, points, ids, w, pose.matrices, pose.translations], [disp, det])
+        sk.launcher.launch(
+            kc.unpose_vertices, J * n, [rest, points, ids, w, pose.matrices, pose.translations], [disp, det]
+        )
         det = det.numpy()
         bad = np.argwhere(np.abs(det) < SINGULAR_DETERMINANT)
         if bad.size:
@@ -273,8 +309,15 @@ class ContextDeformer:
             return np.zeros((np.shape(rotations)[0] if np.ndim(rotations) == 3 else 1, 0))
         return self.pose_weights(rotations)
 
-    def deform(self, rotations, root_positions=None, *, method: str = "vertex", face_blend: str = "polar",
-               root_motion: str = "auto") -> np.ndarray:
+    def deform(
+        self,
+        rotations,
+        root_positions=None,
+        *,
+        method: str = "vertex",
+        face_blend: str = "polar",
+        root_motion: str = "auto",
+    ) -> np.ndarray:
         """Deform frames: (L, n, 3) float64.
 
         rotations : (L, K, 4) or (K, 4) relative bone rotations (an animation's
@@ -334,8 +377,10 @@ class ContextDeformer:
         m = self.mesh.num_faces
         V0, F = self.mesh.vertices, self.mesh.faces
         if blender.stitch_mesh[0] is not self.mesh:
-            raise ValueError(f"{self.mesh.source}: context-aware per-face deformation needs a mesh without duplicated vertices "
-                             "(the examples' corrections are per vertex); weld it first (warpskin.mesh.weld)")
+            raise ValueError(
+                f"{self.mesh.source}: context-aware per-face deformation needs a mesh without duplicated vertices "
+                "(the examples' corrections are per vertex); weld it first (warpskin.mesh.weld)"
+            )
         stitcher = blender.stitcher
         face_q = blender.face_rotations_device(pose).numpy().astype(np.float64).reshape(J, m, 4)
         R_f = quaternion_to_matrix(face_q / np.linalg.norm(face_q, axis=-1, keepdims=True))
@@ -348,13 +393,18 @@ class ContextDeformer:
         rotvec = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(J, m, 3)
         d = self.device
         return ExampleFaces(
-            unposed=unposed, gradients=T, rotations=Q, stretches=S,
+            unposed=unposed,
+            gradients=T,
+            rotations=Q,
+            stretches=S,
             gradients_device=dev.to_warp(T, wp.mat33, device=d, name="face gradients"),
             rotvec_device=dev.to_warp(rotvec, wp.vec3, device=d, name="face rotation vectors"),
             stretches_device=dev.to_warp(S, wp.mat33, device=d, name="face stretches"),
         )
 
-    def face_matrices_device(self, face_rotations, pose_weights, *, face_blend: str = "polar", gradients=None) -> wp.array:
+    def face_matrices_device(
+        self, face_rotations, pose_weights, *, face_blend: str = "polar", gradients=None
+    ) -> wp.array:
         """Per-face maps R'_f (L*m,) mat33 from face rotations (L*m,) quats on the
         device and pose weights (L, J), host or float32 on the device. gradients: (J, m, 3, 3) instead of the
         examples' own (for tests of Eq. 9 against Eq. 10)."""
@@ -372,7 +422,11 @@ class ContextDeformer:
             T = np.asarray(gradients, dtype=np.float64)
             Q, S = polar_decomposition(T)
             rv = Rotation.from_matrix(Q.reshape(-1, 3, 3)).as_rotvec().reshape(T.shape[:2] + (3,))
-            T_dev, rv_dev, S_dev = (dev.to_warp(T, wp.mat33, device=d), dev.to_warp(rv, wp.vec3, device=d), dev.to_warp(S, wp.mat33, device=d))
+            T_dev, rv_dev, S_dev = (
+                dev.to_warp(T, wp.mat33, device=d),
+                dev.to_warp(rv, wp.vec3, device=d),
+                dev.to_warp(S, wp.mat33, device=d),
+            )
         out = wp.empty(L * m, dtype=wp.mat33, device=d)
         if face_blend == "linear":
             self.skinner.launcher.launch(kc.blend_face_gradients, L * m, [face_rotations, a_dev, T_dev], [out])
@@ -387,10 +441,14 @@ class ContextDeformer:
         on the device (the stitcher's engine must be cholespy or dense)."""
         blender = self.skinner.face_blender
         if not blender.stitcher.solves_on_device:
-            raise ValueError("faces_device needs a device stitch engine (cholespy or dense); this stitcher solves with SuperLU on the host")
+            raise ValueError(
+                "faces_device needs a device stitch engine (cholespy or dense); this stitcher solves with SuperLU on the host"
+            )
         matrices = self.face_matrices_device(blender.face_rotations_device(pose), pose_weights, face_blend=face_blend)
         # the anchors move with their own per-vertex correction, so examples stay reproduced there
-        return blender.stitch_device(pose, matrices, blender.anchor_positions_device(pose, self.displacements_device, pose_weights))
+        return blender.stitch_device(
+            pose, matrices, blender.anchor_positions_device(pose, self.displacements_device, pose_weights)
+        )
 
     def _deform_faces(self, pose, a, face_blend) -> np.ndarray:
         blender = self.skinner.face_blender
@@ -398,16 +456,25 @@ class ContextDeformer:
             return blender.faces(pose)
         a_dev = dev.to_warp(a, wp.float32, device=self.device, name="pose weights")
         if blender.stitcher.solves_on_device:
-            return self.faces_device(pose, a_dev, face_blend=face_blend).numpy().astype(np.float64).reshape(pose.num_frames, -1, 3)
+            return (
+                self.faces_device(pose, a_dev, face_blend=face_blend)
+                .numpy()
+                .astype(np.float64)
+                .reshape(pose.num_frames, -1, 3)
+            )
         matrices = self.face_matrices_device(blender.face_rotations_device(pose), a_dev, face_blend=face_blend)
         corrections = np.einsum("lj,jcd->lcd", a, self.displacements[:, blender.anchors])
         return blender.stitcher.stitch(matrices, blender.anchor_positions(pose, corrections))
 
 
-def context_deform(character, weights, rotations=None, root_positions=None, *, method: str = "vertex", device=None, **options) -> np.ndarray:
+def context_deform(
+    character, weights, rotations=None, root_positions=None, *, method: str = "vertex", device=None, **options
+) -> np.ndarray:
     """One-off context-aware deformation of a character's animation (or the given
     frames): (L, n, 3). options go to :class:`ContextDeformer`."""
-    deformer = ContextDeformer(character.mesh, weights, character.skeleton, character.examples, device=device, **options)
+    deformer = ContextDeformer(
+        character.mesh, weights, character.skeleton, character.examples, device=device, **options
+    )
     if rotations is None:
         rotations, root_positions = character.animation.rotations, character.animation.root_positions
     return deformer.deform(rotations, root_positions, method=method)

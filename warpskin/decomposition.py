@@ -10,6 +10,7 @@ candidate bones (the nearest bones at rest); the host solves each small
 non-negative problem with scipy's NNLS, keeps the ``max_influences`` largest
 weights and solves again on them.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -58,8 +59,19 @@ def nearest_bones(mesh: Mesh, skeleton: Skeleton, count: int, prior=None) -> np.
     return np.lexsort((distance, -np.asarray(prior, dtype=np.float64)), axis=-1)[:, :count]
 
 
-def fit_weights(mesh: Mesh, skeleton: Skeleton, rotations, targets, *, root_positions=None, root_motion: str = "auto",
-                max_influences: int = 4, candidates: int = 8, init_weights=None, device=None) -> WeightFit:
+def fit_weights(
+    mesh: Mesh,
+    skeleton: Skeleton,
+    rotations,
+    targets,
+    *,
+    root_positions=None,
+    root_motion: str = "auto",
+    max_influences: int = 4,
+    candidates: int = 8,
+    init_weights=None,
+    device=None,
+) -> WeightFit:
     """Sparse LBS weights whose shapes under the given poses best match the targets.
 
     mesh : Mesh (n vertices), skeleton : Skeleton (K bones)
@@ -93,10 +105,20 @@ def fit_weights(mesh: Mesh, skeleton: Skeleton, rotations, targets, *, root_posi
         raise ValueError(f"init_weights: expected ({n}, {K}), found {np.shape(init_weights)}")
     near = nearest_bones(mesh, skeleton, C, prior=init_weights)
     gram = wp.empty((n, C, C), dtype=wp.float32, device=d)
-    dev.launch(kf.accumulate_weight_systems, n,
-               [dev.to_warp(mesh.vertices, wp.vec3, device=d), dev.to_warp(near, wp.int32, device=d),
-                dev.to_warp(R, wp.quat, device=d), dev.to_warp(t, wp.vec3, device=d), dev.to_warp(T, wp.vec3, device=d)],
-               [wp.empty((n, C), dtype=wp.vec3, device=d), gram], device=d, min_items=1024)
+    dev.launch(
+        kf.accumulate_weight_systems,
+        n,
+        [
+            dev.to_warp(mesh.vertices, wp.vec3, device=d),
+            dev.to_warp(near, wp.int32, device=d),
+            dev.to_warp(R, wp.quat, device=d),
+            dev.to_warp(t, wp.vec3, device=d),
+            dev.to_warp(T, wp.vec3, device=d),
+        ],
+        [wp.empty((n, C), dtype=wp.vec3, device=d), gram],
+        device=d,
+        min_items=1024,
+    )
     G = gram.numpy().astype(np.float64)
     W = np.zeros((n, K))
     k = min(max_influences, C)

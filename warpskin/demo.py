@@ -4,6 +4,7 @@ The animation bends the middle joint by up to 100 degrees and twists the last
 bone by up to 150 degrees about its own axis: the classic case where linear
 blend skinning loses volume (elbow) and collapses (candy wrapper).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,7 +16,9 @@ from .rotations import axis_angle_to_quaternion
 from .skeleton import Skeleton
 
 
-def tube_mesh(length: float = 3.0, radius: float = 0.3, *, segments: int = 32, rings: int = 60, center=(0.0, 0.0, 0.0)) -> Mesh:
+def tube_mesh(
+    length: float = 3.0, radius: float = 0.3, *, segments: int = 32, rings: int = 60, center=(0.0, 0.0, 0.0)
+) -> Mesh:
     """A closed tube along +x from ``center``: (rings * segments + 2) vertices."""
     x = np.linspace(0.0, length, rings)
     angle = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
@@ -87,4 +90,6 @@ def demo_examples(character: Character) -> list:
     R, t = forward_kinematics(character.skeleton, poses)
     shapes = Skinner(character.mesh, W).dqs(R, t)
     rest = Example(character.mesh, np.tile([0.0, 0.0, 0.0, 1.0], (character.skeleton.num_bones, 1)), name="eg0")
-    return [rest] + [Example(Mesh(V, character.mesh.faces), q, name=f"eg{j + 1}") for j, (V, q) in enumerate(zip(shapes, poses))]
+    return [rest] + [
+        Example(Mesh(V, character.mesh.faces), q, name=f"eg{j + 1}") for j, (V, q) in enumerate(zip(shapes, poses))
+    ]

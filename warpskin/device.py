@@ -5,6 +5,7 @@ during a CPU launch, so :func:`launch` splits a large 1-D launch into
 contiguous chunks and runs them from a thread pool, one chunk per core.
 Kernels that go through it take a final ``start`` input (see kernels/).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -59,7 +60,9 @@ def get_device(device=None) -> wp.context.Device:
     absent device raises ValueError naming what this machine has."""
     init()
     if str(device).startswith("cuda") and not wp.is_cuda_available():
-        raise ValueError(f"device {device!r} was asked for, but this machine has no usable CUDA driver or GPU (Warp sees: cpu)")
+        raise ValueError(
+            f"device {device!r} was asked for, but this machine has no usable CUDA driver or GPU (Warp sees: cpu)"
+        )
     try:
         return wp.get_device(device)
     except (RuntimeError, ValueError) as err:
@@ -90,8 +93,17 @@ def _thread_pool() -> ThreadPoolExecutor:
         return _pool
 
 
-def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: int | None = None,
-           min_items: int = CPU_CHUNK_MIN_ITEMS, align: int = 1) -> None:
+def launch(
+    kernel,
+    count: int,
+    inputs: list,
+    outputs: list,
+    *,
+    device,
+    threads: int | None = None,
+    min_items: int = CPU_CHUNK_MIN_ITEMS,
+    align: int = 1,
+) -> None:
     """Launch a 1-D ``kernel`` over ``count`` items, chunked over CPU threads.
 
     ``inputs`` excludes the trailing ``start`` argument, which this adds.
@@ -114,9 +126,7 @@ def launch(kernel, count: int, inputs: list, outputs: list, *, device, threads: 
     bounds[-1] = count
     pool = _thread_pool()
     futures = [
-        pool.submit(
-            wp.launch, kernel, dim=int(hi - lo), inputs=[*inputs, int(lo)], outputs=outputs, device=device
-        )
+        pool.submit(wp.launch, kernel, dim=int(hi - lo), inputs=[*inputs, int(lo)], outputs=outputs, device=device)
         for lo, hi in zip(bounds[:-1], bounds[1:])
         if hi > lo
     ]
@@ -146,9 +156,13 @@ class Launcher:
         self.device = get_device(device)
         self.threads = threads
 
-    def launch(self, kernel, count: int, inputs: list, outputs: list, *, min_items: int = CPU_CHUNK_MIN_ITEMS, align: int = 1) -> None:
+    def launch(
+        self, kernel, count: int, inputs: list, outputs: list, *, min_items: int = CPU_CHUNK_MIN_ITEMS, align: int = 1
+    ) -> None:
         """:func:`launch` on this device with these threads."""
-        launch(kernel, count, inputs, outputs, device=self.device, threads=self.threads, min_items=min_items, align=align)
+        launch(
+            kernel, count, inputs, outputs, device=self.device, threads=self.threads, min_items=min_items, align=align
+        )
 
 
 def empty_vec3(count: int, *, device) -> wp.array:

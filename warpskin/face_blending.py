@@ -9,6 +9,7 @@ frame: the faces' average rotations, the anchors placed by their bones, the DQS
 targets of the screening, the solve, the copy to split vertices. ``Skinner.faces``
 and :class:`warpskin.ContextDeformer` use it through its public methods.
 """
+
 from __future__ import annotations
 
 from functools import cached_property
@@ -50,7 +51,10 @@ class FaceBlender:
             raise ValueError("per-face skinning needs the dense weights (the Skinner was built from influences)")
         if self._face is None:
             ids, w = prune_influences(face_weights(self.mesh.faces, self.weights), self.skinner.num_influences)
-            self._face = (dev.to_warp(ids, wp.int32, device=self.device), dev.to_warp(w, wp.float32, device=self.device))
+            self._face = (
+                dev.to_warp(ids, wp.int32, device=self.device),
+                dev.to_warp(w, wp.float32, device=self.device),
+            )
         return self._face
 
     def face_rotations_device(self, pose: BonePose, out=None) -> wp.array:
@@ -74,7 +78,9 @@ class FaceBlender:
 
     def face_rotations(self, rotations, translations=None) -> np.ndarray:
         """(L, m, 4) unit xyzw: the top eigenvector of sum_k h_k(f) q_k q_k^T per face."""
-        pose = self.skinner.pose(rotations, translations if translations is not None else np.zeros(np.shape(rotations)[:-1] + (3,)))
+        pose = self.skinner.pose(
+            rotations, translations if translations is not None else np.zeros(np.shape(rotations)[:-1] + (3,))
+        )
         q = self.face_rotations_device(pose).numpy().astype(np.float64).reshape(pose.num_frames, -1, 4)
         return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
@@ -89,7 +95,9 @@ class FaceBlender:
         """The vertices of :attr:`stitch_mesh` the stitching fixes, and the bone that
         places each (:func:`select_anchors`)."""
         if self.skeleton is None:
-            raise ValueError("per-face skinning needs the skeleton (Skinner(..., skeleton=...)) to anchor the stitching")
+            raise ValueError(
+                "per-face skinning needs the skeleton (Skinner(..., skeleton=...)) to anchor the stitching"
+            )
         if self.weights is None:
             raise ValueError("per-face skinning needs the dense weights (the Skinner was built from influences)")
         welded, _, representatives = self.stitch_mesh
@@ -105,7 +113,9 @@ class FaceBlender:
         """The prefactored PoissonStitcher on :attr:`stitch_mesh` (built on first use)."""
         from .stitching import PoissonStitcher
 
-        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine)
+        return PoissonStitcher(
+            self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine
+        )
 
     @cached_property
     def face_stitcher(self):
@@ -117,8 +127,14 @@ class FaceBlender:
         from .stitching import PoissonStitcher
 
         _, _, representatives = self.stitch_mesh
-        return PoissonStitcher(self.stitch_mesh[0], self.anchors, device=self.device, threads=self.threads, engine=self.stitch_engine,
-                               screening=screening_strengths(self.weights[representatives], self.screening))
+        return PoissonStitcher(
+            self.stitch_mesh[0],
+            self.anchors,
+            device=self.device,
+            threads=self.threads,
+            engine=self.stitch_engine,
+            screening=screening_strengths(self.weights[representatives], self.screening),
+        )
 
     def screening_targets_device(self, pose: BonePose) -> wp.array | None:
         """(L*n',) vec3 DQS positions of :attr:`stitch_mesh`'s n' vertices, where
@@ -130,7 +146,9 @@ class FaceBlender:
         if welded.num_vertices == self.mesh.num_vertices:
             return dqs
         out = wp.empty(pose.num_frames * welded.num_vertices, dtype=wp.vec3, device=self.device)
-        self.launcher.launch(kf.gather_frame_vertices, out.shape[0], [dqs, self._representatives_device, self.mesh.num_vertices], [out])
+        self.launcher.launch(
+            kf.gather_frame_vertices, out.shape[0], [dqs, self._representatives_device, self.mesh.num_vertices], [out]
+        )
         return out
 
     @cached_property
@@ -160,8 +178,11 @@ class FaceBlender:
         """The anchors on the device: rest positions (c,) vec3, bones (c,) int32,
         vertex ids (c,) int32 (into :attr:`stitch_mesh`)."""
         d = self.device
-        return (dev.to_warp(self.stitch_mesh[0].vertices[self.anchors], wp.vec3, device=d, name="anchor rest positions"),
-                dev.to_warp(self.anchor_set.bones, wp.int32, device=d), dev.to_warp(self.anchors, wp.int32, device=d))
+        return (
+            dev.to_warp(self.stitch_mesh[0].vertices[self.anchors], wp.vec3, device=d, name="anchor rest positions"),
+            dev.to_warp(self.anchor_set.bones, wp.int32, device=d),
+            dev.to_warp(self.anchors, wp.int32, device=d),
+        )
 
     def anchor_positions_device(self, pose: BonePose, displacements=None, pose_weights=None) -> wp.array:
         """:meth:`anchor_positions` computed on the device: (L*c,) vec3. With
@@ -174,7 +195,12 @@ class FaceBlender:
         if displacements is None:
             self.launcher.launch(kf.place_anchors, fixed.shape[0], [*frames, K], [fixed])
         else:
-            self.launcher.launch(kf.place_corrected_anchors, fixed.shape[0], [*frames, vertex_ids, displacements, pose_weights, K], [fixed])
+            self.launcher.launch(
+                kf.place_corrected_anchors,
+                fixed.shape[0],
+                [*frames, vertex_ids, displacements, pose_weights, K],
+                [fixed],
+            )
         return fixed
 
     def stitch_device(self, pose: BonePose, face_transforms: wp.array, fixed: wp.array, targets=None) -> wp.array:
@@ -189,13 +215,18 @@ class FaceBlender:
             stitched = st.solve_device(st.right_hand_side(face_transforms, L, targets), fixed)
         else:
             c = st.constrained.size
-            stitched = dev.to_warp(st.stitch(face_transforms, fixed.numpy().reshape(L, c, 3), targets).reshape(-1, 3), wp.vec3,
-                                   device=self.device)
+            stitched = dev.to_warp(
+                st.stitch(face_transforms, fixed.numpy().reshape(L, c, 3), targets).reshape(-1, 3),
+                wp.vec3,
+                device=self.device,
+            )
         welded_count = self.stitch_mesh[0].num_vertices
         if welded_count == self.mesh.num_vertices:
             return stitched
         out = wp.empty(L * self.mesh.num_vertices, dtype=wp.vec3, device=self.device)
-        self.launcher.launch(kf.gather_frame_vertices, out.shape[0], [stitched, self._vertex_map_device, welded_count], [out])
+        self.launcher.launch(
+            kf.gather_frame_vertices, out.shape[0], [stitched, self._vertex_map_device, welded_count], [out]
+        )
         return out
 
     @cached_property
@@ -220,8 +251,12 @@ class FaceBlender:
         from .replay import FrameReplay
 
         if not isinstance(pose, BonePose):
-            raise ValueError("faces_replay needs a BonePose (Skinner.pose(R, t)), whose update() changes the frame in place")
-        return FrameReplay(lambda: self.faces_device(pose), device=self.device, record=self.face_stitcher.graph_capturable)
+            raise ValueError(
+                "faces_replay needs a BonePose (Skinner.pose(R, t)), whose update() changes the frame in place"
+            )
+        return FrameReplay(
+            lambda: self.faces_device(pose), device=self.device, record=self.face_stitcher.graph_capturable
+        )
 
     def faces(self, rotations, translations=None, *, dtype=np.float64) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3); dtype as for lbs."""

@@ -21,6 +21,7 @@ point itself; a rejected frame keeps its J^T J and gradient (only the damping
 changes), so the launches and host round trips per step stay few (on a GPU they,
 not the arithmetic, set a step's time).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -94,8 +95,10 @@ class PoseFitter:
         if skeleton is None:
             raise ValueError("fitting needs the Skinner's skeleton (Skinner(..., skeleton=...))")
         if skinner.num_influences > kf.MAX_FIT_INFLUENCES:
-            raise ValueError(f"fitting takes at most {kf.MAX_FIT_INFLUENCES} influences per vertex, "
-                             f"the Skinner has {skinner.num_influences} (Skinner(..., max_influences=4))")
+            raise ValueError(
+                f"fitting takes at most {kf.MAX_FIT_INFLUENCES} influences per vertex, "
+                f"the Skinner has {skinner.num_influences} (Skinner(..., max_influences=4))"
+            )
         self.skinner, self.skeleton, self.method = skinner, skeleton, method
         self.device, self.launcher = skinner.device, skinner.launcher
         self.num_bones = skeleton.num_bones
@@ -106,7 +109,9 @@ class PoseFitter:
         self.heads = dev.to_warp(skeleton.heads, wp.vec3, device=d)
         self.parents = dev.to_warp(skeleton.parents, wp.int32, device=d)
         depths = skeleton.depths()
-        self.levels = [dev.to_warp(np.flatnonzero(depths == level), wp.int32, device=d) for level in range(depths.max() + 1)]
+        self.levels = [
+            dev.to_warp(np.flatnonzero(depths == level), wp.int32, device=d) for level in range(depths.max() + 1)
+        ]
         self.order = dev.to_warp(skeleton.order, wp.int32, device=d)
         below = bones_below(skeleton.parents)
         ids, w = self.bone_ids.numpy(), self.bone_weights.numpy()
@@ -127,9 +132,13 @@ class PoseFitter:
         """Global transforms (L, K) from relative rotations, increments and root offsets."""
         L = local.shape[0]
         for level in self.levels:
-            wp.launch(kf.compose_level, dim=(L, level.shape[0]),
-                      inputs=[level, local, increments, offsets, self.heads, self.parents],
-                      outputs=[rotations, translations], device=self.device)
+            wp.launch(
+                kf.compose_level,
+                dim=(L, level.shape[0]),
+                inputs=[level, local, increments, offsets, self.heads, self.parents],
+                outputs=[rotations, translations],
+                device=self.device,
+            )
 
     def posed(self, local, increments, offsets) -> Posed:
         """Global transforms (L, K) after ``increments`` (L, K) vec3 (None: zero) from
@@ -139,15 +148,24 @@ class PoseFitter:
         d = self.device
         increments = wp.zeros((L, K), dtype=wp.vec3, device=d) if increments is None else increments
         posed = Posed(wp.empty((L, K), dtype=wp.quat, device=d), wp.empty((L, K), dtype=wp.vec3, device=d))
-        wp.launch(kf.compose_frames, dim=L, inputs=[self.order, local, increments, offsets, self.heads, self.parents],
-                  outputs=[posed.rotations, posed.translations], device=d)
+        wp.launch(
+            kf.compose_frames,
+            dim=L,
+            inputs=[self.order, local, increments, offsets, self.heads, self.parents],
+            outputs=[posed.rotations, posed.translations],
+            device=d,
+        )
         return posed
 
     def residuals(self, rotations, translations, targets, out):
         """(L, n) skinned vertices minus targets."""
-        wp.launch(self.residual_kernel, dim=out.shape,
-                  inputs=[self.rest, self.bone_ids, self.bone_weights, rotations, translations, targets],
-                  outputs=[out], device=self.device)
+        wp.launch(
+            self.residual_kernel,
+            dim=out.shape,
+            inputs=[self.rest, self.bone_ids, self.bone_weights, rotations, translations, targets],
+            outputs=[out],
+            device=self.device,
+        )
 
     def objective(self, residuals) -> np.ndarray:
         """(L,) float64 1/2 sum_i |r_i|^2."""
@@ -203,14 +221,20 @@ class PoseFitter:
         n, P, d = self.num_vertices, self.num_unknowns, self.device
         blocks = wp.empty((L, n, self.chain_length), dtype=wp.mat33, device=d)
         # chunks on whole frames: the accumulation adds into per-frame sums
-        self.launcher.launch(self.jacobian_kernel, L * n,
-                             [self.rest, self.bone_ids, self.bone_weights, self.chains, self.below, self.heads, rotations, translations],
-                             [blocks], align=n)
+        self.launcher.launch(
+            self.jacobian_kernel,
+            L * n,
+            [self.rest, self.bone_ids, self.bone_weights, self.chains, self.below, self.heads, rotations, translations],
+            [blocks],
+            align=n,
+        )
         hessian = wp.zeros((L, P, P), dtype=wp.float32, device=d)
         gradient = wp.zeros((L, P), dtype=wp.float32, device=d)
         if residuals is None:
             residuals = wp.zeros((L, n), dtype=wp.vec3, device=d)
-        self.launcher.launch(kf.accumulate_normal_equations, L * n, [self.chains, blocks, residuals], [hessian, gradient], align=n)
+        self.launcher.launch(
+            kf.accumulate_normal_equations, L * n, [self.chains, blocks, residuals], [hessian, gradient], align=n
+        )
         upper = hessian.numpy().astype(np.float64)
         block = np.arange(P) // 3
         strictly_upper = block[:, None] < block[None, :]
@@ -224,7 +248,7 @@ class PoseFitter:
         L, K = state.local.shape
         d = self.device
         increments = wp.array(step[:, : 3 * K].reshape(L, K, 3).astype(np.float32), dtype=wp.vec3, device=d)
-        moved = (offsets + step[:, 3 * K:]).astype(np.float32)
+        moved = (offsets + step[:, 3 * K :]).astype(np.float32)
         offsets_d = wp.array(moved, dtype=wp.vec3, device=d)
         posed = self.posed(state.local, increments, offsets_d)
         residuals = wp.empty((L, self.num_vertices), dtype=wp.vec3, device=d)
@@ -235,8 +259,17 @@ class PoseFitter:
         return self.objective(residuals), local.numpy().astype(np.float64), moved.astype(np.float64), point
 
     # ------------------------------------------------------------------ solve
-    def fit(self, targets: np.ndarray, local: np.ndarray, offsets: np.ndarray, *, root_translation: bool = True,
-            iterations: int = 50, tolerance: float = 1e-7, gradient: str = "closed-form"):
+    def fit(
+        self,
+        targets: np.ndarray,
+        local: np.ndarray,
+        offsets: np.ndarray,
+        *,
+        root_translation: bool = True,
+        iterations: int = 50,
+        tolerance: float = 1e-7,
+        gradient: str = "closed-form",
+    ):
         """Levenberg-Marquardt on L frames at once (gradient: see :meth:`linearize`).
 
         targets : (L, n, 3); local : (L, K, 4) unit xyzw start; offsets : (L, 3) root
@@ -256,8 +289,10 @@ class PoseFitter:
         P = self.num_unknowns
 
         def upload(frames):
-            return FitState(wp.array(local[frames].astype(np.float32), dtype=wp.quat, device=d),
-                            wp.array(offsets[frames].astype(np.float32), dtype=wp.vec3, device=d))
+            return FitState(
+                wp.array(local[frames].astype(np.float32), dtype=wp.quat, device=d),
+                wp.array(offsets[frames].astype(np.float32), dtype=wp.vec3, device=d),
+            )
 
         def upload_targets(frames):
             return wp.array(targets[frames].astype(np.float32), dtype=wp.vec3, device=d)
@@ -278,10 +313,10 @@ class PoseFitter:
                     break
                 targets_d, state = upload_targets(active), upload(active)
             if not root_translation:
-                hessian[:, 3 * K:, :] = 0
-                hessian[:, :, 3 * K:] = 0
-                hessian[:, 3 * K:, 3 * K:] = np.eye(3)
-                grad[:, 3 * K:] = 0
+                hessian[:, 3 * K :, :] = 0
+                hessian[:, :, 3 * K :] = 0
+                hessian[:, 3 * K :, 3 * K :] = np.eye(3)
+                grad[:, 3 * K :] = 0
             diagonal = np.einsum("lii->li", hessian)
             scale = diagonal.max(axis=1, keepdims=True)
             system = hessian + (damping[active, None] * diagonal + 1e-9 * scale)[:, :, None] * np.eye(P)
@@ -368,9 +403,21 @@ def influence_chains(ids: np.ndarray, weights: np.ndarray, below: np.ndarray) ->
     return chains
 
 
-def fit_pose(skinner_or_character, target_vertices=None, *, target_joints=None, method: str = "lbs", init=None,
-             init_root_position=None, root_translation: bool = True, iterations: int = 50, tolerance: float = 1e-7,
-             warm_start: bool | None = None, gradient: str = "closed-form", device=None) -> PoseFit:
+def fit_pose(
+    skinner_or_character,
+    target_vertices=None,
+    *,
+    target_joints=None,
+    method: str = "lbs",
+    init=None,
+    init_root_position=None,
+    root_translation: bool = True,
+    iterations: int = 50,
+    tolerance: float = 1e-7,
+    warm_start: bool | None = None,
+    gradient: str = "closed-form",
+    device=None,
+) -> PoseFit:
     """Bone rotations and root translation whose LBS or DQS shape best matches a target,
     or whose joints land on target positions.
 
@@ -415,7 +462,9 @@ def fit_pose(skinner_or_character, target_vertices=None, *, target_joints=None, 
     if single:
         targets = targets[None]
     if targets.ndim != 3 or targets.shape[1:] != (n, 3):
-        raise ValueError(f"target_vertices: expected (n, 3) or (L, n, 3) with n = {n} (the mesh's vertices), found {np.shape(target_vertices)}")
+        raise ValueError(
+            f"target_vertices: expected (n, 3) or (L, n, 3) with n = {n} (the mesh's vertices), found {np.shape(target_vertices)}"
+        )
     if not np.all(np.isfinite(targets)):
         bad = np.argwhere(~np.isfinite(targets))[0]
         raise ValueError(f"target_vertices: NaN or infinite value at {tuple(int(i) for i in bad)}")
@@ -438,21 +487,39 @@ def fit_pose(skinner_or_character, target_vertices=None, *, target_joints=None, 
         results = []
         start_local, start_offset = local[:1], offsets[:1]
         for frame in range(L):
-            out = fitter.fit(targets[frame:frame + 1], start_local, start_offset, root_translation=root_translation,
-                             iterations=iterations, tolerance=tolerance, gradient=gradient)
+            out = fitter.fit(
+                targets[frame : frame + 1],
+                start_local,
+                start_offset,
+                root_translation=root_translation,
+                iterations=iterations,
+                tolerance=tolerance,
+                gradient=gradient,
+            )
             results.append(out)
             start_local, start_offset = out[0], out[1]
         local = np.concatenate([r[0] for r in results])
         offsets = np.concatenate([r[1] for r in results])
         depth = max(len(r[2]) for r in results)
-        history = np.concatenate([np.vstack([r[2], np.repeat(r[2][-1:], depth - len(r[2]), 0)]) for r in results], axis=1)
+        history = np.concatenate(
+            [np.vstack([r[2], np.repeat(r[2][-1:], depth - len(r[2]), 0)]) for r in results], axis=1
+        )
         steps = np.concatenate([r[3] for r in results])
     else:
         parts = []
         B = fitter.frames_per_batch
         for lo in range(0, L, B):
-            parts.append(fitter.fit(targets[lo:lo + B], local[lo:lo + B], offsets[lo:lo + B], root_translation=root_translation,
-                                    iterations=iterations, tolerance=tolerance, gradient=gradient))
+            parts.append(
+                fitter.fit(
+                    targets[lo : lo + B],
+                    local[lo : lo + B],
+                    offsets[lo : lo + B],
+                    root_translation=root_translation,
+                    iterations=iterations,
+                    tolerance=tolerance,
+                    gradient=gradient,
+                )
+            )
         local = np.concatenate([p[0] for p in parts])
         offsets = np.concatenate([p[1] for p in parts])
         depth = max(len(p[2]) for p in parts)
@@ -462,11 +529,21 @@ def fit_pose(skinner_or_character, target_vertices=None, *, target_joints=None, 
     fit = PoseFit(local, offsets + head, history[-1].copy(), history, steps, method)
     far = np.flatnonzero(fit.residual > FAR_RESIDUAL * fitter.skeleton.size)
     if far.size:
-        warnings.warn(f"fit_pose: {far.size} of {L} frames (first: frame {int(far[0])}) stopped at an RMS distance of "
-                      f"{100 * fit.residual[far[0]] / fitter.skeleton.size:.3g}% of the skeleton's size or more: the target "
-                      "is not a pose of this rig with these weights, or the fit ended in a local minimum", stacklevel=2)
+        warnings.warn(
+            f"fit_pose: {far.size} of {L} frames (first: frame {int(far[0])}) stopped at an RMS distance of "
+            f"{100 * fit.residual[far[0]] / fitter.skeleton.size:.3g}% of the skeleton's size or more: the target "
+            "is not a pose of this rig with these weights, or the fit ended in a local minimum",
+            stacklevel=2,
+        )
     if single:
-        fit = PoseFit(fit.rotations[0], fit.root_position[0], float(fit.residual[0]), fit.history[:, 0], int(fit.iterations[0]), method)
+        fit = PoseFit(
+            fit.rotations[0],
+            fit.root_position[0],
+            float(fit.residual[0]),
+            fit.history[:, 0],
+            int(fit.iterations[0]),
+            method,
+        )
     return fit
 
 
@@ -478,19 +555,25 @@ def _joint_problem(source, target_joints, device) -> tuple[Skinner, np.ndarray]:
 
     skeleton = source if isinstance(source, Skeleton) else getattr(source, "skeleton", None)
     if skeleton is None:
-        raise ValueError("fit_pose with target_joints needs a skeleton (a Skeleton, a Character, or a Skinner built with one)")
+        raise ValueError(
+            "fit_pose with target_joints needs a skeleton (a Skeleton, a Character, or a Skinner built with one)"
+        )
     device = source.device if isinstance(source, Skinner) else device
     K = skeleton.num_bones
     joints = np.asarray(target_joints, dtype=np.float64)
     if joints.ndim == 2:
         joints = joints[None]
     if joints.ndim != 3 or joints.shape[1:] != (K, 3):
-        raise ValueError(f"target_joints: expected (K, 3) or (L, K, 3) with K = {K} (the bones), found {np.shape(target_joints)}")
+        raise ValueError(
+            f"target_joints: expected (K, 3) or (L, K, 3) with K = {K} (the bones), found {np.shape(target_joints)}"
+        )
     given = np.isfinite(joints).all(axis=(0, 2))
     partly = ~given & np.isfinite(joints).any(axis=(0, 2))
     if partly.any():
-        raise ValueError(f"target_joints: joint {int(np.flatnonzero(partly)[0])} has NaN or infinite values in some frames or "
-                         "coordinates only; give a joint in every frame, or NaN in every frame to leave it free")
+        raise ValueError(
+            f"target_joints: joint {int(np.flatnonzero(partly)[0])} has NaN or infinite values in some frames or "
+            "coordinates only; give a joint in every frame, or NaN in every frame to leave it free"
+        )
     if np.isinf(joints).any():
         raise ValueError("target_joints: infinite values (NaN rows leave a joint free)")
     bones = np.flatnonzero(given)

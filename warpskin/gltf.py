@@ -22,6 +22,7 @@ The JSON is read with the standard library and reached through light attribute
 views (:class:`JsonObject`): pygltflib's dataclass decoding took nearly all of a
 load's time (bench/gltf.py times loads).
 """
+
 from __future__ import annotations
 
 import base64
@@ -44,7 +45,15 @@ GLB_MAGIC = b"glTF"
 GLB_JSON, GLB_BIN = 0x4E4F534A, 0x004E4942
 COMPONENT_TYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 TYPE_SHAPES = {"SCALAR": (1,), "VEC2": (2,), "VEC3": (3,), "VEC4": (4,), "MAT2": (2, 2), "MAT3": (3, 3), "MAT4": (4, 4)}
-MODE_NAMES = {0: "points", 1: "lines", 2: "line loop", 3: "line strip", 4: "triangles", 5: "triangle strip", 6: "triangle fan"}
+MODE_NAMES = {
+    0: "points",
+    1: "lines",
+    2: "line loop",
+    3: "line strip",
+    4: "triangles",
+    5: "triangle strip",
+    6: "triangle fan",
+}
 #: Required extensions that change how geometry is stored; we cannot decode them.
 UNSUPPORTED_EXTENSIONS = {
     "KHR_draco_mesh_compression": "Draco-compressed geometry",
@@ -53,8 +62,14 @@ UNSUPPORTED_EXTENSIONS = {
 }
 #: Required extensions warpskin reads: quantized attributes decode like any accessor; the
 #: others change how a file looks (textures, lights), not its geometry or motion.
-APPEARANCE_EXTENSIONS = {"KHR_mesh_quantization", "KHR_texture_transform", "KHR_texture_basisu", "EXT_texture_webp",
-                         "EXT_texture_avif", "KHR_lights_punctual"}
+APPEARANCE_EXTENSIONS = {
+    "KHR_mesh_quantization",
+    "KHR_texture_transform",
+    "KHR_texture_basisu",
+    "EXT_texture_webp",
+    "EXT_texture_avif",
+    "KHR_lights_punctual",
+}
 #: Bytes the reader reads or decodes at most for one file (its buffers, and every accessor
 #: decoded to float64 or int64), checked against what the file declares before allocating.
 READ_BUDGET = 2**31
@@ -165,10 +180,14 @@ class _Document:
             try:
                 text = data.decode("utf-8")
             except UnicodeDecodeError as err:
-                raise GltfError(f"{path}: not UTF-8 JSON (byte {err.start}); a .gltf file is JSON, a .glb starts with 'glTF'") from None
+                raise GltfError(
+                    f"{path}: not UTF-8 JSON (byte {err.start}); a .gltf file is JSON, a .glb starts with 'glTF'"
+                ) from None
         depth = _json_depth(text)
         if depth > MAX_JSON_DEPTH:
-            raise GltfError(f"{path}: the JSON nests {depth} levels deep; glTF needs far fewer (at most {MAX_JSON_DEPTH} are read)")
+            raise GltfError(
+                f"{path}: the JSON nests {depth} levels deep; glTF needs far fewer (at most {MAX_JSON_DEPTH} are read)"
+            )
         try:
             raw = json.loads(text)
         except json.JSONDecodeError as err:
@@ -182,14 +201,20 @@ class _Document:
             raise GltfError(f"{path}: asset.version is {version or 'missing'!r}; warpskin reads glTF 2.0")
         required = raw.get("extensionsRequired") or []
         if not isinstance(required, list) or not all(isinstance(ext, str) for ext in required):
-            raise GltfError(f"{path}: extensionsRequired must be a list of extension names, found {json.dumps(required)[:80]}")
+            raise GltfError(
+                f"{path}: extensionsRequired must be a list of extension names, found {json.dumps(required)[:80]}"
+            )
         for ext in required:
             if ext in UNSUPPORTED_EXTENSIONS:
-                raise GltfError(f"{path}: requires {ext} ({UNSUPPORTED_EXTENSIONS[ext]}), which warpskin cannot decode; "
-                                "export without it (e.g. Blender: uncheck Compression)")
+                raise GltfError(
+                    f"{path}: requires {ext} ({UNSUPPORTED_EXTENSIONS[ext]}), which warpskin cannot decode; "
+                    "export without it (e.g. Blender: uncheck Compression)"
+                )
             if not (ext in APPEARANCE_EXTENSIONS or ext.startswith("KHR_materials_")):
-                raise GltfError(f"{path}: requires the extension {ext!r}, which warpskin does not know; it reads "
-                                f"{', '.join(sorted(APPEARANCE_EXTENSIONS))} and KHR_materials_*")
+                raise GltfError(
+                    f"{path}: requires the extension {ext!r}, which warpskin does not know; it reads "
+                    f"{', '.join(sorted(APPEARANCE_EXTENSIONS))} and KHR_materials_*"
+                )
         self.gltf = JsonObject(raw)
         self.buffers = [self._buffer(i, b, binary) for i, b in enumerate(self.gltf.buffers or [])]
 
@@ -206,8 +231,10 @@ class _Document:
             raise GltfError(f"{self.path}: {what} {file} is not a regular file (a device, a FIFO or a folder)")
         size = info.st_size if length is None else min(info.st_size, length)
         if size > READ_BUDGET:
-            raise GltfError(f"{self.path}: {what} {file} holds {size} bytes, more than warpskin reads ({READ_BUDGET} bytes: "
-                            "warpskin.gltf.READ_BUDGET)")
+            raise GltfError(
+                f"{self.path}: {what} {file} holds {size} bytes, more than warpskin reads ({READ_BUDGET} bytes: "
+                "warpskin.gltf.READ_BUDGET)"
+            )
         try:
             with open(file, "rb") as fh:
                 return fh.read(size)
@@ -231,8 +258,10 @@ class _Document:
                 raise GltfError(f"{path}: truncated GLB: chunk header at byte {offset} is cut off")
             size, kind = struct.unpack_from("<II", data, offset)
             if offset + 8 + size > length:
-                raise GltfError(f"{path}: truncated GLB: chunk at byte {offset} announces {size} bytes, {length - offset - 8} remain")
-            chunks.append((kind, data[offset + 8:offset + 8 + size]))
+                raise GltfError(
+                    f"{path}: truncated GLB: chunk at byte {offset} announces {size} bytes, {length - offset - 8} remain"
+                )
+            chunks.append((kind, data[offset + 8 : offset + 8 + size]))
             offset += 8 + size
         if not chunks or chunks[0][0] != GLB_JSON:
             raise GltfError(f"{path}: a GLB's first chunk must be JSON")
@@ -249,7 +278,9 @@ class _Document:
             raise GltfError(f"{where} must be an object")
         declared = _count(buffer.byteLength, f"{where}: byteLength", self.path, required=True)
         if declared > READ_BUDGET:
-            raise GltfError(f"{where}: byteLength {declared} is more than warpskin reads ({READ_BUDGET} bytes: warpskin.gltf.READ_BUDGET)")
+            raise GltfError(
+                f"{where}: byteLength {declared} is more than warpskin reads ({READ_BUDGET} bytes: warpskin.gltf.READ_BUDGET)"
+            )
         uri = buffer.uri
         if uri is None:
             if binary is None:
@@ -262,7 +293,9 @@ class _Document:
             if not head.endswith(";base64"):
                 raise GltfError(f"{where}: only base64 data URIs are supported, found {head[:40]!r}")
             if len(payload) > 4 * (declared // 3 + 1) + 4:  # base64 of byteLength bytes, and no more
-                raise GltfError(f"{where}: its data URI holds {len(payload)} base64 characters, more than its byteLength {declared} needs")
+                raise GltfError(
+                    f"{where}: its data URI holds {len(payload)} base64 characters, more than its byteLength {declared} needs"
+                )
             try:
                 data = base64.b64decode(payload, validate=True)
             except ValueError:
@@ -282,16 +315,22 @@ class _Document:
         if "\0" in name:
             raise GltfError(f"{where}: its uri {uri[:80]!r} holds a NUL byte")
         if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", name) and not re.match(r"^[A-Za-z]:[\\/]", name):
-            raise GltfError(f"{where}: its uri {uri[:80]!r} names a scheme; warpskin reads files beside the glTF and data: uris")
+            raise GltfError(
+                f"{where}: its uri {uri[:80]!r} names a scheme; warpskin reads files beside the glTF and data: uris"
+            )
         folder = self.path.parent.resolve()
         file = (folder / name).resolve()
         if not self.allow_outside:
             if Path(name).is_absolute() or name.startswith(("/", "\\")):
-                raise GltfError(f"{where}: its uri {uri[:80]!r} is an absolute path; a glTF names its files relative to its "
-                                "folder (load_character(..., allow_outside=True) for a file you trust)")
+                raise GltfError(
+                    f"{where}: its uri {uri[:80]!r} is an absolute path; a glTF names its files relative to its "
+                    "folder (load_character(..., allow_outside=True) for a file you trust)"
+                )
             if not file.is_relative_to(folder):
-                raise GltfError(f"{where}: its uri {uri[:80]!r} leads outside the folder {folder} "
-                                "(load_character(..., allow_outside=True) for a file you trust)")
+                raise GltfError(
+                    f"{where}: its uri {uri[:80]!r} leads outside the folder {folder} "
+                    "(load_character(..., allow_outside=True) for a file you trust)"
+                )
         return file
 
     # ------------------------------------------------------------ accessors
@@ -308,11 +347,15 @@ class _Document:
         length = _count(view.byteLength, f"{label}: byteLength", self.source, required=True)
         stride = _count(view.byteStride, f"{label}: byteStride", self.source) if view.byteStride is not None else None
         if stride is not None and not (4 <= stride <= 252 and stride % 4 == 0):
-            raise GltfError(f"{self.source}: {label}: byteStride {stride} is not a multiple of 4 in 4..252 (glTF 2.0, bufferView)")
+            raise GltfError(
+                f"{self.source}: {label}: byteStride {stride} is not a multiple of 4 in 4..252 (glTF 2.0, bufferView)"
+            )
         buffer = self.buffers[buffer_index]
         if start + length > len(buffer):
-            raise GltfError(f"{self.source}: {label} reaches byte {start + length} of buffer {buffer_index}, "
-                            f"which has {len(buffer)}")
+            raise GltfError(
+                f"{self.source}: {label} reaches byte {start + length} of buffer {buffer_index}, "
+                f"which has {len(buffer)}"
+            )
         return buffer, start, length, stride
 
     def _strided(self, view_index, byte_offset, count, dtype, shape, where, stride_allowed=True):
@@ -328,18 +371,27 @@ class _Document:
             element = shape[0] * itemsize
             inner_shape, inner_strides = shape, (itemsize,)
         if stride and stride_allowed and stride < element:
-            raise GltfError(f"{self.source}: {where}: its bufferView's byteStride {stride} is shorter than one element ({element} bytes)")
+            raise GltfError(
+                f"{self.source}: {where}: its bufferView's byteStride {stride} is shorter than one element ({element} bytes)"
+            )
         step = stride if (stride and stride_allowed) else element
         offset = _count(byte_offset, f"{where}: byteOffset", self.source)
         count = _count(count, f"{where}: count", self.source)
         needed = offset + step * (count - 1) + element if count else 0
         if needed > length:
-            raise GltfError(f"{self.source}: {where} reaches past its bufferView {view_index} "
-                            f"(needs {needed} bytes, the view has {length})")
+            raise GltfError(
+                f"{self.source}: {where} reaches past its bufferView {view_index} "
+                f"(needs {needed} bytes, the view has {length})"
+            )
         if count == 0:
             return np.zeros((0,) + tuple(shape), dtype=dtype)
-        array = np.ndarray((count,) + inner_shape, dtype=np.dtype(dtype).newbyteorder("<"), buffer=buffer,
-                           offset=start + offset, strides=(step,) + inner_strides)
+        array = np.ndarray(
+            (count,) + inner_shape,
+            dtype=np.dtype(dtype).newbyteorder("<"),
+            buffer=buffer,
+            offset=start + offset,
+            strides=(step,) + inner_strides,
+        )
         out = np.array(array, dtype=dtype)
         if len(shape) == 2:
             out = out.transpose(0, 2, 1)  # (count, rows, cols): row-major for NumPy
@@ -349,8 +401,10 @@ class _Document:
         """Count ``nbytes`` of decoded data against READ_BUDGET before allocating them."""
         self.decoded += nbytes
         if self.decoded > READ_BUDGET:
-            raise GltfError(f"{self.source}: {label} would take the decoded data to {self.decoded} bytes, more than warpskin "
-                            f"reads for one file ({READ_BUDGET} bytes: warpskin.gltf.READ_BUDGET)")
+            raise GltfError(
+                f"{self.source}: {label} would take the decoded data to {self.decoded} bytes, more than warpskin "
+                f"reads for one file ({READ_BUDGET} bytes: warpskin.gltf.READ_BUDGET)"
+            )
 
     def accessor(self, index, where: str) -> np.ndarray:
         """Accessor ``index`` as (count, components) float64 (normalized ints mapped to
@@ -363,7 +417,9 @@ class _Document:
         dtype = COMPONENT_TYPES.get(acc.componentType)
         shape = TYPE_SHAPES.get(acc.type)
         if dtype is None or shape is None:
-            raise GltfError(f"{self.source}: {label} has componentType {acc.componentType} / type {acc.type!r}, not a glTF 2.0 one")
+            raise GltfError(
+                f"{self.source}: {label} has componentType {acc.componentType} / type {acc.type!r}, not a glTF 2.0 one"
+            )
         count = _count(acc.count, f"{label}: count", self.source, required=True)
         self._claim(count * int(np.prod(shape)) * 8, label)
         if acc.bufferView is not None:
@@ -373,14 +429,30 @@ class _Document:
         if acc.sparse is not None and acc.sparse.count:
             sparse = acc.sparse
             if _count(sparse.count, f"{label}: sparse count", self.source) > count:
-                raise GltfError(f"{self.source}: {label}: sparse count {sparse.count} is more than the accessor's count {count}")
+                raise GltfError(
+                    f"{self.source}: {label}: sparse count {sparse.count} is more than the accessor's count {count}"
+                )
             idx_dtype = COMPONENT_TYPES.get(sparse.indices.componentType)
             if idx_dtype not in (np.uint8, np.uint16, np.uint32):
                 raise GltfError(f"{self.source}: {label}: sparse indices need an unsigned integer type")
-            ids = self._strided(sparse.indices.bufferView, sparse.indices.byteOffset, sparse.count, idx_dtype, (1,),
-                                f"{label} sparse indices", stride_allowed=False)[:, 0].astype(np.int64)
-            values = self._strided(sparse.values.bufferView, sparse.values.byteOffset, sparse.count, dtype, shape,
-                                   f"{label} sparse values", stride_allowed=False)
+            ids = self._strided(
+                sparse.indices.bufferView,
+                sparse.indices.byteOffset,
+                sparse.count,
+                idx_dtype,
+                (1,),
+                f"{label} sparse indices",
+                stride_allowed=False,
+            )[:, 0].astype(np.int64)
+            values = self._strided(
+                sparse.values.bufferView,
+                sparse.values.byteOffset,
+                sparse.count,
+                dtype,
+                shape,
+                f"{label} sparse values",
+                stride_allowed=False,
+            )
             if ids.size and (ids.min() < 0 or ids.max() >= count):
                 raise GltfError(f"{self.source}: {label}: sparse index {int(ids.max())} is out of range 0..{count - 1}")
             data = data.copy()
@@ -493,7 +565,9 @@ class _Builder:
             self.fail(f"{_name(node, 'node', k)}: translation/rotation/scale must be 3/4/3 finite numbers")
         if np.linalg.norm(r) < 1e-12:
             self.fail(f"{_name(node, 'node', k)}: rotation has zero length")
-        _check_magnitude(np.concatenate([t, s])[None], lambda msg: self.fail(f"{_name(node, 'node', k)}: {msg}"), "translation/scale")
+        _check_magnitude(
+            np.concatenate([t, s])[None], lambda msg: self.fail(f"{_name(node, 'node', k)}: {msg}"), "translation/scale"
+        )
         return t, r / np.linalg.norm(r), s
 
     # ------------------------------------------------------------ build
@@ -506,7 +580,9 @@ class _Builder:
         skins = self.gltf.skins or []
         for k in skinned:
             if not 0 <= self.nodes[k].skin < len(skins):
-                self.fail(f"{_name(self.nodes[k], 'node', k)} names skin {self.nodes[k].skin}, the file has {len(skins)}")
+                self.fail(
+                    f"{_name(self.nodes[k], 'node', k)} names skin {self.nodes[k].skin}, the file has {len(skins)}"
+                )
 
         # the bind pose: one world transform per node, shared by every skin (see _bind_worlds)
         local = {k: self._local_trs(k) for k in scene_order}
@@ -517,8 +593,13 @@ class _Builder:
         used_skins = sorted({self.nodes[k].skin for k in skinned})
         joint_bind, skin_space, skin_joints = self._bind_worlds(skins, used_skins, default_world)
         for k, M in default_world.items():
-            _check_magnitude(M.reshape(1, 16), lambda msg: self.fail(f"{_name(self.nodes[k], 'node', k)}: its world transform "
-                                                                    f"(the scales above it multiply): {msg}"), "entry")
+            _check_magnitude(
+                M.reshape(1, 16),
+                lambda msg: self.fail(
+                    f"{_name(self.nodes[k], 'node', k)}: its world transform (the scales above it multiply): {msg}"
+                ),
+                "entry",
+            )
         bind_world = {}
         for k in scene_order:  # parents first
             if k in joint_bind:
@@ -542,8 +623,10 @@ class _Builder:
         for node in bone_nodes:
             M = bind_world[node]
             if not _invertible(M):
-                self.fail(f"{_name(self.nodes[node], 'node', node)}: its bind transform is singular (a scale of 0); "
-                          "it cannot move a mesh")
+                self.fail(
+                    f"{_name(self.nodes[node], 'node', node)}: its bind transform is singular (a scale of 0); "
+                    "it cannot move a mesh"
+                )
             bone_ibm.append(np.linalg.inv(M)[:3])
 
         # the rig: the bones' nodes and all their ancestors, in scene order (parents first)
@@ -557,9 +640,13 @@ class _Builder:
         bind_local = [self._bind_local(k, parent[k], bind_world, local, k in joint_bind) for k in kept]
         rig = Rig(
             [rig_index[parent[k]] if parent[k] >= 0 else -1 for k in kept],
-            [b[0] for b in bind_local], [b[1] for b in bind_local], [b[2] for b in bind_local],
-            [rig_index[k] for k in bone_nodes], bone_ibm,
-            node_names=[self.nodes[k].name or f"node {k}" for k in kept], source=self.source,
+            [b[0] for b in bind_local],
+            [b[1] for b in bind_local],
+            [b[2] for b in bind_local],
+            [rig_index[k] for k in bone_nodes],
+            bone_ibm,
+            node_names=[self.nodes[k].name or f"node {k}" for k in kept],
+            source=self.source,
             default_pose=([local[k][0] for k in kept], [local[k][1] for k in kept], [local[k][2] for k in kept]),
         )
         B = len(bone_nodes)
@@ -589,7 +676,14 @@ class _Builder:
                     piece["w"] = np.ones((V.shape[0], 1))
                 _check_magnitude(V, lambda msg: self.fail(f"{where}: {msg}"), "POSITION in the bind pose")
                 piece["vertices"] = V
-                piece["primitive"] = Primitive(node.name or f"node {k}", mesh.name or f"mesh {node.mesh}", p, start, start + V.shape[0], node.skin is not None)
+                piece["primitive"] = Primitive(
+                    node.name or f"node {k}",
+                    mesh.name or f"mesh {node.mesh}",
+                    p,
+                    start,
+                    start + V.shape[0],
+                    node.skin is not None,
+                )
                 piece["node"], piece["mesh_index"] = k, node.mesh
                 start += V.shape[0]
                 pieces.append(piece)
@@ -622,9 +716,15 @@ class _Builder:
                 T = len(pc["deltas"])
                 default = np.zeros(T) if default is None else np.asarray(default, dtype=np.float64)
                 if default.shape == (T,):
-                    _check_magnitude(default[None], lambda msg: self.fail(f"{_name(mesh, 'mesh', pc['mesh_index'])}: default morph weights: {msg}"), "row")
+                    _check_magnitude(
+                        default[None],
+                        lambda msg: self.fail(f"{_name(mesh, 'mesh', pc['mesh_index'])}: default morph weights: {msg}"),
+                        "row",
+                    )
                 if default.shape != (T,):
-                    self.fail(f"{_name(mesh, 'mesh', pc['mesh_index'])}: {default.shape[0]} default morph weights for {T} targets")
+                    self.fail(
+                        f"{_name(mesh, 'mesh', pc['mesh_index'])}: {default.shape[0]} default morph weights for {T} targets"
+                    )
                 existing = np.arange(len(deltas), len(deltas) + T)
                 node_targets.append((k, existing))
                 defaults.append(default)
@@ -632,7 +732,7 @@ class _Builder:
             if len(pc["deltas"]) != existing.size:
                 self.fail(f"{pc['primitive'].mesh}: primitives have different numbers of morph targets")
             for t, d in zip(existing, pc["deltas"]):
-                deltas[t][pc["primitive"].start:pc["primitive"].stop] = d
+                deltas[t][pc["primitive"].start : pc["primitive"].stop] = d
         morph_targets = np.stack(deltas) if deltas else np.zeros((0, n, 3))
 
         # skeleton parents among bones: each bone's nearest ancestor node that is a bone
@@ -650,11 +750,22 @@ class _Builder:
         if self.unnormalized:
             rows = sum(r for r, _ in self.unnormalized)
             largest = max((x for _, x in self.unnormalized), key=lambda x: abs(x - 1.0))
-            warnings.warn(f"{self.source}: the weights of {rows} vertices do not sum to 1 (the farthest sums to {largest:.4g}); "
-                          "normalized", stacklevel=4)
+            warnings.warn(
+                f"{self.source}: the weights of {rows} vertices do not sum to 1 (the farthest sums to {largest:.4g}); "
+                "normalized",
+                stacklevel=4,
+            )
         clips = self._clips(rig_index, dict(node_targets))
-        return GltfRig(merged, rig, weights, bone_parents, clips, morph_targets,
-                       np.concatenate(defaults) if defaults else np.zeros(0), [pc["primitive"] for pc in pieces])
+        return GltfRig(
+            merged,
+            rig,
+            weights,
+            bone_parents,
+            clips,
+            morph_targets,
+            np.concatenate(defaults) if defaults else np.zeros(0),
+            [pc["primitive"] for pc in pieces],
+        )
 
     def _bind_worlds(self, skins, used, default_world):
         """Where every joint of the skins used sits at bind time, IBM^-1 (4, 4) per joint
@@ -687,11 +798,13 @@ class _Builder:
                     if D is None:
                         D, first = E, j
                     elif not _same_affine(E, D, size):
-                        self.fail(f"{label} binds joint {_name(self.nodes[j], 'node', j)} in another pose than "
-                                  f"{_name(skins[owner[j]], 'skin', owner[j])} does, relative to joint "
-                                  f"{_name(self.nodes[first], 'node', first)} (their inverse bind matrices differ by more "
-                                  "than one common transform); warpskin needs one bind pose for all skins: export them "
-                                  "bound in the same pose")
+                        self.fail(
+                            f"{label} binds joint {_name(self.nodes[j], 'node', j)} in another pose than "
+                            f"{_name(skins[owner[j]], 'skin', owner[j])} does, relative to joint "
+                            f"{_name(self.nodes[first], 'node', first)} (their inverse bind matrices differ by more "
+                            "than one common transform); warpskin needs one bind pose for all skins: export them "
+                            "bound in the same pose"
+                        )
             if D is not None and _same_affine(D, np.eye(4), size):
                 D = None
             for i, j in enumerate(joints):
@@ -699,7 +812,9 @@ class _Builder:
                 if j not in bind:
                     bind[j], owner[j] = placed, s
                 elif owner[j] == s and not _same_affine(bind[j], placed, size):
-                    self.fail(f"{label} lists joint {_name(self.nodes[j], 'node', j)} twice with different inverse bind matrices")
+                    self.fail(
+                        f"{label} lists joint {_name(self.nodes[j], 'node', j)} twice with different inverse bind matrices"
+                    )
             space[s], joints_of[s] = D, joints
         return bind, space, joints_of
 
@@ -717,7 +832,9 @@ class _Builder:
             if not np.all(np.isfinite(ibm[i])):
                 self.fail(f"{what} contains NaN or infinite values")
             if np.abs(ibm[i]).max() > MAX_MAGNITUDE:
-                self.fail(f"{what} holds {np.abs(ibm[i]).max():g}, beyond {MAX_MAGNITUDE:g} (float32 arithmetic on it overflows)")
+                self.fail(
+                    f"{what} holds {np.abs(ibm[i]).max():g}, beyond {MAX_MAGNITUDE:g} (float32 arithmetic on it overflows)"
+                )
             if np.abs(ibm[i][3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
                 self.fail(f"{what} has a projective last row {ibm[i][3].tolist()}; inverse bind matrices are affine")
             if not _invertible(ibm[i]):
@@ -731,16 +848,25 @@ class _Builder:
             return local[k]  # placed by its default transform (see build)
         node = _name(self.nodes[k], "node", k)
         if p >= 0 and not _invertible(bind_world[p]):
-            self.fail(f"{_name(self.nodes[p], 'node', p)}: its bind transform is singular (a scale of 0); "
-                      f"it cannot carry joint {node}")
+            self.fail(
+                f"{_name(self.nodes[p], 'node', p)}: its bind transform is singular (a scale of 0); "
+                f"it cannot carry joint {node}"
+            )
         M = np.linalg.solve(bind_world[p], bind_world[k]) if p >= 0 else bind_world[k]
-        return _decompose_trs(M, lambda msg: self.fail(f"joint {node}: its bind transform relative to its parent "
-                                                       f"(from the inverse bind matrices) {msg.replace('matrix has', 'has')}"))
+        return _decompose_trs(
+            M,
+            lambda msg: self.fail(
+                f"joint {node}: its bind transform relative to its parent "
+                f"(from the inverse bind matrices) {msg.replace('matrix has', 'has')}"
+            ),
+        )
 
     def _primitive(self, prim, where: str, joint_table):
         mode = 4 if prim.mode is None else prim.mode
         if mode not in (4, 5, 6):
-            self.fail(f"{where}: mode {mode} ({MODE_NAMES.get(mode, 'unknown')}) is not triangles; warpskin deforms triangle meshes")
+            self.fail(
+                f"{where}: mode {mode} ({MODE_NAMES.get(mode, 'unknown')}) is not triangles; warpskin deforms triangle meshes"
+            )
         attrs = prim.attributes.as_dict() if prim.attributes is not None else {}
         if attrs.get("POSITION") is None:
             self.fail(f"{where}: has no POSITION attribute")
@@ -755,7 +881,9 @@ class _Builder:
                 self.fail(f"{where}: indices must be unsigned integer SCALARs")
             idx = idx[:, 0]
             if idx.size and idx.max() >= nv:
-                self.fail(f"{where}: index {int(idx.max())} (at position {int(idx.argmax())}) is out of range; the primitive has {nv} vertices")
+                self.fail(
+                    f"{where}: index {int(idx.max())} (at position {int(idx.argmax())}) is out of range; the primitive has {nv} vertices"
+                )
         else:
             idx = np.arange(nv)
         faces = _triangles(idx, mode, lambda msg: self.fail(f"{where}: {msg}"))
@@ -770,7 +898,9 @@ class _Builder:
                 J = self.doc.accessor(attrs[f"JOINTS_{s}"], f"{where} JOINTS_{s}")
                 W = self.doc.accessor(attrs[f"WEIGHTS_{s}"], f"{where} WEIGHTS_{s}")
                 if J.dtype.kind != "i" or J.shape != (nv, 4) or W.shape != (nv, 4):
-                    self.fail(f"{where}: JOINTS_{s}/WEIGHTS_{s} must be {nv} unsigned-integer / float VEC4, found {J.shape} and {W.shape}")
+                    self.fail(
+                        f"{where}: JOINTS_{s}/WEIGHTS_{s} must be {nv} unsigned-integer / float VEC4, found {J.shape} and {W.shape}"
+                    )
                 sets.append((J, W, s))
                 s += 1
             if not sets:
@@ -786,14 +916,19 @@ class _Builder:
             out_of_range = (J >= joint_table.size) & (W > 0)
             if out_of_range.any():
                 bad = np.argwhere(out_of_range)[0]
-                self.fail(f"{where}: JOINTS_{bad[1] // 4} of vertex {bad[0]} is {J[bad[0], bad[1]]}, "
-                          f"the skin has {joint_table.size} joints")
+                self.fail(
+                    f"{where}: JOINTS_{bad[1] // 4} of vertex {bad[0]} is {J[bad[0], bad[1]]}, "
+                    f"the skin has {joint_table.size} joints"
+                )
             total = W.sum(axis=1)
             if np.any(total <= 0):
                 self.fail(f"{where}: the weights of vertex {int(np.flatnonzero(total <= 0)[0])} sum to 0")
             # normalized integers round each weight by up to half a step; floats should sum to 1
-            steps = [np.iinfo(COMPONENT_TYPES[self.gltf.accessors[attrs[f"WEIGHTS_{k}"]].componentType]).max
-                     for _, _, k in sets if COMPONENT_TYPES.get(self.gltf.accessors[attrs[f"WEIGHTS_{k}"]].componentType) is not np.float32]
+            steps = [
+                np.iinfo(COMPONENT_TYPES[self.gltf.accessors[attrs[f"WEIGHTS_{k}"]].componentType]).max
+                for _, _, k in sets
+                if COMPONENT_TYPES.get(self.gltf.accessors[attrs[f"WEIGHTS_{k}"]].componentType) is not np.float32
+            ]
             tolerance = max([WEIGHT_SUM_TOLERANCE] + [2.0 * W.shape[1] / step for step in steps])
             off = np.abs(total - 1.0) > tolerance
             if off.any():
@@ -802,7 +937,11 @@ class _Builder:
             w = W / total[:, None]
 
         normals = self.doc.accessor(attrs["NORMAL"], f"{where} NORMAL") if attrs.get("NORMAL") is not None else None
-        uvs = self.doc.accessor(attrs["TEXCOORD_0"], f"{where} TEXCOORD_0") if attrs.get("TEXCOORD_0") is not None else None
+        uvs = (
+            self.doc.accessor(attrs["TEXCOORD_0"], f"{where} TEXCOORD_0")
+            if attrs.get("TEXCOORD_0") is not None
+            else None
+        )
         if uvs is not None and uvs.shape != (nv, 2):
             self.fail(f"{where}: TEXCOORD_0 must be {nv} VEC2, found {uvs.shape}")
         deltas = []
@@ -863,16 +1002,28 @@ class _Builder:
                     self.fail(f"{where}: {path} output must be VEC{width}, found {values.shape[1]} components")
                 flat = values.reshape(-1).astype(np.float64)
                 if flat.size != times.size * per_key * width:
-                    self.fail(f"{where}: {flat.size // width} output values for {times.size} keyframes; "
-                              f"{interpolation} needs {times.size * per_key}")
+                    self.fail(
+                        f"{where}: {flat.size // width} output values for {times.size} keyframes; "
+                        f"{interpolation} needs {times.size * per_key}"
+                    )
                 values = flat.reshape((times.size, per_key, width) if per_key == 3 else (times.size, width))
-                _check_magnitude(values.reshape(times.size, -1), lambda msg: self.fail(f"{where}: output: {msg}"), "keyframe")
+                _check_magnitude(
+                    values.reshape(times.size, -1), lambda msg: self.fail(f"{where}: output: {msg}"), "keyframe"
+                )
                 if path == "rotation":
                     key_values = values[:, 1] if per_key == 3 else values
                     if np.any(np.linalg.norm(key_values, axis=-1) < 1e-12):
                         self.fail(f"{where}: a keyframe rotation has zero length")
-                tracks.append(Track(path, times, values, interpolation, node=rig_index.get(node, -1),
-                                    targets=morph_targets.get(node) if path == "weights" else None))
+                tracks.append(
+                    Track(
+                        path,
+                        times,
+                        values,
+                        interpolation,
+                        node=rig_index.get(node, -1),
+                        targets=morph_targets.get(node) if path == "weights" else None,
+                    )
+                )
             name = anim.name or f"animation {a}"
             if name in clips:
                 name = f"{name} ({a})"
@@ -918,7 +1069,6 @@ def _decompose_trs(M: np.ndarray, fail):
     return M[:3, 3].copy(), matrix_to_quaternion(R), scale
 
 
-
 #: Largest magnitude of any geometric value read (positions, translations, matrix entries,
 #: scales, morph deltas and weights): products of three such values stay inside float32.
 MAX_MAGNITUDE = 1e12
@@ -949,5 +1099,7 @@ def _same_affine(A: np.ndarray, B: np.ndarray, size: float, tolerance: float = 1
     """Whether two 4x4 affine maps agree within ``tolerance``: linear parts relative to
     their magnitude, translations relative to ``size`` (the joints' extent)."""
     scale = max(float(np.abs(A[:3, :3]).max()), float(np.abs(B[:3, :3]).max()), 1e-300)
-    return bool(np.abs(A[:3, :3] - B[:3, :3]).max() <= tolerance * scale
-                and np.abs(A[:3, 3] - B[:3, 3]).max() <= tolerance * size)
+    return bool(
+        np.abs(A[:3, :3] - B[:3, :3]).max() <= tolerance * scale
+        and np.abs(A[:3, 3] - B[:3, 3]).max() <= tolerance * size
+    )

@@ -9,6 +9,7 @@ buffer copied in) or a .gltf (the buffer embedded as base64, built in memory).
         doc = {..., "meshes": [{"primitives": [{"attributes": {"POSITION": buf.accessor(V, FLOAT)}}]}]}
         write_gltf(path, doc, buf)
 """
+
 from __future__ import annotations
 
 import base64
@@ -84,7 +85,12 @@ def write_gltf(path: Path, doc: dict, buf: GltfBuffer) -> Path:
         with atomic_open(path, "wb") as fh:
             _write_glb(fh, doc, buf.fh, length)
     else:
-        doc["buffers"] = [{"byteLength": length, "uri": "data:application/octet-stream;base64," + base64.b64encode(buf.fh.read()).decode()}]
+        doc["buffers"] = [
+            {
+                "byteLength": length,
+                "uri": "data:application/octet-stream;base64," + base64.b64encode(buf.fh.read()).decode(),
+            }
+        ]
         with atomic_open(path, "w") as fh:
             fh.write(json.dumps(doc))
     return Path(path)

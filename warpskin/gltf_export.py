@@ -16,6 +16,7 @@ and every animation, so that Blender, three.js or Godot play it.
 
 The write is atomic: an interrupted export leaves no file under the final name.
 """
+
 from __future__ import annotations
 
 import tempfile
@@ -39,8 +40,17 @@ from .mesh import vertex_normals
 from .weights import prune_influences
 
 
-def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: float | None = None, animations=None,
-              frames=None, normals: bool = False) -> Path:
+def save_gltf(
+    path,
+    character,
+    *,
+    weights=None,
+    max_influences: int = 4,
+    fps: float | None = None,
+    animations=None,
+    frames=None,
+    normals: bool = False,
+) -> Path:
     """Write ``character`` as a skinned, animated glTF rig; returns the path. With
     ``frames`` ((L, n, 3), or chunks from ws.iter_frames, of any method), write them baked
     instead: morph targets played by a STEP weights channel at ``fps`` (default 30), with
@@ -60,8 +70,9 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     if frames is not None:
         from .baked_gltf import save_baked_gltf
 
-        return save_baked_gltf(path, character.mesh, frames, fps=30.0 if fps is None else fps, normals=normals,
-                               name=character.name)
+        return save_baked_gltf(
+            path, character.mesh, frames, fps=30.0 if fps is None else fps, normals=normals, name=character.name
+        )
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".glb", ".gltf"):
@@ -75,8 +86,10 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
     rig, mesh = character.rig, character.mesh
     B, n = rig.num_bones, mesh.num_vertices
     if len(set(rig.bone_nodes.tolist())) != B:
-        raise ValueError(f"{character.name}: several bones share a node with different bind matrices; "
-                         "a glTF skin has one bind matrix per joint node")
+        raise ValueError(
+            f"{character.name}: several bones share a node with different bind matrices; "
+            "a glTF skin has one bind matrix per joint node"
+        )
     W = default_weights(character) if weights is None else np.asarray(weights, dtype=np.float64)
     if W.shape != (n, B):
         raise ValueError(f"weights: expected ({n}, {B}) for {n} vertices and {B} bones, found {W.shape}")
@@ -89,10 +102,14 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
         source, V, F, uvs = split_by_uv(mesh)
         normals = vertex_normals(mesh.vertices, mesh.faces)[source]
         k = ids.shape[1]
-        attributes = {"POSITION": buf.accessor(V, FLOAT, target=ARRAY_BUFFER),
-                      "NORMAL": buf.accessor(normals, FLOAT, target=ARRAY_BUFFER, min_max=False)}
+        attributes = {
+            "POSITION": buf.accessor(V, FLOAT, target=ARRAY_BUFFER),
+            "NORMAL": buf.accessor(normals, FLOAT, target=ARRAY_BUFFER, min_max=False),
+        }
         if uvs is not None:
-            attributes["TEXCOORD_0"] = buf.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, target=ARRAY_BUFFER, min_max=False)
+            attributes["TEXCOORD_0"] = buf.accessor(
+                np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]), FLOAT, target=ARRAY_BUFFER, min_max=False
+            )
         joint_type = UNSIGNED_BYTE if B <= 256 else UNSIGNED_SHORT
         for s in range((k + 3) // 4):
             cols = slice(4 * s, 4 * s + 4)
@@ -102,7 +119,11 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
             Wt[:, : w[:, cols].shape[1]] = w[:, cols]
             attributes[f"JOINTS_{s}"] = buf.accessor(J[source], joint_type, target=ARRAY_BUFFER)
             attributes[f"WEIGHTS_{s}"] = buf.accessor(Wt[source], FLOAT, target=ARRAY_BUFFER)
-        primitive = {"attributes": attributes, "indices": buf.accessor(F.reshape(-1, 1), UNSIGNED_INT, target=ELEMENT_ARRAY_BUFFER), "mode": 4}
+        primitive = {
+            "attributes": attributes,
+            "indices": buf.accessor(F.reshape(-1, 1), UNSIGNED_INT, target=ELEMENT_ARRAY_BUFFER),
+            "mode": 4,
+        }
         mesh_json = {"name": character.name, "primitives": [primitive]}
         morphs = character.morph_targets
         if morphs is not None and morphs.shape[0]:
@@ -128,8 +149,10 @@ def save_gltf(path, character, *, weights=None, max_influences: int = 4, fps: fl
         mesh_node = len(nodes)
         nodes.append({"name": f"{character.name} mesh", "mesh": 0, "skin": 0})
         ibm = np.concatenate([rig.inverse_bind, np.tile([[[0.0, 0.0, 0.0, 1.0]]], (B, 1, 1))], axis=1)
-        skin = {"joints": [int(j) for j in rig.bone_nodes],
-                "inverseBindMatrices": buf.accessor(ibm.transpose(0, 2, 1).reshape(B, 16), FLOAT, min_max=False)}
+        skin = {
+            "joints": [int(j) for j in rig.bone_nodes],
+            "inverseBindMatrices": buf.accessor(ibm.transpose(0, 2, 1).reshape(B, 16), FLOAT, min_max=False),
+        }
         clips = character.animations if animations is None else dict(animations)
         animations = [_animation(buf, name, clip, character, mesh_node, fps) for name, clip in clips.items()]
         doc = {
@@ -172,10 +195,17 @@ def _animation(buf: GltfBuffer, name: str, clip, character, mesh_node: int, fps)
     channels, samplers = [], []
 
     def channel(node, path, times, values, interpolation="LINEAR"):
-        samplers.append({"input": buf.accessor(np.asarray(times).reshape(-1, 1), FLOAT),
-                         "output": buf.accessor(np.asarray(values).reshape(-1, values.shape[-1]) if path != "weights" else values.reshape(-1, 1),
-                                                FLOAT, min_max=False),
-                         "interpolation": interpolation})
+        samplers.append(
+            {
+                "input": buf.accessor(np.asarray(times).reshape(-1, 1), FLOAT),
+                "output": buf.accessor(
+                    np.asarray(values).reshape(-1, values.shape[-1]) if path != "weights" else values.reshape(-1, 1),
+                    FLOAT,
+                    min_max=False,
+                ),
+                "interpolation": interpolation,
+            }
+        )
         channels.append({"sampler": len(samplers) - 1, "target": {"node": int(node), "path": path}})
 
     if isinstance(clip, Animation):
@@ -190,9 +220,13 @@ def _animation(buf: GltfBuffer, name: str, clip, character, mesh_node: int, fps)
                 channel(r, "translation", times, rig.default_translations[r] + offsets)
     else:
         weight_tracks = [tr for tr in clip.tracks if tr.path == "weights"]
-        if weight_tracks and (len(weight_tracks) > 1 or weight_tracks[0].targets.size != character.morph_targets.shape[0]):
-            raise ValueError(f"{character.name}: animation {name!r} drives the morph weights of several meshes; "
-                             "the export merges them into one mesh and cannot keep that animation")
+        if weight_tracks and (
+            len(weight_tracks) > 1 or weight_tracks[0].targets.size != character.morph_targets.shape[0]
+        ):
+            raise ValueError(
+                f"{character.name}: animation {name!r} drives the morph weights of several meshes; "
+                "the export merges them into one mesh and cannot keep that animation"
+            )
         for tr in clip.tracks:
             node = mesh_node if tr.path == "weights" else tr.node
             values = tr.values.reshape(-1, tr.values.shape[-1])
@@ -206,5 +240,7 @@ def _embed_texture(buf: GltfBuffer, doc: dict, image: Path, primitive: dict):
         return
     doc["images"] = [{"bufferView": buf.view(image.read_bytes()), "mimeType": mime, "name": image.stem}]
     doc["textures"] = [{"source": 0}]
-    doc["materials"] = [{"name": image.stem, "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0}}]
+    doc["materials"] = [
+        {"name": image.stem, "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0}}
+    ]
     primitive["material"] = 0

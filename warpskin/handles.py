@@ -1,4 +1,5 @@
 """Geometric bone-handle selection."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -41,8 +42,16 @@ def segment_distances(points, heads, tails, *, with_parameter: bool = False):
     return (dist, param) if with_parameter else dist
 
 
-def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, margin: float = 1.1, within_bone: bool = False,
-                   bones=None, ensure_every_bone: bool = False) -> np.ndarray:
+def select_handles(
+    mesh: Mesh,
+    skeleton: Skeleton,
+    *,
+    factor: float = 1.25,
+    margin: float = 1.1,
+    within_bone: bool = False,
+    bones=None,
+    ensure_every_bone: bool = False,
+) -> np.ndarray:
     """Bone handles chosen by distance: (n,) int64 bone id per vertex, -1 for free.
 
     Vertex i joins bone k's handle when k is its nearest bone, and
@@ -60,12 +69,28 @@ def select_handles(mesh: Mesh, skeleton: Skeleton, *, factor: float = 1.25, marg
     handles of the shared characters in tests/test_weights.py.
     """
     dist, param = segment_distances(mesh.vertices, skeleton.heads, skeleton.tails, with_parameter=True)
-    return handles_by_distance(dist, param, factor=factor, margin=margin, within_bone=within_bone, bones=bones,
-                               ensure_every_bone=ensure_every_bone)
+    return handles_by_distance(
+        dist,
+        param,
+        factor=factor,
+        margin=margin,
+        within_bone=within_bone,
+        bones=bones,
+        ensure_every_bone=ensure_every_bone,
+    )
 
 
-def handles_by_distance(dist, param, *, factor: float = 1.25, margin: float = 1.1, within_bone: bool = False, bones=None,
-                        ensure_every_bone: bool = False, unlimited=None) -> np.ndarray:
+def handles_by_distance(
+    dist,
+    param,
+    *,
+    factor: float = 1.25,
+    margin: float = 1.1,
+    within_bone: bool = False,
+    bones=None,
+    ensure_every_bone: bool = False,
+    unlimited=None,
+) -> np.ndarray:
     """The rule of :func:`select_handles` on given distances: (n,) int64 bone id per
     vertex, -1 for free.
 
@@ -83,7 +108,9 @@ def handles_by_distance(dist, param, *, factor: float = 1.25, margin: float = 1.
     num_bones = dist.shape[1]
     candidates = np.arange(num_bones) if bones is None else np.unique(np.asarray(bones, dtype=np.int64))
     if candidates.size == 0 or candidates.min() < 0 or candidates.max() >= num_bones:
-        raise ValueError(f"bones must be a non-empty list of bone ids in [0, {num_bones}), found {candidates.tolist()[:8]}")
+        raise ValueError(
+            f"bones must be a non-empty list of bone ids in [0, {num_bones}), found {candidates.tolist()[:8]}"
+        )
     ignored = np.setdiff1d(np.arange(num_bones), candidates)
     dist = np.array(dist, dtype=np.float64)  # a copy: the ignored bones' columns are overwritten
     dist[:, ignored] = np.inf

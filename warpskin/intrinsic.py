@@ -21,6 +21,7 @@ Meshes with an edge shared by three or more faces need the tufted cover's angula
 gluing around that edge; :func:`intrinsic_delaunay_weights` returns None for them and the
 caller falls back to robust-laplacian.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -79,7 +80,7 @@ def _tufted_cover(F: np.ndarray, twins: np.ndarray, same_way: np.ndarray, length
     back = back.reshape(-1)
     corners = np.concatenate([F.reshape(-1), F[:, [0, 2, 1]].reshape(-1)])
     cover_lengths = np.empty(6 * m)
-    cover_lengths[:3 * m] = lengths
+    cover_lengths[: 3 * m] = lengths
     cover_lengths[back] = lengths
     cover_twins = np.empty(6 * m, dtype=np.int64)
     front = np.arange(3 * m)
@@ -138,20 +139,31 @@ def intrinsic_delaunay_weights(vertices, faces, *, mollify_factor: float = MOLLI
     # one halfedge per edge starts on the stack
     stack = np.zeros(count, dtype=np.int32)
     start = halfedges[halfedges < twins]
-    stack[:start.size] = start
+    stack[: start.size] = start
     queued = np.zeros(count, dtype=np.int32)
     queued[start] = 1
     device = dev.get_device("cpu")
-    arrays = [wp.array(a, dtype=dtype, device=device) for a, dtype in
-              ((corners.astype(np.int32), wp.int32), (twins.astype(np.int32), wp.int32), (lengths, wp.float64),
-               (stack, wp.int32), (queued, wp.int32), (np.array([start.size, 0], dtype=np.int32), wp.int32))]
+    arrays = [
+        wp.array(a, dtype=dtype, device=device)
+        for a, dtype in (
+            (corners.astype(np.int32), wp.int32),
+            (twins.astype(np.int32), wp.int32),
+            (lengths, wp.float64),
+            (stack, wp.int32),
+            (queued, wp.int32),
+            (np.array([start.size, 0], dtype=np.int32), wp.int32),
+        )
+    ]
     max_flips = min(MAX_FLIPS_PER_HALFEDGE * count, 2**31 - 1)  # the kernel counts in int32
-    wp.launch(ki.flip_to_delaunay, dim=1, inputs=[wp.float64(DELAUNAY_TOLERANCE), max_flips],
-              outputs=arrays, device=device)
+    wp.launch(
+        ki.flip_to_delaunay, dim=1, inputs=[wp.float64(DELAUNAY_TOLERANCE), max_flips], outputs=arrays, device=device
+    )
     corners, twins, lengths, _, _, counts = (a.numpy() for a in arrays)
     if counts[1]:
-        raise RuntimeError(f"intrinsic Delaunay flips did not finish after {counts[0]} flips on a mesh of "
-                           f"{F.shape[0]} faces (degenerate triangles?)")
+        raise RuntimeError(
+            f"intrinsic Delaunay flips did not finish after {counts[0]} flips on a mesh of "
+            f"{F.shape[0]} faces (degenerate triangles?)"
+        )
     # cot of the corner opposite each halfedge; an edge's weight 1/2 (cot alpha + cot beta)
     # is halved again below, since the cover holds each edge of the surface twice
     L = lengths.reshape(-1, 3)

@@ -3,6 +3,7 @@
 Every reader raises ValueError naming the file, the line or value, what was
 expected and what was found.
 """
+
 from __future__ import annotations
 
 import os
@@ -31,7 +32,9 @@ def _finite_float32(values, where: str):
     bad = ~np.isfinite(a) | (np.abs(a) > FLOAT32_MAX)
     if bad.any():
         value = a.reshape(-1)[int(np.flatnonzero(bad.reshape(-1))[0])]
-        raise ValueError(f"{where}: value {float(value)!r} is NaN, infinite or beyond float32 range (|x| <= {FLOAT32_MAX:.4g})")
+        raise ValueError(
+            f"{where}: value {float(value)!r} is NaN, infinite or beyond float32 range (|x| <= {FLOAT32_MAX:.4g})"
+        )
 
 
 # ---------------------------------------------------------------- DMAT
@@ -66,8 +69,7 @@ def read_dmat(path) -> np.ndarray:
         tokens = data[newline + 1 :].split() if newline >= 0 else []
         if len(tokens) != cols * rows:
             raise ValueError(
-                f"{path}: header says {cols} columns x {rows} rows = {cols * rows} values, "
-                f"found {len(tokens)} values"
+                f"{path}: header says {cols} columns x {rows} rows = {cols * rows} values, found {len(tokens)} values"
             )
         try:
             values = np.array([float(t) for t in tokens], dtype=np.float64)
@@ -83,8 +85,10 @@ def _check_dmat_values(values, path, rows: int):
     bad = ~np.isfinite(values) | (np.abs(values) > FLOAT32_MAX)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"{path}: value {float(values[k])!r} at row {k % max(rows, 1)}, column {k // max(rows, 1)} "
-                         f"is NaN, infinite or beyond float32 range (|x| <= {FLOAT32_MAX:.4g})")
+        raise ValueError(
+            f"{path}: value {float(values[k])!r} at row {k % max(rows, 1)}, column {k // max(rows, 1)} "
+            f"is NaN, infinite or beyond float32 range (|x| <= {FLOAT32_MAX:.4g})"
+        )
 
 
 def _dmat_header(fields, path, line):
@@ -139,8 +143,11 @@ def leftover_partials(path) -> list:
         names = os.listdir(path.parent if str(path.parent) else ".")
     except OSError:
         return []
-    return [path.with_name(n) for n in names
-            if n.startswith(prefix) and n.endswith(suffix) and n[len(prefix):len(n) - len(suffix)].isdigit()]
+    return [
+        path.with_name(n)
+        for n in names
+        if n.startswith(prefix) and n.endswith(suffix) and n[len(prefix) : len(n) - len(suffix)].isdigit()
+    ]
 
 
 def frame_chunks(frames, n: int):
@@ -207,7 +214,9 @@ def read_skel(path) -> Skeleton:
             tag = fields[0]
             if tag == "b":
                 if len(fields) != 7:
-                    raise ValueError(f"{path}:{number}: a 'b' line needs 6 numbers (head, tail), found {len(fields) - 1}")
+                    raise ValueError(
+                        f"{path}:{number}: a 'b' line needs 6 numbers (head, tail), found {len(fields) - 1}"
+                    )
                 try:
                     xyz = [float(v) for v in fields[1:]]
                 except ValueError:
@@ -232,9 +241,7 @@ def read_skel(path) -> Skeleton:
         if parent == child:
             raise ValueError(f"{path}:{number}: bone {child} cannot be its own parent")
         if parents[child] >= 0:
-            raise ValueError(
-                f"{path}:{number}: bone {child} has two parents ({parents[child]} and {parent})"
-            )
+            raise ValueError(f"{path}:{number}: bone {child} has two parents ({parents[child]} and {parent})")
         parents[child] = parent
     return Skeleton(np.array(heads), np.array(tails), parents, source=str(path))
 

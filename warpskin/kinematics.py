@@ -1,4 +1,5 @@
 """Forward kinematics over a bone forest."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """Triangle meshes and their connected pieces."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -35,8 +36,7 @@ class Mesh:
             raise ValueError(f"{self.source}: vertices contain NaN or infinite values")
         if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
             raise ValueError(
-                f"{self.source}: face vertex ids must lie in 0..{V.shape[0] - 1}, "
-                f"found {F.min()}..{F.max()}"
+                f"{self.source}: face vertex ids must lie in 0..{V.shape[0] - 1}, found {F.min()}..{F.max()}"
             )
         object.__setattr__(self, "vertices", V)
         object.__setattr__(self, "faces", F)

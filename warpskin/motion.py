@@ -102,6 +102,7 @@ class Motion:
         t = self.frame_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
         return node_positions(self.rig, self.local_pose(t), self.joints)
 
+
 def load_motion(path, *, animation=None, fps: float | None = None) -> Motion:
     """A Motion from a .bvh file, or from one animation (a name or index; None: the
     first) of a glTF file or a course folder. ``fps``: the rate to sample it at (default:

@@ -4,6 +4,7 @@ Written here (rather than igl.cotmatrix) so that zero-area triangles add
 nothing instead of inf/NaN; on meshes without them the result equals libigl's
 to rounding (tests/test_weights.py checks it).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -138,8 +139,12 @@ def intrinsic_delaunay_edges(vertices, faces, nondegenerate, *, rows=None) -> Co
         i, j, w = (np.asarray(a) for a in entries)
         if used is not None:
             i, j = used[i], used[j]
-    return CotangentEdges(np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64), np.asarray(w, dtype=np.float64),
-                          np.asarray(nondegenerate, dtype=bool))
+    return CotangentEdges(
+        np.asarray(i, dtype=np.int64),
+        np.asarray(j, dtype=np.int64),
+        np.asarray(w, dtype=np.float64),
+        np.asarray(nondegenerate, dtype=bool),
+    )
 
 
 def cotangent_laplacian(vertices, faces, *, edges: CotangentEdges | None = None) -> sp.csr_matrix:
@@ -155,7 +160,9 @@ def cotangent_laplacian(vertices, faces, *, edges: CotangentEdges | None = None)
     return sp.csr_matrix((np.concatenate([w, w, diagonal]), (rows, cols)), shape=(n, n))
 
 
-def cotangent_laplacian_blocks(vertices, faces, free, *, edges: CotangentEdges | None = None) -> tuple[sp.csc_matrix, sp.csr_matrix]:
+def cotangent_laplacian_blocks(
+    vertices, faces, free, *, edges: CotangentEdges | None = None
+) -> tuple[sp.csc_matrix, sp.csr_matrix]:
     """The free rows of the cotangent Laplacian, split by column:
     L[free][:, free] (f, f) as CSC and L[free][:, ~free] (f, c) as CSR.
 
@@ -181,8 +188,10 @@ def cotangent_laplacian_blocks(vertices, faces, free, *, edges: CotangentEdges |
     nf, nc = free_ids.size, fixed_ids.size
     everything = np.arange(nf)
     L_ff = sp.csc_matrix(
-        (np.concatenate([vals[to_free], diagonal]),
-         (np.concatenate([rows[to_free], everything]), np.concatenate([cols[to_free], everything]))),
+        (
+            np.concatenate([vals[to_free], diagonal]),
+            (np.concatenate([rows[to_free], everything]), np.concatenate([cols[to_free], everything])),
+        ),
         shape=(nf, nf),
     )
     to_fixed = ~to_free

@@ -3,6 +3,7 @@ deformed frames, through the rig's FK kernel and the Skinner's kernels.
 
     frames = ws.animate(c, method="dqs", animation="Run", fps=30)   # (L, n, 3)
 """
+
 from __future__ import annotations
 
 import warnings
@@ -43,9 +44,11 @@ def frame_count(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None
         raise ValueError(f"duration must be non-negative, found {duration}")
     frames = play * fps + 1
     if frames > MAX_FRAMES:
-        raise TooLarge(f"{getattr(clip, 'name', 'the clip')}: {play:.6g} s at {fps:g} fps is {frames:.6g} frames, more than "
-                       f"warpskin plays in one call ({MAX_FRAMES:,}; the clip runs {start:.6g}..{end:.6g} s): "
-                       "shorten the duration, lower the fps or pass times")
+        raise TooLarge(
+            f"{getattr(clip, 'name', 'the clip')}: {play:.6g} s at {fps:g} fps is {frames:.6g} frames, more than "
+            f"warpskin plays in one call ({MAX_FRAMES:,}; the clip runs {start:.6g}..{end:.6g} s): "
+            "shorten the duration, lower the fps or pass times"
+        )
     return int(round(play * fps)) + 1
 
 
@@ -65,8 +68,10 @@ def bone_pose(character, clip, times, *, device=None) -> BonePose:
     try:
         return BonePose.from_matrices(transforms, rig.device_arrays(device).bind_positions, device=device)
     except NonFiniteError as err:
-        raise ValueError(f"{character.name}: the skinning matrix of bone {err.bone} ({bone_name(character, err.bone)}) "
-                         f"is NaN or infinite at t = {t[err.frame]:g} s") from None
+        raise ValueError(
+            f"{character.name}: the skinning matrix of bone {err.bone} ({bone_name(character, err.bone)}) "
+            f"is NaN or infinite at t = {t[err.frame]:g} s"
+        ) from None
 
 
 def clip_local_pose(rig, skeleton, clip, times, *, device=None, dtype=np.float64):
@@ -92,8 +97,10 @@ def check_finite_frames(frames: np.ndarray, times, weights, character, method: s
         return frames
     frame, vertex = (int(i) for i in np.argwhere(~np.isfinite(frames).all(axis=-1))[0])
     bone = int(np.argmax(np.asarray(weights)[vertex]))
-    raise ValueError(f"{character.name}: {method} gives vertex {vertex} a NaN or infinite position at t = {times[frame]:g} s "
-                     f"(its heaviest bone: {bone}, {bone_name(character, bone)})")
+    raise ValueError(
+        f"{character.name}: {method} gives vertex {vertex} a NaN or infinite position at t = {times[frame]:g} s "
+        f"(its heaviest bone: {bone}, {bone_name(character, bone)})"
+    )
 
 
 def rest_shapes(character, clip, times) -> np.ndarray | None:
@@ -127,16 +134,31 @@ def default_weights(character, *, progress=None) -> np.ndarray:
     from .weights import harmonic_weights
 
     handles = character.handles
-    key = ("default_weights", id(character.mesh), id(character.skeleton), character.mesh.vertices.tobytes(), handles.tobytes())
+    key = (
+        "default_weights",
+        id(character.mesh),
+        id(character.skeleton),
+        character.mesh.vertices.tobytes(),
+        handles.tobytes(),
+    )
     cached = character.cache.get("default_weights")
     if cached is not None and cached[0] == key:
         return cached[1]
     if not np.any(handles >= 0):
-        warnings.warn(f"{character.name}: no handle vertices (no handles.dmat); the weights use handles selected "
-                      "geometrically (warpskin.select_handles, or `warpskin weights FOLDER --select --out w.npz`)", stacklevel=2)
+        warnings.warn(
+            f"{character.name}: no handle vertices (no handles.dmat); the weights use handles selected "
+            "geometrically (warpskin.select_handles, or `warpskin weights FOLDER --select --out w.npz`)",
+            stacklevel=2,
+        )
         handles = select_handles(character.mesh, character.skeleton)
-    W = harmonic_weights(character.mesh, handles, skeleton=character.skeleton, unhandled="nearest", progress=progress,
-                         laplacian="intrinsic")
+    W = harmonic_weights(
+        character.mesh,
+        handles,
+        skeleton=character.skeleton,
+        unhandled="nearest",
+        progress=progress,
+        laplacian="intrinsic",
+    )
     W.setflags(write=False)  # shared by every later call
     character.cache["default_weights"] = (key, W)
     return W
@@ -149,8 +171,19 @@ def influence_count(weights) -> int:
     return max(1, int((W > 0).sum(axis=1).max(initial=1)))
 
 
-def animate(character, *, method: str = "lbs", animation=None, times=None, fps: float = DEFAULT_FPS, duration: float | None = None,
-            weights=None, max_influences: int | None = None, device=None, dtype=np.float64) -> np.ndarray:
+def animate(
+    character,
+    *,
+    method: str = "lbs",
+    animation=None,
+    times=None,
+    fps: float = DEFAULT_FPS,
+    duration: float | None = None,
+    weights=None,
+    max_influences: int | None = None,
+    device=None,
+    dtype=np.float64,
+) -> np.ndarray:
     """Deform ``character`` over an animation: (L, n, 3) float64 (or ``dtype`` float32:
     the kernels' own precision, without a conversion pass over every frame).
 
@@ -162,17 +195,33 @@ def animate(character, *, method: str = "lbs", animation=None, times=None, fps: 
     max_influences : per vertex (None: every nonzero weight of file weights, 4 for
         harmonic weights)
     """
-    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device, dtype, None)
+    skinner, clip, t = _prepare(
+        character, method, animation, times, fps, duration, weights, max_influences, device, dtype, None
+    )
     return deform(skinner, character, clip, t, method, dtype=dtype)
 
 
-def iter_frames(character, *, method: str = "lbs", animation=None, times=None, fps: float = DEFAULT_FPS, duration: float | None = None,
-                weights=None, max_influences: int | None = None, device=None, chunk: int = 16, dtype=np.float64):
+def iter_frames(
+    character,
+    *,
+    method: str = "lbs",
+    animation=None,
+    times=None,
+    fps: float = DEFAULT_FPS,
+    duration: float | None = None,
+    weights=None,
+    max_influences: int | None = None,
+    device=None,
+    chunk: int = 16,
+    dtype=np.float64,
+):
     """The frames of :func:`animate` as (l, n, 3) chunks of at most ``chunk`` frames,
     so that long animations of big meshes stream (to a file, say) in bounded memory."""
-    skinner, clip, t = _prepare(character, method, animation, times, fps, duration, weights, max_influences, device, dtype, max(1, int(chunk)))
+    skinner, clip, t = _prepare(
+        character, method, animation, times, fps, duration, weights, max_influences, device, dtype, max(1, int(chunk))
+    )
     for start in range(0, t.size, max(1, int(chunk))):
-        yield deform(skinner, character, clip, t[start:start + chunk], method, dtype=dtype)
+        yield deform(skinner, character, clip, t[start : start + chunk], method, dtype=dtype)
 
 
 def _prepare(character, method, animation, times, fps, duration, weights, max_influences, device, dtype, frames_held):
@@ -184,7 +233,9 @@ def _prepare(character, method, animation, times, fps, duration, weights, max_in
     count = frame_count(clip, fps=fps, duration=duration) if times is None else np.size(times)
     held = count if frames_held is None else min(count, frames_held)
     # the result, and about as much again inside (kernel outputs, per-face's stitch)
-    check_frames_fit(held, character.mesh.num_vertices, 2, f"{character.name}: {method}", bytes_per_value=np.dtype(dtype).itemsize)
+    check_frames_fit(
+        held, character.mesh.num_vertices, 2, f"{character.name}: {method}", bytes_per_value=np.dtype(dtype).itemsize
+    )
     t = frame_times(clip, fps=fps, duration=duration) if times is None else _checked_times(times)
     own = weights is None
     W = default_weights(character) if own else np.asarray(weights, dtype=np.float64)
@@ -236,20 +287,32 @@ def cached_skinner(character, weights, max_influences: int, device=None) -> Skin
     return skinner
 
 
-def deform(skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None, dtype=np.float64) -> np.ndarray:
+def deform(
+    skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None, dtype=np.float64
+) -> np.ndarray:
     """(L, n, 3) frames of ``method`` with a ready Skinner (see :func:`animate`);
     ``pose``: the bone_pose of these times, when the caller has it already."""
     rest = rest_shapes(character, clip, times)
-    if method == "face" and rest is None and pose is None and len(times) > 1 and not skinner.face_blender.face_stitcher.solves_on_device:
-        return check_finite_frames(_faces_in_chunks(skinner, character, clip, times, dtype), times, skinner.weights, character, method)
+    if (
+        method == "face"
+        and rest is None
+        and pose is None
+        and len(times) > 1
+        and not skinner.face_blender.face_stitcher.solves_on_device
+    ):
+        return check_finite_frames(
+            _faces_in_chunks(skinner, character, clip, times, dtype), times, skinner.weights, character, method
+        )
     pose = bone_pose(character, clip, times, device=skinner.device) if pose is None else pose
     if method == "lbs":
         frames = skinner.lbs(pose, rest_frames=rest, dtype=dtype)
     elif method == "dqs":
         frames = skinner.dqs(pose, rest_frames=rest, dtype=dtype)
     elif rest is not None:
-        raise ValueError(f"{character.name}: per-face blending stitches against one rest shape; "
-                         "this animation drives morph targets (use lbs or dqs)")
+        raise ValueError(
+            f"{character.name}: per-face blending stitches against one rest shape; "
+            "this animation drives morph targets (use lbs or dqs)"
+        )
     else:
         frames = skinner.faces(pose, dtype=dtype)
     return check_finite_frames(frames, times, skinner.weights, character, method)
@@ -265,10 +328,12 @@ def _faces_in_chunks(skinner, character, clip, times, dtype) -> np.ndarray:
     step = -(-len(times) // FACE_CHUNKS)
     out = None
     for start in range(0, len(times), step):
-        part = skinner.faces(bone_pose(character, clip, times[start:start + step], device=skinner.device), dtype=dtype)
+        part = skinner.faces(
+            bone_pose(character, clip, times[start : start + step], device=skinner.device), dtype=dtype
+        )
         if out is None:
             out = np.empty((len(times),) + part.shape[1:], dtype=part.dtype)
-        out[start:start + step] = part
+        out[start : start + step] = part
     return out
 
 

@@ -3,6 +3,7 @@ skinning kernels read (quaternions, 3x3 matrices and translations, dual quaterni
 and for bones that scale the scale parts DQS blends linearly), with host copies made
 when asked for.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,7 +26,9 @@ def _checked_rigid_transforms(rotations, translations):
     if q.ndim == 2:
         q, t = q[None], t[None]
     if q.ndim != 3 or q.shape[2] != 4 or t.shape != q.shape[:2] + (3,):
-        raise ValueError(f"bone transforms: expected rotations (L, K, 4) and translations (L, K, 3), found {q.shape} and {t.shape}")
+        raise ValueError(
+            f"bone transforms: expected rotations (L, K, 4) and translations (L, K, 3), found {q.shape} and {t.shape}"
+        )
     norm = np.linalg.norm(q, axis=-1)
     if not np.all(np.isfinite(q)) or not np.all(np.isfinite(t)):
         raise ValueError("bone transforms contain NaN or infinite values")
@@ -58,7 +61,9 @@ class BonePose:
         self._host_rotations = q
         self._host_translations = t
         self._host_linear = None
-        self._linear_from_rotations = True  # the host rotations are exact (float64); the device matrices are their float32 images
+        self._linear_from_rotations = (
+            True  # the host rotations are exact (float64); the device matrices are their float32 images
+        )
         self.num_frames, self.num_bones = q.shape[:2]
         self._split_inputs = None  # only from_matrices defers a split
         self._scaled, self._scale_linear, self._scale_offset = False, None, None
@@ -86,10 +91,14 @@ class BonePose:
         and (L, K, 3) (the device arrays keep their addresses, so work recorded on them,
         a :class:`warpskin.replay.FrameReplay`, reads the new frame). Rigid poses only."""
         if not self._linear_from_rotations or self.scaled:
-            raise ValueError("BonePose.update: this pose was built from matrices; build a new one (BonePose.from_matrices)")
+            raise ValueError(
+                "BonePose.update: this pose was built from matrices; build a new one (BonePose.from_matrices)"
+            )
         q, t = _checked_rigid_transforms(rotations, translations)
         if q.shape[:2] != (self.num_frames, self.num_bones):
-            raise ValueError(f"BonePose.update: expected {self.num_frames} frames x {self.num_bones} bones, found {q.shape[0]} x {q.shape[1]}")
+            raise ValueError(
+                f"BonePose.update: expected {self.num_frames} frames x {self.num_bones} bones, found {q.shape[0]} x {q.shape[1]}"
+            )
         self._host_rotations, self._host_translations, self._host_linear = q, t, None
         self.quats.assign(q.astype(np.float32))
         self.translations.assign(t.astype(np.float32))
@@ -154,9 +163,19 @@ class BonePose:
         self._dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
         scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
         scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
-        dev.launch(ks.split_bone_transforms, L * K, [self.matrices.flatten(), self.translations.flatten(), pivots],
-                   [self._quats.flatten(), self._dual_real.flatten(), self._dual_dual.flatten(), scale_linear.flatten(),
-                    scale_offset.flatten()], device=device)
+        dev.launch(
+            ks.split_bone_transforms,
+            L * K,
+            [self.matrices.flatten(), self.translations.flatten(), pivots],
+            [
+                self._quats.flatten(),
+                self._dual_real.flatten(),
+                self._dual_dual.flatten(),
+                scale_linear.flatten(),
+                scale_offset.flatten(),
+            ],
+            device=device,
+        )
         S = scale_linear.numpy()
         self._scaled = bool(S.size) and float(np.abs(S - np.eye(3, dtype=np.float32)).max()) > rigid_tolerance
         self._scale_linear, self._scale_offset = (scale_linear, scale_offset) if self._scaled else (None, None)

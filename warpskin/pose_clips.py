@@ -13,6 +13,7 @@ bind transform (the inverse of the inverse bind matrix). Bones are rigid in fit_
 terms, so a clip whose bones scale, or translate away from their parent's joint, comes
 back without that part.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -40,7 +41,9 @@ def clip_pose(character, animation=None, times=None) -> tuple[np.ndarray, np.nda
     has_parent = parents >= 0
     local[:, has_parent] = quaternion_multiply(quaternion_conjugate(q[:, parents[has_parent]]), q[:, has_parent])
     root = int(skeleton.roots[0])
-    root_position = np.einsum("tij,j->ti", pose.host_linear[:, root], skeleton.heads[root]) + pose.host_translations[:, root]
+    root_position = (
+        np.einsum("tij,j->ti", pose.host_linear[:, root], skeleton.heads[root]) + pose.host_translations[:, root]
+    )
     return local, root_position
 
 
@@ -70,7 +73,9 @@ def pose_clip(character, rotations, root_positions, times, *, base=None, name: s
     skinning[..., :3, 3] = shift
     skinning[..., 3, 3] = 1.0
     bone_world = skinning @ np.linalg.inv(_inverse_binds(rig))  # W_k = M_k B_k
-    pose = rig.default_pose(t.size) if base is None else clip_local_pose(rig, character.skeleton, character.clip(base), t)
+    pose = (
+        rig.default_pose(t.size) if base is None else clip_local_pose(rig, character.skeleton, character.clip(base), t)
+    )
     world = rig.world_matrices(pose)
     bone_of = np.full(rig.num_nodes, -1)
     bone_of[rig.bone_nodes] = np.arange(rig.num_bones)

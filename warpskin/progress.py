@@ -9,6 +9,7 @@ long loops test between steps (:func:`check_interrupt`). Inside
 KeyboardInterrupt lands mid-initialization, and the render's plotter setup, which
 imports more of them) the handler only sets the flag, and the block raises at its end.
 """
+
 from __future__ import annotations
 
 import sys

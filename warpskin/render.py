@@ -6,6 +6,7 @@ frames the bounds over all frames and stays fixed; files are written under a
 temporary name and renamed at the end, so an interrupted render never leaves
 a truncated video under the final name.
 """
+
 from __future__ import annotations
 
 import os
@@ -87,17 +88,40 @@ class _PanelActor:
         self.poly = pv.PolyData(points, cells)
         self.poly.point_data["Normals"] = vertex_normals(points, F)
         self.poly.point_data.active_normals_name = "Normals"
-        kwargs = dict(color=MESH_COLOR, opacity=panel.mesh_opacity, smooth_shading=False, show_scalar_bar=False,
-                      specular=0.25, specular_power=20, diffuse=0.85, ambient=0.12)
+        kwargs = dict(
+            color=MESH_COLOR,
+            opacity=panel.mesh_opacity,
+            smooth_shading=False,
+            show_scalar_bar=False,
+            specular=0.25,
+            specular_power=20,
+            diffuse=0.85,
+            ambient=0.12,
+        )
         if tcoords is not None:
             self.poly.active_texture_coordinates = tcoords
             kwargs = dict(texture=pv.read_texture(str(panel.texture)), opacity=panel.mesh_opacity)
         if panel.scalars is not None:
             self.poly.point_data["value"] = self._scalars(0)
             clim = panel.scalar_range or (float(np.min(panel.scalars)), float(np.max(panel.scalars)) or 1.0)
-            kwargs = dict(scalars="value", cmap="viridis", clim=clim, opacity=panel.mesh_opacity, show_scalar_bar=True,
-                          scalar_bar_args=dict(title=panel.scalar_title, color="white", n_labels=3, vertical=True, position_x=0.86,
-                                               position_y=0.2, height=0.6, width=0.07, fmt="%.2g"))
+            kwargs = dict(
+                scalars="value",
+                cmap="viridis",
+                clim=clim,
+                opacity=panel.mesh_opacity,
+                show_scalar_bar=True,
+                scalar_bar_args=dict(
+                    title=panel.scalar_title,
+                    color="white",
+                    n_labels=3,
+                    vertical=True,
+                    position_x=0.86,
+                    position_y=0.2,
+                    height=0.6,
+                    width=0.07,
+                    fmt="%.2g",
+                ),
+            )
         plotter.add_mesh(self.poly, **kwargs)
         self.bones = None
         if panel.heads is not None:
@@ -111,7 +135,13 @@ class _PanelActor:
             # a fixed position (not a corner annotation, which rescales short titles) keeps every title one size,
             # scaled with the panel so it stays readable at the output size
             font = max(8, int(round(height / 26)))
-            plotter.add_text(panel.title, position=(int(0.02 * height) + 4, height - int(2.0 * font) - 6), font_size=font, color="white", shadow=True)
+            plotter.add_text(
+                panel.title,
+                position=(int(0.02 * height) + 4, height - int(2.0 * font) - 6),
+                font_size=font,
+                color="white",
+                shadow=True,
+            )
 
     def _scalars(self, l):
         values = np.asarray(self.panel.scalars, dtype=np.float64)
@@ -125,9 +155,18 @@ class _PanelActor:
     def _update_skeleton(self, pv, l):
         H, T = self.panel.heads[l], self.panel.tails[l]
         K = H.shape[0]
-        lines = pv.PolyData(np.vstack([H, T]), lines=np.hstack([np.full((K, 1), 2), np.arange(K)[:, None], K + np.arange(K)[:, None]]).ravel())
+        lines = pv.PolyData(
+            np.vstack([H, T]),
+            lines=np.hstack([np.full((K, 1), 2), np.arange(K)[:, None], K + np.arange(K)[:, None]]).ravel(),
+        )
         self.bones.copy_from(lines.tube(radius=self.radius, n_sides=10))
-        self.joints.copy_from(pv.PolyData(np.vstack([H, T])).glyph(geom=pv.Sphere(radius=1.6 * self.radius, theta_resolution=10, phi_resolution=10), scale=False, orient=False))
+        self.joints.copy_from(
+            pv.PolyData(np.vstack([H, T])).glyph(
+                geom=pv.Sphere(radius=1.6 * self.radius, theta_resolution=10, phi_resolution=10),
+                scale=False,
+                orient=False,
+            )
+        )
 
     def update(self, pv, l):
         points = self._points(l)
@@ -166,7 +205,9 @@ def _plotter_with_panels(panels, size, ground: bool, view_up):
     animation's extent, a gradient background, VTK's light kit (key, fill, back
     and head lights), and with ``ground`` a grid under the lowest point."""
     pv = _pv()
-    plotter = pv.Plotter(off_screen=True, shape=(1, len(panels)), window_size=[size[0] * len(panels), size[1]], border=False)
+    plotter = pv.Plotter(
+        off_screen=True, shape=(1, len(panels)), window_size=[size[0] * len(panels), size[1]], border=False
+    )
     plotter.set_background(BACKGROUND, top=BACKGROUND_TOP)
     lo, hi = _bounds(panels)
     center, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo)) or 1.0
@@ -179,8 +220,17 @@ def _plotter_with_panels(panels, size, ground: bool, view_up):
         if ground:
             plane_center = center.copy()
             plane_center[axis] = lo[axis]
-            plane = pv.Plane(center=plane_center, direction=up, i_size=2.0 * diag, j_size=2.0 * diag, i_resolution=16, j_resolution=16)
-            plotter.add_mesh(plane, color=GROUND_COLOR, show_edges=True, edge_color=GRID_COLOR, line_width=1, ambient=0.3)
+            plane = pv.Plane(
+                center=plane_center,
+                direction=up,
+                i_size=2.0 * diag,
+                j_size=2.0 * diag,
+                i_resolution=16,
+                j_resolution=16,
+            )
+            plotter.add_mesh(
+                plane, color=GROUND_COLOR, show_edges=True, edge_color=GRID_COLOR, line_width=1, ambient=0.3
+            )
         plotter.camera_position = frame_camera(lo, hi, up, size[0] / size[1], plotter.camera.view_angle)
     if len(panels) > 1:
         plotter.link_views()
@@ -231,7 +281,9 @@ def _write_png(image: np.ndarray, out) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0), progress: bool = True) -> Path:
+def render_video(
+    panels, out, *, fps: float = 30.0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0), progress: bool = True
+) -> Path:
     """Render panels (a Panel or a list; all with the same frame count) to an
     MP4 or GIF at ``out``. Returns the path written."""
     import imageio.v2 as imageio
@@ -250,7 +302,11 @@ def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: boo
         raise ValueError(f"fps must be positive, found {fps}")
     pv, plotter, actors = _setup(panels, size, ground, view_up)
     tmp = partial_path(out)
-    kwargs = dict(fps=fps, macro_block_size=1, quality=7) if out.suffix.lower() == ".mp4" else dict(duration=1000.0 / fps, loop=0)
+    kwargs = (
+        dict(fps=fps, macro_block_size=1, quality=7)
+        if out.suffix.lower() == ".mp4"
+        else dict(duration=1000.0 / fps, loop=0)
+    )
     bar = progress_bar(L, f"rendering {out.name}", enabled=progress)
     try:
         with imageio.get_writer(str(tmp), **kwargs) as writer:
@@ -270,7 +326,9 @@ def render_video(panels, out, *, fps: float = 30.0, size=(640, 480), ground: boo
     return out
 
 
-def render_image(panels, out=None, *, frame: int = 0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0)) -> np.ndarray:
+def render_image(
+    panels, out=None, *, frame: int = 0, size=(640, 480), ground: bool = False, view_up=(0, 1, 0)
+) -> np.ndarray:
     """Render one frame of panels; write a PNG when ``out`` is given. Returns the
     (H, W, 3) uint8 image."""
     panels = [panels] if isinstance(panels, Panel) else list(panels)
@@ -280,7 +338,9 @@ def render_image(panels, out=None, *, frame: int = 0, size=(640, 480), ground: b
     return _snapshot(plotter, out)
 
 
-def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, size=(320, 320), view_up=(0, 1, 0)) -> np.ndarray:
+def render_weights(
+    mesh, weights=None, *, handles=None, bones=None, out=None, size=(320, 320), view_up=(0, 1, 0)
+) -> np.ndarray:
     """Color the rest mesh by handle bone id (categorical, when ``handles`` is
     given) or by the weights of ``bones`` (one subplot each, with a scalar bar).
     Returns the image; writes a PNG when ``out`` is given."""
@@ -293,7 +353,9 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
         raise ValueError("render_weights: give handles, or weights with a list of bones")
     with deferred_interrupt():  # VTK's imports on first use, as in _setup
         pv = _pv()
-        plotter = pv.Plotter(off_screen=True, shape=(1, len(views)), window_size=[size[0] * len(views), size[1]], border=False)
+        plotter = pv.Plotter(
+            off_screen=True, shape=(1, len(views)), window_size=[size[0] * len(views), size[1]], border=False
+        )
         plotter.set_background(BACKGROUND, top=BACKGROUND_TOP)
         V, F = mesh.vertices, mesh.faces
         lo, hi = V.min(0), V.max(0)
@@ -303,9 +365,27 @@ def render_weights(mesh, weights=None, *, handles=None, bones=None, out=None, si
             poly.point_data["value"] = values
             categorical = title == "handles"
             # the bar's title stays empty (the panel title names it) so it cannot overlap the tick labels
-            plotter.add_mesh(poly, scalars="value", cmap=cmap, clim=clim, categories=categorical, show_scalar_bar=not categorical,
-                             scalar_bar_args=dict(title="", color="white", n_labels=3, vertical=True, position_x=0.84, position_y=0.15,
-                                                  height=0.7, width=0.08, fmt="%.1f") if not categorical else None)
+            plotter.add_mesh(
+                poly,
+                scalars="value",
+                cmap=cmap,
+                clim=clim,
+                categories=categorical,
+                show_scalar_bar=not categorical,
+                scalar_bar_args=dict(
+                    title="",
+                    color="white",
+                    n_labels=3,
+                    vertical=True,
+                    position_x=0.84,
+                    position_y=0.15,
+                    height=0.7,
+                    width=0.08,
+                    fmt="%.1f",
+                )
+                if not categorical
+                else None,
+            )
             plotter.add_text(title, font_size=max(8, size[1] // 26), color="white", shadow=True)
             plotter.camera_position = frame_camera(lo, hi, view_up, size[0] / size[1], plotter.camera.view_angle)
     return _snapshot(plotter, out)

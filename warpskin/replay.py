@@ -15,6 +15,7 @@ On a small character the replay removes nearly all of the host time a frame spen
 launching (bench/faces.py, "replayed" rows), and it equals faces_device exactly
 (tests/test_replay.py).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -42,8 +43,10 @@ class FrameReplay:
         self._compute = compute
         first = compute()
         if not isinstance(first, wp.array) or first.device != self.device:
-            raise ValueError(f"FrameReplay: compute must return a Warp array on {self.device}, found {type(first).__name__}"
-                             f"{' on ' + str(first.device) if isinstance(first, wp.array) else ''}")
+            raise ValueError(
+                f"FrameReplay: compute must return a Warp array on {self.device}, found {type(first).__name__}"
+                f"{' on ' + str(first.device) if isinstance(first, wp.array) else ''}"
+            )
         self.output = wp.empty_like(first)
         wp.copy(self.output, first)
         del first
@@ -54,8 +57,11 @@ class FrameReplay:
                     self._record_once()
                 self._graph = capture.graph
             except RuntimeError as error:  # the capture ended on exit; launches run the work again
-                warnings.warn(f"FrameReplay: recording a CUDA graph on {self.device} failed ({str(error).splitlines()[0][:200]}); "
-                              "each launch runs the work again", stacklevel=2)
+                warnings.warn(
+                    f"FrameReplay: recording a CUDA graph on {self.device} failed ({str(error).splitlines()[0][:200]}); "
+                    "each launch runs the work again",
+                    stacklevel=2,
+                )
 
     def _record_once(self) -> None:
         # the result is copied out and dropped inside the capture, so every allocation

@@ -194,9 +194,7 @@ def _retargeted_clip(
     for k in range(N):
         turns, shifts = modes[k] != kr.KEEP_REST, moves[k] != kr.REST_OFFSET
         tracks.append(
-            Track(
-                "rotation", t if turns else t[:1], rotations[k] if turns else rest_local_q[k][None], "LINEAR", node=k
-            )
+            Track("rotation", t if turns else t[:1], rotations[k] if turns else rest_local_q[k][None], "LINEAR", node=k)
         )
         tracks.append(
             Track(
@@ -234,7 +232,9 @@ def _floor_shift(motion, pose: LocalPose, source: Skeleton3, al: Alignment) -> n
     hip_height = (heights[hips] if hips is not None else heights.max()) - heights.min()
     L = pose.num_frames
     picked = np.unique(np.linspace(0, L - 1, min(L, FLOOR_SAMPLES)).round().astype(int))
-    sampled = LocalPose(*(np.asarray(a[picked], dtype=np.float64) for a in (pose.translations, pose.rotations, pose.scales)))
+    sampled = LocalPose(
+        *(np.asarray(a[picked], dtype=np.float64) for a in (pose.translations, pose.rotations, pose.scales))
+    )
     shift = float((node_positions(motion.rig, sampled, motion.joints) @ up).min() - heights.min())
     return shift * up if abs(shift) > OFF_FLOOR_HIP_HEIGHTS * max(hip_height, 1e-12) else np.zeros(3)
 

@@ -11,6 +11,7 @@ A course skeleton is the special case: node k = bone k, rest translation
 head_k - head_parent(k) (head_k for a root), identity rotation and scale,
 IBM_k a translation by -head_k, and a frame's rotation of k its pose rotation.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -94,8 +95,19 @@ class Rig:
         which exporters often leave away from the bind pose); None: the rest transforms
     """
 
-    def __init__(self, parents, rest_translations, rest_rotations, rest_scales, bone_nodes, inverse_bind, *, node_names=None,
-                 source: str = "rig", default_pose=None):
+    def __init__(
+        self,
+        parents,
+        rest_translations,
+        rest_rotations,
+        rest_scales,
+        bone_nodes,
+        inverse_bind,
+        *,
+        node_names=None,
+        source: str = "rig",
+        default_pose=None,
+    ):
         self.parents = np.asarray(parents, dtype=np.int64)
         N = self.parents.shape[0]
         self.rest_translations = np.asarray(rest_translations, dtype=np.float64).reshape(N, 3)
@@ -105,7 +117,9 @@ class Rig:
         self.inverse_bind = np.asarray(inverse_bind, dtype=np.float64).reshape(-1, 3, 4)
         self.source = source
         if self.inverse_bind.shape[0] != self.bone_nodes.shape[0]:
-            raise ValueError(f"{source}: {self.bone_nodes.shape[0]} bones but {self.inverse_bind.shape[0]} inverse bind matrices")
+            raise ValueError(
+                f"{source}: {self.bone_nodes.shape[0]} bones but {self.inverse_bind.shape[0]} inverse bind matrices"
+            )
         if self.bone_nodes.size and (self.bone_nodes.min() < 0 or self.bone_nodes.max() >= N):
             raise ValueError(f"{source}: bone nodes must lie in 0..{N - 1}")
         self.node_names = list(node_names) if node_names is not None else [f"node {k}" for k in range(N)]
@@ -113,7 +127,11 @@ class Rig:
         if default_pose is None:
             default_pose = (self.rest_translations, self.rest_rotations, self.rest_scales)
         t, r, s = (np.asarray(a, dtype=np.float64) for a in default_pose)
-        self.default_translations, self.default_rotations, self.default_scales = t.reshape(N, 3), r.reshape(N, 4), s.reshape(N, 3)
+        self.default_translations, self.default_rotations, self.default_scales = (
+            t.reshape(N, 3),
+            r.reshape(N, 4),
+            s.reshape(N, 3),
+        )
         self._on_device = {}  # device -> RigArrays, uploaded on first use
 
     @property
@@ -161,7 +179,15 @@ class Rig:
         ibm = np.zeros((K, 3, 4))
         ibm[:, :, :3] = np.eye(3)
         ibm[:, :, 3] = -heads
-        return cls(parents, local, np.tile([0.0, 0.0, 0.0, 1.0], (K, 1)), np.ones((K, 3)), np.arange(K), ibm, source=skeleton.source)
+        return cls(
+            parents,
+            local,
+            np.tile([0.0, 0.0, 0.0, 1.0], (K, 1)),
+            np.ones((K, 3)),
+            np.arange(K),
+            ibm,
+            source=skeleton.source,
+        )
 
     def rest_pose(self, num_frames: int = 1) -> LocalPose:
         """The rest (bind) transforms repeated over ``num_frames`` frames (copies, safe to edit)."""
@@ -188,7 +214,9 @@ class Rig:
         """(L, N, 4, 4) float64 world transform of every node, on the host (NumPy, one
         batched product per node in parents-first order): for joint positions and
         retargeting, where the skinning kernels' float32 matrices are not needed."""
-        local = trs_matrices(pose.translations, pose.rotations / np.linalg.norm(pose.rotations, axis=-1, keepdims=True), pose.scales)
+        local = trs_matrices(
+            pose.translations, pose.rotations / np.linalg.norm(pose.rotations, axis=-1, keepdims=True), pose.scales
+        )
         world = np.empty_like(local)
         for k in self.order:
             p = self.parents[k]
@@ -228,7 +256,11 @@ class Rig:
         """Skinning matrices (L, B) for a LocalPose, one Warp thread per frame (float32);
         ``threads``: CPU threads for the launch (None: every core)."""
         L, N, B = pose.num_frames, self.num_nodes, self.num_bones
-        for name, a, c in (("translations", pose.translations, 3), ("rotations", pose.rotations, 4), ("scales", pose.scales, 3)):
+        for name, a, c in (
+            ("translations", pose.translations, 3),
+            ("rotations", pose.rotations, 4),
+            ("scales", pose.scales, 3),
+        ):
             if np.shape(a) != (L, N, c):
                 raise ValueError(f"{self.source}: local {name} must be ({L}, {N}, {c}), found {np.shape(a)}")
         device = dev.get_device(device)
@@ -250,7 +282,15 @@ class Rig:
             world_offset,
         ]
         # a frame walks every node: heavy enough items to split over CPU threads from 64 frames
-        dev.launch(kin.compose_skinning_matrices, L, inputs, [linear, offsets], device=device, threads=threads, min_items=FK_CHUNK_MIN_FRAMES)
+        dev.launch(
+            kin.compose_skinning_matrices,
+            L,
+            inputs,
+            [linear, offsets],
+            device=device,
+            threads=threads,
+            min_items=FK_CHUNK_MIN_FRAMES,
+        )
         return SkinningTransforms(linear, offsets)
 
 

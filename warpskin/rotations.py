@@ -4,6 +4,7 @@ Quaternions are (x, y, z, w), as in the data files, Warp and scipy. Arrays may
 have any leading shape: ``(..., 4)`` quaternions, ``(..., 3, 3)`` matrices,
 ``(..., 3)`` Euler angles or rotation vectors.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -98,7 +99,9 @@ def quaternion_to_axis_angle(quaternions, *, degrees: bool = False):
     """(..., 4) xyzw -> (unit axes (..., 3), angles (...) in [0, pi]); axis (1,0,0) at angle 0."""
     lead, rotvec = _apply(quaternions, lambda q: Rotation.from_quat(q).as_rotvec(), 1)
     angle = np.linalg.norm(rotvec, axis=-1)
-    axis = np.divide(rotvec, angle[:, None], out=np.tile([1.0, 0.0, 0.0], (rotvec.shape[0], 1)), where=angle[:, None] > 0)
+    axis = np.divide(
+        rotvec, angle[:, None], out=np.tile([1.0, 0.0, 0.0], (rotvec.shape[0], 1)), where=angle[:, None] > 0
+    )
     if degrees:
         angle = np.rad2deg(angle)
     return axis.reshape(lead + (3,)), angle.reshape(lead)
@@ -110,10 +113,15 @@ def quaternion_multiply(a, b) -> np.ndarray:
     b = np.asarray(b, dtype=np.float64)
     ax, ay, az, aw = (a[..., i] for i in range(4))
     bx, by, bz, bw = (b[..., i] for i in range(4))
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
 
 
 def quaternion_conjugate(q) -> np.ndarray:
@@ -129,7 +137,9 @@ def rotate_vectors(q, v) -> np.ndarray:
     x, y, z, w = (q[..., i] for i in range(4))
     vx, vy, vz = (v[..., i] for i in range(3))
     cx, cy, cz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
-    return np.stack([vx + w * cx + (y * cz - z * cy), vy + w * cy + (z * cx - x * cz), vz + w * cz + (x * cy - y * cx)], axis=-1)
+    return np.stack(
+        [vx + w * cx + (y * cz - z * cy), vy + w * cy + (z * cx - x * cz), vz + w * cz + (x * cy - y * cx)], axis=-1
+    )
 
 
 def to_dual_quaternion(quaternions, translations) -> np.ndarray:

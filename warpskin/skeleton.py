@@ -1,4 +1,5 @@
 """Skeletons: bones with head and tail, and a parent forest (several roots allowed)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -37,9 +38,7 @@ class Skeleton:
             raise ValueError(f"{self.source}: bone heads or tails contain NaN or infinite values")
         bad = np.flatnonzero((parents < -1) | (parents >= K))
         if bad.size:
-            raise ValueError(
-                f"{self.source}: bone {bad[0]} has parent {parents[bad[0]]}, expected -1 or 0..{K - 1}"
-            )
+            raise ValueError(f"{self.source}: bone {bad[0]} has parent {parents[bad[0]]}, expected -1 or 0..{K - 1}")
         object.__setattr__(self, "heads", heads)
         object.__setattr__(self, "tails", tails)
         object.__setattr__(self, "parents", parents)
@@ -89,7 +88,5 @@ def _topological_order(parents: np.ndarray, source: str) -> np.ndarray:
         seen = np.zeros(K, bool)
         seen[order] = True
         stuck = np.flatnonzero(~seen)
-        raise ValueError(
-            f"{source}: parent cycle among bones {stuck.tolist()[:10]} (no root reaches them)"
-        )
+        raise ValueError(f"{source}: parent cycle among bones {stuck.tolist()[:10]} (no root reaches them)")
     return np.asarray(order, dtype=np.int32)

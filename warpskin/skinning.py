@@ -6,6 +6,7 @@ skins many frames per launch. Inputs are the global bone transforms from
 :func:`warpskin.forward_kinematics`: rotations (L, K, 4) xyzw and translations
 (L, K, 3). Outputs are (L, n, 3) float64 positions (kernels run in float32).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -46,8 +47,20 @@ class Skinner:
     threads : CPU threads for chunked launches (None: every core)
     """
 
-    def __init__(self, mesh: Mesh, weights, *, skeleton=None, max_influences: int | None = 4, device=None, threads=None, influences=None,
-                 anchoring: str = DEFAULT_ANCHORING, stitch_engine: str = "auto", screening: float = DEFAULT_SCREENING):
+    def __init__(
+        self,
+        mesh: Mesh,
+        weights,
+        *,
+        skeleton=None,
+        max_influences: int | None = 4,
+        device=None,
+        threads=None,
+        influences=None,
+        anchoring: str = DEFAULT_ANCHORING,
+        stitch_engine: str = "auto",
+        screening: float = DEFAULT_SCREENING,
+    ):
         """influences: instead of dense ``weights`` (pass None), pre-pruned
         (bone ids (n, k) int, weights (n, k), heaviest first, K) for meshes whose
         dense (n, K) matrix would not fit; per-face skinning then needs weights.
@@ -70,11 +83,22 @@ class Skinner:
         self.anchoring, self.stitch_engine = anchoring, stitch_engine
         if influences is not None:
             ids, w, num_bones = influences
-            self._setup(mesh, None, skeleton, int(num_bones), device, threads, _bone_ids(ids, int(num_bones)), np.asarray(w, np.float32))
+            self._setup(
+                mesh,
+                None,
+                skeleton,
+                int(num_bones),
+                device,
+                threads,
+                _bone_ids(ids, int(num_bones)),
+                np.asarray(w, np.float32),
+            )
             return
         W = np.asarray(weights, dtype=np.float64)
         if W.ndim != 2 or W.shape[0] != mesh.num_vertices:
-            raise ValueError(f"weights: expected ({mesh.num_vertices}, K) for a {mesh.num_vertices}-vertex mesh, found {W.shape}")
+            raise ValueError(
+                f"weights: expected ({mesh.num_vertices}, K) for a {mesh.num_vertices}-vertex mesh, found {W.shape}"
+            )
         if not np.all(np.isfinite(W)):
             raise ValueError("weights contain NaN or infinite values")
         if skeleton is not None and W.shape[1] != skeleton.num_bones:
@@ -86,7 +110,9 @@ class Skinner:
 
     def _setup(self, mesh, W, skeleton, num_bones, device, threads, ids, w):
         if ids.shape != w.shape or ids.shape[0] != mesh.num_vertices or ids.ndim != 2:
-            raise ValueError(f"influences: expected ids and weights ({mesh.num_vertices}, k), found {ids.shape} and {w.shape}")
+            raise ValueError(
+                f"influences: expected ids and weights ({mesh.num_vertices}, k), found {ids.shape} and {w.shape}"
+            )
         if ids.size and (ids.min() < 0 or ids.max() >= num_bones):
             raise ValueError(f"influences: bone ids must lie in 0..{num_bones - 1}")
         self.mesh, self.weights, self.skeleton = mesh, W, skeleton
@@ -164,14 +190,27 @@ class Skinner:
                 # and skip the slots without weight (bench/batched.py and store_probe.py compare them)
                 T = PACKED_FRAMES_PER_THREAD
                 rows = self._packed_rows(pose.num_frames)
-                wp.launch(kp.pack_lbs_rows, (pose.num_frames, self.num_bones), [pose.matrices, pose.translations], [rows], device=self.device)
-                self.launcher.launch(kp.skin_lbs_packed4, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, rows, T], [out])
+                wp.launch(
+                    kp.pack_lbs_rows,
+                    (pose.num_frames, self.num_bones),
+                    [pose.matrices, pose.translations],
+                    [rows],
+                    device=self.device,
+                )
+                self.launcher.launch(
+                    kp.skin_lbs_packed4, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, rows, T], [out]
+                )
                 return out
             # with 4 influences the ids and weights stay in registers across the frames
             T = FRAMES_PER_THREAD
             kernel = ks.skin_lbs_tiled4 if self.num_influences == 4 else ks.skin_lbs_tiled
-            self.launcher.launch(kernel, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, pose.matrices, pose.translations, T], [out],
-                                 min_items=self._min_items(T))
+            self.launcher.launch(
+                kernel,
+                -(-pose.num_frames // T) * n,
+                [rest, self._ids, self._w, pose.matrices, pose.translations, T],
+                [out],
+                min_items=self._min_items(T),
+            )
             return out
         self.launcher.launch(
             ks.skin_lbs,
@@ -193,14 +232,21 @@ class Skinner:
         if not normals:
             return self.host_frames(self.lbs_device(pose, rest=rest), pose.num_frames, dtype)
         if self._normals is None:
-            self._normals = dev.to_warp(vertex_normals(self.mesh.vertices, self.mesh.faces), wp.vec3, device=self.device)
+            self._normals = dev.to_warp(
+                vertex_normals(self.mesh.vertices, self.mesh.faces), wp.vec3, device=self.device
+            )
         n = self.mesh.num_vertices
         pos, nrm = self._frames(pose, n), self._frames(pose, n)
         inputs = [rest, self._normals, self._ids, self._w, pose.matrices, pose.translations]
         if pose.num_frames > 1:
             T = FRAMES_PER_THREAD
-            self.launcher.launch(ks.skin_lbs_with_normals_tiled, -(-pose.num_frames // T) * n, [*inputs, T], [pos, nrm],
-                                 min_items=self._min_items(T))
+            self.launcher.launch(
+                ks.skin_lbs_with_normals_tiled,
+                -(-pose.num_frames // T) * n,
+                [*inputs, T],
+                [pos, nrm],
+                min_items=self._min_items(T),
+            )
         else:
             self.launcher.launch(ks.skin_lbs_with_normals, n, inputs, [pos, nrm])
         return self.host_frames(pos, pose.num_frames, dtype), self.host_frames(nrm, pose.num_frames, dtype)
@@ -216,7 +262,16 @@ class Skinner:
             self.launcher.launch(
                 ks.skin_dqs_scaled,
                 pose.num_frames * n,
-                [rest, self._ids, self._w, pose.scale_linear, pose.scale_offset, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
+                [
+                    rest,
+                    self._ids,
+                    self._w,
+                    pose.scale_linear,
+                    pose.scale_offset,
+                    pose.dual_real,
+                    pose.dual_dual,
+                    int(bool(hemisphere_check)),
+                ],
                 [out],
             )
             return out
@@ -224,9 +279,13 @@ class Skinner:
             # on a GPU, 4 influences load each dual quaternion in one 16-byte row (kernels/packed.py)
             packed = self.num_influences == 4 and not self.device.is_cpu
             T = PACKED_FRAMES_PER_THREAD if packed else FRAMES_PER_THREAD
-            self.launcher.launch(kp.skin_dqs_packed4 if packed else ks.skin_dqs_tiled, -(-pose.num_frames // T) * n,
-                                 [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
-                                 [out], min_items=self._min_items(T))
+            self.launcher.launch(
+                kp.skin_dqs_packed4 if packed else ks.skin_dqs_tiled,
+                -(-pose.num_frames // T) * n,
+                [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
+                [out],
+                min_items=self._min_items(T),
+            )
             return out
         # on a GPU, 4 influences (the default) take the unrolled kernel, faster there;
         # on the CPU the loop is as fast or faster
@@ -240,13 +299,17 @@ class Skinner:
         )
         return out
 
-    def dqs(self, rotations, translations=None, *, hemisphere_check: bool = True, rest_frames=None, dtype=np.float64) -> np.ndarray:
+    def dqs(
+        self, rotations, translations=None, *, hemisphere_check: bool = True, rest_frames=None, dtype=np.float64
+    ) -> np.ndarray:
         """Dual quaternion skinning: (L, n, 3). hemisphere_check=False blends the
         quaternions as given (only to show why the check matters); rest_frames and
         dtype as for lbs."""
         pose = self.pose(rotations, translations)
         rest = self._rest_points(pose, rest_frames)
-        return self.host_frames(self.dqs_device(pose, hemisphere_check=hemisphere_check, rest=rest), pose.num_frames, dtype)
+        return self.host_frames(
+            self.dqs_device(pose, hemisphere_check=hemisphere_check, rest=rest), pose.num_frames, dtype
+        )
 
     # ------------------------------------------------------------ per face
     @cached_property
@@ -273,6 +336,7 @@ class Skinner:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3); dtype as for lbs."""
         return self.face_blender.faces(rotations, translations, dtype=dtype)
 
+
 #: Weight rows whose sum is further than this from 1 get a warning (they are renormalized).
 ROW_SUM_TOLERANCE = 1e-4
 
@@ -280,8 +344,11 @@ ROW_SUM_TOLERANCE = 1e-4
 def _warn_unnormalized(W: np.ndarray) -> None:
     off = np.abs(W.sum(axis=1) - 1.0)
     if off.size and off.max() > ROW_SUM_TOLERANCE:
-        warnings.warn(f"weights: {int((off > ROW_SUM_TOLERANCE).sum())} of {off.size} rows do not sum to 1 (up to {off.max():.3g} off, "
-                      f"row {int(off.argmax())}); each vertex's kept influences are renormalized", stacklevel=3)
+        warnings.warn(
+            f"weights: {int((off > ROW_SUM_TOLERANCE).sum())} of {off.size} rows do not sum to 1 (up to {off.max():.3g} off, "
+            f"row {int(off.argmax())}); each vertex's kept influences are renormalized",
+            stacklevel=3,
+        )
 
 
 def _bone_ids(ids, num_bones: int) -> np.ndarray:
@@ -290,25 +357,37 @@ def _bone_ids(ids, num_bones: int) -> np.ndarray:
     if a.dtype.kind == "f":
         if not np.all(np.isfinite(a)) or np.any(a != np.round(a)):
             bad = np.argwhere(~np.isfinite(a) | (a != np.round(a)))[0]
-            raise ValueError(f"influences: bone id at {tuple(int(i) for i in bad)} is {float(a[tuple(bad)])!r}, expected an integer")
+            raise ValueError(
+                f"influences: bone id at {tuple(int(i) for i in bad)} is {float(a[tuple(bad)])!r}, expected an integer"
+            )
     elif a.dtype.kind not in "iu":
         raise ValueError(f"influences: bone ids must be integers, found dtype {a.dtype}")
     if a.size and (a.min() < 0 or a.max() >= num_bones):
         bad = np.argwhere((a < 0) | (a >= num_bones))[0]
-        raise ValueError(f"influences: bone id at {tuple(int(i) for i in bad)} is {a[tuple(bad)]}, expected 0..{num_bones - 1}")
+        raise ValueError(
+            f"influences: bone id at {tuple(int(i) for i in bad)} is {a[tuple(bad)]}, expected 0..{num_bones - 1}"
+        )
     return a.astype(np.int32)
 
 
-def skin_lbs(mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:
+def skin_lbs(
+    mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None
+) -> np.ndarray:
     """One-off LBS: (L, n, 3) (see :class:`Skinner`)."""
     return Skinner(mesh, weights, max_influences=max_influences, device=device).lbs(rotations, translations)
 
 
-def skin_dqs(mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:
+def skin_dqs(
+    mesh: Mesh, weights, rotations, translations, *, max_influences: int | None = 4, device=None
+) -> np.ndarray:
     """One-off DQS with the hemisphere check: (L, n, 3)."""
     return Skinner(mesh, weights, max_influences=max_influences, device=device).dqs(rotations, translations)
 
 
-def skin_faces(mesh: Mesh, weights, skeleton, rotations, translations, *, max_influences: int | None = 4, device=None) -> np.ndarray:
+def skin_faces(
+    mesh: Mesh, weights, skeleton, rotations, translations, *, max_influences: int | None = 4, device=None
+) -> np.ndarray:
     """One-off per-face blending with Poisson stitching: (L, n, 3)."""
-    return Skinner(mesh, weights, skeleton=skeleton, max_influences=max_influences, device=device).faces(rotations, translations)
+    return Skinner(mesh, weights, skeleton=skeleton, max_influences=max_influences, device=device).faces(
+        rotations, translations
+    )

@@ -30,6 +30,7 @@ to 306k vertices):
 superlu_spd and cholesky return an object with ``solve(rhs)`` for rhs (f,) or
 (f, k) float64.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,7 +45,9 @@ def superlu_spd(A: sp.spmatrix, *, ordering: str = "MMD_AT_PLUS_A"):
     A + A^T) gave the least fill and the fastest factorization of SuperLU's
     orderings on the system above; a larger ``relax`` only slowed it down.
     """
-    return spla.splu(A.tocsc(), permc_spec=ordering, diag_pivot_thresh=0.0, relax=1, panel_size=10, options={"SymmetricMode": True})
+    return spla.splu(
+        A.tocsc(), permc_spec=ordering, diag_pivot_thresh=0.0, relax=1, panel_size=10, options={"SymmetricMode": True}
+    )
 
 
 class _LibiglCholesky:
@@ -56,16 +59,22 @@ class _LibiglCholesky:
         self._data = igl.min_quad_with_fixed_data()
         try:
             # with nothing known and no equality rows, this factors A itself
-            igl.min_quad_with_fixed_precompute(A.tocsc(), np.zeros(0, dtype=np.int64), sp.csc_matrix((0, A.shape[0])), True, self._data)
+            igl.min_quad_with_fixed_precompute(
+                A.tocsc(), np.zeros(0, dtype=np.int64), sp.csc_matrix((0, A.shape[0])), True, self._data
+            )
         except RuntimeError as error:
-            raise ValueError(f"sparse Cholesky failed on a {A.shape[0]}x{A.shape[0]} system: it is not positive definite ({error})") from None
+            raise ValueError(
+                f"sparse Cholesky failed on a {A.shape[0]}x{A.shape[0]} system: it is not positive definite ({error})"
+            ) from None
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         rhs = np.asarray(rhs, dtype=np.float64)
         B = rhs.reshape(rhs.shape[0], -1)
         k = B.shape[1]
         # min_quad_with_fixed minimizes 1/2 z^T A z + z^T B, so A z = -B
-        Z = self._igl.min_quad_with_fixed_solve(self._data, np.ascontiguousarray(-B), np.zeros((0, k)), np.zeros((0, k)))
+        Z = self._igl.min_quad_with_fixed_solve(
+            self._data, np.ascontiguousarray(-B), np.zeros((0, k)), np.zeros((0, k))
+        )
         return Z.reshape(rhs.shape)
 
 
@@ -77,7 +86,10 @@ def cholesky(A: sp.spmatrix):
         import igl
     except ImportError:
         igl = None
-    if igl is None or not all(hasattr(igl, name) for name in ("min_quad_with_fixed_data", "min_quad_with_fixed_precompute", "min_quad_with_fixed_solve")):
+    if igl is None or not all(
+        hasattr(igl, name)
+        for name in ("min_quad_with_fixed_data", "min_quad_with_fixed_precompute", "min_quad_with_fixed_solve")
+    ):
         return superlu_spd(A)
     try:
         return _LibiglCholesky(igl, A)
@@ -109,7 +121,9 @@ def device_cholesky(A: sp.spmatrix, *, device):
             MatrixType.COO,
         )
     except (RuntimeError, ValueError) as error:
-        raise ValueError(f"sparse Cholesky failed on a {A.shape[0]}x{A.shape[0]} system: it is not positive definite ({error})") from None
+        raise ValueError(
+            f"sparse Cholesky failed on a {A.shape[0]}x{A.shape[0]} system: it is not positive definite ({error})"
+        ) from None
 
 
 #: The dense engine's largest system: its float32 inverse takes 4 f^2 bytes (144 MB).
@@ -132,7 +146,9 @@ class DenseInverse:
             raise ValueError(f"the dense engine takes at most {DENSE_MAX_FREE} free vertices, found {f}")
         upper, info = lapack.dpotrf(sp.csr_matrix(A).toarray(), lower=False)
         if info != 0:
-            raise ValueError(f"dense Cholesky failed on a {f}x{f} system: it is not positive definite (leading minor {info})")
+            raise ValueError(
+                f"dense Cholesky failed on a {f}x{f} system: it is not positive definite (leading minor {info})"
+            )
         inverse, info = lapack.dpotri(upper, lower=False)  # the upper triangle of A^-1
         inverse = np.triu(inverse) + np.triu(inverse, 1).T
         import warp as wp
@@ -147,4 +163,10 @@ class DenseInverse:
 
         f = self.inverse.shape[0]
         # one launch, also on the CPU: the chunks of a row meet in atomics
-        wp.launch(kd.multiply_symmetric_chunks, dim=-(-f // DENSE_CHUNK) * f, inputs=[self.inverse, B, DENSE_CHUNK, 0], outputs=[X], device=self.device)
+        wp.launch(
+            kd.multiply_symmetric_chunks,
+            dim=-(-f // DENSE_CHUNK) * f,
+            inputs=[self.inverse, B, DENSE_CHUNK, 0],
+            outputs=[X],
+            device=self.device,
+        )

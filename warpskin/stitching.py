@@ -23,6 +23,7 @@ instead and solves by one dense multiply; on CUDA "auto" takes it up to
 DENSE_AUTO_MAX_FREE free vertices, where it beats cholespy's triangular solves. Without
 either, SuperLU back-substitutes on the host.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -92,15 +93,29 @@ class PoissonStitcher:
     when any free vertex is pulled toward a target).
     """
 
-    def __init__(self, mesh: Mesh, constrained, *, device=None, engine: str = "auto", threads: int | None = None,
-                 screening: float = 0.0):
+    def __init__(
+        self,
+        mesh: Mesh,
+        constrained,
+        *,
+        device=None,
+        engine: str = "auto",
+        threads: int | None = None,
+        screening: float = 0.0,
+    ):
         if engine not in STITCH_ENGINES:
             raise ValueError(f"engine must be one of {STITCH_ENGINES}, found {engine!r}")
         n = mesh.num_vertices
-        mu = np.broadcast_to(np.asarray(screening, dtype=np.float64), (n,)) if np.ndim(screening) == 0 else np.asarray(screening, np.float64)
+        mu = (
+            np.broadcast_to(np.asarray(screening, dtype=np.float64), (n,))
+            if np.ndim(screening) == 0
+            else np.asarray(screening, np.float64)
+        )
         if mu.shape != (n,) or not np.all(np.isfinite(mu)) or np.any(mu < 0):
-            raise ValueError(f"screening must be finite numbers >= 0, one or one per vertex ({n},); found shape {mu.shape}, "
-                             f"min {np.min(mu) if mu.size else 'none'}")
+            raise ValueError(
+                f"screening must be finite numbers >= 0, one or one per vertex ({n},); found shape {mu.shape}, "
+                f"min {np.min(mu) if mu.size else 'none'}"
+            )
         self.mesh = mesh
         self.launcher = dev.Launcher(device, threads)
         self.device = self.launcher.device
@@ -130,7 +145,9 @@ class PoissonStitcher:
         lam = np.zeros(n)
         lam[self.free] = mu[self.free] * K_ff.diagonal()
         self.screening = bool(np.any(lam > 0))
-        self._screening_weights = dev.to_warp(lam, wp.float32, device=d, name="screening weights") if self.screening else None
+        self._screening_weights = (
+            dev.to_warp(lam, wp.float32, device=d, name="screening weights") if self.screening else None
+        )
         # factored once, back-substituted every frame (sparse_solve.py): CHOLMOD on the
         # device (a GPU, or a large system on the CPU), a dense inverse for a small system
         # on a GPU, else SuperLU
@@ -148,8 +165,11 @@ class PoissonStitcher:
         self.engine = wanted if self._device_factor is not None else "superlu"
         self._free_ids = dev.to_warp(self.free, wp.int32, device=d)
         self._constrained_ids = dev.to_warp(c, wp.int32, device=d)
-        self._coupling = (dev.to_warp(self._K_fc.indptr, wp.int32, device=d), dev.to_warp(self._K_fc.indices, wp.int32, device=d),
-                          wp.array(self._K_fc.data.astype(np.float64), dtype=wp.float64, device=d))
+        self._coupling = (
+            dev.to_warp(self._K_fc.indptr, wp.int32, device=d),
+            dev.to_warp(self._K_fc.indices, wp.int32, device=d),
+            wp.array(self._K_fc.data.astype(np.float64), dtype=wp.float64, device=d),
+        )
 
         # corner vectors c_(f,i) = A_f sum_j (grad phi_i . grad phi_j) v0_j, in CSR by vertex
         grads, areas = hat_gradients(mesh.vertices, mesh.faces)
@@ -181,11 +201,15 @@ class PoissonStitcher:
         screening, plus Lambda p for the targets p, host (L, n, 3) or device (L*n,) vec3."""
         n, m = self.mesh.num_vertices, self.mesh.num_faces
         if face_transforms.shape != (num_frames * m,):
-            raise ValueError(f"stitch: expected {num_frames} x {m} face transforms, found shape {face_transforms.shape}")
+            raise ValueError(
+                f"stitch: expected {num_frames} x {m} face transforms, found shape {face_transforms.shape}"
+            )
         if self.screening and targets is None:
             raise ValueError("stitch: this stitcher pulls vertices toward targets (screening); pass targets")
         if not self.screening and targets is not None:
-            raise ValueError("stitch: targets were given to a stitcher without screening (PoissonStitcher(..., screening=mu))")
+            raise ValueError(
+                "stitch: targets were given to a stitcher without screening (PoissonStitcher(..., screening=mu))"
+            )
         rhs = wp.empty(num_frames * n, dtype=wp.vec3, device=self.device)
         self.launcher.launch(
             kf.gather_poisson_rhs,
@@ -194,7 +218,12 @@ class PoissonStitcher:
             [rhs],
         )
         if self.screening:
-            self.launcher.launch(kf.add_screening, num_frames * n, [self._device_targets(targets, num_frames), self._screening_weights], [rhs])
+            self.launcher.launch(
+                kf.add_screening,
+                num_frames * n,
+                [self._device_targets(targets, num_frames), self._screening_weights],
+                [rhs],
+            )
         return rhs
 
     def _device_targets(self, targets, num_frames: int) -> wp.array:
@@ -215,9 +244,16 @@ class PoissonStitcher:
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         L, n = rhs.shape[0], self.mesh.num_vertices
         if rhs.shape != (L, n, 3) or fixed.shape != (L, self.constrained.size, 3):
-            raise ValueError(f"stitch: expected rhs ({L}, {n}, 3) and fixed ({L}, {self.constrained.size}, 3), found {rhs.shape}, {fixed.shape}")
+            raise ValueError(
+                f"stitch: expected rhs ({L}, {n}, 3) and fixed ({L}, {self.constrained.size}, 3), found {rhs.shape}, {fixed.shape}"
+            )
         if self.solves_on_device:
-            return self.solve_device(dev.to_warp(rhs.reshape(-1, 3), wp.vec3, device=self.device, name="rhs"), fixed).numpy().astype(np.float64).reshape(L, n, 3)
+            return (
+                self.solve_device(dev.to_warp(rhs.reshape(-1, 3), wp.vec3, device=self.device, name="rhs"), fixed)
+                .numpy()
+                .astype(np.float64)
+                .reshape(L, n, 3)
+            )
         out = np.empty((L, n, 3))
         out[:, self.constrained] = fixed
         if self._factor is not None:
@@ -233,7 +269,9 @@ class PoissonStitcher:
         and fixed positions, host (L, c, 3) or a (L*c,) vec3 device array -> positions
         (L*n,) vec3 device array."""
         if not self.solves_on_device:
-            raise ValueError("solve_device needs a device engine (cholespy or dense); this stitcher solves with SuperLU on the host")
+            raise ValueError(
+                "solve_device needs a device engine (cholespy or dense); this stitcher solves with SuperLU on the host"
+            )
         n, c, f = self.mesh.num_vertices, self.constrained.size, self.free.size
         d = self.device
         if isinstance(fixed_positions, wp.array):
@@ -248,7 +286,9 @@ class PoissonStitcher:
             ok = fixed.shape == (L, c, 3)
             fixed_dev = dev.to_warp(fixed.reshape(-1, 3), wp.vec3, device=d, name="fixed positions") if ok else None
         if not ok or rhs.shape != (L * n,):
-            raise ValueError(f"stitch: expected rhs ({L * n},) and fixed ({L}, {c}, 3) or ({L * c},) vec3, found {rhs.shape}, {found}")
+            raise ValueError(
+                f"stitch: expected rhs ({L * n},) and fixed ({L}, {c}, 3) or ({L * c},) vec3, found {rhs.shape}, {found}"
+            )
         out = wp.empty(L * n, dtype=wp.vec3, device=d)
         self.launcher.launch(kf.place_constrained, L * c, [fixed_dev, self._constrained_ids, n], [out])
         block = CHOLESPY_MAX_COLUMNS // 3  # frames per solve call
@@ -256,7 +296,9 @@ class PoissonStitcher:
             frames = min(block, L - first)
             packed = wp.empty((f, 3 * frames), dtype=wp.float64, device=d)
             solution = wp.zeros((f, 3 * frames), dtype=wp.float64, device=d)
-            self.launcher.launch(kf.pack_free_rhs, f * frames, [rhs, fixed_dev, self._free_ids, *self._coupling, n, c, first], [packed])
+            self.launcher.launch(
+                kf.pack_free_rhs, f * frames, [rhs, fixed_dev, self._free_ids, *self._coupling, n, c, first], [packed]
+            )
             self._device_factor.solve(packed, solution)
             self.launcher.launch(kf.unpack_free_solution, f * frames, [solution, self._free_ids, n, first], [out])
         return out
@@ -275,7 +317,12 @@ class PoissonStitcher:
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         L = fixed.shape[0]
         if self.solves_on_device:
-            return self.stitch_device(face_transforms, fixed, targets).numpy().astype(np.float64).reshape(L, self.mesh.num_vertices, 3)
+            return (
+                self.stitch_device(face_transforms, fixed, targets)
+                .numpy()
+                .astype(np.float64)
+                .reshape(L, self.mesh.num_vertices, 3)
+            )
         face_transforms = self._face_transforms(face_transforms, L)
         rhs = self.right_hand_side(face_transforms, L, targets).numpy().reshape(L, self.mesh.num_vertices, 3)
         return self.solve(rhs, fixed)
@@ -290,7 +337,9 @@ class PoissonStitcher:
             elif a.shape == (L, m, 3, 3):
                 face_transforms = dev.to_warp(a.reshape(-1, 3, 3), wp.mat33, device=self.device, name="face_matrices")
             else:
-                raise ValueError(f"face transforms: expected ({L}, {m}, 4) quaternions or ({L}, {m}, 3, 3) matrices, found {a.shape}")
+                raise ValueError(
+                    f"face transforms: expected ({L}, {m}, 4) quaternions or ({L}, {m}, 3, 3) matrices, found {a.shape}"
+                )
         return face_transforms
 
 

@@ -9,6 +9,7 @@ every frame; a .usd/.usdc (crate) layer is saved after each chunk, which moves i
 samples to the file, so memory holds one chunk (a .usda text layer holds every frame
 until the end). The file appears under its final name only once complete.
 """
+
 from __future__ import annotations
 
 import os
@@ -27,7 +28,9 @@ def _pxr():
     try:
         from pxr import Sdf, Usd, UsdGeom, Vt  # noqa: F401
     except ImportError:
-        raise ValueError('save_usd needs usd-core, an optional extra: pip install "warpskin[usd]" (or pip install usd-core)') from None
+        raise ValueError(
+            'save_usd needs usd-core, an optional extra: pip install "warpskin[usd]" (or pip install usd-core)'
+        ) from None
     from pxr import Sdf, Usd, UsdGeom, Vt
 
     return Sdf, Usd, UsdGeom, Vt
@@ -46,8 +49,18 @@ def check_usd_path(path) -> Path:
     return path
 
 
-def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = False, meters_per_unit: float = 1.0,
-             up_axis: str = "Y", name: str = "character", progress=None) -> Path:
+def save_usd(
+    path,
+    frames,
+    mesh: Mesh,
+    *,
+    fps: float = 30.0,
+    normals: bool = False,
+    meters_per_unit: float = 1.0,
+    up_axis: str = "Y",
+    name: str = "character",
+    progress=None,
+) -> Path:
     """Write ``frames`` of ``mesh`` as a time-sampled UsdGeom.Mesh; returns the path.
 
     path : .usd / .usdc (binary crate) or .usda (text)
@@ -94,7 +107,10 @@ def save_usd(path, frames, mesh: Mesh, *, fps: float = 30.0, normals: bool = Fal
                 points.Set(Vt.Vec3fArray.FromNumpy(frame), Usd.TimeCode(count))
                 extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([frame.min(0), frame.max(0)])), Usd.TimeCode(count))
                 if normal_attr is not None:
-                    normal_attr.Set(Vt.Vec3fArray.FromNumpy(vertex_normals(frame, mesh.faces).astype(np.float32)), Usd.TimeCode(count))
+                    normal_attr.Set(
+                        Vt.Vec3fArray.FromNumpy(vertex_normals(frame, mesh.faces).astype(np.float32)),
+                        Usd.TimeCode(count),
+                    )
                 count += 1
             if crate:  # a crate layer saved keeps its samples on disk, not in memory: the window stays one chunk
                 stage.GetRootLayer().Save()

@@ -40,8 +40,18 @@ MAX_EMBEDDED_BYTES = 300 * 2**20
 THREE_VERSION = "0.187.0"
 
 
-def view(character, *, methods=("lbs", "dqs", "face"), animation=None, fps: float = 30.0, duration: float | None = None,
-         out="view.html", weights=None, max_influences: int | None = None, device=None) -> Path:
+def view(
+    character,
+    *,
+    methods=("lbs", "dqs", "face"),
+    animation=None,
+    fps: float = 30.0,
+    duration: float | None = None,
+    out="view.html",
+    weights=None,
+    max_influences: int | None = None,
+    device=None,
+) -> Path:
     """Write a viewer page of ``character`` playing ``animation`` with each of ``methods``;
     returns the page's path.
 
@@ -77,9 +87,11 @@ def view(character, *, methods=("lbs", "dqs", "face"), animation=None, fps: floa
     times = frame_times(clip, fps=fps, duration=duration)
     baked_bytes = times.size * len(page_vertex_sources(character)) * 12
     if any(m != "lbs" for m in methods) and baked_bytes > MAX_EMBEDDED_BYTES:
-        raise ValueError(f"{character.name}: {times.size} baked frames of {character.mesh.num_vertices} vertices are "
-                         f"{baked_bytes / 2**20:.0f} MiB a method, more than a page holds ({MAX_EMBEDDED_BYTES // 2**20} MiB); "
-                         "lower the fps or the duration")
+        raise ValueError(
+            f"{character.name}: {times.size} baked frames of {character.mesh.num_vertices} vertices are "
+            f"{baked_bytes / 2**20:.0f} MiB a method, more than a page holds ({MAX_EMBEDDED_BYTES // 2**20} MiB); "
+            "lower the fps or the duration"
+        )
     W = default_weights(character) if weights is None else np.asarray(weights, dtype=np.float64)
     if max_influences is None:
         max_influences = min(8, influence_count(W)) if weights is None and character.weights is not None else 4

@@ -4,6 +4,7 @@ For each bone k: L w_k = 0 on free vertices, w_k = 1 on handle H_k and 0 on the
 other handles (docs/math.md, section 3). The constrained set is the same
 for every bone, so one sparse factorization serves all K right-hand sides.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -70,7 +71,8 @@ def attach_orphan_pieces(mesh: Mesh, bone_of: np.ndarray, edges, unhandled: str,
         chosen.append(f"{len(v)} vertices (vertex {v[0]}) -> bone {bone}")
     warnings.warn(
         f"{len(members)} mesh pieces hold no handle vertex; attached rigidly to the nearest bone: "
-        + "; ".join(chosen[:10]) + more,
+        + "; ".join(chosen[:10])
+        + more,
         stacklevel=3,
     )
     return attachments
@@ -108,8 +110,19 @@ class HarmonicSolver:
     ``attachments`` a list of (vertex ids, bone) for the pieces attached rigidly.
     """
 
-    def __init__(self, mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
-                 engine: str = "cholesky", laplacian: str = "cotan", edges: CotangentEdges | None = None):
+    def __init__(
+        self,
+        mesh: Mesh,
+        handles,
+        *,
+        num_bones: int | None = None,
+        order: int = 1,
+        unhandled: str = "auto",
+        skeleton=None,
+        engine: str = "cholesky",
+        laplacian: str = "cotan",
+        edges: CotangentEdges | None = None,
+    ):
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, found {engine!r}")
         if laplacian not in LAPLACIANS:
@@ -136,7 +149,9 @@ class HarmonicSolver:
         if edges is None:
             edges = cotangent_edges(mesh.vertices, mesh.faces)
         elif edges.rows.shape != (3 * mesh.num_faces,):
-            raise ValueError(f"edges: expected the {3 * mesh.num_faces} entries of this mesh's cotangent_edges, found {edges.rows.shape}")
+            raise ValueError(
+                f"edges: expected the {3 * mesh.num_faces} entries of this mesh's cotangent_edges, found {edges.rows.shape}"
+            )
         self.attachments = attach_orphan_pieces(mesh, bone_of, edges, unhandled, skeleton)
         self.empty_bones = np.setdiff1d(np.arange(K), bone_of[bone_of >= 0])
         if self.empty_bones.size:
@@ -197,7 +212,7 @@ class HarmonicSolver:
             rhs = -(self._Q_fc @ B)
             step = B.shape[1] if progress is None else SOLVE_BLOCK
             for lo in range(0, B.shape[1], step):
-                W[self.free, lo:lo + step] = self._factor.solve(np.ascontiguousarray(rhs[:, lo:lo + step]))
+                W[self.free, lo : lo + step] = self._factor.solve(np.ascontiguousarray(rhs[:, lo : lo + step]))
                 if progress is not None:
                     progress(min(step, B.shape[1] - lo))
         if not np.all(np.isfinite(W)):
@@ -209,15 +224,33 @@ class HarmonicSolver:
 SOLVE_BLOCK = 4
 
 
-def harmonic_weights(mesh: Mesh, handles, *, num_bones: int | None = None, order: int = 1, unhandled: str = "auto", skeleton=None,
-                     progress=None, engine: str = "cholesky", laplacian: str = "cotan") -> np.ndarray:
+def harmonic_weights(
+    mesh: Mesh,
+    handles,
+    *,
+    num_bones: int | None = None,
+    order: int = 1,
+    unhandled: str = "auto",
+    skeleton=None,
+    progress=None,
+    engine: str = "cholesky",
+    laplacian: str = "cotan",
+) -> np.ndarray:
     """(n, K) float64 harmonic (order=1) or biharmonic (order=2) skinning weights.
 
     Rows sum to 1; a bone without handle vertices gets a zero column and a
     warning. See :class:`HarmonicSolver` for the arguments.
     """
-    return HarmonicSolver(mesh, handles, num_bones=num_bones, order=order, unhandled=unhandled, skeleton=skeleton,
-                          engine=engine, laplacian=laplacian).solve(progress=progress)
+    return HarmonicSolver(
+        mesh,
+        handles,
+        num_bones=num_bones,
+        order=order,
+        unhandled=unhandled,
+        skeleton=skeleton,
+        engine=engine,
+        laplacian=laplacian,
+    ).solve(progress=progress)
 
 
 def face_weights(faces, weights) -> np.ndarray:
@@ -250,7 +283,7 @@ def prune_influences(weights, k: int = 4):
     ids = np.empty((n, k), dtype=np.int32)
     out = np.empty((n, k), dtype=np.float32)
     for lo in range(0, n, PRUNE_BLOCK_ROWS):
-        block = np.asarray(W[lo:lo + PRUNE_BLOCK_ROWS], dtype=np.float64)
+        block = np.asarray(W[lo : lo + PRUNE_BLOCK_ROWS], dtype=np.float64)
         if k < K:
             top_ids = np.argpartition(-block, k - 1, axis=1)[:, :k]
         else:
@@ -264,8 +297,8 @@ def prune_influences(weights, k: int = 4):
         if bad.size:
             row = lo + int(bad[0])
             raise ValueError(f"weights: row {row}'s top {k} influences sum to {total[bad[0], 0]}, cannot renormalize")
-        ids[lo:lo + PRUNE_BLOCK_ROWS] = top_ids
-        out[lo:lo + PRUNE_BLOCK_ROWS] = top / total
+        ids[lo : lo + PRUNE_BLOCK_ROWS] = top_ids
+        out[lo : lo + PRUNE_BLOCK_ROWS] = top / total
     return ids, out
 
 
@@ -323,7 +356,10 @@ def load_weights(path, *, num_vertices: int | None = None, num_bones: int | None
     off = np.abs(total - 1.0) > 1e-3
     if off.any():
         farthest = float(total[np.argmax(np.abs(total - 1.0))])
-        warnings.warn(f"{path}: the weights of {int(off.sum())} vertices do not sum to 1 (the farthest sums to {farthest:.4g}); "
-                      "normalized", stacklevel=2)
+        warnings.warn(
+            f"{path}: the weights of {int(off.sum())} vertices do not sum to 1 (the farthest sums to {farthest:.4g}); "
+            "normalized",
+            stacklevel=2,
+        )
         W = W / total[:, None]
     return W

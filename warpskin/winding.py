@@ -11,6 +11,7 @@ as one dipole (its area-weighted normal at its center); nearer ones are summed e
 in a Warp kernel (:func:`warpskin.kernels.winding.sum_solid_angles`) on the CPU.
 Within 0.03 of libigl's exact winding number: tests/test_winding.py.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -56,7 +57,13 @@ def winding_numbers(vertices, faces, points, *, far_factor: float = FAR_FACTOR) 
     cell = max(cell, float(extent.max()) / 1024, 1e-300)
     span = (np.floor(extent / cell) + 1).astype(np.int32)
     cells = wp.empty(m, dtype=wp.int64, device=device)
-    dev.launch(kw.grid_cells, m, [centroids, wp.vec3d(*low), wp.float64(cell), wp.vec3i(*span.tolist())], [cells], device=device)
+    dev.launch(
+        kw.grid_cells,
+        m,
+        [centroids, wp.vec3d(*low), wp.float64(cell), wp.vec3i(*span.tolist())],
+        [cells],
+        device=device,
+    )
     key = cells.numpy()
     order = np.argsort(key, kind="stable")
     key = key[order]
@@ -67,11 +74,31 @@ def winding_numbers(vertices, faces, points, *, far_factor: float = FAR_FACTOR) 
     centers = wp.empty(clusters, dtype=wp.vec3d, device=device)
     cluster_normals = wp.empty(clusters, dtype=wp.vec3d, device=device)
     radii = wp.empty(clusters, dtype=wp.float64, device=device)
-    dev.launch(kw.summarize_clusters, clusters, [vertices_wp, faces_wp, centroids, normals, areas, order_wp, starts_wp],
-               [centers, cluster_normals, radii], device=device)
+    dev.launch(
+        kw.summarize_clusters,
+        clusters,
+        [vertices_wp, faces_wp, centroids, normals, areas, order_wp, starts_wp],
+        [centers, cluster_normals, radii],
+        device=device,
+    )
     winding = wp.empty(Q.shape[0], dtype=wp.float64, device=device)
     # each point sums over every cluster: heavy items, so split even a few hundred over the threads
-    dev.launch(kw.sum_solid_angles, Q.shape[0],
-               [wp.array(Q, dtype=wp.vec3d, device=device), vertices_wp, faces_wp, order_wp, starts_wp, centers, cluster_normals,
-                radii, wp.float64(far_factor)], [winding], device=device, min_items=16)
+    dev.launch(
+        kw.sum_solid_angles,
+        Q.shape[0],
+        [
+            wp.array(Q, dtype=wp.vec3d, device=device),
+            vertices_wp,
+            faces_wp,
+            order_wp,
+            starts_wp,
+            centers,
+            cluster_normals,
+            radii,
+            wp.float64(far_factor),
+        ],
+        [winding],
+        device=device,
+        min_items=16,
+    )
     return winding.numpy()
