@@ -109,7 +109,8 @@ def main():
             bones=c.skeleton.num_bones,
             frames=len(times),
             ratio=np.percentile(edge_distortion(lbs, c.mesh), 99) / dqs_edges,
-            note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; ratio = edge distortion p99 / DQS's",
+            note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; ratio = edge "
+            "distortion p99 / DQS's",
         )
         # the root anchoring of the handout, unscreened; then "bones" with each screening
         for anchoring, mu in [("root", 0.0)] + [("bones", mu) for mu in screenings]:
@@ -128,7 +129,8 @@ def main():
                 bones=c.skeleton.num_bones,
                 frames=len(times),
                 ratio=edges / dqs_edges,
-                note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; {sk.face_blender.anchors.size} anchors; "
+                note=f"vs DQS: mean {100 * d.mean():.3g}%, max {100 * d.max():.3g}% of the size; "
+                f"{sk.face_blender.anchors.size} anchors; "
                 f"ratio = edge distortion p99 {edges:.3g} / DQS's {dqs_edges:.3g}",
             )
     fold_flips(screenings)

@@ -137,7 +137,8 @@ def bench_blender_heat(name, c):
         bones=c.skeleton.num_bones,
         frames=frames,
         ms_per_frame=None,
-        note=f"{distance_note(d)}; {unweighted.sum()} of {len(W)} vertices unweighted (left at rest, as Blender plays them)",
+        note=f"{distance_note(d)}; {unweighted.sum()} of {len(W)} vertices unweighted (left at rest, as "
+        "Blender plays them)",
     )
 
 
@@ -158,7 +159,8 @@ def distances_to_artist(c, W, *, at_rest=None):
 def distance_note(d) -> str:
     """The mean, p99 and max of distances_to_artist, for a row's note."""
     return (
-        f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max {100 * d.max():.3g}% "
+        f"vs artist weights: mean {100 * d.mean():.3g}%, p99 {100 * np.percentile(d, 99):.3g}%, max "
+        f"{100 * d.max():.3g}% "
         f"of the size"
     )
 
@@ -237,7 +239,8 @@ def bench_time(label, mesh, skeleton):
         bones=skeleton.num_bones,
         ms_per_frame=1e3 * ours,
         ratio=ratio,
-        note=f"{ours:.3g} s; ratio = select_handles + harmonic_weights (cotan, {ref:.3g} s) / auto_weights, median of paired runs",
+        note=f"{ours:.3g} s; ratio = select_handles + harmonic_weights (cotan, {ref:.3g} s) / auto_weights, "
+        "median of paired runs",
     )
 
 
@@ -272,7 +275,8 @@ def bench_intrinsic_laplacian(label, mesh):
         vertices=n,
         ms_per_frame=1e3 * ours,
         ratio=ratio,
-        note=f"{ours:.3g} s; ratio = robust_laplacian.mesh_laplacian ({ref:.3g} s) / warpskin.intrinsic, median of paired runs; "
+        note=f"{ours:.3g} s; ratio = robust_laplacian.mesh_laplacian ({ref:.3g} s) / warpskin.intrinsic, "
+        "median of paired runs; "
         f"largest weight difference {difference:.2g}",
     )
 

@@ -121,7 +121,8 @@ def record(device: str, reports: list, warm_seconds: float, baseline_rate: float
         mvert_per_s=vertex_frames / report.seconds / 1e6,
         ratio=rate / baseline_rate if baseline_rate else 1.0,
         note=f"{rate:.3g} jobs/s, wall {report.seconds:.3g} s (median of {len(reports)} rounds, "
-        f"{min(r.seconds for r in reports):.3g}-{max(r.seconds for r in reports):.3g}) after a {warm_seconds:.3g} s warm-up; "
+        f"{min(r.seconds for r in reports):.3g}-{max(r.seconds for r in reports):.3g}) after a "
+        f"{warm_seconds:.3g} s warm-up; "
         f"per-job overhead median {1e3 * statistics.median(overhead(r) for r in done):.3g} ms; skinning {skin:.3g} s, "
         f"writing {write:.3g} s summed over jobs",
     )
@@ -180,8 +181,10 @@ def main():
                         method="setup, a seen character",
                         vertices=soldier[0].vertices,
                         frames=args.frames,
-                        note=f"the second job {1e3 * seen[0]:.3g} ms (target <= 20 ms); median {1e3 * statistics.median(seen):.3g} ms, "
-                        f"max {1e3 * max(seen):.3g} ms (a BVH clip's first job: its retargeting) of job time less skinning and "
+                        note=f"the second job {1e3 * seen[0]:.3g} ms (target <= 20 ms); median "
+                        f"{1e3 * statistics.median(seen):.3g} ms, "
+                        f"max {1e3 * max(seen):.3g} ms (a BVH clip's first job: its retargeting) of job time "
+                        "less skinning and "
                         f"writing over {len(seen)} jobs (local engine, 1 worker, first round)",
                     )
     finally:

@@ -81,7 +81,8 @@ def bench(device, n, L, K=50, k=4):
                 mvert_per_s=n * L / sec / 1e6,
                 gb_per_s=gbs,
                 pct_copy=100 * gbs / copy if copy else None,
-                note=f"{1e3 * sec:.3g} ms for all {L} frames; max diff from the first row {np.abs(sample - reference).max():.1e}",
+                note=f"{1e3 * sec:.3g} ms for all {L} frames; max diff from the first row "
+                f"{np.abs(sample - reference).max():.1e}",
             )
 
 

@@ -102,7 +102,8 @@ def main():
                     case=label,
                     method="Blender armature vs warpskin LBS",
                     vertices=back.mesh.num_vertices,
-                    note=f"Blender's mesh has {theirs.shape[1]} vertices, ours {ours.shape[1]}: not comparable vertex by vertex",
+                    note=f"Blender's mesh has {theirs.shape[1]} vertices, ours {ours.shape[1]}: not comparable "
+                    "vertex by vertex",
                 )
                 continue
             err = np.linalg.norm(theirs - ours, axis=-1) / back.mesh.size
@@ -114,7 +115,8 @@ def main():
                 bones=back.skeleton.num_bones,
                 frames=len(times),
                 ratio=float(err.max()),
-                note=f"ratio = largest vertex distance / size over {len(times)} keyframe times of {clip.name!r}; mean {err.mean():.2g}",
+                note=f"ratio = largest vertex distance / size over {len(times)} keyframe times of "
+                f"{clip.name!r}; mean {err.mean():.2g}",
             )
         bake_cases(Path(tmp))
         long_bake_case(Path(tmp))
@@ -141,7 +143,8 @@ def bake_cases(tmp: Path, frames: int = 8, fps: float = 10.0):
                     case=label,
                     method="Blender shape keys vs warpskin's frames",
                     vertices=c.mesh.num_vertices,
-                    note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex",
+                    note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not "
+                    "comparable vertex by vertex",
                 )
                 continue
             err = np.linalg.norm(theirs - baked[:, source], axis=-1) / c.mesh.size
@@ -152,7 +155,8 @@ def bake_cases(tmp: Path, frames: int = 8, fps: float = 10.0):
                 vertices=c.mesh.num_vertices,
                 frames=frames,
                 ratio=float(err.max()),
-                note=f"ratio = largest vertex distance / size, at the middle of each frame's time; mean {err.mean():.2g}",
+                note="ratio = largest vertex distance / size, at the middle of each frame's time; mean "
+                f"{err.mean():.2g}",
             )
 
 
@@ -188,7 +192,8 @@ def long_bake_case(tmp: Path, frames: int = 1000, fps: float = 30.0, chunk: int 
         vertices=n,
         frames=frames,
         ratio=path.stat().st_size / float32_frames,
-        note=f"{path.stat().st_size / 1e6:.1f} MB against {float32_frames / 1e6:.1f} MB of float32 positions (target <= 1.2)",
+        note=f"{path.stat().st_size / 1e6:.1f} MB against {float32_frames / 1e6:.1f} MB of float32 positions "
+        "(target <= 1.2)",
     )
     one_chunk = baked[:chunk].nbytes
     harness.record(
@@ -209,7 +214,8 @@ def long_bake_case(tmp: Path, frames: int = 1000, fps: float = 30.0, chunk: int 
             case=label,
             method="Blender shape keys vs warpskin's frames",
             vertices=n,
-            note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable vertex by vertex",
+            note=f"Blender's mesh has {theirs.shape[1]} vertices, the file {source.size}: not comparable "
+            "vertex by vertex",
         )
         return
     err = np.linalg.norm(theirs - baked[picked][:, source], axis=-1) / c.mesh.size
@@ -220,7 +226,8 @@ def long_bake_case(tmp: Path, frames: int = 1000, fps: float = 30.0, chunk: int 
         vertices=n,
         frames=len(picked),
         ratio=float(err.max()),
-        note=f"ratio = largest vertex distance / size at the middle of frames {picked.tolist()} (target 1e-5); mean {err.mean():.2g}",
+        note=f"ratio = largest vertex distance / size at the middle of frames {picked.tolist()} (target 1e-5); "
+        f"mean {err.mean():.2g}",
     )
 
 

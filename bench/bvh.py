@@ -5,7 +5,7 @@ of a 65-joint skeleton onto Soldier.glb.
 
     python bench/bvh.py [--out bench/results/NAME]
 
-The 65-joint file is written at the start of the run (warpskin.bvh.write_bvh): a Mixamo-
+The 65-joint file is written at the start of the run (warpskin.bvh_writer.write_bvh): a Mixamo-
 style skeleton with four joints per finger, smooth random rotations, a walking root.
 ratio = the peer's time / warpskin's, paired in the same run.
 """
@@ -23,7 +23,7 @@ import numpy as np
 
 import warpskin as ws
 from warpskin import device as dev
-from warpskin.bvh import write_bvh
+from warpskin.bvh_writer import write_bvh
 
 FRAMES = 10_000
 

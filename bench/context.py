@@ -128,7 +128,8 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
             vertices=n,
             frames=1,
             ms_per_frame=1e3 * whole,
-            note=f"FK + weights + kernels + transfers + solve; {cd.skinner.face_blender.stitcher.free.size} free vertices",
+            note=f"FK + weights + kernels + transfers + solve; {cd.skinner.face_blender.stitcher.free.size} "
+            "free vertices",
         )
         if cd.skinner.face_blender.stitcher.solves_on_device:
             a_dev1 = wp.array(a1.astype(np.float32), dtype=wp.float32, device=device)
@@ -141,7 +142,8 @@ def per_face_rows(device, c, cd, R, t, rot, rootpos, a):
                 frames=1,
                 ms_per_frame=1e3 * on_device,
                 ratio=whole / on_device,
-                note="faces_device: face rotations, blend, anchors, rhs, solve on the device from the frame's pose and pose weights; "
+                note="faces_device: face rotations, blend, anchors, rhs, solve on the device from the frame's "
+                "pose and pose weights; "
                 "ratio = the host-result frame (FK, weights, float64 result) / this",
             )
             # the same frame recorded once and replayed (one CUDA graph where every kernel is warp's own)

@@ -86,8 +86,10 @@ def bench_usd_bake(n, frames, hand_folder):
         frames=res["frames"],
         ms_per_frame=1e3 * res["seconds"] / res["frames"],
         ratio=(res["peak"] - res["before"]) / all_frames,
-        note=f"ratio = peak memory growth during the bake ({(res['peak'] - res['before']) / 1e9:.2f} GB) / all frames once in float32 "
-        f"({all_frames / 1e9:.2f} GB); process peak {res['peak'] / 1e9:.2f} GB; file {size / 1e9:.2f} GB; {res['seconds']:.1f} s (DQS and writing)",
+        note=f"ratio = peak memory growth during the bake ({(res['peak'] - res['before']) / 1e9:.2f} GB) / all "
+        "frames once in float32 "
+        f"({all_frames / 1e9:.2f} GB); process peak {res['peak'] / 1e9:.2f} GB; file {size / 1e9:.2f} GB; "
+        f"{res['seconds']:.1f} s (DQS and writing)",
     )
 
 

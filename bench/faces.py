@@ -143,7 +143,8 @@ def bench_faces(device, label, sk, pose):
         frames=1,
         ms_per_frame=1e3 * whole,
         ratio=whole / backsub,
-        note=f"kernels (DQS targets included) + transfers + solve ({st.engine}), host float64 result; ratio vs one SuperLU back-substitution",
+        note=f"kernels (DQS targets included) + transfers + solve ({st.engine}), host float64 result; ratio vs "
+        "one SuperLU back-substitution",
     )
     if st.solves_on_device:
         resident = harness.timeit(lambda: sk.faces_device(pose), device=sk.device)
@@ -169,7 +170,8 @@ def bench_faces(device, label, sk, pose):
                 vertices=n,
                 frames=1,
                 ms_per_frame=1e3 * host,
-                note="faces_device returning on an idle GPU, its launches queued and nothing synchronized: the Python and "
+                note="faces_device returning on an idle GPU, its launches queued and nothing synchronized: the "
+                "Python and "
                 "driver time a CUDA graph replaces",
             )
         try:
@@ -261,7 +263,8 @@ def bench_faces(device, label, sk, pose):
                     frames=frames,
                     ms_per_frame=1e3 * sec / frames,
                     ratio=sec / mine,
-                    note=f"ratio = {other} / {st.engine} (the auto choice, {st.free.size} free vertices); max difference {diff:.1e} of the size",
+                    note=f"ratio = {other} / {st.engine} (the auto choice, {st.free.size} free vertices); max "
+                    f"difference {diff:.1e} of the size",
                 )
 
 

@@ -25,8 +25,8 @@ from scipy.spatial.transform import Rotation
 
 import warpskin as ws
 from warpskin import device as dev
-from warpskin.fitting import MAX_REJECTIONS, RMS_FLOOR, PoseFitter
 from warpskin.playback import default_weights
+from warpskin.pose_fitter import MAX_REJECTIONS, RMS_FLOOR, PoseFitter
 
 
 def problem(c, seed=0):
@@ -204,7 +204,8 @@ def bench_case(device, name, c, adam_steps):
         frames=1,
         ms_per_frame=1e3 * min(times) / estimated.iterations,
         ratio=min(times) / (ours * from_rest_steps),
-        note=f"{estimated.iterations} steps (from rest: {from_rest_steps}) to {100 * estimated.residual / size:.2g}% of the size RMS; "
+        note=f"{estimated.iterations} steps (from rest: {from_rest_steps}) to "
+        f"{100 * estimated.residual / size:.2g}% of the size RMS; "
         f"whole fit with the start {1e3 * min(times):.1f} ms; ratio = this whole fit / the closed-form fit from rest",
     )
     torch = harness.torch_or_none()
@@ -229,7 +230,8 @@ def bench_case(device, name, c, adam_steps):
         frames=1,
         ms_per_frame=1e3 * peer_time / peer_steps,
         ratio=(peer_time / peer_steps) / ours,
-        note=f"ratio = torch / warpskin (closed-form) per step; {peer_steps} steps to {100 * peer_history[-1] / size:.2g}% of the size",
+        note=f"ratio = torch / warpskin (closed-form) per step; {peer_steps} steps to "
+        f"{100 * peer_history[-1] / size:.2g}% of the size",
     )
     best = None
     for lr in (0.003, 0.01, 0.03):
@@ -255,8 +257,10 @@ def bench_case(device, name, c, adam_steps):
         frames=1,
         ms_per_frame=1e3 * per_step,
         ratio=per_step / ours,
-        note=f"ratio = torch / warpskin (closed-form) per step; best of lr 0.003/0.01/0.03 (lr {lr}): {100 * level:.2g}% of the size "
-        f"after {adam_to} of {adam_steps} steps ({1e3 * adam_to * per_step:.0f} ms); warpskin passes it after {ours_to} steps "
+        note=f"ratio = torch / warpskin (closed-form) per step; best of lr 0.003/0.01/0.03 (lr {lr}): "
+        f"{100 * level:.2g}% of the size "
+        f"after {adam_to} of {adam_steps} steps ({1e3 * adam_to * per_step:.0f} ms); warpskin passes it after "
+        f"{ours_to} steps "
         f"({'-' if ours_to is None else f'{1e3 * ours_to * ours:.0f}'} ms)",
     )
 
@@ -287,8 +291,10 @@ def bench_sequence(device, c, frames):
         bones=K,
         frames=L,
         ms_per_frame=1e3 * seconds / L,
-        note=f"{L} frames in batches of {PoseFitter(sk).frames_per_batch}: steps per frame median {int(np.median(fit.iterations))}, "
-        f"max {int(fit.iterations.max())}; RMS after: max {100 * fit.residual.max() / size:.2g}% of the size; {seconds:.2f} s in all",
+        note=f"{L} frames in batches of {PoseFitter(sk).frames_per_batch}: steps per frame median "
+        f"{int(np.median(fit.iterations))}, "
+        f"max {int(fit.iterations.max())}; RMS after: max {100 * fit.residual.max() / size:.2g}% of the size; "
+        f"{seconds:.2f} s in all",
     )
 
 

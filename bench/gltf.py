@@ -51,7 +51,8 @@ def frame(i):
 frame(0)
 t0 = time.perf_counter()
 vertices = [frame(i) for i in range(frames)]
-print(json.dumps({"seconds_per_frame": (time.perf_counter() - t0) / frames, "vertices": vertices[0], "version": bpy.app.version_string}))
+print(json.dumps({"seconds_per_frame": (time.perf_counter() - t0) / frames, "vertices": vertices[0],
+"version": bpy.app.version_string}))
 """
 
 
@@ -123,7 +124,8 @@ def bench_fk(device, num_nodes=65, frames=FRAMES):
         bones=num_nodes,
         frames=frames,
         ms_per_frame=1e3 * launch / frames,
-        note=f"all {frames} frames in one launch ({dev.cpu_threads() if wp.get_device(device).is_cpu else 1} chunks): {1e3 * launch:.3g} ms (target <= 2 ms on the CPU); "
+        note=f"all {frames} frames in one launch ({dev.cpu_threads() if wp.get_device(device).is_cpu else 1} "
+        f"chunks): {1e3 * launch:.3g} ms (target <= 2 ms on the CPU); "
         f"with the host upload of the local transforms {1e3 * whole:.3g} ms",
     )
 
@@ -145,13 +147,18 @@ def bench_soldier_run(device, path: Path, frames=FRAMES, blender=None):
             warmup=1,
         )
         note = (
-            f"{frames} frames in one call, {np.dtype(dtype).name} result: kernel {1e3 * kernel:.3g} ms (into an output already "
-            f"written once), the whole ws.animate (clip sampling, FK, upload, skinning into fresh memory, host copy) {1e3 * whole:.3g} ms"
+            f"{frames} frames in one call, {np.dtype(dtype).name} result: kernel {1e3 * kernel:.3g} ms (into "
+            "an output already "
+            "written once), the whole ws.animate (clip sampling, FK, upload, skinning into fresh memory, host "
+            f"copy) {1e3 * whole:.3g} ms"
         )
         ratio = None
         if blender is not None:
             ratio = blender["seconds_per_frame"] / (whole / frames)
-            note += f"; ratio = Blender {blender['version']} armature ({1e3 * blender['seconds_per_frame']:.3g} ms/frame) / whole ws.animate per frame"
+            note += (
+                f"; ratio = Blender {blender['version']} armature "
+                f"({1e3 * blender['seconds_per_frame']:.3g} ms/frame) / whole ws.animate per frame"
+            )
         harness.record(
             device=device,
             case="Soldier.glb Run",

@@ -86,7 +86,8 @@ def main():
             frames=args.frames,
             ms_per_frame=1e3 * write / args.frames,
             ratio=size / baked,
-            note=f"{', '.join(methods)}; page {size / 1e6:.1f} MB; ratio = page / the {len(methods) - 1} baked methods' "
+            note=f"{', '.join(methods)}; page {size / 1e6:.1f} MB; ratio = page / the {len(methods) - 1} baked "
+            "methods' "
             f"float32 frames ({baked / 1e6:.1f} MB; base64 is 4/3); {write:.2f} s, median of 3",
         )
         alone = Path(tmp) / "three.html"

@@ -32,7 +32,8 @@ def bench_weights(character, target):
         bones=K,
         ms_per_frame=1e3 * ours,
         ratio=ratio,
-        note=f"ratio = igl.harmonic ({ref:.3g} s) / warpskin time, median of paired runs; {free} free vertices, sparse Cholesky (libigl/Eigen), {K} rhs",
+        note=f"ratio = igl.harmonic ({ref:.3g} s) / warpskin time, median of paired runs; {free} free "
+        f"vertices, sparse Cholesky (libigl/Eigen), {K} rhs",
     )
     superlu_fn = lambda: ws.harmonic_weights(mesh, h, num_bones=K, engine="superlu")  # noqa: E731 (the fallback where libigl lacks the Cholesky API)
     ours_lu, ref_lu, ratio_lu = harness.paired(superlu_fn, igl_fn, device="cpu", repeats=3, warmup=0)

@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-# the shared data folder (shared/data beside the checkout); WARPSKIN_SHARED_DATA, when set and not empty, points elsewhere (the GPU machine)
+# the shared data folder (shared/data beside the checkout); WARPSKIN_SHARED_DATA, when set and not empty,
+# points elsewhere (the GPU machine)
 SHARED_DATA = Path(
     os.environ.get("WARPSKIN_SHARED_DATA") or Path(__file__).resolve().parent.parent.parent / "shared" / "data"
 )

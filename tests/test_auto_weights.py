@@ -9,14 +9,12 @@ import pytest
 from conftest import SHARED_DATA, load_shared, random_forest
 
 from warpskin import Mesh, Skeleton, auto_weights, select_handles
-from warpskin.automatic_weights import (
+from warpskin.automatic_weights import NEIGHBOUR_BLEND, auto_handles, blend_with_neighbours, surface_aware_handles
+from warpskin.bone_regions import (
     BEND_MIN_DEGREES,
     BRANCH_REACH,
     CO_HEADED_RADII,
     JOINT_REACH,
-    NEIGHBOUR_BLEND,
-    auto_handles,
-    blend_with_neighbours,
     co_headed_groups,
     extend_stub_bones,
     free_between_siblings,
@@ -24,7 +22,6 @@ from warpskin.automatic_weights import (
     joint_aware_distances,
     joint_vertices,
     merge_co_headed,
-    surface_aware_handles,
 )
 from warpskin.handles import handles_by_distance, jaccard_per_bone, segment_distances
 

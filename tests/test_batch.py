@@ -17,7 +17,7 @@ from conftest import SHARED_DATA, load_shared
 
 import warpskin as ws
 from warpskin.batches import close_pools
-from warpskin.jobs import Job, JobError
+from warpskin.job_spec import Job, JobError
 
 GLTF = ["gltf/Soldier.glb", "gltf/Fox.glb", "gltf/SimpleSkin.gltf"]
 COURSE = ["hand", "cylinder", "sphere"]
@@ -49,7 +49,8 @@ def job_specs(folder, count, formats=(".npz", ".usda")):
         for suffix in formats:
             for name, motion in combinations():
                 for method in ("lbs", "dqs", "face"):
-                    tag = f"{name.replace('/', '_')}-{str(motion).replace('/', '_').replace('|', '_')}-{method}-{int(fps)}{suffix}"
+                    motion_tag = str(motion).replace("/", "_").replace("|", "_")
+                    tag = f"{name.replace('/', '_')}-{motion_tag}-{method}-{int(fps)}{suffix}"
                     m = str(SHARED_DATA / motion) if motion in BVH else motion
                     specs.append(
                         {
@@ -158,7 +159,7 @@ def test_read_jobs_names_the_bad_line(tmp_path):
     path = tmp_path / "jobs.jsonl"
     path.write_text('# a comment\n{"character": "a.glb", "motion": 0, "method": "lbs", "output": "a.npz"}\n\n{oops\n')
     with pytest.raises(JobError, match=r"jobs.jsonl:4: not a JSON object"):
-        ws.jobs.read_jobs(path)
+        ws.job_spec.read_jobs(path)
 
 
 # ---------------------------------------------------------------- the local engine

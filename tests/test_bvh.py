@@ -9,7 +9,7 @@ from conftest import SHARED_DATA
 from scipy.spatial.transform import Rotation
 
 import warpskin as ws
-from warpskin.bvh import write_bvh
+from warpskin.bvh_writer import write_bvh
 
 BVH_FILES = ["bvh_example.bvh", "bvh_test2.bvh"]
 AXES = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}

@@ -431,9 +431,9 @@ def test_ctrl_c_inside_deferred_interrupt_waits_for_the_block_end():
 
 def test_every_benchmark_starts_from_the_command(capsys):
     """`warpskin bench NAME` finds each benchmark and its harness (installed or in a checkout)."""
-    from warpskin import cli
+    from warpskin import cli, cli_commands
 
-    for name in cli.BENCHMARKS:
+    for name in cli_commands.BENCHMARKS:
         with pytest.raises(SystemExit) as done:
             cli.main(["bench", name, "--", "--help"])
         assert done.value.code == 0, name

@@ -10,7 +10,8 @@ from conftest import load_shared, random_quaternions
 from scipy.spatial.transform import Rotation
 
 from warpskin import ContextDeformer, Example, Mesh, demo_character, forward_kinematics, harmonic_weights
-from warpskin.context import PoseSpaceWeights, deformation_gradients, polar_decomposition, pose_distance
+from warpskin.context import deformation_gradients, polar_decomposition
+from warpskin.pose_space import PoseSpaceWeights, pose_distance
 from warpskin.weights import prune_influences
 
 
@@ -309,7 +310,8 @@ def test_face_context_approaches_examples(device, rng):
             / c.mesh.size
         )
         print(
-            f"demo arm, per-face context ({blend}) at the example poses: mean error {err:.2e} of the size (plain per-face {base:.2e})"
+            f"demo arm, per-face context ({blend}) at the example poses: mean error {err:.2e} of the size "
+            f"(plain per-face {base:.2e})"
         )
         assert err < 0.25 * base
 

@@ -106,7 +106,8 @@ def test_context_aware_examples_fit_better_than_harmonic(device):
     harmonic_rms = np.sqrt(np.mean(np.sum((harmonic - targets) ** 2, axis=-1), axis=1))
     size = c.skeleton.size
     print(
-        f"RMS per shape, % of the size: fitted {np.round(100 * fit.residual / size, 3)}, harmonic {np.round(100 * harmonic_rms / size, 3)}"
+        f"RMS per shape, % of the size: fitted {np.round(100 * fit.residual / size, 3)}, harmonic "
+        f"{np.round(100 * harmonic_rms / size, 3)}"
     )
     assert np.all(fit.residual[1:] < harmonic_rms[1:])
 

@@ -8,7 +8,8 @@ from conftest import load_shared, random_forest, random_quaternions
 from scipy.spatial.transform import Rotation
 
 import warpskin as ws
-from warpskin.fitting import FitState, PoseFitter, fit_pose
+from warpskin.fitting import fit_pose
+from warpskin.pose_fitter import FitState, PoseFitter
 
 
 # ---------------------------------------------------------------- the reference
@@ -325,7 +326,8 @@ def test_context_aware_examples(device):
         errors = angle_errors(c.skeleton, fit.rotations, fit.root_position, example.rotations, c.skeleton.heads[0])[0]
         print(
             f"{example.name}: RMS fit {fit.residual / size:.3%} vs file pose {file_rms / size:.3%} of the size; "
-            f"angle error vs the file's pose: median {np.median(errors[weighted]):.3f}, max {errors[weighted].max():.3f} rad"
+            f"angle error vs the file's pose: median {np.median(errors[weighted]):.3f}, max "
+            f"{errors[weighted].max():.3f} rad"
         )
         assert np.median(errors[weighted]) < 0.2
 

@@ -217,7 +217,8 @@ def synthetic_rig(tmp_path, rng, *, glb):
     def points(count):
         return rng.uniform(-0.5, 0.5, (count, 3)) + [1.0, 3.0, 3.0]
 
-    # body primitive 0: indexed triangles, sparse positions, interleaved uint8 joints / normalized uint8 weights, JOINTS_1
+    # body primitive 0: indexed triangles, sparse positions, interleaved uint8 joints / normalized uint8
+    # weights, JOINTS_1
     n0 = 30
     base = points(n0)
     moved = np.array([3, 7, 20])

@@ -179,7 +179,8 @@ def testcylinder_fold_hemisphere_check(device):
     ]
     moved = np.abs(good - bad).max() / c.mesh.size
     print(
-        f"cylinder fold: p99 |log edge ratio| with check {p99[0]:.3f}, without {p99[1]:.3f}; joint moved {moved:.3f} of the size"
+        f"cylinder fold: p99 |log edge ratio| with check {p99[0]:.3f}, without {p99[1]:.3f}; joint moved "
+        f"{moved:.3f} of the size"
     )
     assert p99[1] > 1.1 * p99[0] and moved > 0.02
 

@@ -444,7 +444,8 @@ def test_intrinsic_laplacian_keeps_weights_in_unit_interval(name):
         cotan = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest")
         intrinsic = harmonic_weights(c.mesh, handles, skeleton=c.skeleton, unhandled="nearest", laplacian="intrinsic")
     print(
-        f"{name}: cotan weights in [{cotan.min():.3g}, {cotan.max():.4g}], intrinsic in [{intrinsic.min():.3g}, {intrinsic.max():.4g}]"
+        f"{name}: cotan weights in [{cotan.min():.3g}, {cotan.max():.4g}], intrinsic in "
+        f"[{intrinsic.min():.3g}, {intrinsic.max():.4g}]"
     )
     assert cotan.min() < -1e-3  # the failure the intrinsic Laplacian fixes is present
     assert intrinsic.min() >= -1e-9 and intrinsic.max() <= 1 + 1e-9

@@ -9,7 +9,8 @@ implicit zero array, so it costs 8 bytes a frame in the file. Without NORMAL, pl
 shade from the faces.
 
 A .glb streams: each chunk of frames is written to a temporary file as it comes
-(memory: the chunk in hand, a row of numbers a frame, and the JSON at the end), and the file is assembled when the last chunk is in.
+(memory: the chunk in hand, a row of numbers a frame, and the JSON at the end), and the file is assembled when
+the last chunk is in.
 A .gltf embeds its buffer as base64, so it is built in memory. Either way the result
 appears under its name only when complete.
 

@@ -4,7 +4,7 @@ One unit of work, :func:`warpskin.jobs.run_job`, bakes one job to its output. :f
 in this process (``engine="local"``, or ``workers=N`` processes) or on Ray
 (``engine="ray"``, one long-lived worker per GPU). Either way:
 
-- a job is a dict (:class:`warpskin.jobs.Job` lists its keys); a bad job fails
+- a job is a dict (:class:`warpskin.job_spec.Job` lists its keys); a bad job fails
   alone, with a one-line reason, and the batch goes on;
 - every output is written under a temporary name in its folder and renamed when
   complete, then its key (the job, its input files' digests, the warpskin version) is
@@ -31,16 +31,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .io import leftover_partials
-from .jobs import (
-    Job,
-    JobError,
-    JobResult,
-    Worker,
-    is_complete,
-    one_line,
-    process_worker,
-    read_jobs,
-)
+from .job_spec import Job, JobError, is_complete, read_jobs
+from .jobs import JobResult, Worker, one_line
+from .worker_pools import close_pools, forget_pool, open_pool
+
+__all__ = ["BatchReport", "batch", "close_pools"]
 
 #: Jobs handed to one worker ahead of its results (one running, one waiting: no idle gap).
 DEPTH = 2
@@ -146,7 +141,7 @@ def batch(
 
     try:
         if todo:
-            pool = _open_pool(engine, workers, gpus_per_job, retries, address)
+            pool = open_pool(engine, workers, gpus_per_job, retries, address)
             out.workers = pool.size
             finished = False
             try:
@@ -154,7 +149,7 @@ def batch(
                 finished = True
             finally:
                 if not (finished and pool.kept):  # an interrupt: its workers may be mid-job; end them
-                    _POOLS.pop(pool.key, None)
+                    forget_pool(pool)
                     pool.close()
     except KeyboardInterrupt:
         out.interrupted = True
@@ -275,145 +270,3 @@ def _dispatch(pool, jobs: list, arrived, retries: int) -> None:
                 else:
                     again.insert(0, (job, attempt + 1))
                 refill(i, again)
-
-
-def _run_spec(job: Job) -> dict:
-    """A pool process's task: run one job with the process's Worker."""
-    return process_worker().run(job, skip_done=False).as_dict()
-
-
-#: Pools kept warm between batch calls of this process (their workers hold characters,
-#: factorizations and compiled kernels), by engine and size.
-_POOLS = {}
-
-
-def close_pools() -> None:
-    """End the workers kept warm between batch calls (worker processes, Ray actors)."""
-    while _POOLS:
-        _POOLS.popitem()[1].close()
-
-
-def _open_pool(engine, workers, gpus_per_job, retries, address):
-    if engine == "local":
-        size = max(1, int(workers or 1))
-        key = ("local", size)
-        if key not in _POOLS:
-            _POOLS[key] = _LocalPool(size, key)
-        return _POOLS[key]
-    try:
-        import ray
-    except ImportError:
-        raise ImportError('engine="ray" needs Ray: pip install "warpskin[ray]"') from None
-    started = False
-    if not ray.is_initialized():
-        if address is None:
-            ray.init(include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
-        started = address is None
-    gpus = ray.cluster_resources().get("GPU", 0)
-    per = float(gpus_per_job) if gpus else 0.0
-    size = max(1, int(workers or (gpus // per if per else 1)))
-    key = ("ray", ray.get_runtime_context().get_job_id(), size, per, retries)
-    if key not in _POOLS:
-        _POOLS[key] = _RayPool(size, key, per, retries, started)
-    return _POOLS[key]
-
-
-class _LocalPool:
-    """Workers for engine="local": this process (one worker), or one process per worker,
-    each its own executor so that a character's jobs stay on one process."""
-
-    kept = True
-
-    def __init__(self, size: int, key):
-        self.size, self.key = size, key
-        self.executors = [self._executor() for _ in range(size)] if size > 1 else None
-
-    @staticmethod
-    def _executor():
-        import multiprocessing
-
-        return cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-
-    def submit(self, i: int, job: Job) -> cf.Future:
-        if self.executors is not None:
-            return self.executors[i].submit(_run_spec, job)
-        future = cf.Future()
-        future.set_result(_run_spec(job))  # in this process: a Ctrl-C stops the job itself
-        return future
-
-    def replace(self, i: int) -> None:
-        if self.executors is not None:
-            self.executors[i].shutdown(wait=False, cancel_futures=True)
-            self.executors[i] = self._executor()
-
-    def close(self) -> None:
-        # waiting jobs are dropped; a running one ends (Ctrl-C reaches the workers too, and
-        # their writers remove what they had begun), and is waited for
-        for e in self.executors or []:
-            e.shutdown(wait=True, cancel_futures=True)
-
-
-class _RayPool:
-    """Workers for engine="ray": one long-lived actor per worker, each holding a Worker;
-    Ray restarts an actor whose process died and runs its job again. Kept between batch
-    calls unless this batch started the Ray runtime (then ended with it)."""
-
-    def __init__(self, size: int, key, gpus_per_worker: float, retries: int, started: bool):
-        import ray
-
-        self.ray, self.size, self.key, self.kept, self.started = ray, size, key, not started, started
-        self.actor_class = _ray_worker_class(ray).options(
-            num_gpus=gpus_per_worker, num_cpus=0 if gpus_per_worker else 1, max_restarts=-1, max_task_retries=retries
-        )
-        self.actors = [self.actor_class.remote() for _ in range(size)]
-
-    def submit(self, i: int, job: Job) -> cf.Future:
-        return self.actors[i].run.remote(job).future()
-
-    def replace(self, i: int) -> None:
-        self.ray.kill(self.actors[i], no_restart=True)
-        self.actors[i] = self.actor_class.remote()
-
-    def close(self, *, grace: float = 30.0) -> None:
-        """Stop every worker: its running job ends at its next chunk, removing what it had
-        begun to write (within ``grace`` seconds), then the actor is killed."""
-        stopped = [actor.stop.remote() for actor in self.actors]
-        # pid() runs after the job in hand (and any waiting one, which stops at once)
-        finished = [actor.pid.remote() for actor in self.actors]
-        try:
-            self.ray.wait(stopped + finished, num_returns=len(stopped) + len(finished), timeout=grace)
-        except Exception:  # noqa: BLE001, S110 (a dead actor has nothing left to stop)
-            pass
-        for actor in self.actors:
-            self.ray.kill(actor, no_restart=True)
-        if self.started:
-            self.ray.shutdown()
-
-
-def _ray_worker_class(ray):
-    """The Ray actor class around a Worker (one per GPU: Ray sets CUDA_VISIBLE_DEVICES).
-    Jobs run one at a time; ``stop`` runs beside them (its own concurrency group) and ends
-    the job in hand at its next chunk, as Ctrl-C does in this process."""
-
-    @ray.remote(concurrency_groups={"control": 1})
-    class RayWorker:
-        def __init__(self):
-            self.worker = Worker()
-
-        def run(self, job: Job) -> dict:
-            return self.worker.run(job, skip_done=False).as_dict()
-
-        def pid(self) -> int:
-            return os.getpid()
-
-        @ray.method(concurrency_group="control")
-        def stop(self) -> None:
-            from warpskin.progress import (
-                interrupted,  # absolute: Ray ships this class by value
-            )
-
-            interrupted.set()
-
-    return RayWorker

@@ -75,7 +75,8 @@ class Character:
         )
         if isinstance(self.animation, Animation) and self.animation.num_bones != self.skeleton.num_bones:
             raise ValueError(
-                f"{self.name}: the animation has {self.animation.num_bones} bones, the skeleton {self.skeleton.num_bones}"
+                f"{self.name}: the animation has {self.animation.num_bones} bones, the skeleton "
+                f"{self.skeleton.num_bones}"
             )
         if self.rig is None:
             self.rig = Rig.from_skeleton(self.skeleton)

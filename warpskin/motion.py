@@ -216,7 +216,7 @@ def save_bvh(path, character, animation=None, *, fps: float | None = None) -> Pa
     frame is the clip's start, the frames span it evenly. BVH holds no scale: a clip that
     scales joints warns.
     Returns the path."""
-    from .bvh import write_bvh
+    from .bvh_writer import write_bvh
     from .playback import clip_local_pose, frame_times
     from .rotations import quaternion_conjugate, quaternion_multiply, rotate_vectors
 

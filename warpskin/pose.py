@@ -97,7 +97,8 @@ class BonePose:
         q, t = _checked_rigid_transforms(rotations, translations)
         if q.shape[:2] != (self.num_frames, self.num_bones):
             raise ValueError(
-                f"BonePose.update: expected {self.num_frames} frames x {self.num_bones} bones, found {q.shape[0]} x {q.shape[1]}"
+                f"BonePose.update: expected {self.num_frames} frames x {self.num_bones} bones, found "
+                f"{q.shape[0]} x {q.shape[1]}"
             )
         self._host_rotations, self._host_translations, self._host_linear = q, t, None
         self.quats.assign(q.astype(np.float32))

@@ -58,7 +58,8 @@ class FrameReplay:
                 self._graph = capture.graph
             except RuntimeError as error:  # the capture ended on exit; launches run the work again
                 warnings.warn(
-                    f"FrameReplay: recording a CUDA graph on {self.device} failed ({str(error).splitlines()[0][:200]}); "
+                    f"FrameReplay: recording a CUDA graph on {self.device} failed "
+                    f"({str(error).splitlines()[0][:200]}); "
                     "each launch runs the work again",
                     stacklevel=2,
                 )

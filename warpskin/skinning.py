@@ -345,7 +345,8 @@ def _warn_unnormalized(W: np.ndarray) -> None:
     off = np.abs(W.sum(axis=1) - 1.0)
     if off.size and off.max() > ROW_SUM_TOLERANCE:
         warnings.warn(
-            f"weights: {int((off > ROW_SUM_TOLERANCE).sum())} of {off.size} rows do not sum to 1 (up to {off.max():.3g} off, "
+            f"weights: {int((off > ROW_SUM_TOLERANCE).sum())} of {off.size} rows do not sum to 1 (up to "
+            f"{off.max():.3g} off, "
             f"row {int(off.argmax())}); each vertex's kept influences are renormalized",
             stacklevel=3,
         )

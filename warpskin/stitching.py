@@ -1,27 +1,20 @@
-"""Poisson stitching: vertex positions whose per-face gradients best match the
-rest gradients rotated per face (docs/math.md, section 6), and which vertices it
-fixes (:func:`select_anchors`) and how strongly it pulls the others toward DQS
+"""Poisson stitching: vertex positions whose per-face gradients best match the rest
+gradients rotated per face (docs/math.md, section 6); which vertices it fixes
+(:func:`select_anchors`) and how strongly it pulls the others toward DQS
 (:func:`screening_strengths`).
 
-minimize sum_f A_f || G_f V - G_f V0 R_f^T ||^2 with Dirichlet rows, i.e.
-K V = G^T A T with K = G^T A G = -L (the cotangent Laplacian). K restricted to
-the free vertices is factorized once; each frame builds its right-hand side in
-a Warp kernel (a gather over each vertex's corners, no atomics) and
-back-substitutes, frames batched as columns of one matrix right-hand side.
+minimize sum_f A_f || G_f V - G_f V0 R_f^T ||^2 with Dirichlet rows: K V = G^T A T with
+K = G^T A G = -L (the cotangent Laplacian), K on the free vertices factorized once; each
+frame's right-hand side is a Warp gather over each vertex's corners (no atomics), frames
+batched as the columns of one right-hand side. Screening adds sum_i lambda_i |x_i - p_i|^2
+(lambda_i = mu_i K_ii) toward per-frame targets p (per-face skinning passes its DQS
+positions): the gradients set the local shape, the targets hold the low frequencies, so a
+limb whose blended rotations drift along a joint band stays on its bone (bench/anchoring.py).
 
-Screening (optional) adds sum_i lambda_i |x_i - p_i|^2 with lambda_i = mu_i K_ii at the
-free vertices, pulling each toward a target p_i given per frame (per-face skinning
-passes its DQS positions): (K + Lambda) V = G^T A T + Lambda p. The gradients still
-set the local shape; the targets hold the low frequencies, so a limb whose blended
-rotations drift along a joint band stays on its bone (bench/anchoring.py).
-
-With cholespy installed (a dependency) the factor is CHOLMOD's and lives on the
-stitcher's device: the right-hand side, the solve and the positions stay device
-arrays (:meth:`PoissonStitcher.stitch_device`), on the CPU as on CUDA. engine="dense"
-keeps a small system's inverse (up to DENSE_MAX_FREE free vertices) on the device
-instead and solves by one dense multiply; on CUDA "auto" takes it up to
-DENSE_AUTO_MAX_FREE free vertices, where it beats cholespy's triangular solves. Without
-either, SuperLU back-substitutes on the host.
+Engines: cholespy (CHOLMOD's factor on the stitcher's device: right-hand side, solve and
+positions stay device arrays, :meth:`PoissonStitcher.stitch_device`); "dense", a small
+system's inverse on the device applied by one multiply (on CUDA "auto" takes it up to
+DENSE_AUTO_MAX_FREE free vertices); without either, SuperLU back-substitutes on the host.
 """
 
 from __future__ import annotations
@@ -245,7 +238,8 @@ class PoissonStitcher:
         L, n = rhs.shape[0], self.mesh.num_vertices
         if rhs.shape != (L, n, 3) or fixed.shape != (L, self.constrained.size, 3):
             raise ValueError(
-                f"stitch: expected rhs ({L}, {n}, 3) and fixed ({L}, {self.constrained.size}, 3), found {rhs.shape}, {fixed.shape}"
+                f"stitch: expected rhs ({L}, {n}, 3) and fixed ({L}, {self.constrained.size}, 3), found "
+                f"{rhs.shape}, {fixed.shape}"
             )
         if self.solves_on_device:
             return (
@@ -287,7 +281,8 @@ class PoissonStitcher:
             fixed_dev = dev.to_warp(fixed.reshape(-1, 3), wp.vec3, device=d, name="fixed positions") if ok else None
         if not ok or rhs.shape != (L * n,):
             raise ValueError(
-                f"stitch: expected rhs ({L * n},) and fixed ({L}, {c}, 3) or ({L * c},) vec3, found {rhs.shape}, {found}"
+                f"stitch: expected rhs ({L * n},) and fixed ({L}, {c}, 3) or ({L * c},) vec3, found "
+                f"{rhs.shape}, {found}"
             )
         out = wp.empty(L * n, dtype=wp.vec3, device=d)
         self.launcher.launch(kf.place_constrained, L * c, [fixed_dev, self._constrained_ids, n], [out])

@@ -150,7 +150,8 @@ class HarmonicSolver:
             edges = cotangent_edges(mesh.vertices, mesh.faces)
         elif edges.rows.shape != (3 * mesh.num_faces,):
             raise ValueError(
-                f"edges: expected the {3 * mesh.num_faces} entries of this mesh's cotangent_edges, found {edges.rows.shape}"
+                f"edges: expected the {3 * mesh.num_faces} entries of this mesh's cotangent_edges, found "
+                f"{edges.rows.shape}"
             )
         self.attachments = attach_orphan_pieces(mesh, bone_of, edges, unhandled, skeleton)
         self.empty_bones = np.setdiff1d(np.arange(K), bone_of[bone_of >= 0])
