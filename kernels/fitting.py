@@ -24,6 +24,7 @@ with ``start``, chunked on whole frames.
 import warp as wp
 
 from .indexing import split_index
+from .kinematics import compose_bone
 from .quaternion import blended_dual_quat_transform_point, dual_from_rotation_translation
 
 #: Most influences per vertex the differentiable kernels take. The loop over them has
@@ -56,22 +57,18 @@ def compose_level(
     rotations: wp.array2d(dtype=wp.quat),  # in/out (L, K) global rotations (parents' rows already set)
     translations: wp.array2d(dtype=wp.vec3),  # in/out (L, K) global translations
 ):
-    """FK for the bones of one depth, one thread per (frame, bone): x -> R_k x + t_k.
+    """FK for the bones of one depth, one thread per (frame, bone) (kernels.kinematics.compose_bone).
     Launched level by level (roots first), so each launch reads what the last wrote
     and Warp's adjoints stay exact."""
     frame, j = wp.tid()
     k = level[j]
     p = parents[k]
-    head = heads[k]
-    increment = rotation_exp(increments[frame, k])
-    relative = wp.normalize(local[frame, k])
-    q = increment * relative
-    t = head - wp.quat_rotate(q, head) + root_offsets[frame]
+    parent_q = wp.quat_identity()
+    parent_t = root_offsets[frame]
     if p >= 0:
         parent_q = rotations[frame, p]
-        q = increment * (parent_q * relative)
-        # the head follows the parent: R_k h + t_k = R_p h + t_p
-        t = wp.quat_rotate(parent_q, head) + translations[frame, p] - wp.quat_rotate(q, head)
+        parent_t = translations[frame, p]
+    q, t = compose_bone(parent_q, parent_t, rotation_exp(increments[frame, k]), wp.normalize(local[frame, k]), heads[k])
     rotations[frame, k] = q
     translations[frame, k] = t
 
@@ -88,9 +85,8 @@ def compose_frames(
     translations: wp.array2d(dtype=wp.vec3),  # out (L, K)
 ):
     """The FK of compose_level for all bones in one launch, one thread per frame
-    walking the bones parents first; no adjoint (the taped pass uses compose_level).
-    A root composes with the identity placed at the root offset, a child with its
-    parent: R_k = exp(w_k) R_p L_k and R_k h + t_k = R_p h + t_p."""
+    walking the bones parents first (kernels.kinematics.compose_bone); no adjoint (the taped pass
+    uses compose_level)."""
     frame = wp.tid()
     for j in range(order.shape[0]):
         k = order[j]
@@ -101,9 +97,9 @@ def compose_frames(
         if p >= 0:
             parent_q = rotations[frame, p]
             parent_t = translations[frame, p]
-        q = rotation_exp(increments[frame, k]) * (parent_q * wp.normalize(local[frame, k]))
+        q, t = compose_bone(parent_q, parent_t, rotation_exp(increments[frame, k]), wp.normalize(local[frame, k]), head)
         rotations[frame, k] = q
-        translations[frame, k] = wp.quat_rotate(parent_q, head) + parent_t - wp.quat_rotate(q, head)
+        translations[frame, k] = t
 
 
 @wp.kernel(enable_backward=False)

@@ -2,7 +2,17 @@
 
 import warp as wp
 
-from .quaternion import rotate_point, slerp_shortest
+from .quaternion import slerp_shortest
+
+
+@wp.func
+def compose_bone(parent_q: wp.quat, parent_t: wp.vec3, increment: wp.quat, relative: wp.quat, head: wp.vec3):
+    """A bone's global transform x -> R_k x + t_k from its parent's (a root's parent: the
+    identity placed at the root offset): R_k = increment R_p L_k, and the head follows the
+    parent, R_k h + t_k = R_p h + t_p. The one composition of the quaternion FK kernels
+    (compose_forward_kinematics here; the pose fitter's, whose increment is exp(w_k))."""
+    q = increment * (parent_q * relative)
+    return q, wp.quat_rotate(parent_q, head) + parent_t - wp.quat_rotate(q, head)
 
 
 @wp.kernel
@@ -15,20 +25,21 @@ def compose_forward_kinematics(
     rotations: wp.array2d(dtype=wp.quat),  # out (L, K) global rotations
     translations: wp.array2d(dtype=wp.vec3),  # out (L, K) global translations
 ):
-    """One thread per frame walks the bones parents-first: x -> R_k x + t_k."""
+    """One thread per frame walks the bones parents-first (:func:`compose_bone`). The
+    global rotations keep the signs their products give (a relative rotation with w < 0
+    stays on its side), which DQS without the hemisphere check shows; the rig's matrix FK
+    (compose_skinning_matrices) has no sign to keep."""
     frame = wp.tid()
     for j in range(order.shape[0]):
         k = order[j]
         p = parents[k]
-        head = heads[k]
-        q = wp.normalize(relative[frame, k])
-        t = head - rotate_point(q, head) + root_offsets[frame]
+        parent_q = wp.quat_identity()
+        parent_t = root_offsets[frame]
         if p >= 0:
             parent_q = rotations[frame, p]
-            q = wp.normalize(parent_q * q)
-            # the head follows the parent: R_k h + t_k = R_p h + t_p
-            t = rotate_point(parent_q, head) + translations[frame, p] - rotate_point(q, head)
-        rotations[frame, k] = q
+            parent_t = translations[frame, p]
+        q, t = compose_bone(parent_q, parent_t, wp.quat_identity(), wp.normalize(relative[frame, k]), heads[k])
+        rotations[frame, k] = wp.normalize(q)
         translations[frame, k] = t
 
 

@@ -84,3 +84,16 @@ def random_forest(rng, num_bones: int, num_roots: int = 1):
     heads = rng.normal(size=(num_bones, 3))
     tails = heads + rng.normal(size=(num_bones, 3)) * 0.3
     return Skeleton(heads, tails, parents)
+
+
+def pytest_terminal_summary(terminalreporter):
+    """One line for every test skipped because the shared data folder (or a file of it) is
+    absent, instead of a reason per test."""
+    skipped = terminalreporter.stats.get("skipped", [])
+    absent = [r for r in skipped if "absent" in str(getattr(r, "longrepr", "")) and str(SHARED_DATA) in str(r.longrepr)]
+    if absent:
+        where = "which is absent here" if not SHARED_DATA.is_dir() else "which lacks some of them"
+        terminalreporter.write_line(
+            f"{len(absent)} tests skipped: they read real characters from {SHARED_DATA}, {where} "
+            "(WARPSKIN_SHARED_DATA names another folder)"
+        )

@@ -279,7 +279,7 @@ def test_context_methods_on_a_course_folder(tmp_path):
     c = load_shared("context-aware")
     W = default_weights(c)  # the folder's harmonic weights, as a job without "weights" uses
     t = ws.frame_times(c.clip("pose"), fps=4.0, duration=0.5)
-    rotations, roots = c.clip("pose").sample(t)
+    rotations, roots = c.animation.sample(t)
     deformer = ws.ContextDeformer(c.mesh, W, c.skeleton, c.examples)
     for method, kind in (("context", "vertex"), ("context-face", "face")):
         with np.load(tmp_path / f"{method}.npz") as data:

@@ -74,10 +74,43 @@ def test_a_second_call_uploads_only_its_pose(name, device, monkeypatch):
         ("local rotations", (1, nodes, 4)),
         ("local scales", (1, nodes, 3)),
     }
-    if name == "demo":  # a course animation is sampled at the times first
-        per_call.add(("array", (1,)))
     assert set(uploads) <= per_call and len(uploads) == len(per_call), uploads
     assert built["stitchers"] == 0
+
+
+@pytest.mark.parametrize("name", ["demo", "gltf/Fox.glb", "gltf/Soldier.glb"])
+def test_a_second_call_downloads_only_its_frames(name, device, monkeypatch):
+    """The second ws.animate of a character reads back from the device its frames and
+    nothing else: no NaN check of the bone matrices (the frames are checked instead), no
+    question whether they scale (answered once per clip), no host stage of the per-face
+    pipeline. With the SuperLU engine (the CPU's for small meshes), the host adapter of
+    the stitch reads its right-hand side and anchors instead, and solves into the frames."""
+    import warp as wp
+    from conftest import load_shared
+
+    c = ws.demo_character() if name == "demo" else load_shared(name)
+    for method in ("lbs", "dqs", "face"):
+        first = ws.animate(c, method=method, times=[0.1, 0.2], device=device)
+        reads, numpy = [], wp.array.numpy
+
+        def spy(array):
+            reads.append(array.shape)
+            return numpy(array)
+
+        monkeypatch.setattr(wp.array, "numpy", spy)
+        again = ws.animate(c, method=method, times=[0.1, 0.2], device=device)
+        monkeypatch.setattr(wp.array, "numpy", numpy)
+        np.testing.assert_array_equal(again, first)
+        W = playback.default_weights(c)
+        k = playback.influence_count(W) if c.weights is not None else 4
+        skinner = playback.cached_skinner(c, W, k, device=device)  # the one animate kept
+        host_stitch = method == "face" and not skinner.face_blender.face_stitcher.solves_on_device
+        if host_stitch:  # per slice of frames (playback.FACE_CHUNKS), its right-hand side and anchors
+            slices = len(range(0, 2, -(-2 // playback.FACE_CHUNKS)))
+            welded = skinner.face_blender.stitch_mesh[0].num_vertices
+            assert len(reads) == 2 * slices and (welded,) in reads, (method, reads)
+        else:
+            assert reads == [(2 * c.mesh.num_vertices,)], (method, reads)  # the frames themselves
 
 
 def test_other_weights_get_their_own_skinner(counts, rng):

@@ -31,6 +31,7 @@ class Animation:
         fps: float = DEFAULT_FPS,
         name: str = "animation",
     ):
+        self.name = name
         q = np.asarray(rotations, dtype=np.float64)
         if q.ndim != 3 or q.shape[2] != 4 or q.shape[0] < 1:
             raise ValueError(f"{name}: rotations must be (L, K, 4) with L >= 1, found {q.shape}")
@@ -60,6 +61,16 @@ class Animation:
     @property
     def num_frames(self) -> int:
         return int(self.rotations.shape[0])
+
+    @property
+    def start(self) -> float:
+        """The first reference frame's time, 0: the clock a KeyframeClip has (warpskin.clips)."""
+        return 0.0
+
+    @property
+    def end(self) -> float:
+        """The last reference frame's time, the duration."""
+        return self.duration
 
     @property
     def num_bones(self) -> int:

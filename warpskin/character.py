@@ -96,10 +96,14 @@ class Character:
         return [self.rig.node_names[n] for n in self.rig.bone_nodes]
 
     def clip(self, animation=None):
-        """The animation named ``animation`` (a key of ``animations``), at that index
-        (an int, or digits no animation is named, as a command line gives them), the
-        first (None), or ``animation`` itself when it is a clip (a KeyframeClip over
-        this character's rig, as ws.retarget makes, or an Animation)."""
+        """The KeyframeClip of the animation named ``animation`` (a key of ``animations``),
+        at that index (an int, or digits no animation is named, as a command line gives
+        them), the first (None), or of ``animation`` itself (a KeyframeClip over this
+        character's rig, as ws.retarget makes, or an Animation). A folder's Animation
+        plays as its keyframe clip (warpskin.clips.animation_clip), made once."""
+        return self._as_clip(self._find_animation(animation))
+
+    def _find_animation(self, animation):
         from .clips import KeyframeClip
 
         if isinstance(animation, (KeyframeClip, Animation)):
@@ -120,6 +124,21 @@ class Character:
         if animation not in self.animations:
             raise ValueError(f"{self.name}: no animation {animation!r}; it has {names}")
         return self.animations[animation]
+
+    def _as_clip(self, found):
+        """A course Animation as its keyframe clip on this rig, named after the character
+        (made once per Animation and its arrays)."""
+        if not isinstance(found, Animation):
+            return found
+        from .clips import animation_clip
+
+        kept = self.cache.setdefault("clips", {})
+        arrays = (id(found.rotations), id(found.root_positions), found.duration)  # assigning new arrays is seen
+        held = kept.get(id(found))
+        if held is None or held[0] is not found or held[1] != arrays:
+            clip = animation_clip(found, self.skeleton, self.rig, name=self.name)
+            held = kept[id(found)] = (found, arrays, clip)  # found kept alive, so that its id names it
+        return held[2]
 
 
 def validate_handles(handles, num_vertices: int, num_bones: int, *, source: str = "handles") -> np.ndarray:

@@ -80,7 +80,11 @@ def render_character(
         if context:
             from .context import ContextDeformer
 
-            anim = clip.resample(duration=duration, fps=fps, device=device)
+            if clip.animation is None:
+                raise CommandError(
+                    f"{character.name}: --method context plays the folder's own animation, not {clip.name!r}"
+                )
+            anim = clip.animation.resample(duration=duration, fps=fps, device=device)
             deformer = ContextDeformer(character.mesh, W, character.skeleton, character.examples, device=device)
     frames_of = {}
     for m in methods + ([color_by_difference] if color_by_difference and color_by_difference not in methods else []):

@@ -16,6 +16,10 @@ import numpy as np
 
 from .rig import LocalPose, Rig
 
+#: Relative difference below which two scales count as equal (KeyframeClip.scales_constant),
+#: far under the rigid tolerance of a bone's scale part (warpskin.pose.RIGID_TOLERANCE).
+SCALE_TOLERANCE = 2e-6
+
 
 @dataclass(frozen=True)
 class Track:
@@ -146,20 +150,27 @@ def group_tracks(tracks) -> list:
 
 
 class KeyframeClip:
-    """A named animation: tracks over rig nodes (and morph weights).
+    """A named animation: tracks over rig nodes (and morph weights). Every clip warpskin
+    plays is one: a glTF animation, a BVH or retargeted motion, and a course folder's
+    pose.dmat (:func:`animation_clip`).
 
-    start, end : first and last keyframe time over all tracks (seconds);
+    start, end : first and last keyframe time over all tracks (seconds), unless given;
     duration : end - start.
+    animation : the course Animation this clip plays (:func:`animation_clip`), else None:
+        context-aware deformation reads its rotations and root positions
     """
 
-    def __init__(self, name: str, tracks: list):
+    def __init__(self, name: str, tracks: list, *, end: float | None = None, animation=None):
         self.name = name
         self.tracks = list(tracks)
+        self.animation = animation
         if self.tracks:
             self.start = float(min(tr.times[0] for tr in self.tracks))
             self.end = float(max(tr.times[-1] for tr in self.tracks))
         else:
             self.start = self.end = 0.0
+        if end is not None:
+            self.end = max(self.start, float(end))
 
     @property
     def duration(self) -> float:
@@ -197,6 +208,25 @@ class KeyframeClip:
             )
         return LocalPose(fields["translation"], fields["rotation"], fields["scale"])
 
+    def scales_constant(self, rig: Rig) -> bool:
+        """Whether every node's scale is uniform and the same at every time of this clip
+        (no scale track, or keys all equal to one uniform scale, to SCALE_TOLERANCE: the
+        float32 keys of real files differ from 1 by a few ulps): then each bone's skinning
+        matrix is c R(t) A_b with c and A_b fixed, so whether it scales
+        (:attr:`warpskin.pose.BonePose.scaled`) is one answer for the whole clip."""
+        if not _uniform(rig.default_scales):
+            return False
+        for track in self.tracks:
+            if track.path != "scale":
+                continue
+            if track.interpolation == "CUBICSPLINE":
+                return False
+            keys = np.asarray(track.values, dtype=np.float64)
+            spread = np.ptp(keys, axis=0).max(initial=0.0)
+            if not _uniform(keys) or spread > SCALE_TOLERANCE * np.abs(keys).max(initial=1.0):
+                return False
+        return True
+
     @cached_property
     def track_groups(self) -> list:
         """The node tracks grouped for sampling (:func:`group_tracks`)."""
@@ -212,3 +242,35 @@ class KeyframeClip:
             if track.path == "weights":
                 out[:, track.targets] = track.sample(t)
         return out
+
+
+def _uniform(scales: np.ndarray) -> bool:
+    """Whether each (..., 3) scale is uniform (x = y = z to SCALE_TOLERANCE, relative)."""
+    s = np.asarray(scales, dtype=np.float64)
+    return bool(np.all(np.abs(s - s[..., :1]) <= SCALE_TOLERANCE * np.abs(s[..., :1])))
+
+
+def animation_clip(animation, skeleton, rig: Rig, *, key_times=None, name: str | None = None) -> KeyframeClip:
+    """A course animation (warpskin.animation.Animation, L frames of K bone rotations and
+    root positions) as the keyframe clip it is on its rig (Rig.from_skeleton: node k is
+    bone k, rest rotations the identity): bone k's rotation keys, LINEAR (SLERP on the
+    shortest arc, as the course playback), and, where the root positions move the roots
+    (warpskin.kinematics.root_offsets, "auto" over all frames), every root's translation
+    keys, LINEAR; the clip ends at the animation's duration.
+
+    key_times : (L,) the keys' times, default the animation's own (``animation.times``)
+    name : the clip's name, default the animation's
+    """
+    from .kinematics import root_offsets
+
+    L, K = animation.num_frames, animation.num_bones
+    if rig.num_nodes != K:
+        raise ValueError(f"{animation.name}: {K} bones, the rig has {rig.num_nodes} nodes")
+    t = animation.times if key_times is None else np.asarray(key_times, dtype=np.float64).reshape(L)
+    tracks = [Track("rotation", t, animation.rotations[:, k], "LINEAR", node=k) for k in range(K)]
+    offsets = root_offsets(skeleton, animation.root_positions, L)
+    if np.any(offsets):
+        for root in np.flatnonzero(rig.parents < 0):
+            tracks.append(Track("translation", t, rig.default_translations[root] + offsets, "LINEAR", node=int(root)))
+    end = animation.duration if key_times is None else float(t[-1])
+    return KeyframeClip(animation.name if name is None else name, tracks, end=end, animation=animation)

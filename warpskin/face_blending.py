@@ -210,24 +210,30 @@ class FaceBlender:
         engine the solve runs on the host and the result is uploaded. ``targets``
         (:meth:`screening_targets_device`) selects :attr:`face_stitcher`'s screened
         solve; without them :attr:`stitcher` solves (context-aware deformation)."""
+        return self._stitched(pose, face_transforms, fixed, targets, host_dtype=None)
+
+    def _stitched(self, pose: BonePose, face_transforms: wp.array, fixed: wp.array, targets, *, host_dtype):
+        """The stitch of :meth:`stitch_device`: (L*n,) vec3 on the device (host_dtype None),
+        or (L, n, 3) on the host in ``host_dtype``. Every stage before the solve runs on
+        the device; the SuperLU engine is the host adapter of the solve alone (right-hand
+        side and anchors down, positions up unless they are wanted on the host)."""
         st, L = (self.stitcher if targets is None else self.face_stitcher), pose.num_frames
+        welded_count = self.stitch_mesh[0].num_vertices
         if st.solves_on_device:
             stitched = st.solve_device(st.right_hand_side(face_transforms, L, targets), fixed)
         else:
-            c = st.constrained.size
-            stitched = dev.to_warp(
-                st.stitch(face_transforms, fixed.numpy().reshape(L, c, 3), targets).reshape(-1, 3),
-                wp.vec3,
-                device=self.device,
+            host = st.stitch(face_transforms, fixed.numpy().reshape(L, st.constrained.size, 3), targets)
+            if host_dtype is not None:
+                host = host if welded_count == self.mesh.num_vertices else host[:, self.stitch_mesh[1]]
+                return host.astype(output_dtype(host_dtype), copy=False)
+            stitched = dev.to_warp(host.reshape(-1, 3), wp.vec3, device=self.device)
+        if welded_count != self.mesh.num_vertices:
+            out = wp.empty(L * self.mesh.num_vertices, dtype=wp.vec3, device=self.device)
+            self.launcher.launch(
+                kf.gather_frame_vertices, out.shape[0], [stitched, self._vertex_map_device, welded_count], [out]
             )
-        welded_count = self.stitch_mesh[0].num_vertices
-        if welded_count == self.mesh.num_vertices:
-            return stitched
-        out = wp.empty(L * self.mesh.num_vertices, dtype=wp.vec3, device=self.device)
-        self.launcher.launch(
-            kf.gather_frame_vertices, out.shape[0], [stitched, self._vertex_map_device, welded_count], [out]
-        )
-        return out
+            stitched = out
+        return stitched if host_dtype is None else self.skinner.host_frames(stitched, L, host_dtype)
 
     @cached_property
     def _vertex_map_device(self) -> wp.array:
@@ -240,7 +246,8 @@ class FaceBlender:
         vertices all stay there."""
         pose = self.skinner.pose(rotations, translations)
         targets = self.screening_targets_device(pose)
-        return self.stitch_device(pose, self.face_transforms_device(pose), self.anchor_positions_device(pose), targets)
+        fixed = self.anchor_positions_device(pose)
+        return self.stitch_device(pose, self.face_transforms_device(pose), fixed, targets)
 
     def faces_replay(self, pose: BonePose):
         """:meth:`faces_device` for ``pose`` as a :class:`warpskin.replay.FrameReplay`:
@@ -261,10 +268,6 @@ class FaceBlender:
     def faces(self, rotations, translations=None, *, dtype=np.float64) -> np.ndarray:
         """Per-face rotation blending, then Poisson stitching: (L, n, 3); dtype as for lbs."""
         pose = self.skinner.pose(rotations, translations)
-        if self.face_stitcher.solves_on_device:
-            return self.skinner.host_frames(self.faces_device(pose), pose.num_frames, dtype)
         targets = self.screening_targets_device(pose)
-        stitched = self.face_stitcher.stitch(self.face_transforms_device(pose), self.anchor_positions(pose), targets)
-        vertex_map = self.stitch_mesh[1]
-        stitched = stitched if stitched.shape[1] == self.mesh.num_vertices else stitched[:, vertex_map]
-        return stitched.astype(output_dtype(dtype), copy=False)
+        fixed = self.anchor_positions_device(pose)
+        return self._stitched(pose, self.face_transforms_device(pose), fixed, targets, host_dtype=dtype)

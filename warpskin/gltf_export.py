@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .animation import Animation
+from .clips import animation_clip
 from .gltf_buffer import (
     ARRAY_BUFFER,
     ELEMENT_ARRAY_BUFFER,
@@ -35,7 +36,6 @@ from .gltf_buffer import (
     GltfBuffer,
     write_gltf,
 )
-from .kinematics import root_offsets
 from .mesh import vertex_normals
 from .weights import prune_influences
 
@@ -208,29 +208,19 @@ def _animation(buf: GltfBuffer, name: str, clip, character, mesh_node: int, fps)
         )
         channels.append({"sampler": len(samplers) - 1, "target": {"node": int(node), "path": path}})
 
-    if isinstance(clip, Animation):
-        L = clip.num_frames
-        times = clip.times if fps is None else np.arange(L) / float(fps)
-        rig = character.rig
-        for k in range(rig.num_nodes):
-            channel(k, "rotation", times, clip.rotations[:, k])
-        offsets = root_offsets(character.skeleton, clip.root_positions, L)
-        if np.any(offsets):
-            for r in np.flatnonzero(rig.parents < 0):
-                channel(r, "translation", times, rig.default_translations[r] + offsets)
-    else:
-        weight_tracks = [tr for tr in clip.tracks if tr.path == "weights"]
-        if weight_tracks and (
-            len(weight_tracks) > 1 or weight_tracks[0].targets.size != character.morph_targets.shape[0]
-        ):
-            raise ValueError(
-                f"{character.name}: animation {name!r} drives the morph weights of several meshes; "
-                "the export merges them into one mesh and cannot keep that animation"
-            )
-        for tr in clip.tracks:
-            node = mesh_node if tr.path == "weights" else tr.node
-            values = tr.values.reshape(-1, tr.values.shape[-1])
-            channel(node, tr.path, tr.times, values, tr.interpolation)
+    if isinstance(clip, Animation):  # a folder's reference frames, at l / fps when fps is given
+        key_times = None if fps is None else np.arange(clip.num_frames) / float(fps)
+        clip = animation_clip(clip, character.skeleton, character.rig, key_times=key_times)
+    weight_tracks = [tr for tr in clip.tracks if tr.path == "weights"]
+    if weight_tracks and (len(weight_tracks) > 1 or weight_tracks[0].targets.size != character.morph_targets.shape[0]):
+        raise ValueError(
+            f"{character.name}: animation {name!r} drives the morph weights of several meshes; "
+            "the export merges them into one mesh and cannot keep that animation"
+        )
+    for tr in clip.tracks:
+        node = mesh_node if tr.path == "weights" else tr.node
+        values = tr.values.reshape(-1, tr.values.shape[-1])
+        channel(node, tr.path, tr.times, values, tr.interpolation)
     return {"name": name, "channels": channels, "samplers": samplers}
 
 

@@ -248,15 +248,13 @@ def method_frames(
             chunk=chunk,
             dtype=dtype,
         )
-    from .animation import Animation
-
     if method not in METHODS:
         raise JobError(f"method must be one of {', '.join(METHODS)}, found {method!r}")
     if not character.examples:
         raise JobError(
             f"{character.name}: method {method} needs example poses (egN.obj with egN.dmat) in the character folder"
         )
-    if not isinstance(clip, Animation):
+    if clip.animation is None:
         raise JobError(f"{character.name}: method {method} plays the folder's own animation, not a retargeted motion")
     key = ("context deformer", str(device), id(weights))
     if key not in character.cache:
@@ -265,7 +263,7 @@ def method_frames(
         deformer = ContextDeformer(character.mesh, weights, character.skeleton, character.examples, device=device)
         character.cache[key] = (deformer, weights)  # weights kept alive, so that their id names them
     deformer = character.cache[key][0]
-    rotations, roots = clip.sample(np.asarray(times, dtype=np.float64), device=device)
+    rotations, roots = clip.animation.sample(np.asarray(times, dtype=np.float64), device=device)
     kind = "face" if method == "context-face" else "vertex"
     return (
         deformer.deform(rotations[i : i + chunk], roots[i : i + chunk], method=kind)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .animation import DEFAULT_FPS, Animation
+from .animation import DEFAULT_FPS
 from .clips import KeyframeClip, Track
 from .rig import LocalPose, Rig
 
@@ -22,11 +22,10 @@ class Motion:
     """J joints over a clip.
 
     rig : Rig the clip plays on (for a BVH file its nodes are the joints)
-    clip : KeyframeClip over the rig's nodes, or a course Animation
+    clip : KeyframeClip over the rig's nodes
     joints : (J,) int64 the rig node of each joint
     joint_names : J names; parents : (J,) int64 parent joint, -1 for a root
     fps : the frames per second the clip was captured or keyed at
-    skeleton : the course Skeleton of an Animation (its root motion), else None
     keyed_pose : the float32 LocalPose at frame_times() where the file keys every frame
         (a BVH file's table), which local_pose returns instead of sampling the clip
     """
@@ -41,10 +40,9 @@ class Motion:
         fps: float,
         *,
         name: str = "motion",
-        skeleton=None,
         keyed_pose: LocalPose | None = None,
     ):
-        self.rig, self.clip, self.skeleton = rig, clip, skeleton
+        self.rig, self.clip = rig, clip
         self.keyed_pose = keyed_pose  # float32 local pose at frame_times(), when the file keys every frame (BVH)
         self.joints = np.asarray(joints, dtype=np.int64)
         self.joint_names = list(joint_names)
@@ -57,7 +55,7 @@ class Motion:
 
     @property
     def start(self) -> float:
-        return 0.0 if isinstance(self.clip, Animation) else self.clip.start
+        return self.clip.start
 
     @property
     def duration(self) -> float:
@@ -74,8 +72,6 @@ class Motion:
     def local_pose(self, times, dtype=np.float64) -> LocalPose:
         """Every rig node's local transform at ``times`` (T,) seconds (``dtype`` as for
         KeyframeClip.local_pose)."""
-        from .playback import clip_local_pose
-
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         keyed = self.keyed_pose
         if (
@@ -85,7 +81,7 @@ class Motion:
             and np.array_equal(t, self.frame_times())
         ):
             return keyed
-        return clip_local_pose(self.rig, self.skeleton, self.clip, t, dtype=dtype)
+        return self.clip.local_pose(self.rig, t, dtype)
 
     def world_transforms(self, times=None) -> np.ndarray:
         """(L, J, 4, 4) float64 world transform of every joint at ``times`` (None: frame_times())."""
@@ -163,8 +159,7 @@ def motion_from_character(character, *, animation=None, fps: float | None = None
     clip = character.clip(animation)
     rig = character.rig
     if fps is None:
-        fps = DEFAULT_FPS if isinstance(clip, Animation) else keyframe_rate(clip)
-    skeleton = character.skeleton if isinstance(clip, Animation) else None
+        fps = keyframe_rate(clip)
     return Motion(
         rig,
         clip,
@@ -173,7 +168,6 @@ def motion_from_character(character, *, animation=None, fps: float | None = None
         character.skeleton.parents,
         fps,
         name=getattr(clip, "name", character.name),
-        skeleton=skeleton,
     )
 
 
@@ -192,9 +186,7 @@ def joint_positions(character, *, animation=None, times=None, fps: float = DEFAU
 
     clip = character.clip(animation)
     t = frame_times(clip, fps=fps) if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
-    from .playback import clip_local_pose
-
-    pose = clip_local_pose(character.rig, character.skeleton, clip, t)
+    pose = clip.local_pose(character.rig, t)
     return node_positions(character.rig, pose, character.rig.bone_nodes)
 
 
@@ -217,7 +209,7 @@ def save_bvh(path, character, animation=None, *, fps: float | None = None) -> Pa
     scales joints warns.
     Returns the path."""
     from .bvh_writer import write_bvh
-    from .playback import clip_local_pose, frame_times
+    from .playback import frame_times
     from .rotations import quaternion_conjugate, quaternion_multiply, rotate_vectors
 
     path = Path(path)
@@ -227,13 +219,13 @@ def save_bvh(path, character, animation=None, *, fps: float | None = None) -> Pa
         raise ValueError(f"{path}: is a folder; name the BVH file to write")
     clip = character.clip(animation)
     if fps is None:
-        fps = DEFAULT_FPS if isinstance(clip, Animation) else keyframe_rate(clip)
+        fps = keyframe_rate(clip)
     t = frame_times(clip, fps=fps)
     rig = character.rig
     bones = rig.bone_nodes
     parents = np.asarray(character.skeleton.parents)
     q0, p0, s0 = (a[bones, 0] for a in rig.world_rotations(rig.rest_pose()))
-    q, p, s = (a[bones] for a in rig.world_rotations(clip_local_pose(rig, character.skeleton, clip, t)))
+    q, p, s = (a[bones] for a in rig.world_rotations(clip.local_pose(rig, t)))
     if np.abs(s / s0[:, None] - 1.0).max() > 1e-5:  # beyond float32 noise in a file's scale keys
         import warnings
 

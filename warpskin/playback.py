@@ -10,8 +10,7 @@ import warnings
 
 import numpy as np
 
-from .animation import DEFAULT_FPS, Animation
-from .kinematics import root_offsets
+from .animation import DEFAULT_FPS
 from .memory import TooLarge, check_frames_fit
 from .pose import BonePose, NonFiniteError
 from .skinning import Skinner
@@ -30,7 +29,7 @@ def frame_times(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None
     at the matching times of its own clock.
     """
     frames = frame_count(clip, fps=fps, duration=duration)  # at most MAX_FRAMES: their times always fit
-    start, end = _time_range(clip)
+    start, end = clip.start, clip.end
     return np.linspace(start, end, frames) if frames > 1 else np.array([start])
 
 
@@ -38,7 +37,7 @@ def frame_count(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None
     """How many frames :func:`frame_times` gives, computed without allocating them."""
     if not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive, found {fps}")
-    start, end = _time_range(clip)
+    start, end = clip.start, clip.end
     play = end - start if duration is None else float(duration)
     if not (np.isfinite(play) and play >= 0):
         raise ValueError(f"duration must be non-negative, found {duration}")
@@ -52,36 +51,71 @@ def frame_count(clip, *, fps: float = DEFAULT_FPS, duration: float | None = None
     return int(round(play * fps)) + 1
 
 
-def _time_range(clip):
-    if isinstance(clip, Animation):
-        return 0.0, clip.duration
-    return clip.start, clip.end
-
-
-def bone_pose(character, clip, times, *, device=None) -> BonePose:
+def bone_pose(character, clip, times, *, device=None, check_finite: bool = True) -> BonePose:
     """Skinning transforms of every bone at ``times`` (T,) on the clip's clock, through
-    the rig's FK kernel (warpskin.rig): a BonePose of T frames on ``device``."""
-    t = _checked_times(times)
+    the rig's FK kernel (warpskin.rig): a BonePose of T frames on ``device``.
+
+    check_finite : a NaN or infinite matrix is a ValueError naming the bone and the time
+        now; False leaves that to the caller (:func:`check_pose_and_frames` on the
+        results), so that a GPU sends back nothing but the frames
+    Whether the bones scale is asked of the device once per clip whose scales cannot
+    change (KeyframeClip.scales_constant) and remembered in the character's cache."""
+    t = checked_times(times)
     rig = character.rig
-    local = clip_local_pose(rig, character.skeleton, clip, t, device=device)
+    clip = character.clip(clip)  # a folder's Animation plays as its keyframe clip
+    local = clip.local_pose(rig, t)
     transforms = rig.skinning_transforms(local, device=device)
     try:
-        return BonePose.from_matrices(transforms, rig.device_arrays(device).bind_positions, device=device)
+        return BonePose.from_matrices(
+            transforms,
+            rig.device_arrays(device).bind_positions,
+            device=device,
+            check_finite=check_finite,
+            scaled=_known_scaling(character, clip),
+        )
     except NonFiniteError as err:
-        raise ValueError(
-            f"{character.name}: the skinning matrix of bone {err.bone} ({bone_name(character, err.bone)}) "
-            f"is NaN or infinite at t = {t[err.frame]:g} s"
-        ) from None
+        raise _non_finite_bone_error(character, err.frame, err.bone, t) from None
 
 
-def clip_local_pose(rig, skeleton, clip, times, *, device=None, dtype=np.float64):
-    """Every rig node's local transform (a LocalPose) at ``times`` (T,) of a KeyframeClip,
-    or of a course Animation on the rig of ``skeleton`` (its root motion included);
-    ``dtype`` float32 for a KeyframeClip's pose that goes straight to the kernels."""
-    if isinstance(clip, Animation):
-        q, r = clip.sample(times, device=device)
-        return rig.relative_pose(q, root_offsets(skeleton, r, len(times)))
-    return clip.local_pose(rig, times, dtype)
+def _non_finite_bone_error(character, frame: int, bone: int, times) -> ValueError:
+    return ValueError(
+        f"{character.name}: the skinning matrix of bone {bone} ({bone_name(character, bone)}) "
+        f"is NaN or infinite at t = {times[frame]:g} s"
+    )
+
+
+#: Clips per character whose answer to "do the bones scale" is remembered.
+SCALINGS_KEPT = 16
+
+
+def _known_scaling(character, clip) -> bool | None:
+    """Whether ``clip``'s bones scale, when an earlier pose of it answered (None if not)."""
+    held = character.cache.get("scalings", {}).get(id(clip))
+    return held[1] if held is not None and held[0] is clip else None
+
+
+def remember_scaling(character, clip, pose: BonePose) -> None:
+    """Keep the answer ``pose`` found to whether the bones scale, for later poses of a clip
+    whose scales cannot change; nothing is asked of the device here."""
+    known = pose.known_scaled
+    if known is None or not clip.scales_constant(character.rig):
+        return
+    kept = character.cache.setdefault("scalings", {})
+    kept[id(clip)] = (clip, known)  # the clip kept alive, so that its id names it while the entry lives
+    while len(kept) > SCALINGS_KEPT:
+        kept.pop(next(iter(kept)))
+
+
+def check_pose_and_frames(frames: np.ndarray, pose: BonePose, times, weights, character, method: str) -> np.ndarray:
+    """``frames`` as they are when every value is finite; else the ValueError of the first
+    NaN or infinite bone matrix of ``pose`` (bone and time), or, when the matrices are
+    finite, :func:`check_finite_frames`'s (vertex and time)."""
+    if np.isfinite(np.sum(frames, dtype=np.float64)):
+        return frames
+    bad = pose.non_finite_bone()
+    if bad is not None:
+        raise _non_finite_bone_error(character, bad[0], bad[1], times)
+    return check_finite_frames(frames, times, weights, character, method)
 
 
 def bone_name(character, bone: int) -> str:
@@ -109,11 +143,8 @@ def rest_shapes(character, clip, times) -> np.ndarray | None:
     deltas = character.morph_targets
     if deltas is None or deltas.shape[0] == 0:
         return None
-    t = _checked_times(times)
-    if isinstance(clip, Animation):
-        w = np.repeat(character.morph_default_weights[None], t.size, axis=0)
-    else:
-        w = clip.morph_weights(t, character.morph_default_weights)
+    t = checked_times(times)
+    w = character.clip(clip).morph_weights(t, character.morph_default_weights)
     if not np.any(w):
         return None
     return character.mesh.vertices[None] + np.einsum("tm,mnd->tnd", w, deltas)
@@ -236,7 +267,7 @@ def _prepare(character, method, animation, times, fps, duration, weights, max_in
     check_frames_fit(
         held, character.mesh.num_vertices, 2, f"{character.name}: {method}", bytes_per_value=np.dtype(dtype).itemsize
     )
-    t = frame_times(clip, fps=fps, duration=duration) if times is None else _checked_times(times)
+    t = frame_times(clip, fps=fps, duration=duration) if times is None else checked_times(times)
     own = weights is None
     W = default_weights(character) if own else np.asarray(weights, dtype=np.float64)
     if max_influences is None and own and character.weights is not None:
@@ -291,50 +322,48 @@ def deform(
     skinner: Skinner, character, clip, times, method: str, pose: BonePose | None = None, dtype=np.float64
 ) -> np.ndarray:
     """(L, n, 3) frames of ``method`` with a ready Skinner (see :func:`animate`);
-    ``pose``: the bone_pose of these times, when the caller has it already."""
+    ``pose``: the bone_pose of these times, when the caller has it already. Per-face
+    frames stitched on the host (the SuperLU engine) are made FACE_CHUNKS slices at a
+    time; every slice's pose is checked through its frames (:func:`check_pose_and_frames`)."""
+    clip = character.clip(clip)
     rest = rest_shapes(character, clip, times)
-    if (
-        method == "face"
-        and rest is None
-        and pose is None
-        and len(times) > 1
-        and not skinner.face_blender.face_stitcher.solves_on_device
-    ):
-        return check_finite_frames(
-            _faces_in_chunks(skinner, character, clip, times, dtype), times, skinner.weights, character, method
-        )
-    pose = bone_pose(character, clip, times, device=skinner.device) if pose is None else pose
-    if method == "lbs":
-        frames = skinner.lbs(pose, rest_frames=rest, dtype=dtype)
-    elif method == "dqs":
-        frames = skinner.dqs(pose, rest_frames=rest, dtype=dtype)
-    elif rest is not None:
+    if method == "face" and rest is not None:
         raise ValueError(
             f"{character.name}: per-face blending stitches against one rest shape; "
             "this animation drives morph targets (use lbs or dqs)"
         )
-    else:
-        frames = skinner.faces(pose, dtype=dtype)
-    return check_finite_frames(frames, times, skinner.weights, character, method)
+    if pose is not None:
+        return check_pose_and_frames(
+            _skin(skinner, method, pose, rest, dtype), pose, times, skinner.weights, character, method
+        )
+    chunked = method == "face" and len(times) > 1 and not skinner.face_blender.face_stitcher.solves_on_device
+    step = -(-len(times) // FACE_CHUNKS) if chunked else max(len(times), 1)
+    out = None
+    for start in range(0, max(len(times), 1), step):
+        part_times = times[start : start + step]
+        part_pose = bone_pose(character, clip, part_times, device=skinner.device, check_finite=False)
+        part = _skin(skinner, method, part_pose, rest, dtype)
+        remember_scaling(character, clip, part_pose)
+        part = check_pose_and_frames(part, part_pose, part_times, skinner.weights, character, method)
+        if not chunked:
+            return part
+        if out is None:
+            out = np.empty((len(times),) + part.shape[1:], dtype=part.dtype)
+        out[start : start + step] = part
+    return out
+
+
+def _skin(skinner: Skinner, method: str, pose: BonePose, rest, dtype) -> np.ndarray:
+    if method == "lbs":
+        return skinner.lbs(pose, rest_frames=rest, dtype=dtype)
+    if method == "dqs":
+        return skinner.dqs(pose, rest_frames=rest, dtype=dtype)
+    return skinner.faces(pose, dtype=dtype)
 
 
 #: The host stitch's temporaries (face transforms, targets, solves) take several times a
 #: frame's output; in FACE_CHUNKS pieces they stay under the output's own size.
 FACE_CHUNKS = 8
-
-
-def _faces_in_chunks(skinner, character, clip, times, dtype) -> np.ndarray:
-    """(L, n, 3) per-face frames computed FACE_CHUNKS frames-slices at a time into one output."""
-    step = -(-len(times) // FACE_CHUNKS)
-    out = None
-    for start in range(0, len(times), step):
-        part = skinner.faces(
-            bone_pose(character, clip, times[start : start + step], device=skinner.device), dtype=dtype
-        )
-        if out is None:
-            out = np.empty((len(times),) + part.shape[1:], dtype=part.dtype)
-        out[start : start + step] = part
-    return out
 
 
 def posed_joints(skeleton, pose: BonePose):
@@ -345,7 +374,8 @@ def posed_joints(skeleton, pose: BonePose):
     return heads, tails
 
 
-def _checked_times(times) -> np.ndarray:
+def checked_times(times) -> np.ndarray:
+    """(T,) float64 finite times from ``times``, else a ValueError saying what is wrong."""
     t = np.atleast_1d(np.asarray(times, dtype=np.float64))
     if t.ndim != 1:
         raise ValueError(f"times must be 1-D, found shape {t.shape}")

@@ -106,7 +106,16 @@ class BonePose:
         self._convert()
 
     @classmethod
-    def from_matrices(cls, transforms, pivots, *, device, rigid_tolerance: float = RIGID_TOLERANCE) -> BonePose:
+    def from_matrices(
+        cls,
+        transforms,
+        pivots,
+        *,
+        device,
+        rigid_tolerance: float = RIGID_TOLERANCE,
+        check_finite: bool = True,
+        scaled: bool | None = None,
+    ) -> BonePose:
         """Bone transforms from 3x4 affine skinning matrices (glTF joints may scale).
 
         transforms : a :class:`warpskin.rig.SkinningTransforms` (device arrays, used
@@ -116,6 +125,12 @@ class BonePose:
             shear act about it when DQS splits A = Q S (kernels/skinning.py)
         ``scaled`` is False when every S is the identity within ``rigid_tolerance``;
         then DQS is plain DQS of the rigid parts.
+        check_finite : raise :class:`NonFiniteError` now for a NaN or infinite matrix
+            (a download of the matrices on a GPU); False leaves it to the caller, who
+            checks the results and asks :meth:`non_finite_bone` where they are not finite
+        scaled : whether some bone scales, when the caller knows it already (an earlier
+            pose of a clip whose scales cannot change, warpskin.playback); None decides
+            it from the split's scale parts (a download on a GPU)
         """
         device = dev.get_device(device)
         if isinstance(transforms, SkinningTransforms):
@@ -141,16 +156,35 @@ class BonePose:
         pose.matrices, pose.translations = linear, offsets
         # the host copies are made when asked for (host_linear, ...); the checks read
         # the float32 arrays as they are (views on the CPU)
-        bad = ~(np.isfinite(linear.numpy()).all(axis=(-2, -1)) & np.isfinite(offsets.numpy()).all(axis=-1))
-        if bad.any():
-            frame, bone = (int(i) for i in np.argwhere(bad)[0])
-            raise NonFiniteError(f"bone matrices: bone {bone} of frame {frame} is NaN or infinite", frame, bone)
         pose._host_linear = pose._host_rotations = pose._host_translations = None
         pose._linear_from_rotations = False  # the matrices may scale: only they hold the linear part
         # LBS reads the matrices alone: the rigid and scale parts are split when first asked for
         pose._split_inputs = (pivots_device, float(rigid_tolerance), device)
-        pose._quats = pose._dual_real = pose._dual_dual = pose._scale_linear = pose._scale_offset = pose._scaled = None
+        pose._quats = pose._dual_real = pose._dual_dual = pose._scale_linear = pose._scale_offset = None
+        pose._scaled = None if scaled is None else bool(scaled)
+        if check_finite:
+            bad = pose.non_finite_bone()
+            if bad is not None:
+                frame, bone = bad
+                raise NonFiniteError(f"bone matrices: bone {bone} of frame {frame} is NaN or infinite", frame, bone)
         return pose
+
+    def non_finite_bone(self) -> tuple[int, int] | None:
+        """(frame, bone) of the first NaN or infinite bone transform, or None (reads the
+        device matrices: a download on a GPU)."""
+        bad = ~(
+            np.isfinite(self.matrices.numpy()).all(axis=(-2, -1)) & np.isfinite(self.translations.numpy()).all(axis=-1)
+        )
+        if not bad.any():
+            return None
+        frame, bone = (int(i) for i in np.argwhere(bad)[0])
+        return frame, bone
+
+    @property
+    def known_scaled(self) -> bool | None:
+        """:attr:`scaled` when it is decided already (given, or split), else None: asks nothing
+        of the device."""
+        return self._scaled
 
     def _split(self) -> None:
         """The rigid parts (quats, dual quaternions) and the scale parts of a pose built
@@ -177,8 +211,9 @@ class BonePose:
             ],
             device=device,
         )
-        S = scale_linear.numpy()
-        self._scaled = bool(S.size) and float(np.abs(S - np.eye(3, dtype=np.float32)).max()) > rigid_tolerance
+        if self._scaled is None:  # not given: decided from the scale parts
+            S = scale_linear.numpy()
+            self._scaled = bool(S.size) and float(np.abs(S - np.eye(3, dtype=np.float32)).max()) > rigid_tolerance
         self._scale_linear, self._scale_offset = (scale_linear, scale_offset) if self._scaled else (None, None)
         self._split_inputs = None
 

@@ -28,10 +28,10 @@ def clip_pose(character, animation=None, times=None) -> tuple[np.ndarray, np.nda
     head position (T, 3), as PoseFit.rotations and PoseFit.root_position give them.
     ``animation``: a name, an index or a clip (None: the first); ``times`` None: the
     clip's frame_times."""
-    from .playback import _checked_times, bone_pose, frame_times
+    from .playback import bone_pose, checked_times, frame_times
 
     clip = character.clip(animation)
-    t = frame_times(clip) if times is None else _checked_times(times)
+    t = frame_times(clip) if times is None else checked_times(times)
     skeleton = character.skeleton
     pose = bone_pose(character, clip, t, device="cpu")  # the skinning transforms, split into rigid and scale parts
     q = pose.host_rotations  # (T, K, 4) each bone's rigid part, from float32
@@ -57,9 +57,9 @@ def pose_clip(character, rotations, root_positions, times, *, base=None, name: s
         (None: the rig's default pose)
     """
     from .kinematics import forward_kinematics
-    from .playback import _checked_times, clip_local_pose
+    from .playback import checked_times
 
-    t = _checked_times(times)
+    t = checked_times(times)
     q = np.asarray(rotations, dtype=np.float64)
     K = character.skeleton.num_bones
     if q.shape != (t.size, K, 4):
@@ -73,9 +73,7 @@ def pose_clip(character, rotations, root_positions, times, *, base=None, name: s
     skinning[..., :3, 3] = shift
     skinning[..., 3, 3] = 1.0
     bone_world = skinning @ np.linalg.inv(_inverse_binds(rig))  # W_k = M_k B_k
-    pose = (
-        rig.default_pose(t.size) if base is None else clip_local_pose(rig, character.skeleton, character.clip(base), t)
-    )
+    pose = rig.default_pose(t.size) if base is None else character.clip(base).local_pose(rig, t)
     world = rig.world_matrices(pose)
     bone_of = np.full(rig.num_nodes, -1)
     bone_of[rig.bone_nodes] = np.arange(rig.num_bones)

@@ -274,15 +274,13 @@ def _translated_nodes(motion, tolerance: float) -> set:
     """The source rig's nodes whose local translation the clip moves away from their rest
     by more than ``tolerance`` (read from its tracks, without sampling)."""
     rest = motion.rig.rest_translations
-    if isinstance(motion.clip, KeyframeClip):
-        return {
-            tr.node
-            for tr in motion.clip.tracks
-            if tr.path == "translation"
-            and tr.node >= 0
-            and np.abs(tr.values.reshape(-1, tr.values.shape[-1])[..., :3] - rest[tr.node]).max() > tolerance
-        }
-    return set(np.flatnonzero(motion.rig.parents < 0).tolist())  # a course animation moves its roots only
+    return {
+        tr.node
+        for tr in motion.clip.tracks
+        if tr.path == "translation"
+        and tr.node >= 0
+        and np.abs(tr.values.reshape(-1, tr.values.shape[-1])[..., :3] - rest[tr.node]).max() > tolerance
+    }
 
 
 def _alignments(parents, matched: dict, target: Skeleton3, source: Skeleton3, G: np.ndarray) -> dict:
@@ -317,9 +315,9 @@ def _alignments(parents, matched: dict, target: Skeleton3, source: Skeleton3, G:
 
 
 def _parents_first(parents) -> list:
-    from .skeleton import _topological_order
+    from .skeleton import topological_order
 
-    return [int(b) for b in _topological_order(np.asarray(parents), "skeleton")]
+    return [int(b) for b in topological_order(np.asarray(parents), "skeleton")]
 
 
 def _matched_children(parents, matched: dict) -> dict:

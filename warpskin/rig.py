@@ -23,7 +23,7 @@ import warp as wp
 from warpskin.kernels import kinematics as kin
 
 from . import device as dev
-from .skeleton import Skeleton, _topological_order
+from .skeleton import Skeleton, topological_order
 
 #: FK launches of at least this many frames split over CPU threads.
 FK_CHUNK_MIN_FRAMES = 64
@@ -123,7 +123,7 @@ class Rig:
         if self.bone_nodes.size and (self.bone_nodes.min() < 0 or self.bone_nodes.max() >= N):
             raise ValueError(f"{source}: bone nodes must lie in 0..{N - 1}")
         self.node_names = list(node_names) if node_names is not None else [f"node {k}" for k in range(N)]
-        self.order = _topological_order(self.parents, source)
+        self.order = topological_order(self.parents, source)
         if default_pose is None:
             default_pose = (self.rest_translations, self.rest_rotations, self.rest_scales)
         t, r, s = (np.asarray(a, dtype=np.float64) for a in default_pose)

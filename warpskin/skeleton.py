@@ -42,7 +42,7 @@ class Skeleton:
         object.__setattr__(self, "heads", heads)
         object.__setattr__(self, "tails", tails)
         object.__setattr__(self, "parents", parents)
-        object.__setattr__(self, "order", _topological_order(parents, self.source))
+        object.__setattr__(self, "order", topological_order(parents, self.source))
 
     @property
     def num_bones(self) -> int:
@@ -72,7 +72,7 @@ class Skeleton:
         return depth
 
 
-def _topological_order(parents: np.ndarray, source: str) -> np.ndarray:
+def topological_order(parents: np.ndarray, source: str) -> np.ndarray:
     """Bones parents-first (breadth-first from the roots); a cycle raises ValueError."""
     K = parents.shape[0]
     children: list[list[int]] = [[] for _ in range(K)]
