@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import harness
 import numpy as np
+import pair_kernels as pk
 import skinning
+import variant_kernels as vk
 import warp as wp
 
 import warpskin as ws
@@ -88,9 +90,9 @@ def bench(device, n, L, K=50, k=4):
 
 def packed_rows(method, device, L, n, rest, ids, w, pose, out):
     """(method, label, launch) of the 16-byte-row kernels of kernels/packed.py at
-    several tile lengths, and of their two-vertices-a-thread forms (skin_*_pairs4, a bone
+    several tile lengths, and of their two-vertices-a-thread forms (bench/pair_kernels.py, a bone
     both vertices share loaded once); the LBS launches include packing the rows (L*K threads)."""
-    kernels = {"lbs": (kp.skin_lbs_packed4, kp.skin_lbs_pairs4), "dqs": (kp.skin_dqs_packed4, kp.skin_dqs_pairs4)}[
+    kernels = {"lbs": (kp.skin_lbs_packed4, pk.skin_lbs_pairs4), "dqs": (kp.skin_dqs_packed4, pk.skin_dqs_pairs4)}[
         method
     ]
     variants = [
@@ -120,6 +122,15 @@ def packed_rows(method, device, L, n, rest, ids, w, pose, out):
                 dev.launch(kernel, count, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out], device=device)
 
         rows.append((method, label, fn))
+    if method == "lbs":  # rigid bones (this rig's): a quaternion and a translation row a bone
+        rigid = wp.empty((L, 2 * pose.num_bones), dtype=wp.vec4, device=device)
+        for T in sorted({PACKED_FRAMES_PER_THREAD, L}):
+
+            def fn(T=T):
+                wp.launch(vk.pack_rigid_rows, pose.quats.shape, [pose.quats, pose.translations], [rigid], device=device)
+                dev.launch(vk.skin_lbs_rigid4, -(-L // T) * n, [rest, ids, w, rigid, T], [out], device=device)
+
+            rows.append((method, f"rigid4 (quaternion + translation rows), {T} frames per thread", fn))
     return rows
 
 

@@ -64,7 +64,10 @@ def device_label(devices) -> str:
 
 
 def git_commit() -> str | None:
-    """The short commit of the source checkout the benchmark runs from (None outside one)."""
+    """The short commit of the source checkout the benchmark runs from (None outside one);
+    WARPSKIN_COMMIT overrides it where the checkout's git is not the tree's (a device copy)."""
+    if os.environ.get("WARPSKIN_COMMIT"):
+        return os.environ["WARPSKIN_COMMIT"]
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],

@@ -2,7 +2,7 @@
 file order, against the same vertices sorted by the bones they use (a permutation found
 once), with the results written back through the permutation into the file's order.
 
-    python bench/locality.py [--devices cuda:0] [--frames 16,256,4096] [--anny-mesh FILE.npz] [--out NAME]
+    python bench/locality.py [--devices cuda:0] [--frames 8,16,64,256,4096] [--anny-mesh FILE.npz] [--out NAME]
 
 Rows per mesh and frame count, for 4 influences first the two LBS kernels alone on the
 same packed rows (file order, and sorted inside windows of 32 vertices) and the
@@ -13,7 +13,8 @@ before the writes are put back); "sorted by bone, written through the permutatio
 (the kernels below: each thread reads its sorted vertex and stores into the file's slot,
 so the output needs no extra pass). ratio = file order's time / the row's; the note
 gives the largest difference from the file-order result (0: the same arithmetic).
-anny's body (9 influences) runs the general tiled LBS kernel; Soldier (4) the packed ones.
+anny's body (9 influences) runs the general tiled LBS and DQS kernels (file order and sorted
+order only: the write-through kernels are the packed ones); Soldier (4) the packed ones.
 """
 
 from __future__ import annotations
@@ -218,7 +219,7 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
             base,
             f"max difference from file order's {np.abs(out.numpy() - reference).max():.2g}",
         )
-    for method in ("lbs", "dqs") if k == 4 else ("lbs",):
+    for method in ("lbs", "dqs"):
 
         def plain(skinner, method=method):
             return (
@@ -237,6 +238,8 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
             base,
             f"max difference from file order's {np.abs(out.numpy() - in_sorted_order).max():.2g}",
         )
+        if method == "dqs" and k != 4:
+            continue  # the write-through kernels are the packed ones, for 4 influences
         for window in WINDOWS:
             slots = wp.array(orders[window].astype(np.int32), dtype=wp.int32, device=device)
             call = scatter_call(method, k, device, L, n, sorted_skinners[window].device_arrays(), pose, slots, out)
@@ -255,7 +258,7 @@ def main():
     import peers
 
     def options(parser):
-        parser.add_argument("--frames", default="16,256,4096")
+        parser.add_argument("--frames", default="8,16,64,256,4096")
         parser.add_argument("--anny-mesh", default=None, help="anny's body (bench/peers.py --save-anny-mesh)")
 
     args, devices = harness.command_line(__doc__, "locality", options)

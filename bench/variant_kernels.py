@@ -261,3 +261,69 @@ def interleaved_duals(pose, device):
     real, dual = pose.dual_real.numpy(), pose.dual_dual.numpy()
     both = np.stack([real, dual], axis=2).reshape(real.shape[0], 2 * real.shape[1], 4)
     return wp.array(both, dtype=wp.quat, device=device)
+
+
+# ---------------------------------------------------------------- LBS of rigid bones, two rows a bone
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    const float* p = reinterpret_cast<const float*>(rows.data + (frame * rows.shape[1] + col));
+    float x, y, z, w;
+    asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    return wp::vec4(x, y, z, w);
+#else
+    return rows.data[frame * rows.shape[1] + col];
+#endif
+""")
+def load_row4(rows: wp.array2d(dtype=wp.vec4), frame: int, col: int) -> wp.vec4:
+    """rows[frame, col] of a contiguous (L, C) vec4 array, one 128-bit read-only load on CUDA."""
+    ...
+
+
+@wp.kernel(enable_backward=False)
+def pack_rigid_rows(
+    rotations: wp.array2d(dtype=wp.quat),  # (L, K) unit rotations (the pose's rigid parts)
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    rows: wp.array2d(dtype=wp.vec4),  # out (L, 2K): [q_b | (t_b, 0)]
+):
+    f, b = wp.tid()
+    q = rotations[f, b]
+    t = translations[f, b]
+    rows[f, 2 * b] = wp.vec4(q[0], q[1], q[2], q[3])
+    rows[f, 2 * b + 1] = wp.vec4(t[0], t[1], t[2], 0.0)
+
+
+@wp.func
+def rigid_term(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, weight: float, v: wp.vec3):
+    """weight (R_b v + t_b), R_b applied as its quaternion: 2 row loads instead of 3."""
+    q4 = load_row4(rows, frame, 2 * bone)
+    t4 = load_row4(rows, frame, 2 * bone + 1)
+    p = wp.quat_rotate(wp.quat(q4[0], q4[1], q4[2], q4[3]), v)
+    return weight * wp.vec3(p[0] + t4[0], p[1] + t4[1], p[2] + t4[2])
+
+
+@wp.kernel(enable_backward=False)
+def skin_lbs_rigid4(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
+    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
+    rows: wp.array2d(dtype=wp.vec4),  # (L, 2K) from pack_rigid_rows
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    """LBS of rigid bones (x -> R x + t): sum_j w_j (R_j v + t_j) with each R_j applied as
+    its quaternion, so a used slot loads 2 rows (32 bytes) a frame instead of packed4's 3."""
+    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
+    n = bone_ids.shape[0]
+    b, w = four_influences(bone_ids, weights, i)
+    used = kp.used_slots(w)
+    v = rest[i]
+    for frame in range(first, last):
+        p = rigid_term(rows, frame, b[0], w[0], v)
+        if used > 1:
+            p += rigid_term(rows, frame, b[1], w[1], v)
+        if used > 2:
+            p += rigid_term(rows, frame, b[2], w[2], v)
+        if used > 3:
+            p += rigid_term(rows, frame, b[3], w[3], v)
+        posed[frame * n + i] = p

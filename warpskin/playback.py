@@ -98,9 +98,10 @@ def remember_scaling(character, clip, pose: BonePose) -> None:
     """Keep the answer ``pose`` found to whether the bones scale, for later poses of a clip
     whose scales cannot change; nothing is asked of the device here."""
     known = pose.known_scaled
-    if known is None or not clip.scales_constant(character.rig):
-        return
     kept = character.cache.setdefault("scalings", {})
+    held = kept.get(id(clip))
+    if known is None or (held is not None and held[0] is clip) or not clip.scales_constant(character.rig):
+        return  # nothing to say, said already, or not one answer for the clip
     kept[id(clip)] = (clip, known)  # the clip kept alive, so that its id names it while the entry lives
     while len(kept) > SCALINGS_KEPT:
         kept.pop(next(iter(kept)))

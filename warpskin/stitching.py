@@ -35,19 +35,15 @@ from .sparse_solve import CHOLESPY_MAX_COLUMNS, DenseInverse, device_cholesky, s
 #: Per-face anchoring (select_anchors): "bones" or "root".
 ANCHORINGS = ("bones", "root")
 DEFAULT_ANCHORING = "bones"
-#: Per-face screening mu (screening_strengths, PoissonStitcher): a free vertex is pulled
-#: toward its DQS position with weight mu_i K_ii, mu_i rising from 0 in the middle of a
-#: joint band to mu where one bone owns it. Stronger pulls bring per-face closer to DQS
-#: everywhere but import DQS's flipped faces at a sharp fold; this value is the sweep's
-#: (bench/anchoring.py) balance: much closer to DQS, and nearly the unscreened flip count.
+#: Per-face screening mu (screening_strengths): a free vertex is pulled toward its DQS position
+#: with weight mu_i K_ii, mu_i from 0 mid joint band to mu where one bone owns it. Stronger pulls
+#: import DQS's flipped faces at a sharp fold; bench/anchoring.py's sweep chose this balance.
 DEFAULT_SCREENING = 0.03
 
 #: On the CPU, "auto" uses cholespy from this many free vertices on (see PoissonStitcher).
 CHOLESPY_MIN_FREE = 50_000
-#: On CUDA, "auto" uses the dense inverse up to this many free vertices: the largest
-#: system measured (the context-aware character's, bench/context.py) plus a margin, where
-#: the dense frame beat cholespy's; above it cholespy stays the choice (the dense
-#: factor's host setup grows as f^3).
+#: On CUDA, "auto" uses the dense inverse up to this many free vertices: the largest system
+#: measured (bench/context.py) plus a margin; above it cholespy (the dense setup grows as f^3).
 DENSE_AUTO_MAX_FREE = 4500
 #: The solve engines; "cholespy" and "dense" solve on the stitcher's device.
 STITCH_ENGINES = ("auto", "cholespy", "dense", "superlu")
