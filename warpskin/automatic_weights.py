@@ -55,25 +55,19 @@ from .operators import CotangentEdges, cotangent_edges
 from .skeleton import Skeleton
 from .weights import HarmonicSolver
 
-#: select_handles' factor and margin for automatic weights, swept on Fox, Soldier
-#: (LBS against the artist weights) and hand, context-aware (Jaccard with the
-#: reference handles): factor 1.25/1.5/2/3 x margin 1.05/1.1/1.2; (2.0, 1.05) was
-#: best or within 0.05% of the size of the best on all four.
+#: select_handles' factor and margin for automatic weights: of the grid swept on Fox and
+#: Soldier (LBS against the artist weights) and hand and context-aware (Jaccard with the
+#: reference handles), the pair best or next to the best on all four.
 AUTO_FACTOR = 2.0
 AUTO_MARGIN = 1.05
 #: a short bone between two others fails the margin test everywhere; give it its
-#: nearest vertices anyway (Fox's hip and paws had no handle without it: mean 0.66% -> 0.55%)
+#: nearest vertices anyway (without it Fox's hip and paws get no handle)
 ENSURE_EVERY_BONE = True
-#: step 4: each vertex's weights move this share of the way to its neighbours' average.
-#: Swept on Fox / Soldier (mean / p99 / max of the size, LBS against the artist weights), the
-#: neighbours weighted by clamped cotangents: 0 (harmonic weights alone): 0.274 / 3.23 / 6.82
-#: and 0.220 / 1.93 / 5.87; 0.5: 0.278 / 2.77 / 6.77 and 0.208 / 1.85 / 4.28; 0.75: 0.293 /
-#: 2.72 / 6.75 and 0.204 / 1.83 / 4.06; 1: 0.315 / 2.81 / 6.72 and 0.202 / 1.79 / 4.00. The
-#: intrinsic Delaunay Laplacian's weights gave the same rows within 0.1% of the size (0.5:
-#: Fox p99 2.86) at about twice the cost; uniform
-#: weights spread Fox's coarse, uneven triangles (0.5: 0.367 / 3.09 / 7.91); an implicit heat
-#: step at a fixed share of the size (0.02: Fox 0.309 / 2.87 / 6.81, Soldier 0.248 / 1.51 /
-#: 3.38) factors the whole mesh, several times the cost of the weights themselves
+#: step 4: each vertex's weights move this share of the way to its neighbours' average,
+#: neighbours weighted by clamped cotangents. Larger shares smooth Soldier further and start
+#: to blur Fox's coarse triangles; the intrinsic Delaunay weights give the same weights at
+#: about twice the cost, uniform weights spread Fox's uneven triangles, and an implicit heat
+#: step factors the whole mesh (bench/auto_weights.py measures the chosen one).
 NEIGHBOUR_BLEND = 0.5
 #: handle rules of auto_weights
 HANDLE_RULES = ("inside", "nearest")
@@ -114,7 +108,7 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     # bones wholly outside the mesh compete for nothing
     dist[:, ~inside] = np.inf
     plain[:, ~inside] = np.inf
-    # a leaf's handle reaches to the end of its extremity (context-aware's Jaccard without it: 0.457)
+    # a leaf's handle reaches to the end of its extremity (context-aware's hands and feet need it)
     handles = handles_by_distance(
         dist,
         param,
@@ -126,7 +120,7 @@ def _surface_aware_handles(mesh: Mesh, skeleton: Skeleton, factor: float, margin
     )
     handles = free_between_siblings(handles, dist, parents)
     # a root joint outside the mesh places the rig (glTF roots at the floor); artists weight
-    # nothing to it: the body it reaches into is its child's (Fox without this: 0.342 / 4.28 / 9.89)
+    # nothing to it: the body it reaches into is its child's (Fox's hips need it)
     placed = []
     for root in np.flatnonzero((parents < 0) & ~clipped.head_inside & inside):
         children = np.flatnonzero(parents == root)

@@ -22,47 +22,36 @@ STUB_RATIO = 0.25
 SEGMENT_SAMPLES = 33
 
 
-#: Step 2's rules, measured together on Fox and Soldier (LBS against the artist weights,
-#: mean / p99 / max of the size) and hand and context-aware (Jaccard with the reference
-#: handles); all rules: Fox 0.304 / 3.86 / 10.9, Soldier 0.243 / 1.93 / 4.99, Jaccard
-#: 0.649 and 0.482 (0.601 with CO_HEADED_RADII's rule, which leaves Fox and Soldier as
-#: they are); without any joint rule: Fox 0.510 / 4.08 / 11.2, Soldier 0.484 / 4.12 /
-#: 8.50; with step 3's joint vertices as well (JOINT_REACH, the default): Fox 0.274 /
-#: 3.23 / 6.82, Soldier 0.220 / 1.93 / 5.87, Jaccard unchanged (they are not handles).
-#: Each constant says what leaving its rule out (or changing it) gives. These figures are
-#: of the harmonic weights before step 4 (NEIGHBOUR_BLEND = 0).
+#: Step 2's rules were chosen together on Fox and Soldier (LBS against the artist weights)
+#: and hand and context-aware (Jaccard with the reference handles); each constant says
+#: what its rule is for. bench/auto_weights.py measures the weights they give.
 #:
 #: a vertex whose two nearest bones are siblings (children of one bone: the legs at the
-#: hips) joins neither handle unless the second is this much farther. Soldier's crotch
-#: vertices sit 1.06-1.08 apart between the legs; without the rule Soldier's max is 10.7%
+#: hips) joins neither handle unless the second is this much farther: Soldier's crotch
+#: vertices lie about as near both legs, and a leg that takes them tears the crotch
 SIBLING_MARGIN = 1.1
 
 
 #: at a branching joint the parent's body reaches this share of each child's length past
-#: the child's head (pelvis below the hip joints, chest around the shoulders). At 0:
-#: Fox 0.303 / 3.63 / 9.86, Soldier 0.265 / 2.17 / 8.19; 0.05: Soldier max 7.26; 0.15:
-#: 5.18 (Fox as at 0.1)
+#: the child's head (pelvis below the hip joints, chest around the shoulders): without it
+#: the legs and arms take the pelvis and chest; much more gives the limbs' tops away
 BRANCH_REACH = 0.1
 
 
 #: a joint with one child counts as bent when its two bones meet at this angle or more
-#: (degrees); Fox's knees, ankles and neck bend by 43-156, Soldier's shoulders by 13 and
-#: its spine not at all. With every joint treated as bent Soldier's chest loses its
-#: armpits to the arms (0.266 / 2.27 / 6.02); with none, Fox loses its knees and snout
-#: (0.453 / 4.11 / 13.1); 20 and 30 give the same rows, 45 loses Fox's 43-degree joints
+#: (degrees): Fox's knees, ankles and neck bend far more, Soldier's shoulders and spine
+#: far less. With every joint bent Soldier's chest loses its armpits to the arms; with
+#: none, Fox loses its knees and snout
 BEND_MIN_DEGREES = 30.0
 
 
 #: a free vertex whose two nearest bones are a bone and its child (not a leaf), and whose
 #: nearest points on both lie within this share of their lengths from the joint between
 #: them, is held at half of each (step 3): the artist's split at Fox's knees, elbows and
-#: tail (0.4 / 0.6, 0.8 / 0.2, 0.5 / 0.5) that a free harmonic vertex there missed, giving
-#: its weight to the hip. A leaf child (head, paw) is left out: the artist gives Fox's
-#: vertex at the neck-head joint all to the head, and holding it at half spread the neck
-#: into the head (p99 3.23% -> 3.56%). Fox / Soldier mean / p99 / max at 0.03: 0.304 /
-#: 3.86 / 10.9 and 0.233 / 2.04 / 5.87; 0.05: 0.273 / 3.23 / 6.82 and 0.226 / 1.95 / 5.87;
-#: 0.1: 0.274 / 3.23 / 6.82 and 0.220 / 1.93 / 5.87; 0.15: 0.265 / 3.23 / 6.82 and 0.218 /
-#: 1.96 / 5.87; without the rule 0.304 / 3.86 / 10.9 and 0.243 / 1.93 / 4.99
+#: tail that a free harmonic vertex there missed, giving its weight to the hip. A leaf child
+#: (head, paw) is left out: the artist gives Fox's vertex at the neck-head joint all to the
+#: head, and holding it at half spread the neck into the head. Shares from half this to half
+#: again as much give nearly the same weights; much less misses the joints
 JOINT_REACH = 0.1
 
 
@@ -70,11 +59,9 @@ JOINT_REACH = 0.1
 #: draws the pelvis and the chest) and are all no longer than this many times the
 #: distance from that head to the surface lie inside one blob of the body that the surface
 #: cannot split between them: they act as one bone (:func:`co_headed_groups`). Context-aware's
-#: pelvis (three roots, 1.2 radii) and chest (neck and clavicles, 2.4 radii) are such
-#: groups; the hand's five metacarpals out of the wrist (2.6-4.5 radii) and the cylinder's
-#: two roots (8.0) are not, as their reference handles have it (one handle per bone). Without
-#: the rule context-aware's Jaccard is 0.482; merged without the children (no branching rule
-#: at the merged bone), 0.583
+#: pelvis (three roots) and chest (neck and clavicles) are such groups; the hand's five
+#: metacarpals out of the wrist and the cylinder's two roots are not, as their reference
+#: handles have it (one handle per bone)
 CO_HEADED_RADII = 3.0
 
 
