@@ -20,9 +20,9 @@ import warp as wp
 
 import warpskin as ws
 from warpskin import device as dev
+from warpskin.kernel_choice import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
-from warpskin.skinning import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 
 TILES = (1, 2, 4, 8, 16)
 

@@ -13,8 +13,8 @@ import numpy as np
 import warp as wp
 
 import warpskin as ws
+from warpskin.kernel_choice import FRAMES_PER_THREAD
 from warpskin.kernels import context as kc
-from warpskin.skinning import FRAMES_PER_THREAD
 
 
 def bench_context(device, c):

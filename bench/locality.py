@@ -27,11 +27,11 @@ import warp as wp
 
 import warpskin as ws
 from warpskin import device as dev
+from warpskin.kernel_choice import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 from warpskin.kernels.indexing import frame_tile
 from warpskin.kernels.skinning import four_influences
-from warpskin.skinning import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 
 
 @wp.kernel(enable_backward=False)

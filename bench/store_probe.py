@@ -92,8 +92,8 @@ from variant_kernels import (
 
 import warpskin as ws
 from warpskin import device as dev
+from warpskin.kernel_choice import PACKED_FRAMES_PER_THREAD
 from warpskin.kernels import packed as kp
-from warpskin.skinning import PACKED_FRAMES_PER_THREAD
 
 lbs_packed4_coherent_loads = lbs_one_frame_kernel(lbs_point_coherent)
 lbs_packed4_all_slots = lbs_one_frame_kernel(

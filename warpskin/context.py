@@ -27,12 +27,13 @@ from warpskin.kernels import context as kc
 
 from . import device as dev
 from .character import Example
+from .kernel_choice import FRAMES_PER_THREAD
 from .kinematics import forward_kinematics
 from .mesh import Mesh
 from .operators import double_areas
 from .pose_space import PoseSpaceWeights
 from .rotations import quaternion_to_matrix, validate_quaternions
-from .skinning import FRAMES_PER_THREAD, Skinner
+from .skinning import Skinner
 
 # |det| of a blended LBS matrix below this makes the unposing ill-posed
 SINGULAR_DETERMINANT = 1e-6

@@ -20,19 +20,11 @@ from warpskin.kernels import skinning as ks
 
 from . import device as dev
 from .face_blending import FaceBlender, output_dtype
+from .kernel_choice import FRAMES_PER_THREAD, KernelChoice, skinning_kernel
 from .mesh import Mesh, vertex_normals
 from .pose import BonePose
 from .stitching import ANCHORINGS, DEFAULT_ANCHORING, DEFAULT_SCREENING
 from .weights import prune_influences
-
-#: Batched LBS/DQS: each thread skins its vertex in this many consecutive frames
-#: (kernels skin_*_tiled), reading its ids, weights and rest point once for all of them;
-#: on the CPU that beats one thread per (frame, vertex) (bench/batched.py measures it).
-FRAMES_PER_THREAD = 8
-#: The same for the 16-byte-row kernels (kernels/packed.py) on a GPU: more frames a
-#: thread pay at 64 frames and cost nothing at 8, while all frames in one thread leave
-#: too few threads to hide memory latency (bench/batched.py, GPU rows).
-PACKED_FRAMES_PER_THREAD = 16
 
 
 class Skinner:
@@ -179,46 +171,33 @@ class Skinner:
     # ------------------------------------------------------------ LBS
     def lbs_device(self, pose: BonePose, out=None, *, rest=None) -> wp.array:
         """LBS into a (L*n,) vec3 device array (no host copy); ``rest`` (L*n,) vec3
-        replaces the mesh's rest points with one rest shape per frame."""
-        n = self.mesh.num_vertices
+        replaces the mesh's rest points with one rest shape per frame. The kernel is
+        the table's (warpskin.kernel_choice)."""
+        choice = skinning_kernel("lbs", pose.num_frames, self.num_influences, not self.device.is_cpu)
+        return self._skin(choice, pose, out, rest)
+
+    def _skin(self, choice: KernelChoice, pose: BonePose, out, rest, hemisphere_check: bool = True) -> wp.array:
+        """Launch ``choice`` on ``pose`` into ``out`` (a new (L*n,) vec3 array if None)."""
+        n, L = self.mesh.num_vertices, pose.num_frames
         out = self._frames(pose, n) if out is None else out
         rest = self._rest if rest is None else rest
-        if pose.num_frames > 1:
-            if self.num_influences == 4 and not self.device.is_cpu:
-                # on a GPU, 4 influences (the default) read each bone's [R | t] as three
-                # 16-byte rows (kernels/packed.py), fewer and wider loads than skin_lbs_tiled's,
-                # and skip the slots without weight (bench/batched.py and store_probe.py compare them)
-                T = PACKED_FRAMES_PER_THREAD
-                rows = self._packed_rows(pose.num_frames)
-                wp.launch(
-                    kp.pack_lbs_rows,
-                    (pose.num_frames, self.num_bones),
-                    [pose.matrices, pose.translations],
-                    [rows],
-                    device=self.device,
-                )
-                self.launcher.launch(
-                    kp.skin_lbs_packed4, -(-pose.num_frames // T) * n, [rest, self._ids, self._w, rows, T], [out]
-                )
-                return out
-            # with 4 influences the ids and weights stay in registers across the frames
-            T = FRAMES_PER_THREAD
-            kernel = ks.skin_lbs_tiled4 if self.num_influences == 4 else ks.skin_lbs_tiled
-            self.launcher.launch(
-                kernel,
-                -(-pose.num_frames // T) * n,
-                [rest, self._ids, self._w, pose.matrices, pose.translations, T],
-                [out],
-                min_items=self._min_items(T),
+        check = int(bool(hemisphere_check))
+        if choice.bones == "rows":
+            rows = self._packed_rows(L)
+            wp.launch(
+                kp.pack_lbs_rows, (L, self.num_bones), [pose.matrices, pose.translations], [rows], device=self.device
             )
-            return out
-        self.launcher.launch(
-            ks.skin_lbs,
-            pose.num_frames * n,
-            [rest, self._ids, self._w, pose.matrices, pose.translations],
-            [out],
-            min_items=self._min_items(),
-        )
+            bones = [rows]
+        elif choice.bones == "matrices":
+            bones = [pose.matrices, pose.translations]
+        elif choice.bones == "duals":
+            bones = [pose.dual_real, pose.dual_dual, check]
+        else:
+            bones = [pose.scale_linear, pose.scale_offset, pose.dual_real, pose.dual_dual, check]
+        T = choice.frames_per_thread
+        inputs = [rest, self._ids, self._w, *bones] + ([T] if T else [])
+        count = -(-L // T) * n if T else L * n
+        self.launcher.launch(choice.kernel, count, inputs, [out], min_items=self._min_items(max(T, 1)))
         return out
 
     def lbs(self, rotations, translations=None, *, normals: bool = False, rest_frames=None, dtype=np.float64):
@@ -254,50 +233,10 @@ class Skinner:
     # ------------------------------------------------------------ DQS
     def dqs_device(self, pose: BonePose, out=None, *, hemisphere_check: bool = True, rest=None) -> wp.array:
         """DQS into a (L*n,) vec3 device array (no host copy); ``rest`` as for lbs_device.
-        Bones that scale (pose.scaled) blend their scale parts linearly first."""
-        n = self.mesh.num_vertices
-        out = self._frames(pose, n) if out is None else out
-        rest = self._rest if rest is None else rest
-        if pose.scaled:
-            self.launcher.launch(
-                ks.skin_dqs_scaled,
-                pose.num_frames * n,
-                [
-                    rest,
-                    self._ids,
-                    self._w,
-                    pose.scale_linear,
-                    pose.scale_offset,
-                    pose.dual_real,
-                    pose.dual_dual,
-                    int(bool(hemisphere_check)),
-                ],
-                [out],
-            )
-            return out
-        if pose.num_frames > 1:
-            # on a GPU, 4 influences load each dual quaternion in one 16-byte row (kernels/packed.py)
-            packed = self.num_influences == 4 and not self.device.is_cpu
-            T = PACKED_FRAMES_PER_THREAD if packed else FRAMES_PER_THREAD
-            self.launcher.launch(
-                kp.skin_dqs_packed4 if packed else ks.skin_dqs_tiled,
-                -(-pose.num_frames // T) * n,
-                [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check)), T],
-                [out],
-                min_items=self._min_items(T),
-            )
-            return out
-        # on a GPU, 4 influences (the default) take the unrolled kernel, faster there;
-        # on the CPU the loop is as fast or faster
-        unrolled = self.num_influences == 4 and not self.device.is_cpu
-        self.launcher.launch(
-            ks.skin_dqs4 if unrolled else ks.skin_dqs,
-            pose.num_frames * n,
-            [rest, self._ids, self._w, pose.dual_real, pose.dual_dual, int(bool(hemisphere_check))],
-            [out],
-            min_items=self._min_items(),
-        )
-        return out
+        Bones that scale (pose.scaled) blend their scale parts linearly first. The kernel
+        is the table's (warpskin.kernel_choice)."""
+        choice = skinning_kernel("dqs", pose.num_frames, self.num_influences, not self.device.is_cpu, pose.scaled)
+        return self._skin(choice, pose, out, rest, hemisphere_check)
 
     def dqs(
         self, rotations, translations=None, *, hemisphere_check: bool = True, rest_frames=None, dtype=np.float64
