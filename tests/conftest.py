@@ -86,14 +86,27 @@ def random_forest(rng, num_bones: int, num_roots: int = 1):
     return Skeleton(heads, tails, parents)
 
 
+def _skip_reason(report) -> str:
+    longrepr = getattr(report, "longrepr", None)
+    reason = longrepr[2] if isinstance(longrepr, tuple) and len(longrepr) == 3 else str(longrepr)
+    return reason.removeprefix("Skipped: ")
+
+
 def pytest_terminal_summary(terminalreporter):
-    """One line for every test skipped because the shared data folder (or a file of it) is
-    absent, instead of a reason per test."""
+    """The skips, briefly (pyproject's -r leaves them out): one line for every test the
+    absent shared data folder (or a file of it) skips, one line per other reason."""
     skipped = terminalreporter.stats.get("skipped", [])
-    absent = [r for r in skipped if "absent" in str(getattr(r, "longrepr", "")) and str(SHARED_DATA) in str(r.longrepr)]
+    reasons = [_skip_reason(r) for r in skipped]
+    absent = [r for r in reasons if "absent" in r and str(SHARED_DATA) in r]
     if absent:
         where = "which is absent here" if not SHARED_DATA.is_dir() else "which lacks some of them"
         terminalreporter.write_line(
             f"{len(absent)} tests skipped: they read real characters from {SHARED_DATA}, {where} "
             "(WARPSKIN_SHARED_DATA names another folder)"
         )
+    others = {}
+    for reason in reasons:
+        if reason not in absent:
+            others[reason] = others.get(reason, 0) + 1
+    for reason, count in sorted(others.items(), key=lambda item: -item[1]):
+        terminalreporter.write_line(f"{count} skipped: {reason}")
