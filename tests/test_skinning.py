@@ -497,31 +497,3 @@ def test_batched_lbs_reuses_its_rows_across_poses(device, rng):
     for frames in (slice(0, 10), slice(10, 20), slice(0, 7), slice(3, 13)):
         out = skinner.lbs(q[frames], t[frames])
         np.testing.assert_allclose(out, dense_lbs(V, Wp, q[frames], t[frames]), atol=tolerance)
-
-
-@pytest.mark.parametrize("method", ["lbs", "dqs"])
-def test_every_entry_of_the_kernel_table_against_dense(device, rng, method):
-    """Each (frames, influences) cell of warpskin.kernel_choice's table on this device,
-    through the Skinner, against the dense reference; the table names what ran."""
-    from warpskin import kernel_choice
-
-    for frames in (1, 5):
-        for k in (4, 3, 6):
-            V, W, q, t = random_rig(rng, n=250, K=7, L=frames)
-            ids, w = prune_influences(W, k)
-            Wk = np.zeros_like(W)
-            np.put_along_axis(Wk, ids, w, axis=1)
-            sk = Skinner(mesh_of(V), None, influences=(ids, w, 7), device=device)
-            choice = kernel_choice.skinning_kernel(method, frames, k, device != "cpu")
-            ran = []
-            launch = sk.launcher.launch
-
-            def spy(kernel, *args, **kwargs):
-                ran.append(kernel)
-                return launch(kernel, *args, **kwargs)
-
-            sk.launcher.launch = spy
-            got = sk.lbs(q, t) if method == "lbs" else sk.dqs(q, t)
-            assert choice.kernel in ran, (frames, k, [getattr(r, "key", r) for r in ran])
-            expected = dense_lbs(V, Wk, q, t) if method == "lbs" else dense_dqs(V, Wk, q, t)
-            np.testing.assert_allclose(got, expected, atol=2e-5 * np.ptp(V))

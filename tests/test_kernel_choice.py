@@ -1,0 +1,35 @@
+"""The kernel table (warpskin.kernel_choice): every entry runs where the table says, and
+skins as the dense references of test_skinning do."""
+
+import numpy as np
+import pytest
+from test_skinning import dense_dqs, dense_lbs, mesh_of, random_rig
+
+from warpskin import Skinner, kernel_choice
+from warpskin.weights import prune_influences
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_every_entry_of_the_kernel_table_against_dense(device, rng, method):
+    """Each (frames, influences) cell of warpskin.kernel_choice's table on this device,
+    through the Skinner, against the dense reference; the table names what ran."""
+    for frames in (1, 5):
+        for k in (4, 3, 6):
+            V, W, q, t = random_rig(rng, n=250, K=7, L=frames)
+            ids, w = prune_influences(W, k)
+            Wk = np.zeros_like(W)
+            np.put_along_axis(Wk, ids, w, axis=1)
+            sk = Skinner(mesh_of(V), None, influences=(ids, w, 7), device=device)
+            choice = kernel_choice.skinning_kernel(method, frames, k, device != "cpu")
+            ran = []
+            launch = sk.launcher.launch
+
+            def spy(kernel, *args, **kwargs):
+                ran.append(kernel)
+                return launch(kernel, *args, **kwargs)
+
+            sk.launcher.launch = spy
+            got = sk.lbs(q, t) if method == "lbs" else sk.dqs(q, t)
+            assert choice.kernel in ran, (frames, k, [getattr(r, "key", r) for r in ran])
+            expected = dense_lbs(V, Wk, q, t) if method == "lbs" else dense_dqs(V, Wk, q, t)
+            np.testing.assert_allclose(got, expected, atol=2e-5 * np.ptp(V))
