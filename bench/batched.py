@@ -123,7 +123,7 @@ def packed_rows(method, device, L, n, rest, ids, w, pose, out):
 
         rows.append((method, label, fn))
     if method == "lbs":  # rigid bones (this rig's): a quaternion and a translation row a bone
-        rigid = wp.empty((L, 2 * pose.num_bones), dtype=wp.vec4, device=device)
+        rigid = wp.empty((L, 2 * pose.num_bones), dtype=wp.quat, device=device)
         for T in sorted({PACKED_FRAMES_PER_THREAD, L}):
 
             def fn(T=T):

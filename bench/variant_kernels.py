@@ -264,41 +264,24 @@ def interleaved_duals(pose, device):
 
 
 # ---------------------------------------------------------------- LBS of rigid bones, two rows a bone
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    const float* p = reinterpret_cast<const float*>(rows.data + (frame * rows.shape[1] + col));
-    float x, y, z, w;
-    asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
-    return wp::vec4(x, y, z, w);
-#else
-    return rows.data[frame * rows.shape[1] + col];
-#endif
-""")
-def load_row4(rows: wp.array2d(dtype=wp.vec4), frame: int, col: int) -> wp.vec4:
-    """rows[frame, col] of a contiguous (L, C) vec4 array, one 128-bit read-only load on CUDA."""
-    ...
-
-
 @wp.kernel(enable_backward=False)
 def pack_rigid_rows(
     rotations: wp.array2d(dtype=wp.quat),  # (L, K) unit rotations (the pose's rigid parts)
     translations: wp.array2d(dtype=wp.vec3),  # (L, K)
-    rows: wp.array2d(dtype=wp.vec4),  # out (L, 2K): [q_b | (t_b, 0)]
+    rows: wp.array2d(dtype=wp.quat),  # out (L, 2K): [q_b | (t_b, 0)], 16-byte rows kp.load_quat reads
 ):
     f, b = wp.tid()
-    q = rotations[f, b]
     t = translations[f, b]
-    rows[f, 2 * b] = wp.vec4(q[0], q[1], q[2], q[3])
-    rows[f, 2 * b + 1] = wp.vec4(t[0], t[1], t[2], 0.0)
+    rows[f, 2 * b] = rotations[f, b]
+    rows[f, 2 * b + 1] = wp.quat(t[0], t[1], t[2], 0.0)
 
 
 @wp.func
-def rigid_term(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, weight: float, v: wp.vec3):
+def rigid_term(rows: wp.array2d(dtype=wp.quat), frame: int, bone: int, weight: float, v: wp.vec3):
     """weight (R_b v + t_b), R_b applied as its quaternion: 2 row loads instead of 3."""
-    q4 = load_row4(rows, frame, 2 * bone)
-    t4 = load_row4(rows, frame, 2 * bone + 1)
-    p = wp.quat_rotate(wp.quat(q4[0], q4[1], q4[2], q4[3]), v)
-    return weight * wp.vec3(p[0] + t4[0], p[1] + t4[1], p[2] + t4[2])
+    t = kp.load_quat(rows, frame, 2 * bone + 1)
+    p = wp.quat_rotate(kp.load_quat(rows, frame, 2 * bone), v)
+    return weight * wp.vec3(p[0] + t[0], p[1] + t[1], p[2] + t[2])
 
 
 @wp.kernel(enable_backward=False)
@@ -306,7 +289,7 @@ def skin_lbs_rigid4(
     rest: wp.array(dtype=wp.vec3),  # (n,)
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
     weights: wp.array2d(dtype=wp.float32),  # (n, 4)
-    rows: wp.array2d(dtype=wp.vec4),  # (L, 2K) from pack_rigid_rows
+    rows: wp.array2d(dtype=wp.quat),  # (L, 2K) from pack_rigid_rows
     frames_per_thread: int,
     start: int,
     posed: wp.array(dtype=wp.vec3),  # out (L*n,)

@@ -1,11 +1,12 @@
 """Keyframe clips: a course animation as the clip it plays (against scipy's Slerp and a
-lerp of the root positions, composed by an FK written here), and the one answer a clip
+lerp of the root positions, composed by test_kinematics' scipy FK), and the one answer a clip
 with constant scales gives to whether its bones scale."""
 
 import numpy as np
 import pytest
 from conftest import CHARACTERS, load_shared, random_forest, random_quaternions
 from scipy.spatial.transform import Rotation, Slerp
+from test_kinematics import reference_fk
 
 import warpskin as ws
 from warpskin import playback
@@ -15,21 +16,10 @@ from warpskin.rig import Rig
 
 
 def reference_heads(skeleton, q, offsets):
-    """Posed heads (T, K, 3) by a parents-first walk in scipy: a bone turns about its own
-    head relative to its parent; the roots move by the offsets."""
-    T, K = q.shape[:2]
-    R = [None] * K
-    t = [None] * K
-    for k in skeleton.order:
-        rel = Rotation.from_quat(q[:, k])
-        h = skeleton.heads[k]
-        p = skeleton.parents[k]
-        if p < 0:
-            R[k], t[k] = rel, h - rel.apply(h) + offsets
-        else:
-            R[k] = R[p] * rel
-            t[k] = R[p].apply(h) + t[p] - R[k].apply(h)
-    return np.stack([R[k].apply(skeleton.heads[k]) + t[k] for k in range(K)], axis=1)
+    """Posed heads (T, K, 3) by test_kinematics' scipy FK, frame by frame."""
+    return np.stack(
+        [reference_fk(skeleton.heads, skeleton.tails, skeleton.parents, q[f], offsets[f])[0] for f in range(len(q))]
+    )
 
 
 def played_heads(clip, skeleton, times):
