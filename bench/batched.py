@@ -1,7 +1,8 @@
-"""Batched frames: LBS and DQS over L frames, one thread per (frame, vertex) against
-the frame-tiled kernels (each thread T consecutive frames of one vertex), as a share
-of the copy bandwidth counting minimal bytes: per-vertex inputs once, outputs every
-frame, bone transforms once per frame.
+"""Batched frames: each variant of the LBS and DQS kernels (kernels/skinning.py) over
+L frames, one thread per (frame, vertex) against the frame-tiled ones (each thread T
+consecutive frames of one vertex), as a share of the copy bandwidth counting minimal
+bytes: per-vertex inputs once, outputs every frame, bone transforms once per frame.
+The row of warpskin.kernel_choice's entry for a rigid pose says [dispatched].
 
     python bench/batched.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
 
@@ -15,12 +16,11 @@ import harness
 import numpy as np
 import pair_kernels as pk
 import skinning
-import variant_kernels as vk
 import warp as wp
 
 import warpskin as ws
 from warpskin import device as dev
-from warpskin.kernel_choice import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
+from warpskin.kernel_choice import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, skinning_kernel
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 
@@ -36,37 +36,9 @@ def bench(device, n, L, K=50, k=4):
     nbytes = skinning.lbs_bytes(n, k, L, K)
     inner = 1 if wp.get_device(device).is_cpu else harness.STREAMED_LAUNCHES
     copy = harness.RESULTS.copy_bandwidth.get(str(device))
-    for method, plain, tiled, extra in (
-        ("lbs", ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
-        ("dqs", ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1]),
-    ):
-        rows = []
-        for T in TILES:
-            if T == 1:
-                fn = lambda: dev.launch(plain, L * n, [rest, ids, w, *extra], [out], device=device)  # noqa: E731
-                label = "one thread per (frame, vertex)"
-            else:
-                fn = lambda T=T: dev.launch(tiled, -(-L // T) * n, [rest, ids, w, *extra, T], [out], device=device)  # noqa: E731
-                label = f"tiled, {T} frames per thread"
-            rows.append((method, label, fn))
-        if method == "lbs" and k == 4:
-            rows.append(
-                (
-                    method,
-                    f"tiled4 (ids and weights in registers), {FRAMES_PER_THREAD} frames per thread",
-                    lambda: dev.launch(
-                        ks.skin_lbs_tiled4,
-                        -(-L // FRAMES_PER_THREAD) * n,
-                        [rest, ids, w, *extra, FRAMES_PER_THREAD],
-                        [out],
-                        device=device,
-                    ),
-                )
-            )
-        if k == 4:
-            rows += packed_rows(method, device, L, n, rest, ids, w, pose, out)
+    for method in ("lbs", "dqs"):
         reference = None
-        for method, label, fn in rows:
+        for label, fn in variant_rows(method, device, L, n, k, rest, ids, w, pose, out):
             sec = harness.timeit(fn, device=device, inner=inner)
             gbs = nbytes / sec / 1e9
             # every kernel checked against the first (one thread per (frame, vertex)) on the first and last frames
@@ -88,50 +60,65 @@ def bench(device, n, L, K=50, k=4):
             )
 
 
-def packed_rows(method, device, L, n, rest, ids, w, pose, out):
-    """(method, label, launch) of the 16-byte-row kernels of kernels/packed.py at
-    several tile lengths, and of their two-vertices-a-thread forms (bench/pair_kernels.py, a bone
-    both vertices share loaded once); the LBS launches include packing the rows (L*K threads)."""
-    kernels = {"lbs": (kp.skin_lbs_packed4, pk.skin_lbs_pairs4), "dqs": (kp.skin_dqs_packed4, pk.skin_dqs_pairs4)}[
-        method
-    ]
-    variants = [
-        (f"packed4 (16-byte rows), {T} frames per thread", kernels[0], n, T) for T in sorted({FRAMES_PER_THREAD, 16, L})
-    ]  # a set: with L = 8 the tile of all frames is the first one
-    variants.append(
-        (
-            f"pairs4 (two vertices a thread), {PACKED_FRAMES_PER_THREAD} frames per thread",
-            kernels[1],
-            (n + 1) // 2,
-            PACKED_FRAMES_PER_THREAD,
-        )
-    )
+def variant_rows(method, device, L, n, k, rest, ids, w, pose, out):
+    """(label, launch) of the method's kernel variants (kernels/skinning.py) at several
+    frames per thread, the table's choice marked, and of the two-vertices-a-thread forms
+    (bench/pair_kernels.py, a bone both vertices share loaded once). The LBS launches
+    include packing the rows (L*K threads), as a new pose's first call does."""
+    on_gpu = not wp.get_device(device).is_cpu
+    if method == "lbs":
+        variants = [("", ks.skin_lbs, 1), *((f", {T} frames per thread", ks.skin_lbs_tiled, T) for T in TILES[1:])]
+        if k == 4:
+            variants += [
+                (f" (16-byte rows), {T} frames per thread", ks.skin_lbs_tiled4, T)
+                for T in sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L})
+            ]
+            variants += [
+                (f" (quaternion + translation rows), {T} frames per thread", ks.skin_lbs_tiled_rigid4, T)
+                for T in sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L})
+            ]
+    else:
+        variants = [("", ks.skin_dqs, 1), *((f", {T} frames per thread", ks.skin_dqs_tiled, T) for T in TILES[1:])]
+        if k == 4:
+            variants += [
+                (f" (16-byte rows), {T} frames per thread", ks.skin_dqs_tiled4, T)
+                for T in sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L})
+            ]
+    chosen = skinning_kernel(method, L, k, on_gpu, rigid=True)
     rows = []
-    for label, kernel, threads_per_tile, T in variants:
-        if method == "lbs":
-            packed = wp.empty((L, 3 * pose.matrices.shape[1]), dtype=wp.vec4, device=device)
-
-            def fn(kernel=kernel, count=-(-L // T) * threads_per_tile, T=T, packed=packed):
-                wp.launch(
-                    kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [packed], device=device
-                )
-                dev.launch(kernel, count, [rest, ids, w, packed, T], [out], device=device)
-        else:
-
-            def fn(kernel=kernel, count=-(-L // T) * threads_per_tile, T=T):
-                dev.launch(kernel, count, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out], device=device)
-
-        rows.append((method, label, fn))
-    if method == "lbs":  # rigid bones (this rig's): a quaternion and a translation row a bone
-        rigid = wp.empty((L, 2 * pose.num_bones), dtype=wp.quat, device=device)
-        for T in sorted({PACKED_FRAMES_PER_THREAD, L}):
-
-            def fn(T=T):
-                wp.launch(vk.pack_rigid_rows, pose.quats.shape, [pose.quats, pose.translations], [rigid], device=device)
-                dev.launch(vk.skin_lbs_rigid4, -(-L // T) * n, [rest, ids, w, rigid, T], [out], device=device)
-
-            rows.append((method, f"rigid4 (quaternion + translation rows), {T} frames per thread", fn))
+    for label, kernel, T in variants:
+        rigid = kernel is ks.skin_lbs_tiled_rigid4
+        mark = " [dispatched]" if kernel is chosen.kernel and T == max(chosen.frames_per_thread, 1) else ""
+        rows.append(
+            (f"{kernel.key}{label}{mark}", bone_launch(method, kernel, rigid, device, L, n, T, rest, ids, w, pose, out))
+        )
+    if k == 4:
+        pair = {"lbs": pk.skin_lbs_pairs4, "dqs": pk.skin_dqs_pairs4}[method]
+        T = PACKED_FRAMES_PER_THREAD
+        rows.append(
+            (
+                f"pairs4 (two vertices a thread), {T} frames per thread",
+                bone_launch(method, pair, False, device, L, (n + 1) // 2, T, rest, ids, w, pose, out),
+            )
+        )
     return rows
+
+
+def bone_launch(method, kernel, rigid, device, L, threads_per_frame_tile, T, rest, ids, w, pose, out):
+    """A launch of ``kernel`` over ceil(L / T) x threads_per_frame_tile threads; LBS packs its rows first."""
+    count = -(-L // T) * threads_per_frame_tile
+    if method == "dqs":
+        return lambda: dev.launch(
+            kernel, count, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out], device=device
+        )
+    packer, rows = (kp.pack_rigid_rows, pose.rigid_rows) if rigid else (kp.pack_lbs_rows, pose.lbs_rows)
+    bones = [pose.quats if rigid else pose.matrices, pose.translations]
+
+    def fn():
+        wp.launch(packer, (L, pose.num_bones), bones, [rows], device=device)
+        dev.launch(kernel, count, [rest, ids, w, rows, T], [out], device=device)
+
+    return fn
 
 
 def main(bench_rows=None, name="batched", doc=__doc__):

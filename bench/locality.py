@@ -35,7 +35,7 @@ from warpskin.kernels.skinning import four_influences
 
 
 @wp.kernel(enable_backward=False)
-def skin_lbs_packed4_to(
+def skin_lbs_tiled4_to(
     rest: wp.array(dtype=wp.vec3),  # (n,) sorted
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4) sorted
     weights: wp.array2d(dtype=wp.float32),  # (n, 4) sorted
@@ -56,7 +56,7 @@ def skin_lbs_packed4_to(
 
 
 @wp.kernel(enable_backward=False)
-def skin_dqs_packed4_to(
+def skin_dqs_tiled4_to(
     rest: wp.array(dtype=wp.vec3),
     bone_ids: wp.array2d(dtype=wp.int32),
     weights: wp.array2d(dtype=wp.float32),
@@ -122,15 +122,13 @@ def scatter_call(method, k, device, L, n, arrays, pose, slots, out):
                 kp.pack_lbs_rows, (L, pose.num_bones), [pose.matrices, pose.translations], [packed], device=device
             )
             T = PACKED_FRAMES_PER_THREAD
-            dev.launch(
-                skin_lbs_packed4_to, -(-L // T) * n, [rest_s, ids_s, w_s, packed, slots, T], [out], device=device
-            )
+            dev.launch(skin_lbs_tiled4_to, -(-L // T) * n, [rest_s, ids_s, w_s, packed, slots, T], [out], device=device)
     elif method == "dqs":
 
         def call():
             T = PACKED_FRAMES_PER_THREAD
             dev.launch(
-                skin_dqs_packed4_to,
+                skin_dqs_tiled4_to,
                 -(-L // T) * n,
                 [rest_s, ids_s, w_s, pose.dual_real, pose.dual_dual, slots, T],
                 [out],
@@ -193,15 +191,15 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
         T = PACKED_FRAMES_PER_THREAD
         rest, ids_d, w_d = file_order.device_arrays()
         base = clock(
-            lambda: dev.launch(kp.skin_lbs_packed4, -(-L // T) * n, [rest, ids_d, w_d, rows, T], [out], device=device)
+            lambda: dev.launch(ks.skin_lbs_tiled4, -(-L // T) * n, [rest, ids_d, w_d, rows, T], [out], device=device)
         )
         reference = out.numpy().copy()
-        record("lbs", "kernel alone: skin_lbs_packed4, file order", base, base)
+        record("lbs", "kernel alone: skin_lbs_tiled4, file order", base, base)
         s_rest, s_ids, s_w = sorted_skinners[32].device_arrays()
         s_slots = wp.array(orders[32].astype(np.int32), dtype=wp.int32, device=device)
         seconds = clock(
             lambda: dev.launch(
-                skin_lbs_packed4_to, -(-L // T) * n, [s_rest, s_ids, s_w, rows, s_slots, T], [out], device=device
+                skin_lbs_tiled4_to, -(-L // T) * n, [s_rest, s_ids, s_w, rows, s_slots, T], [out], device=device
             )
         )
         record(

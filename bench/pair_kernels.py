@@ -14,7 +14,7 @@ probes that measure them, not in the package.
 import warp as wp
 
 from warpskin.kernels.indexing import frame_tile
-from warpskin.kernels.packed import load_lbs_row, load_quat, signed_weight
+from warpskin.kernels.packed import load_bone_row, load_quat, signed_weight
 from warpskin.kernels.quaternion import blended_dual_quat_transform_point
 from warpskin.kernels.skinning import four_influences
 
@@ -22,10 +22,10 @@ from warpskin.kernels.skinning import four_influences
 @wp.func
 def pair_lbs_row(rows: wp.array2d(dtype=wp.vec4), frame: int, bone_a: int, bone_b: int, r: int):
     """Row r of bones bone_a and bone_b in one frame: one load when they are the same bone."""
-    row_a = load_lbs_row(rows, frame, bone_a, r)
+    row_a = load_bone_row(rows, frame, bone_a, 3, r)
     row_b = row_a
     if bone_b != bone_a:
-        row_b = load_lbs_row(rows, frame, bone_b, r)
+        row_b = load_bone_row(rows, frame, bone_b, 3, r)
     return row_a, row_b
 
 
@@ -77,11 +77,11 @@ def skin_lbs_pairs4(
     bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
     weights: wp.array2d(dtype=wp.float32),  # (n, 4)
     rows: wp.array2d(dtype=wp.vec4),  # (L, 3K) from pack_lbs_rows
-    frames_per_thread: int,  # T, as for skin_lbs_packed4
+    frames_per_thread: int,  # T, as for skin_lbs_tiled4
     start: int,
     posed: wp.array(dtype=wp.vec3),  # out (L*n,)
 ):
-    """skin_lbs_packed4 with two consecutive vertices a thread ((L/T) x ceil(n/2)
+    """skin_lbs_tiled4 with two consecutive vertices a thread ((L/T) x ceil(n/2)
     threads): per frame 12 row loads and one more per row of a bone the two do not share."""
     n = bone_ids.shape[0]
     i, j, first, last = vertex_pair(wp.tid() + start, n, frames_per_thread, rows.shape[0])
@@ -182,11 +182,11 @@ def skin_dqs_pairs4(
     dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
     dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
     hemisphere_check: int,
-    frames_per_thread: int,  # T, as for skin_lbs_packed4
+    frames_per_thread: int,  # T, as for skin_lbs_tiled4
     start: int,
     posed: wp.array(dtype=wp.vec3),  # out (L*n,)
 ):
-    """skin_dqs_packed4 with two consecutive vertices a thread, as skin_lbs_pairs4."""
+    """skin_dqs_tiled4 with two consecutive vertices a thread, as skin_lbs_pairs4."""
     n = bone_ids.shape[0]
     i, j, first, last = vertex_pair(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
     ba, wa = four_influences(bone_ids, weights, i)

@@ -19,8 +19,8 @@ frame):
   traffic-only row and packed4 LBS tells whether the gathers or the arithmetic hold LBS back;
   "traffic + quaternion loads" the same with packed4 DQS's 8 quaternion loads, for DQS.
   Compiled from Warp, that DQS loop is unrolled two frames a step (56 registers against
-  skin_dqs_packed4's 48, whose loop is not); "one frame a step" writes the loop natively
-  with "#pragma unroll 1", the schedule of skin_dqs_packed4 minus its arithmetic: the bound
+  skin_dqs_tiled4's 48, whose loop is not); "one frame a step" writes the loop natively
+  with "#pragma unroll 1", the schedule of skin_dqs_tiled4 minus its arithmetic: the bound
   to hold packed4 DQS against.
 - "row loads alone" and "quaternion loads alone": packed4 LBS's 12 row loads (DQS's 8
   quaternion loads) per vertex and frame with no per-frame store and no rest point,
@@ -94,6 +94,7 @@ import warpskin as ws
 from warpskin import device as dev
 from warpskin.kernel_choice import PACKED_FRAMES_PER_THREAD
 from warpskin.kernels import packed as kp
+from warpskin.kernels import skinning as ks
 
 lbs_packed4_coherent_loads = lbs_one_frame_kernel(lbs_point_coherent)
 lbs_packed4_all_slots = lbs_one_frame_kernel(
@@ -183,7 +184,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
             ),
             (
                 "lbs packed4, as dispatched",
-                lambda: dev.launch(kp.skin_lbs_packed4, tiles, [rest, ids, w, packed, T], [out], device=device),
+                lambda: dev.launch(ks.skin_lbs_tiled4, tiles, [rest, ids, w, packed, T], [out], device=device),
                 "lbs",
             ),
             (
@@ -194,7 +195,7 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
             (
                 "dqs packed4, as dispatched",
                 lambda: dev.launch(
-                    kp.skin_dqs_packed4,
+                    ks.skin_dqs_tiled4,
                     tiles,
                     [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T],
                     [out],
@@ -348,11 +349,11 @@ def bench(device, n, L, K=50, T=PACKED_FRAMES_PER_THREAD):
                     "traffic_and_quat_loads_one_frame": traffic_and_quat_loads_one_frame,
                     "row_loads_only": row_loads_only,
                     "quat_loads_only": quat_loads_only,
-                    "skin_lbs_packed4": kp.skin_lbs_packed4,
+                    "skin_lbs_tiled4": ks.skin_lbs_tiled4,
                     "lbs_packed4_coherent_loads": lbs_packed4_coherent_loads,
                     "lbs_packed4_two_frames": lbs_packed4_two_frames,
                     "lbs_packed4_coherent_two_frames": lbs_packed4_coherent_two_frames,
-                    "skin_dqs_packed4": kp.skin_dqs_packed4,
+                    "skin_dqs_tiled4": ks.skin_dqs_tiled4,
                     "dqs_packed4_two_frames": dqs_packed4_two_frames,
                     "lbs_packed4_all_slots": lbs_packed4_all_slots,
                     "dqs_packed4_used_slots": dqs_packed4_used_slots,

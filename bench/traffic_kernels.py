@@ -80,21 +80,21 @@ def traffic_only(
 
 @wp.func
 def summed_rows(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i):
-    """skin_lbs_packed4's 12 row loads of one frame (bones b), added up without weights."""
+    """skin_lbs_tiled4's 12 row loads of one frame (bones b), added up without weights."""
     total = wp.vec4(0.0)
     for r in range(3):
         total += (
-            kp.load_lbs_row(rows, frame, b[0], r)
-            + kp.load_lbs_row(rows, frame, b[1], r)
-            + kp.load_lbs_row(rows, frame, b[2], r)
-            + kp.load_lbs_row(rows, frame, b[3], r)
+            kp.load_bone_row(rows, frame, b[0], 3, r)
+            + kp.load_bone_row(rows, frame, b[1], 3, r)
+            + kp.load_bone_row(rows, frame, b[2], 3, r)
+            + kp.load_bone_row(rows, frame, b[3], 3, r)
         )
     return total
 
 
 @wp.func
 def summed_quats(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, b: wp.vec4i):
-    """skin_dqs_packed4's 8 quaternion loads of one frame (bones b), added up without weights."""
+    """skin_dqs_tiled4's 8 quaternion loads of one frame (bones b), added up without weights."""
     total = wp.quat(0.0, 0.0, 0.0, 0.0)
     for s in range(4):
         total += kp.load_quat(dual_real, frame, b[s]) + kp.load_quat(dual_dual, frame, b[s])
@@ -111,7 +111,7 @@ def traffic_and_row_loads(
     start: int,
     posed: wp.array(dtype=wp.vec3),
 ):
-    """traffic_only's loads and stores plus skin_lbs_packed4's 12 row loads per frame, added up."""
+    """traffic_only's loads and stores plus skin_lbs_tiled4's 12 row loads per frame, added up."""
     n = bone_ids.shape[0]
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, rows.shape[0])
     b, w = four_influences(bone_ids, weights, i)
@@ -132,7 +132,7 @@ def traffic_and_quat_loads(
     start: int,
     posed: wp.array(dtype=wp.vec3),
 ):
-    """traffic_only's loads and stores plus skin_dqs_packed4's 8 quaternion loads per frame, added up."""
+    """traffic_only's loads and stores plus skin_dqs_tiled4's 8 quaternion loads per frame, added up."""
     n = bone_ids.shape[0]
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
     b, w = four_influences(bone_ids, weights, i)
@@ -146,7 +146,7 @@ def traffic_and_quat_loads(
     // The frame loop of traffic_and_quat_loads written out, so that it can carry
     // "#pragma unroll 1": compiled from Warp, that small loop body is unrolled twice (24
     // quaternion loads in its sm_90 code, 56 registers), a different schedule from
-    // skin_dqs_packed4's one frame a step (48 registers), which its time would then not bound.
+    // skin_dqs_tiled4's one frame a step (48 registers), which its time would then not bound.
 #if defined(__CUDA_ARCH__)
 #pragma unroll 1
 #endif
@@ -199,7 +199,7 @@ def traffic_and_quat_loads_one_frame(
     start: int,
     posed: wp.array(dtype=wp.vec3),
 ):
-    """traffic_and_quat_loads with its frame loop kept to one frame a step, as skin_dqs_packed4's is."""
+    """traffic_and_quat_loads with its frame loop kept to one frame a step, as skin_dqs_tiled4's is."""
     n = bone_ids.shape[0]
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
     b, w = four_influences(bone_ids, weights, i)
@@ -214,7 +214,7 @@ def row_loads_only(
     start: int,
     sums: wp.array(dtype=wp.vec4),
 ):
-    """skin_lbs_packed4's 12 row loads per vertex and frame, added up, and nothing else per
+    """skin_lbs_tiled4's 12 row loads per vertex and frame, added up, and nothing else per
     frame. The sum is stored only if it equals -1e30, which these rows never give; the
     comparison keeps the loads from being compiled away. DRAM traffic is the ids once
     (16 bytes a vertex and tile; no weights, so not four_influences). Its time is what
@@ -239,7 +239,7 @@ def quat_loads_only(
     start: int,
     sums: wp.array(dtype=wp.vec4),
 ):
-    """row_loads_only for skin_dqs_packed4's 8 quaternion loads per vertex and frame."""
+    """row_loads_only for skin_dqs_tiled4's 8 quaternion loads per vertex and frame."""
     n = bone_ids.shape[0]
     index = wp.tid() + start
     i, first, last = frame_tile(index, n, frames_per_thread, dual_real.shape[0])

@@ -23,7 +23,7 @@ from warpskin.kernels.skinning import four_influences
 #endif
 """)
 def load_lbs_row_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, r: int) -> wp.vec4:
-    """kernels/packed.load_lbs_row as it was before 2026-12-17: a plain (coherent) 128-bit load,
+    """kernels/packed.load_bone_row as it was before 2026-12-17: a plain (coherent) 128-bit load,
     which the compiler may not move above an earlier store."""
     ...
 
@@ -45,7 +45,7 @@ def lbs_point_coherent(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i,
 
 
 def lbs_one_frame_kernel(lbs_point):
-    """kernels/packed.skin_lbs_packed4 for a shared rest shape, one frame a step, each point
+    """kernels/skinning.skin_lbs_tiled4 for a shared rest shape, one frame a step, each point
     from lbs_point (lbs_point_coherent: the kernel before 2026-12-17; lbs_point_all_slots:
     before 2026-12-20)."""
 
@@ -70,7 +70,7 @@ def lbs_one_frame_kernel(lbs_point):
 
 
 def lbs_two_frames_kernel(lbs_point):
-    """kernels/packed.skin_lbs_packed4 (shared rest points) two frames a step, each point
+    """kernels/skinning.skin_lbs_tiled4 (shared rest points) two frames a step, each point
     from lbs_point (lbs_point_all_slots or lbs_point_coherent): both frames' 24 row loads come
     before the two stores in program order, so no load need pass a store."""
 
@@ -119,7 +119,7 @@ def dqs_packed4_two_frames(
     start: int,
     posed: wp.array(dtype=wp.vec3),
 ):
-    """kernels/packed.skin_dqs_packed4 (shared rest points) two frames a step."""
+    """kernels/skinning.skin_dqs_tiled4 (shared rest points) two frames a step."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
     b, w = four_influences(bone_ids, weights, i)
@@ -165,7 +165,7 @@ def dqs_packed4_used_slots(
     start: int,
     posed: wp.array(dtype=wp.vec3),
 ):
-    """kernels/packed.skin_dqs_packed4 (shared rest points) loading only the bones of a
+    """kernels/skinning.skin_dqs_tiled4 (shared rest points) loading only the bones of a
     vertex's nonzero weights: 2 quaternion loads per used slot and frame instead of 8."""
     i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
     n = bone_ids.shape[0]
@@ -217,7 +217,7 @@ def flipped_weight(w: float, r: wp.quat, pivot: wp.quat, hemisphere_check: int):
 
 
 def dqs_interleaved_kernel(weight_sign):
-    """kernels/packed.skin_dqs_packed4 (shared rest points) reading (L, 2K) interleaved dual
+    """kernels/skinning.skin_dqs_tiled4 (shared rest points) reading (L, 2K) interleaved dual
     quaternions (load_dual_part), the hemisphere signs from weight_sign (kp.signed_weight or
     flipped_weight)."""
 
@@ -261,52 +261,3 @@ def interleaved_duals(pose, device):
     real, dual = pose.dual_real.numpy(), pose.dual_dual.numpy()
     both = np.stack([real, dual], axis=2).reshape(real.shape[0], 2 * real.shape[1], 4)
     return wp.array(both, dtype=wp.quat, device=device)
-
-
-# ---------------------------------------------------------------- LBS of rigid bones, two rows a bone
-@wp.kernel(enable_backward=False)
-def pack_rigid_rows(
-    rotations: wp.array2d(dtype=wp.quat),  # (L, K) unit rotations (the pose's rigid parts)
-    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
-    rows: wp.array2d(dtype=wp.quat),  # out (L, 2K): [q_b | (t_b, 0)], 16-byte rows kp.load_quat reads
-):
-    f, b = wp.tid()
-    t = translations[f, b]
-    rows[f, 2 * b] = rotations[f, b]
-    rows[f, 2 * b + 1] = wp.quat(t[0], t[1], t[2], 0.0)
-
-
-@wp.func
-def rigid_term(rows: wp.array2d(dtype=wp.quat), frame: int, bone: int, weight: float, v: wp.vec3):
-    """weight (R_b v + t_b), R_b applied as its quaternion: 2 row loads instead of 3."""
-    t = kp.load_quat(rows, frame, 2 * bone + 1)
-    p = wp.quat_rotate(kp.load_quat(rows, frame, 2 * bone), v)
-    return weight * wp.vec3(p[0] + t[0], p[1] + t[1], p[2] + t[2])
-
-
-@wp.kernel(enable_backward=False)
-def skin_lbs_rigid4(
-    rest: wp.array(dtype=wp.vec3),  # (n,)
-    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
-    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
-    rows: wp.array2d(dtype=wp.quat),  # (L, 2K) from pack_rigid_rows
-    frames_per_thread: int,
-    start: int,
-    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
-):
-    """LBS of rigid bones (x -> R x + t): sum_j w_j (R_j v + t_j) with each R_j applied as
-    its quaternion, so a used slot loads 2 rows (32 bytes) a frame instead of packed4's 3."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    used = kp.used_slots(w)
-    v = rest[i]
-    for frame in range(first, last):
-        p = rigid_term(rows, frame, b[0], w[0], v)
-        if used > 1:
-            p += rigid_term(rows, frame, b[1], w[1], v)
-        if used > 2:
-            p += rigid_term(rows, frame, b[2], w[2], v)
-        if used > 3:
-            p += rigid_term(rows, frame, b[3], w[3], v)
-        posed[frame * n + i] = p

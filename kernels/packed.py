@@ -1,18 +1,19 @@
-"""Batched-frame skinning kernels that load bone transforms as 16-byte rows.
+"""16-byte rows of bone transforms, and the per-frame point functions of the
+4-influence skinning kernels that read them (kernels/skinning.py builds the kernels).
 
-Why a module of its own: on a GPU the frame-tiled kernels of kernels/skinning.py
-are bound by load instructions, not by memory. Per vertex and frame, 4 influences
-gather 4 x 12 floats of bone transform (mat33 + vec3), and Warp's vectors carry no
-16-byte alignment, so each float is its own load: 48 loads to write 12 bytes. Here a
-bone's LBS transform is 3 rows (R_r0, R_r1, R_r2, t_r) of a vec4 array and its dual
-quaternion two quats, read through :func:`load_lbs_row` / :func:`load_quat`, which issue
-one 128-bit read-only load per row on CUDA (up to 12 loads per vertex and frame for
-LBS, 8 for DQS) and a plain load on the CPU. They are native snippets, so they live apart: were a
-toolkit to reject them, only this module would fail to build.
+Why rows: on a GPU the batched kernels are bound by load instructions, not by memory.
+Per vertex and frame, 4 influences gather 4 x 12 floats of bone transform (mat33 +
+vec3), and Warp's vectors carry no 16-byte alignment, so each float is its own load:
+48 loads to write 12 bytes. Here a bone's LBS transform is 3 rows (R_r0, R_r1, R_r2, t_r)
+of a vec4 array, a rigid bone's 2 rows (its quaternion, then (t, 0)), and its dual
+quaternion two quats, read through :func:`load_bone_row` / :func:`load_quat`, which
+issue one 128-bit read-only load per row on CUDA and a plain load on the CPU. They are
+native snippets, so they live apart: were a toolkit to reject them, only this module
+would fail to build.
 
-The loads are read-only (ld.global.nc), and the frame loop of a shared rest shape
-carries no branch on the rest layout, which shortens the compiled frame loop (read in
-the sm_90 PTX) and raised the share of copy bandwidth reached (bench/store_probe.py).
+The loads are read-only (ld.global.nc): the arrays must not change during the kernel
+and must be contiguous, as :func:`pack_lbs_rows`, :func:`pack_rigid_rows` and
+warpskin's BonePose allocate them.
 
 LBS loads only the slots up to a vertex's last nonzero weight (:func:`used_slots`): on
 real characters, whose vertices use fewer than four slots on average, that is faster
@@ -20,16 +21,14 @@ than loading all four; on a rig whose vertices all use four, the slot branches l
 the frame loop and cost a little (bench/store_probe.py measures both). DQS keeps all
 four: skipping there raised its register count and was slower on the synthetic rig.
 
-Layouts (contiguous, as :func:`pack_lbs_rows` and warpskin's BonePose allocate them):
-``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
+Layouts: ``rows`` (L, 3K) vec4, row 3b + r of frame f = (R_f,b[r, :], t_f,b[r]);
+rigid ``rows`` (L, 2K) vec4, row 2b = q_f,b (xyzw), row 2b + 1 = (t_f,b, 0);
 ``dual_real``/``dual_dual`` (L, K) quat.
 """
 
 import warp as wp
 
-from .indexing import frame_tile
 from .quaternion import blended_dual_quat_transform_point
-from .skinning import four_influences
 
 
 @wp.func_native("""
@@ -37,8 +36,8 @@ from .skinning import four_influences
     // ld.global.nc: a read-only load with no memory clobber, so the compiler may issue
     // the next frame's rows before this frame's store (a plain load may not pass a store
     // that could alias it). The row offset is an immediate, as a plain load's would be:
-    // r is a constant where blend_row unrolls, so two of the branches fold away.
-    const float* p = reinterpret_cast<const float*>(rows.data + (frame * rows.shape[1] + 3 * bone));
+    // r is a constant where the point functions unroll, so the other branches fold away.
+    const float* p = reinterpret_cast<const float*>(rows.data + (frame * rows.shape[1] + rows_per_bone * bone));
     float x, y, z, w;
     if (r == 0) {
         asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
@@ -49,12 +48,12 @@ from .skinning import four_influences
     }
     return wp::vec4(x, y, z, w);
 #else
-    return rows.data[frame * rows.shape[1] + 3 * bone + r];
+    return rows.data[frame * rows.shape[1] + rows_per_bone * bone + r];
 #endif
 """)
-def load_lbs_row(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, r: int) -> wp.vec4:
-    """rows[frame, 3 bone + r] (r in 0..2) of a contiguous (L, 3K) vec4 array, in one
-    128-bit read-only load on CUDA (rows must not change during the kernel)."""
+def load_bone_row(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, rows_per_bone: int, r: int) -> wp.vec4:
+    """rows[frame, rows_per_bone * bone + r] (r in 0..2) of a contiguous (L, rows_per_bone K)
+    vec4 array, in one 128-bit read-only load on CUDA (rows must not change during the kernel)."""
     ...
 
 
@@ -88,6 +87,20 @@ def pack_lbs_rows(
         rows[f, 3 * b + r] = wp.vec4(m[r, 0], m[r, 1], m[r, 2], t[r])
 
 
+@wp.kernel(enable_backward=False)
+def pack_rigid_rows(
+    rotations: wp.array2d(dtype=wp.quat),  # (L, K) unit rotations
+    translations: wp.array2d(dtype=wp.vec3),  # (L, K)
+    rows: wp.array2d(dtype=wp.vec4),  # out (L, 2K)
+):
+    """Bone b's x -> R x + t in frame f -> rows[f, 2b] = q (xyzw), rows[f, 2b + 1] = (t, 0)."""
+    f, b = wp.tid()
+    q = rotations[f, b]
+    t = translations[f, b]
+    rows[f, 2 * b] = wp.vec4(q[0], q[1], q[2], q[3])
+    rows[f, 2 * b + 1] = wp.vec4(t[0], t[1], t[2], 0.0)
+
+
 @wp.func
 def used_slots(w: wp.vec4) -> int:
     """1 + the last of the 4 slots with a nonzero weight (1 when only the first has one):
@@ -109,13 +122,13 @@ def used_slots(w: wp.vec4) -> int:
 def blend_row(rows: wp.array2d(dtype=wp.vec4), frame: int, r: int, b: wp.vec4i, w: wp.vec4, used: int):
     """Row r of sum_j w_j [M_j | t_j] over the first `used` of 4 influences (ids b,
     weights w; the slots past them weigh 0 and are not loaded)."""
-    row = w[0] * load_lbs_row(rows, frame, b[0], r)
+    row = w[0] * load_bone_row(rows, frame, b[0], 3, r)
     if used > 1:
-        row += w[1] * load_lbs_row(rows, frame, b[1], r)
+        row += w[1] * load_bone_row(rows, frame, b[1], 3, r)
     if used > 2:
-        row += w[2] * load_lbs_row(rows, frame, b[2], r)
+        row += w[2] * load_bone_row(rows, frame, b[2], 3, r)
     if used > 3:
-        row += w[3] * load_lbs_row(rows, frame, b[3], r)
+        row += w[3] * load_bone_row(rows, frame, b[3], 3, r)
     return row
 
 
@@ -130,30 +143,26 @@ def lbs_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.ve
     )
 
 
-@wp.kernel(enable_backward=False)
-def skin_lbs_packed4(
-    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
-    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
-    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
-    rows: wp.array2d(dtype=wp.vec4),  # (L, 3K) from pack_lbs_rows
-    frames_per_thread: int,  # T: each thread skins one vertex in T consecutive frames
-    start: int,
-    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
-):
-    """LBS, 4 influences, over (frame tiles x vertices): ids, weights and the rest point
-    read once per tile into registers; per frame 3 row loads per used slot (up to the
-    last nonzero weight, :func:`used_slots`) and one store."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, rows.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    used = used_slots(w)
-    if rest.shape[0] == n:  # one rest shape for all frames: no branch inside the frame loop
-        v = rest[i]
-        for frame in range(first, last):
-            posed[frame * n + i] = lbs_point(rows, frame, b, w, used, v)
-    else:
-        for frame in range(first, last):
-            posed[frame * n + i] = lbs_point(rows, frame, b, w, used, rest[frame * n + i])
+@wp.func
+def rigid_term(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, v: wp.vec3):
+    """R v + t of rigid bone ``bone`` in ``frame``, R applied as its quaternion: 2 row loads."""
+    q = load_bone_row(rows, frame, bone, 2, 0)
+    t = load_bone_row(rows, frame, bone, 2, 1)
+    return wp.quat_rotate(wp.quat(q[0], q[1], q[2], q[3]), v) + wp.vec3(t[0], t[1], t[2])
+
+
+@wp.func
+def rigid_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, used: int, v: wp.vec3):
+    """LBS of rest point v over rigid bones, sum_j w_j (R_j v + t_j) (the same as blending
+    the matrices): 2 row loads a used slot instead of the 3 of :func:`lbs_point`."""
+    p = w[0] * rigid_term(rows, frame, b[0], v)
+    if used > 1:
+        p += w[1] * rigid_term(rows, frame, b[1], v)
+    if used > 2:
+        p += w[2] * rigid_term(rows, frame, b[2], v)
+    if used > 3:
+        p += w[3] * rigid_term(rows, frame, b[3], v)
+    return p
 
 
 @wp.func
@@ -190,29 +199,3 @@ def dqs_point(
         + s3 * load_quat(dual_dual, frame, b[3])
     )
     return blended_dual_quat_transform_point(real, dual, v)
-
-
-@wp.kernel(enable_backward=False)
-def skin_dqs_packed4(
-    rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
-    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4), heaviest first (the pivot)
-    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
-    dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
-    dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
-    hemisphere_check: int,
-    frames_per_thread: int,  # T, as for skin_lbs_packed4
-    start: int,
-    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
-):
-    """DQS, 4 influences, over (frame tiles x vertices), as skin_lbs_packed4: per
-    frame 8 quaternion loads and one store."""
-    i, first, last = frame_tile(wp.tid() + start, bone_ids.shape[0], frames_per_thread, dual_real.shape[0])
-    n = bone_ids.shape[0]
-    b, w = four_influences(bone_ids, weights, i)
-    if rest.shape[0] == n:
-        v = rest[i]
-        for frame in range(first, last):
-            posed[frame * n + i] = dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, v)
-    else:
-        for frame in range(first, last):
-            posed[frame * n + i] = dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, rest[frame * n + i])

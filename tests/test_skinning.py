@@ -125,7 +125,7 @@ def test_unrolled_dqs_kernel_matches_the_loop(device, rng, check):
     for kernel in (ks.skin_dqs, ks.skin_dqs4):
         out = wp.empty(pose.num_frames * len(V), dtype=wp.vec3, device=device)
         wp.launch(
-            kernel, out.shape[0], [*sk.device_arrays(), pose.dual_real, pose.dual_dual, check, 0, out], device=device
+            kernel, out.shape[0], [*sk.device_arrays(), pose.dual_real, pose.dual_dual, check, 1, 0, out], device=device
         )
         outs.append(out.numpy())
     np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + np.abs(V).max()))
@@ -242,73 +242,80 @@ def test_skinner_errors(rng):
 
 
 @pytest.mark.parametrize("per_frame_rest", [False, True])
-def test_tiled_batched_kernels_match_frame_major(device, rng, per_frame_rest):
-    """The frame-tiled LBS/DQS kernels (each thread several frames of one vertex)
-    against the one-thread-per-(frame, vertex) kernels, launched directly, with a
-    frame count that is not a multiple of the tile and with one rest shape per frame."""
+def test_every_variant_of_each_factory_against_dense(device, rng, per_frame_rest):
+    """Every kernel kernels/skinning.py's factories build (LBS: frame loop or not, 4 or k
+    influences, affine or rigid rows; DQS: frame loop or not, 4 or k, with and without the
+    hemisphere check; LBS with normals), launched directly on this device against the dense
+    references, with frame counts that are not a multiple of the tile, k = 3, 4 and 6, and
+    one rest shape per frame."""
     import warp as wp
 
     from warpskin import device as dev
-    from warpskin.kernels import packed as kp
     from warpskin.kernels import skinning as ks
 
-    V, W, q, t = random_rig(rng, n=257, K=7, L=11)
-    sk = Skinner(mesh_of(V), W, max_influences=4, device=device)
-    pose = sk.pose(q, t)
-    L, n = pose.num_frames, len(V)
-    shared_rest, ids, w = sk.device_arrays()
-    rest = (
-        dev.to_warp((V[None] + rng.normal(size=(L, n, 3)) * 0.1).reshape(-1, 3), wp.vec3, device=device)
-        if per_frame_rest
-        else shared_rest
-    )
-    for T in (1, 3, 8, 16):
-        for plain, tiled, extra in (
-            (ks.skin_lbs, ks.skin_lbs_tiled, [pose.matrices, pose.translations]),
-            (ks.skin_lbs, ks.skin_lbs_tiled4, [pose.matrices, pose.translations]),
-            (ks.skin_dqs, ks.skin_dqs_tiled, [pose.dual_real, pose.dual_dual, 1]),
-        ):
-            a = wp.empty(L * n, dtype=wp.vec3, device=device)
-            b = wp.empty(L * n, dtype=wp.vec3, device=device)
-            dev.launch(plain, L * n, [rest, ids, w, *extra], [a], device=device)
-            dev.launch(tiled, -(-L // T) * n, [rest, ids, w, *extra, T], [b], device=device)
-            np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))
-        # the 16-byte-row kernels of kernels/packed.py
-        rows = wp.empty((L, 3 * pose.matrices.shape[1]), dtype=wp.vec4, device=device)
-        wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
-        for plain, packed, inputs, extra in (
-            (ks.skin_lbs, kp.skin_lbs_packed4, [pose.matrices, pose.translations], [rows]),
-            (
-                ks.skin_dqs,
-                kp.skin_dqs_packed4,
-                [pose.dual_real, pose.dual_dual, 1],
-                [pose.dual_real, pose.dual_dual, 1],
-            ),
-        ):
-            a = wp.empty(L * n, dtype=wp.vec3, device=device)
-            b = wp.empty(L * n, dtype=wp.vec3, device=device)
-            dev.launch(plain, L * n, [rest, ids, w, *inputs], [a], device=device)
-            dev.launch(packed, -(-L // T) * n, [rest, ids, w, *extra, T], [b], device=device)
-            np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-6 * (1 + np.abs(V).max()))
-        # and LBS with normals
-        normals = dev.to_warp(rng.normal(size=(n, 3)), wp.vec3, device=device)
-        outs = [wp.empty(L * n, dtype=wp.vec3, device=device) for _ in range(4)]
-        dev.launch(
-            ks.skin_lbs_with_normals,
-            L * n,
-            [rest, normals, ids, w, pose.matrices, pose.translations],
-            outs[:2],
-            device=device,
-        )
-        dev.launch(
-            ks.skin_lbs_with_normals_tiled,
-            -(-L // T) * n,
-            [rest, normals, ids, w, pose.matrices, pose.translations, T],
-            outs[2:],
-            device=device,
-        )
-        np.testing.assert_allclose(outs[2].numpy(), outs[0].numpy(), atol=1e-6 * (1 + np.abs(V).max()))
-        np.testing.assert_allclose(outs[3].numpy(), outs[1].numpy(), atol=1e-6)
+    L, n, K = 11, 257, 7
+    for k in (3, 4, 6):
+        V, W, q, t = random_rig(rng, n=n, K=K, L=L)
+        ids, w = prune_influences(W, k)
+        Wk = np.zeros_like(W)
+        np.put_along_axis(Wk, ids, w, axis=1)
+        sk = Skinner(mesh_of(V), None, influences=(ids, w, K), device=device)
+        pose = sk.pose(q, t)
+        shared_rest, bone_ids, weights = sk.device_arrays()
+        rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, 0)
+        rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
+
+        def dense(reference, **kw):
+            return np.concatenate([reference(rest_frames[f], Wk, q[f : f + 1], t[f : f + 1], **kw) for f in range(L)])
+
+        expected = {"lbs": dense(dense_lbs), "dqs": dense(dense_dqs), "dqs0": dense(dense_dqs, check=False)}
+        tolerance = 2e-5 * (1 + np.abs(V).max())
+        checked = []
+        cases = [
+            (kernel, "lbs", [pose.rigid_rows if rigid else pose.lbs_rows])
+            for (_, four, rigid), kernel in ks.LBS_KERNELS.items()
+            if four == (k == 4)
+        ]
+        cases += [
+            (kernel, "dqs", [pose.dual_real, pose.dual_dual, 1])
+            for (_, four), kernel in ks.DQS_KERNELS.items()
+            if four == (k == 4)
+        ]
+        cases += [
+            (kernel, "dqs0", [pose.dual_real, pose.dual_dual, 0])
+            for (_, four), kernel in ks.DQS_KERNELS.items()
+            if four == (k == 4)
+        ]
+        for kernel, method, bones in cases:
+            for T in (1, 3, 16):
+                out = wp.zeros(L * n, dtype=wp.vec3, device=device)
+                tiled = "_tiled" in kernel.key
+                count = -(-L // T) * n if tiled else L * n
+                dev.launch(kernel, count, [rest, bone_ids, weights, *bones, T if tiled else 1], [out], device=device)
+                got = out.numpy().reshape(L, n, 3)
+                np.testing.assert_allclose(got, expected[method], atol=tolerance, err_msg=f"{kernel.key} T={T}")
+                checked.append(kernel.key)
+                if not tiled:
+                    break
+        # every variant but those of the other influence count ran
+        assert {key for key in checked} == {
+            kernel.key
+            for kernel in [*ks.LBS_KERNELS.values(), *ks.DQS_KERNELS.values()]
+            if kernel.key.endswith("4") == (k == 4)
+        }
+        # LBS with normals: positions against dense, normals against the blended linear part
+        normals = rng.normal(size=(n, 3))
+        R = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(L, K, 3, 3)
+        blended = np.einsum("nk,lkij->lnij", Wk, R)
+        expected_normals = np.einsum("lnij,nj->lni", blended, normals)
+        expected_normals /= np.linalg.norm(expected_normals, axis=-1, keepdims=True)
+        for frames_loop, kernel in ks.LBS_NORMALS_KERNELS.items():
+            T = 3 if frames_loop else 1
+            outs = [wp.zeros(L * n, dtype=wp.vec3, device=device) for _ in range(2)]
+            inputs = [rest, dev.to_warp(normals, wp.vec3, device=device), bone_ids, weights, pose.lbs_rows, T]
+            dev.launch(kernel, -(-L // T) * n, inputs, outs, device=device)
+            np.testing.assert_allclose(outs[0].numpy().reshape(L, n, 3), expected["lbs"], atol=tolerance)
+            np.testing.assert_allclose(outs[1].numpy().reshape(L, n, 3), expected_normals, atol=2e-5)
 
 
 def packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest):
@@ -320,7 +327,6 @@ def packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest):
     import warp as wp
 
     from warpskin import device as dev
-    from warpskin.kernels import packed as kp
 
     (L, K), n = q.shape[:2], len(V)
     W = np.zeros((n, K))
@@ -330,22 +336,20 @@ def packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest):
     shared_rest, bone_ids, weights = sk.device_arrays()
     rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, axis=0)
     rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
-    rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
-    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
-    return pose, rest, bone_ids, weights, rows, rest_frames, W
+    return pose, rest, bone_ids, weights, pose.lbs_rows, rest_frames, W
 
 
 @pytest.mark.parametrize("per_frame_rest", [False, True])
 def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
-    """kernels/packed.skin_lbs_packed4 loads a vertex's bones only up to its last nonzero
-    weight: against dense LBS on vertices using 1, 2, 3 or 4 slots (and a zero weight
+    """The 4-influence LBS variants (affine and rigid rows) load a vertex's bones only up
+    to its last nonzero weight: against dense LBS on vertices using 1, 2, 3 or 4 slots (and a zero weight
     between two nonzero ones), over 11 frames. Every padding slot names a bone whose
     transform is NaN in every frame, so a zero-weight slot that were loaded (0 * NaN)
     would show as NaN; a zero weight between nonzero ones is loaded and names a finite bone."""
     import warp as wp
 
     from warpskin import device as dev
-    from warpskin.kernels import packed as kp
+    from warpskin.kernels import skinning as ks
 
     n, K, L = 203, 8, 11
     nan_bone = K - 1
@@ -363,27 +367,32 @@ def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
     q = random_quaternions(rng, (L, K))
     t = rng.normal(size=(L, K, 3))
     # padding slots put weight 0 in W's column nan_bone
-    _, rest, bone_ids, weights, rows, rest_frames, W = packed_kernel_case(device, rng, V, ids, w, q, t, per_frame_rest)
+    pose, rest, bone_ids, weights, rows, rest_frames, W = packed_kernel_case(
+        device, rng, V, ids, w, q, t, per_frame_rest
+    )
     expected = np.concatenate([dense_lbs(rest_frames[f], W, q[f : f + 1], t[f : f + 1]) for f in range(L)])
-    rows_host = rows.numpy().copy()
-    rows_host[:, 3 * nan_bone : 3 * nan_bone + 3] = np.nan
-    rows = wp.array(rows_host, dtype=wp.vec4, device=device)
-    for T in (1, 3, 16):
-        out = wp.zeros(L * n, dtype=wp.vec3, device=device)
-        dev.launch(kp.skin_lbs_packed4, -(-L // T) * n, [rest, bone_ids, weights, rows, T], [out], device=device)
-        np.testing.assert_allclose(out.numpy().reshape(L, n, 3), expected, atol=2e-5 * (1 + np.abs(V).max()))
+    for kernel, rows, per_bone in ((ks.skin_lbs_tiled4, rows, 3), (ks.skin_lbs_tiled_rigid4, pose.rigid_rows, 2)):
+        rows_host = rows.numpy().copy()
+        rows_host[:, per_bone * nan_bone : per_bone * nan_bone + per_bone] = np.nan
+        rows = wp.array(rows_host, dtype=wp.vec4, device=device)
+        for T in (1, 3, 16):
+            out = wp.zeros(L * n, dtype=wp.vec3, device=device)
+            dev.launch(kernel, -(-L // T) * n, [rest, bone_ids, weights, rows, T], [out], device=device)
+            np.testing.assert_allclose(
+                out.numpy().reshape(L, n, 3), expected, atol=2e-5 * (1 + np.abs(V).max()), err_msg=kernel.key
+            )
 
 
 def test_packed_lbs_on_soldier_against_dense(device, rng):
     """Soldier's own influences (most vertices use fewer than 4 bones) through
-    Skinner.lbs over 5 frames (packed4 on a GPU, the tiled kernel on the CPU) and through
-    skin_lbs_packed4 launched directly, against dense LBS of the file's weights."""
+    Skinner.lbs over 5 frames (the table's kernel) and through the 4-influence tiled LBS
+    variants (affine and rigid rows) launched directly, against dense LBS of the file's weights."""
     import warp as wp
     from conftest import SHARED_DATA
 
     from warpskin import device as dev
     from warpskin.character import load_gltf_character
-    from warpskin.kernels import packed as kp
+    from warpskin.kernels import skinning as ks
 
     path = SHARED_DATA / "gltf" / "Soldier.glb"
     if not path.is_file():
@@ -402,12 +411,11 @@ def test_packed_lbs_on_soldier_against_dense(device, rng):
     tolerance = 2e-6 * (c.mesh.size + np.abs(V).max() + np.abs(t).max())
     np.testing.assert_allclose(sk.lbs(q, t), expected, atol=tolerance)
     pose = sk.pose(q, t)
-    rows = wp.empty((L, 3 * K), dtype=wp.vec4, device=device)
-    wp.launch(kp.pack_lbs_rows, pose.matrices.shape, [pose.matrices, pose.translations], [rows], device=device)
-    out = wp.zeros(L * len(V), dtype=wp.vec3, device=device)
     T = 3
-    dev.launch(kp.skin_lbs_packed4, -(-L // T) * len(V), [rest, ids, w, rows, T], [out], device=device)
-    np.testing.assert_allclose(out.numpy().reshape(L, -1, 3), expected, atol=tolerance)
+    for kernel, rows in ((ks.skin_lbs_tiled4, pose.lbs_rows), (ks.skin_lbs_tiled_rigid4, pose.rigid_rows)):
+        out = wp.zeros(L * len(V), dtype=wp.vec3, device=device)
+        dev.launch(kernel, -(-L // T) * len(V), [rest, ids, w, rows, T], [out], device=device)
+        np.testing.assert_allclose(out.numpy().reshape(L, -1, 3), expected, atol=tolerance, err_msg=kernel.key)
 
 
 @pytest.mark.parametrize("per_frame_rest", [False, True])

@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpskin.kernels import skinning as ks
+from warpskin.kernels import bone_transforms as kb
+from warpskin.kernels import packed as kp
 
 from . import device as dev
 from .rig import SkinningTransforms
@@ -49,7 +50,9 @@ class BonePose:
     """Per-frame bone transforms on a device, in every form the kernels use.
 
     quats (L, K) wp.quat, matrices (L, K) wp.mat33, translations (L, K) wp.vec3,
-    dual_real / dual_dual (L, K) wp.quat; host copies ``host_rotations`` (L, K, 4),
+    dual_real / dual_dual (L, K) wp.quat, and as LBS reads them, ``lbs_rows`` (L, 3K)
+    and (rigid poses) ``rigid_rows`` (L, 2K) wp.vec4 (kernels/packed.py), each packed on
+    the device when first asked for; host copies ``host_rotations`` (L, K, 4),
     ``host_linear`` (L, K, 3, 3) and ``host_translations`` (L, K, 3) float64.
     Bones that scale (:meth:`from_matrices`) also carry ``scale_linear`` (L, K)
     wp.mat33 and ``scale_offset`` (L, K) wp.vec3, and ``scaled`` is True; then
@@ -73,13 +76,14 @@ class BonePose:
         self.matrices = wp.empty((L, K), dtype=wp.mat33, device=device)
         self._dual_real = wp.empty((L, K), dtype=wp.quat, device=device)
         self._dual_dual = wp.empty((L, K), dtype=wp.quat, device=device)
+        self._lbs_rows = self._rigid_rows = None
         self._convert()
 
     def _convert(self) -> None:
         """matrices and dual quaternions from quats and translations, on the device."""
         if self.num_frames * self.num_bones:
             wp.launch(
-                ks.convert_bone_transforms,
+                kb.convert_bone_transforms,
                 dim=self.num_frames * self.num_bones,
                 inputs=[self.quats.flatten(), self.translations.flatten()],
                 outputs=[self.matrices.flatten(), self.dual_real.flatten(), self.dual_dual.flatten()],
@@ -104,6 +108,7 @@ class BonePose:
         self.quats.assign(q.astype(np.float32))
         self.translations.assign(t.astype(np.float32))
         self._convert()
+        self._pack_rows()  # rows made before keep their addresses and take the new frame
 
     @classmethod
     def from_matrices(
@@ -161,6 +166,7 @@ class BonePose:
         # LBS reads the matrices alone: the rigid and scale parts are split when first asked for
         pose._split_inputs = (pivots_device, float(rigid_tolerance), device)
         pose._quats = pose._dual_real = pose._dual_dual = pose._scale_linear = pose._scale_offset = None
+        pose._lbs_rows = pose._rigid_rows = None
         pose._scaled = None if scaled is None else bool(scaled)
         if check_finite:
             bad = pose.non_finite_bone()
@@ -168,6 +174,44 @@ class BonePose:
                 frame, bone = bad
                 raise NonFiniteError(f"bone matrices: bone {bone} of frame {frame} is NaN or infinite", frame, bone)
         return pose
+
+    @property
+    def exactly_rigid(self) -> bool:
+        """True for a pose built from rotations and translations: its bones are rigid by
+        construction, so LBS may read them as quaternions (:attr:`rigid_rows`). A pose
+        from matrices says False, rigid or not: its matrices are what LBS reads."""
+        return self._linear_from_rotations
+
+    @property
+    def lbs_rows(self) -> wp.array:
+        """(L, 3K) wp.vec4 each bone's [M | t] as 3 rows (kernels/packed.pack_lbs_rows)."""
+        if self._lbs_rows is None:
+            self._lbs_rows = wp.empty((self.num_frames, 3 * self.num_bones), dtype=wp.vec4, device=self.matrices.device)
+            self._pack_rows(rigid=False)
+        return self._lbs_rows
+
+    @property
+    def rigid_rows(self) -> wp.array:
+        """(L, 2K) wp.vec4 each bone's quaternion and (t, 0) (kernels/packed.pack_rigid_rows);
+        only for an :attr:`exactly_rigid` pose."""
+        if not self.exactly_rigid:
+            raise ValueError("BonePose.rigid_rows: this pose was built from matrices; LBS reads its lbs_rows")
+        if self._rigid_rows is None:
+            self._rigid_rows = wp.empty((self.num_frames, 2 * self.num_bones), dtype=wp.vec4, device=self.quats.device)
+            self._pack_rows(affine=False)
+        return self._rigid_rows
+
+    def _pack_rows(self, affine: bool = True, rigid: bool = True) -> None:
+        """Refill the rows made so far (those asked for) from the matrices / quaternions
+        and translations."""
+        shape = (self.num_frames, self.num_bones)
+        if not self.num_frames * self.num_bones:
+            return
+        device = self.matrices.device
+        if affine and self._lbs_rows is not None:
+            wp.launch(kp.pack_lbs_rows, shape, [self.matrices, self.translations], [self._lbs_rows], device=device)
+        if rigid and self._rigid_rows is not None:
+            wp.launch(kp.pack_rigid_rows, shape, [self.quats, self.translations], [self._rigid_rows], device=device)
 
     def non_finite_bone(self) -> tuple[int, int] | None:
         """(frame, bone) of the first NaN or infinite bone transform, or None (reads the
@@ -199,7 +243,7 @@ class BonePose:
         scale_linear = wp.empty((L, K), dtype=wp.mat33, device=device)
         scale_offset = wp.empty((L, K), dtype=wp.vec3, device=device)
         dev.launch(
-            ks.split_bone_transforms,
+            kb.split_bone_transforms,
             L * K,
             [self.matrices.flatten(), self.translations.flatten(), pivots],
             [

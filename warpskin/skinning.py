@@ -15,7 +15,6 @@ from functools import cached_property
 import numpy as np
 import warp as wp
 
-from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 
 from . import device as dev
@@ -117,7 +116,6 @@ class Skinner:
         self._ids = dev.to_warp(ids, wp.int32, device=d)
         self._w = dev.to_warp(w, wp.float32, device=d)
         self._normals = None
-        self._rows = None  # batched GPU LBS's packed bone rows, kept for the next call of the same size
 
     # ------------------------------------------------------------ helpers
     def device_arrays(self):
@@ -131,17 +129,6 @@ class Skinner:
         if pose.num_bones != self.num_bones:
             raise ValueError(f"bone transforms have {pose.num_bones} bones, the weights {self.num_bones}")
         return pose
-
-    def _packed_rows(self, num_frames: int) -> wp.array:
-        """The (L, 3K) vec4 buffer batched GPU LBS packs its bone rows into, kept between
-        calls of the same frame count: with the device's memory pool releasing what is
-        freed, a fresh allocation per call can cost more than the kernel itself.
-        Calls on one stream run in order, so a later call's packing waits for the kernel
-        that reads the rows before it."""
-        shape = (num_frames, 3 * self.num_bones)
-        if self._rows is None or self._rows.shape != shape:
-            self._rows = wp.empty(shape, dtype=wp.vec4, device=self.device)
-        return self._rows
 
     def _min_items(self, frames_per_item: int = 1) -> int:
         """The smallest CPU launch worth splitting over threads, counted in this kernel's
@@ -173,7 +160,9 @@ class Skinner:
         """LBS into a (L*n,) vec3 device array (no host copy); ``rest`` (L*n,) vec3
         replaces the mesh's rest points with one rest shape per frame. The kernel is
         the table's (warpskin.kernel_choice)."""
-        choice = skinning_kernel("lbs", pose.num_frames, self.num_influences, not self.device.is_cpu)
+        choice = skinning_kernel(
+            "lbs", pose.num_frames, self.num_influences, not self.device.is_cpu, rigid=pose.exactly_rigid
+        )
         return self._skin(choice, pose, out, rest)
 
     def _skin(self, choice: KernelChoice, pose: BonePose, out, rest, hemisphere_check: bool = True) -> wp.array:
@@ -183,21 +172,17 @@ class Skinner:
         rest = self._rest if rest is None else rest
         check = int(bool(hemisphere_check))
         if choice.bones == "rows":
-            rows = self._packed_rows(L)
-            wp.launch(
-                kp.pack_lbs_rows, (L, self.num_bones), [pose.matrices, pose.translations], [rows], device=self.device
-            )
-            bones = [rows]
-        elif choice.bones == "matrices":
-            bones = [pose.matrices, pose.translations]
+            bones = [pose.lbs_rows]
+        elif choice.bones == "rigid rows":
+            bones = [pose.rigid_rows]
         elif choice.bones == "duals":
             bones = [pose.dual_real, pose.dual_dual, check]
         else:
             bones = [pose.scale_linear, pose.scale_offset, pose.dual_real, pose.dual_dual, check]
-        T = choice.frames_per_thread
-        inputs = [rest, self._ids, self._w, *bones] + ([T] if T else [])
-        count = -(-L // T) * n if T else L * n
-        self.launcher.launch(choice.kernel, count, inputs, [out], min_items=self._min_items(max(T, 1)))
+        T = max(choice.frames_per_thread, 1)  # every variant takes it; one thread per (frame, vertex) reads 1
+        self.launcher.launch(
+            choice.kernel, -(-L // T) * n, [rest, self._ids, self._w, *bones, T], [out], min_items=self._min_items(T)
+        )
         return out
 
     def lbs(self, rotations, translations=None, *, normals: bool = False, rest_frames=None, dtype=np.float64):
@@ -216,18 +201,14 @@ class Skinner:
             )
         n = self.mesh.num_vertices
         pos, nrm = self._frames(pose, n), self._frames(pose, n)
-        inputs = [rest, self._normals, self._ids, self._w, pose.matrices, pose.translations]
-        if pose.num_frames > 1:
-            T = FRAMES_PER_THREAD
-            self.launcher.launch(
-                ks.skin_lbs_with_normals_tiled,
-                -(-pose.num_frames // T) * n,
-                [*inputs, T],
-                [pos, nrm],
-                min_items=self._min_items(T),
-            )
-        else:
-            self.launcher.launch(ks.skin_lbs_with_normals, n, inputs, [pos, nrm])
+        T = FRAMES_PER_THREAD if pose.num_frames > 1 else 1
+        self.launcher.launch(
+            ks.LBS_NORMALS_KERNELS[pose.num_frames > 1],
+            -(-pose.num_frames // T) * n,
+            [rest, self._normals, self._ids, self._w, pose.lbs_rows, T],
+            [pos, nrm],
+            min_items=self._min_items(T),
+        )
         return self.host_frames(pos, pose.num_frames, dtype), self.host_frames(nrm, pose.num_frames, dtype)
 
     # ------------------------------------------------------------ DQS
