@@ -69,21 +69,15 @@ def variant_rows(method, device, L, n, k, rest, ids, w, pose, out):
     if method == "lbs":
         variants = [("", ks.skin_lbs, 1), *((f", {T} frames per thread", ks.skin_lbs_tiled, T) for T in TILES[1:])]
         if k == 4:
-            variants += [
-                (f" (16-byte rows), {T} frames per thread", ks.skin_lbs_tiled4, T)
-                for T in sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L})
-            ]
+            variants += [(f" (16-byte rows), {T} frames per thread", ks.skin_lbs_tiled4, T) for T in tile_lengths(L)]
             variants += [
                 (f" (quaternion + translation rows), {T} frames per thread", ks.skin_lbs_tiled_rigid4, T)
-                for T in sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L})
+                for T in tile_lengths(L)
             ]
     else:
         variants = [("", ks.skin_dqs, 1), *((f", {T} frames per thread", ks.skin_dqs_tiled, T) for T in TILES[1:])]
         if k == 4:
-            variants += [
-                (f" (16-byte rows), {T} frames per thread", ks.skin_dqs_tiled4, T)
-                for T in sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L})
-            ]
+            variants += [(f" (16-byte rows), {T} frames per thread", ks.skin_dqs_tiled4, T) for T in tile_lengths(L)]
     chosen = skinning_kernel(method, L, k, on_gpu, rigid=True)
     rows = []
     for label, kernel, T in variants:
@@ -102,6 +96,12 @@ def variant_rows(method, device, L, n, k, rest, ids, w, pose, out):
             )
         )
     return rows
+
+
+def tile_lengths(L):
+    """Frames per thread to try for the four-influence variants: the CPU's, the GPU's,
+    32 when there are more frames, and all L in one thread."""
+    return sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L} | ({32} if L > 32 else set()))
 
 
 def bone_launch(method, kernel, rigid, device, L, threads_per_frame_tile, T, rest, ids, w, pose, out):

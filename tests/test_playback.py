@@ -151,13 +151,13 @@ def test_lbs_of_a_rig_skips_the_rigid_split(device, monkeypatch):
     from conftest import load_shared
 
     from warpskin import pose as pose_module
-    from warpskin.kernels import skinning as ks
+    from warpskin.kernels import bone_transforms as kb
 
     c = load_shared("gltf/Soldier.glb")
     splits, launch = [], pose_module.dev.launch
 
     def spy(kernel, *args, **kwargs):
-        splits.append(kernel is ks.split_bone_transforms)
+        splits.append(kernel is kb.split_bone_transforms)
         return launch(kernel, *args, **kwargs)
 
     monkeypatch.setattr(pose_module.dev, "launch", spy)
