@@ -3,9 +3,8 @@ skins as the dense references of test_skinning do."""
 
 import numpy as np
 import pytest
-from test_skinning import dense_dqs, dense_lbs, mesh_of, random_rig
-
 from scipy.spatial.transform import Rotation
+from test_skinning import dense_dqs, dense_lbs, mesh_of, random_rig
 
 from warpskin import BonePose, Skinner, kernel_choice
 from warpskin.weights import prune_influences
