@@ -112,8 +112,9 @@ def test_dqs_against_dense(device, rng, check, num_bones):
 
 @pytest.mark.parametrize("check", [1, 0])
 def test_unrolled_dqs_kernel_matches_the_loop(device, rng, check):
-    """The 4-influence DQS kernel (the GPU's default) against the general loop, launched
-    directly on every device, so the CPU-only CI runs it too."""
+    """The 4-influence DQS kernel of one frame (the GPU's default; its influences in
+    registers, the blend in another order than the loop's) against the general loop,
+    launched directly on every device, so the CPU-only CI runs it too."""
     import warp as wp
 
     from warpskin.kernels import skinning as ks
@@ -128,7 +129,9 @@ def test_unrolled_dqs_kernel_matches_the_loop(device, rng, check):
             kernel, out.shape[0], [*sk.device_arrays(), pose.dual_real, pose.dual_dual, check, 1, 0, out], device=device
         )
         outs.append(out.numpy())
-    np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + np.abs(V).max()))
+    # float32 rounding scales with the output: without the check, a blend whose rotations
+    # nearly cancel lands far from the rest points (the case the check exists for)
+    np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + np.abs(outs[0]).max()))
     # and the Skinner's own choice matches the loop too
     np.testing.assert_allclose(
         sk.dqs(q, t, hemisphere_check=bool(check)).reshape(-1, 3), outs[0], atol=1e-5 * (1 + np.abs(V).max())
