@@ -130,8 +130,10 @@ def test_unrolled_dqs_kernel_matches_the_loop(device, rng, check):
         )
         outs.append(out.numpy())
     # float32 rounding scales with the output: without the check, a blend whose rotations
-    # nearly cancel lands far from the rest points (the case the check exists for)
-    np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + np.abs(outs[0]).max()))
+    # nearly cancel lands far from the rest points (the case the check exists for), so
+    # there the tolerance is taken from the output's size, with the check from the rest points'
+    size = np.abs(V).max() if check else np.abs(outs[0]).max()
+    np.testing.assert_allclose(outs[1], outs[0], atol=1e-6 * (1 + size))
     # and the Skinner's own choice matches the loop too
     np.testing.assert_allclose(
         sk.dqs(q, t, hemisphere_check=bool(check)).reshape(-1, 3), outs[0], atol=1e-5 * (1 + np.abs(V).max())
