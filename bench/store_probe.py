@@ -1,6 +1,11 @@
 """Where batched skinning's bandwidth ends: the memory traffic of the frame-tiled
 kernels without their arithmetic, and the packed4 kernels with either store.
 
+"packed4" (the name its rows and committed table keep) is the four-influence variant of
+each method on 16-byte rows, kernels/skinning.py's skin_lbs_tiled4 (affine rows) and
+skin_dqs_tiled4; "as dispatched" meant the table's choice when the table was run (a rigid
+pose's LBS is now skin_lbs_tiled_rigid4, which bench/batched.py measures).
+
 Rows, each as a share of the copy bandwidth counting the same minimal bytes as
 bench/batched.py (per-vertex inputs once, outputs every frame, bone transforms once per
 frame):
