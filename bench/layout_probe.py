@@ -1,0 +1,196 @@
+"""What is left of batched skinning's bandwidth to win: the dispatched 4-influence
+kernels (kernels/skinning.py) against the one-change variants of bench/layout_kernels.py
+-- frame tiles interleaved by warp, evict-first stores, all four slots loaded, bone
+transforms staged in shared memory by Warp tiles, other block sizes -- on the synthetic
+rig (coherent bones) and on Soldier's influences repeated in file order and sorted by bone.
+
+    python bench/layout_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
+
+Shares of copy count bench/batched.py's minimal bytes. "kernel alone": the pose's rows
+packed once (as BonePose keeps them between calls), as DQS's dual quaternions are;
+"with packing": the packing launch in each timed call (a new pose's first call). Each
+row's note gives its largest difference from the dispatched kernel's points (first and
+last frame); the dispatched LBS is checked against a NumPy LBS of 2,000 sampled vertices.
+"""
+
+from __future__ import annotations
+
+import harness
+import layout_kernels as lk
+import numpy as np
+import probe_cases
+import shared_tile_kernels as stk
+import skinning
+import warp as wp
+
+import warpskin as ws
+from warpskin.kernel_choice import PACKED_FRAMES_PER_THREAD
+from warpskin.kernels import packed as kp
+from warpskin.kernels import skinning as ks
+
+K = 50
+
+
+def numpy_lbs_sample(V, ids, w, q, t, frame, sample):
+    """LBS of the sampled vertices in ``frame`` in float64 (scipy-free: matrices from q)."""
+    R = ws.rotations.quaternion_to_matrix(q[frame])  # (K, 3, 3)
+    b, ww, v = ids[sample], w[sample], V[sample]
+    moved = np.einsum("skij,sj->ski", R[b], v) + t[frame][b]
+    return np.einsum("sk,ski->si", ww, moved)
+
+
+def cases(n):
+    """(name, ids, weights, rest points (n, 3)) of the probe's meshes."""
+    V, (ids, w, _), _, _ = skinning.synthetic_rig(n, K, 1, k=4, coherent=True)
+    yield "synthetic, coherent bones", ids, w, V
+    for sort in (False, True):
+        found = probe_cases.repeated_influences("gltf/Soldier.glb", n, sort_by_bone=sort)
+        if found is None:
+            continue
+        rids, rw = found
+        order = "sorted by bone" if sort else "in file order"
+        yield probe_cases.case_name(f"Soldier's influences {order}, repeated", rids), rids, rw, V
+
+
+def bench(device, n, L):
+    _, _, q, t = skinning.synthetic_rig(16, K, L, k=4, coherent=True)
+    copy = harness.RESULTS.copy_bandwidth.get(str(device))
+    nbytes = skinning.lbs_bytes(n, 4, L, K)
+    for case, ids, w, V in cases(n):
+        sk = ws.Skinner(ws.Mesh(V, np.zeros((0, 3), dtype=np.int64)), None, influences=(ids, w, K), device=device)
+        pose = sk.pose(q, t)
+        rest, d_ids, d_w = sk.device_arrays()
+        out = wp.empty(L * n, dtype=wp.vec3, device=device)
+        synthetic = case.startswith("synthetic")
+        for method in ("lbs_rigid", "lbs", "dqs"):
+            reference = None
+            for label, fn in rows(method, device, L, n, rest, d_ids, d_w, pose, out, synthetic):
+                out.fill_(wp.vec3(float("nan")))  # a variant that writes nothing cannot pass its check
+                try:
+                    sec = harness.timeit(fn, device=device, inner=harness.STREAMED_LAUNCHES)
+                except Exception as err:  # noqa: BLE001 (a variant that fails to build is a row)
+                    harness.record(
+                        device=str(device), case=case, method=f"{method} {label}", note=harness.failure_note(err)
+                    )
+                    continue
+                sample = np.concatenate([out[:n].numpy(), out[(L - 1) * n :].numpy()])
+                if reference is None:
+                    reference = sample
+                    note = check_note(method, V, ids, w, q, t, L, n, sample)
+                else:
+                    note = f"max diff from the dispatched row {np.abs(sample - reference).max():.1e}"
+                gbs = nbytes / sec / 1e9
+                harness.record(
+                    device=str(device),
+                    case=case,
+                    method=f"{method} {label}",
+                    vertices=n,
+                    bones=K,
+                    frames=L,
+                    ms_per_frame=1e3 * sec / L,
+                    mvert_per_s=n * L / sec / 1e6,
+                    gb_per_s=gbs,
+                    pct_copy=100 * gbs / copy if copy else None,
+                    note=f"{1e3 * sec:.3g} ms for all {L} frames; {note}",
+                )
+
+
+def check_note(method, V, ids, w, q, t, L, n, sample):
+    if method == "dqs":
+        return "the reference row"
+    rng = np.random.default_rng(1)
+    pick = rng.choice(n, size=min(n, 2000), replace=False)
+    got = np.concatenate([sample[:n][pick], sample[n:][pick]])
+    want = np.concatenate([numpy_lbs_sample(V, ids, w, q, t, f, pick) for f in (0, L - 1)])
+    return f"max diff from NumPy LBS (2,000 vertices) {np.abs(got - want).max():.1e}"
+
+
+def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
+    """(label, timed launch) of the method's dispatched kernel first, then its probes."""
+    T = PACKED_FRAMES_PER_THREAD
+    launch = launcher(method, device, L, n, rest, ids, w, pose, out)
+    dispatched = {"lbs_rigid": ks.skin_lbs_tiled_rigid4, "lbs": ks.skin_lbs_tiled4, "dqs": ks.skin_dqs_tiled4}[method]
+    found = [(f"{dispatched.key}, {T} frames a thread, kernel alone", launch(dispatched, T))]
+    if method != "dqs":
+        found.append((f"{dispatched.key}, {T} frames a thread, with packing", launch(dispatched, T, pack=True)))
+    variants = [
+        ("interleaved", dict(interleaved=True, streaming=False), (8, 16, 32)),
+        ("streaming stores", dict(interleaved=False, streaming=True), (16,)),
+        ("interleaved, streaming stores", dict(interleaved=True, streaming=True), (16,)),
+    ]
+    if method == "lbs_rigid":
+        variants.append(("quadratic blend", dict(interleaved=False, streaming=False, quadratic=True), (16,)))
+        variants.append(
+            ("interleaved, quadratic blend", dict(interleaved=True, streaming=False, quadratic=True), (16, 32))
+        )
+    if method != "dqs" and synthetic:
+        variants.append(("interleaved, all four slots", dict(interleaved=True, streaming=False, all_slots=True), (16,)))
+    for label, flags, lengths in variants:
+        kernel = lk.dqs_probe(**flags) if method == "dqs" else lk.lbs_probe(rigid=method == "lbs_rigid", **flags)
+        for Tp in lengths:
+            if Tp < L or Tp == T:
+                found.append((f"{label}, {Tp} frames a thread", launch(kernel, Tp)))
+    best = lk.dqs_probe(True, False) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, False)
+    for block in (128, 512):
+        found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
+    if synthetic and method != "lbs" and L % 8 == 0:
+        found.append(
+            (
+                "Warp tiles: 8 frames' bones in shared memory, 256-thread blocks",
+                shared_tile(method, device, L, n, rest, ids, w, pose, out),
+            )
+        )
+    return found
+
+
+def launcher(method, device, L, n, rest, ids, w, pose, out):
+    def launch(kernel, T, pack=False, block=256):
+        count = -(-L // T) * n
+        if method == "dqs":
+            args = [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T, 0]
+            return lambda: wp.launch(kernel, count, inputs=args, outputs=[out], device=device, block_dim=block)
+        rigid = method == "lbs_rigid"
+        rows_ = pose.rigid_rows if rigid else pose.lbs_rows
+        packer = kp.pack_rigid_rows if rigid else kp.pack_lbs_rows
+        bones = [pose.quats if rigid else pose.matrices, pose.translations]
+
+        def fn():
+            if pack:
+                wp.launch(packer, (L, pose.num_bones), bones, [rows_], device=device)
+            wp.launch(kernel, count, inputs=[rest, ids, w, rows_, T, 0], outputs=[out], device=device, block_dim=block)
+
+        return fn
+
+    return launch
+
+
+def shared_tile(method, device, L, n, rest, ids, w, pose, out, T=8, block=256):
+    if wp.get_device(device).is_cpu:
+        block = 1  # Warp runs a CPU tile block as one thread
+    blocks = -(-n // block) * (L // T)
+    if method == "dqs":
+        kernel = stk.dqs_shared_tile(K, T, block)
+        args = [rest, ids, w, pose.dual_real, pose.dual_dual, 1]
+    else:
+        kernel = stk.rigid_shared_tile(K, T, block)
+        args = [rest, ids, w, pose.rigid_rows]
+    return lambda: wp.launch_tiled(kernel, dim=[blocks], inputs=args, outputs=[out], device=device, block_dim=block)
+
+
+def main():
+    def sizes_and_frames(parser):
+        parser.add_argument("--sizes", default="1000000,4000000")
+        parser.add_argument("--frames", default="8,64")
+
+    args, devices = harness.command_line(__doc__, "layout-probe", sizes_and_frames)
+    for device in devices:
+        if not wp.get_device(device).is_cpu:
+            harness.bench_copy(device)
+        for n in (int(s) for s in args.sizes.split(",")):
+            for L in (int(f) for f in args.frames.split(",")):
+                bench(device, n, L)
+        harness.write(args, devices)
+
+
+if __name__ == "__main__":
+    main()
