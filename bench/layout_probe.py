@@ -113,13 +113,16 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     found = [(f"{dispatched.key}, {T} frames a thread, kernel alone", launch(dispatched, T))]
     if method != "dqs":
         found.append((f"{dispatched.key}, {T} frames a thread, with packing", launch(dispatched, T, pack=True)))
+    for Tp in (8, 32, 64):  # frame-major tiles of other lengths: fewer tiles re-read the vertex less often
+        if Tp <= L and -(-L // Tp) != -(-L // T):
+            found.append((f"{dispatched.key}, {Tp} frames a thread", launch(dispatched, Tp)))
     variants = [
         ("interleaved", dict(interleaved=True, streaming=False), (8, 16, 32)),
         ("streaming stores", dict(interleaved=False, streaming=True), (16,)),
         ("interleaved, streaming stores", dict(interleaved=True, streaming=True), (16,)),
     ]
     if method == "lbs_rigid":
-        variants.append(("quadratic blend", dict(interleaved=False, streaming=False, quadratic=True), (16,)))
+        variants.append(("quadratic blend", dict(interleaved=False, streaming=False, quadratic=True), (16, 64)))
         variants.append(
             ("interleaved, quadratic blend", dict(interleaved=True, streaming=False, quadratic=True), (16, 32))
         )
