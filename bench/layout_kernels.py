@@ -8,6 +8,8 @@ so their time says what the change is worth.
   run beside the first, so those reads hit cache instead of DRAM once per tile.
 - ``streaming``: the points stored with the evict-first hint (``st.global.cs``): the
   outputs are not read again, so they need not displace anything in L2.
+- ``coalesced``: a full warp's 32 points stored as 24 16-byte stores, gathered by
+  shuffles (bench/traffic_kernels.store_vec3_coalesced), instead of 96 4-byte stores.
 - ``all_slots`` (LBS): all four slots' bones loaded with no branch on the used slots
   (the rig must have four nonzero weights a vertex: the probe's synthetic rig has).
 - ``quadratic`` (rigid LBS): sum_j w_j R(q_j) blended as the ten products of each
@@ -21,6 +23,7 @@ bench/shared_tile_kernels.py has the Warp-tile variants (a module of their own: 
 from __future__ import annotations
 
 import warp as wp
+from traffic_kernels import store_vec3_coalesced
 
 from warpskin.kernels import packed as kp
 from warpskin.kernels.indexing import frame_tile
@@ -125,17 +128,38 @@ def quadratic_rigid_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec
     )
 
 
-def probe_name(method, interleaved, streaming, all_slots, quadratic=False):
+def probe_name(method, interleaved, streaming, all_slots, quadratic=False, coalesced=False):
     return (
         f"probe_{method}{'_interleaved' if interleaved else ''}{'_streaming' if streaming else ''}"
-        f"{'_all_slots' if all_slots else ''}{'_quadratic' if quadratic else ''}"
+        f"{'_all_slots' if all_slots else ''}{'_quadratic' if quadratic else ''}{'_coalesced' if coalesced else ''}"
     )
 
 
-def lbs_probe(rigid: bool, interleaved: bool, streaming: bool, all_slots: bool = False, quadratic: bool = False):
+@wp.func
+def store_plain(out: wp.array(dtype=wp.vec3), index: int, value: wp.vec3):
+    """out[index] = value (three 4-byte stores on CUDA)."""
+    out[index] = value
+
+
+def store_of(streaming: bool, coalesced: bool):
+    """The point store a probe kernel uses."""
+    if coalesced:
+        return store_vec3_coalesced
+    return store_streaming if streaming else store_plain
+
+
+def lbs_probe(
+    rigid: bool,
+    interleaved: bool,
+    streaming: bool,
+    all_slots: bool = False,
+    quadratic: bool = False,
+    coalesced: bool = False,
+):
     """skin_lbs_tiled4 / skin_lbs_tiled_rigid4 with the module docstring's changes;
     the same arguments (rest, ids, weights, rows, frames_per_thread, start, posed)."""
     tile_of = warp_interleaved_tile if interleaved else frame_tile
+    store = store_of(streaming, coalesced)
     point = (quadratic_rigid_point if quadratic else kp.rigid_point) if rigid else kp.lbs_point
 
     def skin(
@@ -154,21 +178,18 @@ def lbs_probe(rigid: bool, interleaved: bool, streaming: bool, all_slots: bool =
             used = 4
         v = rest[i]
         for frame in range(first, last):
-            p = wp.static(point)(rows, frame, b, w, used, v)
-            if wp.static(streaming):
-                store_streaming(posed, frame * n + i, p)
-            else:
-                posed[frame * n + i] = p
+            wp.static(store)(posed, frame * n + i, wp.static(point)(rows, frame, b, w, used, v))
 
     skin.__name__ = skin.__qualname__ = probe_name(
-        "lbs_rigid" if rigid else "lbs", interleaved, streaming, all_slots, quadratic
+        "lbs_rigid" if rigid else "lbs", interleaved, streaming, all_slots, quadratic, coalesced
     )
     return wp.kernel(enable_backward=False)(skin)
 
 
-def dqs_probe(interleaved: bool, streaming: bool):
+def dqs_probe(interleaved: bool, streaming: bool, coalesced: bool = False):
     """skin_dqs_tiled4 with the module docstring's changes; its arguments."""
     tile_of = warp_interleaved_tile if interleaved else frame_tile
+    store = store_of(streaming, coalesced)
 
     def skin(
         rest: wp.array(dtype=wp.vec3),
@@ -187,10 +208,7 @@ def dqs_probe(interleaved: bool, streaming: bool):
         v = rest[i]
         for frame in range(first, last):
             p = kp.dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, v)
-            if wp.static(streaming):
-                store_streaming(posed, frame * n + i, p)
-            else:
-                posed[frame * n + i] = p
+            wp.static(store)(posed, frame * n + i, p)
 
-    skin.__name__ = skin.__qualname__ = probe_name("dqs", interleaved, streaming, False)
+    skin.__name__ = skin.__qualname__ = probe_name("dqs", interleaved, streaming, False, coalesced=coalesced)
     return wp.kernel(enable_backward=False)(skin)

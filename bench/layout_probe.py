@@ -1,6 +1,7 @@
 """What is left of batched skinning's bandwidth to win: the dispatched 4-influence
 kernels (kernels/skinning.py) against the one-change variants of bench/layout_kernels.py
--- frame tiles interleaved by warp, evict-first stores, all four slots loaded, bone
+-- frame tiles interleaved by warp, evict-first or warp-coalesced stores, the quadratic
+rigid blend, other frame-tile lengths, all four slots loaded, bone
 transforms staged in shared memory by Warp tiles, other block sizes -- on the synthetic
 rig (coherent bones) and on Soldier's influences repeated in file order and sorted by bone.
 
@@ -120,11 +121,20 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
         ("interleaved", dict(interleaved=True, streaming=False), (8, 16, 32)),
         ("streaming stores", dict(interleaved=False, streaming=True), (16,)),
         ("interleaved, streaming stores", dict(interleaved=True, streaming=True), (16,)),
+        ("coalesced stores", dict(interleaved=False, streaming=False, coalesced=True), (16,)),
+        ("interleaved, coalesced stores", dict(interleaved=True, streaming=False, coalesced=True), (16,)),
     ]
     if method == "lbs_rigid":
         variants.append(("quadratic blend", dict(interleaved=False, streaming=False, quadratic=True), (16, 64)))
         variants.append(
             ("interleaved, quadratic blend", dict(interleaved=True, streaming=False, quadratic=True), (16, 32))
+        )
+        variants.append(
+            (
+                "quadratic blend, coalesced stores",
+                dict(interleaved=False, streaming=False, quadratic=True, coalesced=True),
+                (16,),
+            )
         )
     if method != "dqs" and synthetic:
         variants.append(("interleaved, all four slots", dict(interleaved=True, streaming=False, all_slots=True), (16,)))
