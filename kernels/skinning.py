@@ -18,6 +18,9 @@ frames_per_thread, start, posed)``. The variants are built when this module is
 imported (``LBS_KERNELS``, ``DQS_KERNELS``), so its compiled module is the same
 whichever a program launches first.
 
+Stores: the ``frames_loop`` variants write their points evict-first on CUDA
+(kernels/stores.py; bench/layout_probe.py measures it against plain stores).
+
 Launch layout: 1-D over ``ceil(frames / frames_per_thread) * n`` (frame-major; n
 threads a frame without ``frames_loop``), plus a ``start`` offset for chunked CPU
 launches. ``rest`` holds n points shared by every frame, or L*n (one rest shape per
@@ -34,6 +37,7 @@ import warp as wp
 from . import packed as kp
 from .indexing import frame_tile, split_index
 from .quaternion import blended_dual_quat_transform_point
+from .stores import store_streaming
 
 
 @wp.func
@@ -193,11 +197,13 @@ def lbs_kernel(frames_loop: bool, four: bool, rigid: bool = False):
             if rest.shape[0] == n:  # one rest shape for all frames: no branch inside the frame loop
                 v = rest[i]
                 for frame in range(first, last):
-                    posed[frame * n + i] = wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v)
+                    p = wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v)
+                    store_streaming(posed, frame * n + i, p)
             else:
                 for frame in range(first, last):
                     v = rest[frame * n + i]
-                    posed[frame * n + i] = wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v)
+                    p = wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v)
+                    store_streaming(posed, frame * n + i, p)
         else:
             frame, i = split_index(index, n)
             b, w, used = wp.static(influences)(bone_ids, weights, i)
@@ -336,15 +342,13 @@ def dqs_kernel(frames_loop: bool, four: bool):
             if rest.shape[0] == n:
                 v = rest[i]
                 for frame in range(first, last):
-                    posed[frame * n + i] = wp.static(point)(
-                        dual_real, dual_dual, check, frame, i, bone_ids, weights, b, w, v
-                    )
+                    p = wp.static(point)(dual_real, dual_dual, check, frame, i, bone_ids, weights, b, w, v)
+                    store_streaming(posed, frame * n + i, p)
             else:
                 for frame in range(first, last):
                     v = rest[frame * n + i]
-                    posed[frame * n + i] = wp.static(point)(
-                        dual_real, dual_dual, check, frame, i, bone_ids, weights, b, w, v
-                    )
+                    p = wp.static(point)(dual_real, dual_dual, check, frame, i, bone_ids, weights, b, w, v)
+                    store_streaming(posed, frame * n + i, p)
         else:
             frame, i = split_index(index, n)
             b, w, used = wp.static(influences)(bone_ids, weights, i)

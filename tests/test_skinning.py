@@ -251,8 +251,8 @@ def test_every_variant_of_each_factory_against_dense(device, rng, per_frame_rest
     """Every kernel kernels/skinning.py's factories build (LBS: frame loop or not, 4 or k
     influences, affine or rigid rows; DQS: frame loop or not, 4 or k, with and without the
     hemisphere check; LBS with normals), launched directly on this device against the dense
-    references, with frame counts that are not a multiple of the tile, k = 3, 4 and 6, and
-    one rest shape per frame."""
+    references, with frame counts that are not a multiple of the tile, k = 3, 4 and 6, one
+    rest shape per frame, and the tiled variants into a strided output array."""
     import warp as wp
 
     from warpskin import device as dev
@@ -300,6 +300,12 @@ def test_every_variant_of_each_factory_against_dense(device, rng, per_frame_rest
                 got = out.numpy().reshape(L, n, 3)
                 np.testing.assert_allclose(got, expected[method], atol=tolerance, err_msg=f"{kernel.key} T={T}")
                 checked.append(kernel.key)
+                if tiled and T == 3:  # a strided output (kernels/stores.py) fills its slots, not the gaps
+                    both = wp.full(2 * L * n, wp.vec3(np.nan), dtype=wp.vec3, device=device)
+                    dev.launch(kernel, count, [rest, bone_ids, weights, *bones, T], [both[1::2]], device=device)
+                    both = both.numpy().reshape(L, n, 2, 3)
+                    np.testing.assert_allclose(both[:, :, 1], expected[method], atol=tolerance, err_msg=kernel.key)
+                    assert np.isnan(both[:, :, 0]).all(), kernel.key
                 if not tiled:
                     break
         # every variant but those of the other influence count ran
