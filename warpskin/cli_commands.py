@@ -233,6 +233,7 @@ BENCHMARKS = (
     "auto_weights",
     "context",
     "store_probe",
+    "layout_probe",
     "bvh",
     "batch",
     "peers",
