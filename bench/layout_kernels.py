@@ -6,8 +6,8 @@ so their time says what the change is worth.
   (:func:`warp_interleaved_tile`) instead of frame-major (kernels/indexing.frame_tile):
   the warps that read a vertex's rest point, ids and weights for its other frame tiles
   run beside the first, so those reads hit cache instead of DRAM once per tile.
-- ``streaming``: the points stored with the evict-first hint (``st.global.cs``): the
-  outputs are not read again, so they need not displace anything in L2.
+- ``streaming``: the points stored with the evict-first hint (``st.global.cs``,
+  kernels/stores.py, as the dispatched kernels now do); without it, plain stores.
 - ``coalesced``: a full warp's 32 points stored as 24 16-byte stores, gathered by
   shuffles (bench/traffic_kernels.store_vec3_coalesced), instead of 96 4-byte stores.
 - ``all_slots`` (LBS): all four slots' bones loaded with no branch on the used slots
@@ -28,6 +28,7 @@ from traffic_kernels import store_vec3_coalesced
 from warpskin.kernels import packed as kp
 from warpskin.kernels.indexing import frame_tile
 from warpskin.kernels.skinning import influences_in_registers
+from warpskin.kernels.stores import store_streaming
 
 WARP = 32
 
@@ -53,21 +54,6 @@ def warp_interleaved_tile(index: int, n: int, frames_per_thread: int, num_frames
         i = full + rest - tile * short
     first = tile * frames_per_thread
     return i, first, wp.min(first + frames_per_thread, num_frames)
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    float* p = reinterpret_cast<float*>(out.data + index);
-    __stcs(p, value[0]);
-    __stcs(p + 1, value[1]);
-    __stcs(p + 2, value[2]);
-#else
-    out.data[index] = value;
-#endif
-""")
-def store_streaming(out: wp.array(dtype=wp.vec3), index: int, value: wp.vec3):
-    """out[index] = value, on CUDA as three evict-first (st.global.cs) stores."""
-    ...
 
 
 @wp.func

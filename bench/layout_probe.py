@@ -1,9 +1,12 @@
 """What is left of batched skinning's bandwidth to win: the dispatched 4-influence
 kernels (kernels/skinning.py) against the one-change variants of bench/layout_kernels.py
--- frame tiles interleaved by warp, evict-first or warp-coalesced stores, the quadratic
-rigid blend, other frame-tile lengths, all four slots loaded, bone
-transforms staged in shared memory by Warp tiles, other block sizes -- on the synthetic
-rig (coherent bones) and on Soldier's influences repeated in file order and sorted by bone.
+-- frame tiles interleaved by warp, plain or warp-coalesced stores instead of the
+evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic rigid
+blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
+shared memory by Warp tiles, other block sizes -- on the synthetic rig (coherent bones)
+and on Soldier's influences repeated in file order and sorted by bone. (A table of a
+tree before the dispatched kernels stored evict-first has "streaming stores" rows
+instead of "plain stores": there the dispatched rows are the plain ones.)
 
     python bench/layout_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
 
@@ -117,33 +120,26 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     for Tp in (8, 32, 64):  # frame-major tiles of other lengths: fewer tiles re-read the vertex less often
         if Tp <= L and -(-L // Tp) != -(-L // T):
             found.append((f"{dispatched.key}, {Tp} frames a thread", launch(dispatched, Tp)))
+    # each variant stores evict-first as the dispatched kernels do, unless it is the change
     variants = [
-        ("interleaved", dict(interleaved=True, streaming=False), (8, 16, 32)),
-        ("streaming stores", dict(interleaved=False, streaming=True), (16,)),
-        ("interleaved, streaming stores", dict(interleaved=True, streaming=True), (16,)),
+        ("interleaved", dict(interleaved=True, streaming=True), (8, 16, 32)),
+        ("plain stores", dict(interleaved=False, streaming=False), (16,)),
         ("coalesced stores", dict(interleaved=False, streaming=False, coalesced=True), (16,)),
         ("interleaved, coalesced stores", dict(interleaved=True, streaming=False, coalesced=True), (16,)),
     ]
     if method == "lbs_rigid":
-        variants.append(("quadratic blend", dict(interleaved=False, streaming=False, quadratic=True), (16, 64)))
+        variants.append(("quadratic blend", dict(interleaved=False, streaming=True, quadratic=True), (16, 64)))
         variants.append(
-            ("interleaved, quadratic blend", dict(interleaved=True, streaming=False, quadratic=True), (16, 32))
-        )
-        variants.append(
-            (
-                "quadratic blend, coalesced stores",
-                dict(interleaved=False, streaming=False, quadratic=True, coalesced=True),
-                (16,),
-            )
+            ("interleaved, quadratic blend", dict(interleaved=True, streaming=True, quadratic=True), (16, 32))
         )
     if method != "dqs" and synthetic:
-        variants.append(("interleaved, all four slots", dict(interleaved=True, streaming=False, all_slots=True), (16,)))
+        variants.append(("interleaved, all four slots", dict(interleaved=True, streaming=True, all_slots=True), (16,)))
     for label, flags, lengths in variants:
         kernel = lk.dqs_probe(**flags) if method == "dqs" else lk.lbs_probe(rigid=method == "lbs_rigid", **flags)
         for Tp in lengths:
             if Tp < L or Tp == T:
                 found.append((f"{label}, {Tp} frames a thread", launch(kernel, Tp)))
-    best = lk.dqs_probe(True, False) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, False)
+    best = lk.dqs_probe(True, True) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, True)
     for block in (128, 512):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
     if synthetic and method != "lbs" and L % 8 == 0:

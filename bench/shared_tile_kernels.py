@@ -13,6 +13,7 @@ import warp as wp
 from warpskin.kernels import packed as kp
 from warpskin.kernels.quaternion import blended_dual_quat_transform_point
 from warpskin.kernels.skinning import influences_in_registers
+from warpskin.kernels.stores import store_streaming
 
 #: warp-lang 1.5 spells a tile load (a, i, j, m=, n=) with offsets in tiles; later
 #: releases (a, shape=, offset=) with offsets in elements.
@@ -63,7 +64,9 @@ def dqs_shared_tile(num_bones: int, frames_per_tile: int, block: int):
                     + s2 * wp.tile_extract(duals, f, b[2])
                     + s3 * wp.tile_extract(duals, f, b[3])
                 )
-                posed[(tile * wp.static(T) + f) * n + i] = blended_dual_quat_transform_point(real, dual, v)
+                store_streaming(
+                    posed, (tile * wp.static(T) + f) * n + i, blended_dual_quat_transform_point(real, dual, v)
+                )
 
     skin.__name__ = skin.__qualname__ = f"probe_dqs_shared_tile_{K}_{T}_{block}"
     return wp.kernel(enable_backward=False)(skin)
@@ -101,7 +104,7 @@ def rigid_shared_tile(num_bones: int, frames_per_tile: int, block: int):
                     q = wp.tile_extract(staged, f, 2 * b[s])
                     t = wp.tile_extract(staged, f, 2 * b[s] + 1)
                     p += w[s] * (wp.quat_rotate(wp.quat(q[0], q[1], q[2], q[3]), v) + wp.vec3(t[0], t[1], t[2]))
-                posed[(tile * wp.static(T) + f) * n + i] = p
+                store_streaming(posed, (tile * wp.static(T) + f) * n + i, p)
 
     skin.__name__ = skin.__qualname__ = f"probe_rigid_shared_tile_{K}_{T}_{block}"
     return wp.kernel(enable_backward=False)(skin)
