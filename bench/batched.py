@@ -35,28 +35,24 @@ def bench(device, n, L, K=50, k=4):
     out = wp.empty(L * n, dtype=wp.vec3, device=device)
     nbytes = skinning.lbs_bytes(n, k, L, K)
     inner = 1 if wp.get_device(device).is_cpu else harness.STREAMED_LAUNCHES
-    copy = harness.RESULTS.copy_bandwidth.get(str(device))
     for method in ("lbs", "dqs"):
         reference = None
         for label, fn in variant_rows(method, device, L, n, k, rest, ids, w, pose, out):
             sec = harness.timeit(fn, device=device, inner=inner)
-            gbs = nbytes / sec / 1e9
             # every kernel checked against the first (one thread per (frame, vertex)) on the first and last frames
             sample = np.concatenate([out[:n].numpy(), out[(L - 1) * n :].numpy()])
             reference = sample if reference is None else reference
-            harness.record(
-                device=str(device),
-                case="synthetic, coherent bones",
-                method=f"{method} {label}",
-                vertices=n,
-                bones=K,
-                frames=L,
-                ms_per_frame=1e3 * sec / L,
-                mvert_per_s=n * L / sec / 1e6,
-                gb_per_s=gbs,
-                pct_copy=100 * gbs / copy if copy else None,
-                note=f"{1e3 * sec:.3g} ms for all {L} frames; max diff from the first row "
-                f"{np.abs(sample - reference).max():.1e}",
+            diff = np.abs(sample - reference).max()
+            harness.record_frames(
+                device,
+                "synthetic, coherent bones",
+                f"{method} {label}",
+                n,
+                K,
+                L,
+                sec,
+                nbytes,
+                f"max diff from the first row {diff:.1e}",
             )
 
 

@@ -166,6 +166,25 @@ def host_time(fn, repeats=5, warmup=1, before=None):
     return statistics.median(samples)
 
 
+def record_frames(device, case: str, method: str, n: int, K: int, L: int, sec: float, nbytes: float, note: str):
+    """A row of one launch skinning n vertices over L frames in ``sec`` seconds, moving
+    ``nbytes`` (its share of copy bandwidth), the note after "<ms> ms for all L frames; "."""
+    gbs = nbytes / sec / 1e9
+    return record(
+        device=str(device),
+        case=case,
+        method=method,
+        vertices=n,
+        bones=K,
+        frames=L,
+        ms_per_frame=1e3 * sec / L,
+        mvert_per_s=n * L / sec / 1e6,
+        gb_per_s=gbs,
+        pct_copy=RESULTS.pct_copy(device, gbs),
+        note=f"{1e3 * sec:.3g} ms for all {L} frames; {note}",
+    )
+
+
 def failure_note(error: BaseException) -> str:
     """The note of a row whose measurement raised: "failed: Type: first line of the message"."""
     message = str(error).splitlines()[0][:160] if str(error) else ""

@@ -58,7 +58,6 @@ def cases(n):
 
 def bench(device, n, L):
     _, _, q, t = skinning.synthetic_rig(16, K, L, k=4, coherent=True)
-    copy = harness.RESULTS.copy_bandwidth.get(str(device))
     nbytes = skinning.lbs_bytes(n, 4, L, K)
     for case, ids, w, V in cases(n):
         sk = ws.Skinner(ws.Mesh(V, np.zeros((0, 3), dtype=np.int64)), None, influences=(ids, w, K), device=device)
@@ -83,20 +82,7 @@ def bench(device, n, L):
                     note = check_note(method, V, ids, w, q, t, L, n, sample)
                 else:
                     note = f"max diff from the dispatched row {np.abs(sample - reference).max():.1e}"
-                gbs = nbytes / sec / 1e9
-                harness.record(
-                    device=str(device),
-                    case=case,
-                    method=f"{method} {label}",
-                    vertices=n,
-                    bones=K,
-                    frames=L,
-                    ms_per_frame=1e3 * sec / L,
-                    mvert_per_s=n * L / sec / 1e6,
-                    gb_per_s=gbs,
-                    pct_copy=100 * gbs / copy if copy else None,
-                    note=f"{1e3 * sec:.3g} ms for all {L} frames; {note}",
-                )
+                harness.record_frames(device, case, f"{method} {label}", n, K, L, sec, nbytes, note)
 
 
 def check_note(method, V, ids, w, q, t, L, n, sample):

@@ -20,6 +20,15 @@ from warpskin.kernels.stores import store_streaming
 SHAPE_KEYWORD_TILES = tuple(int(p) for p in wp.config.version.split(".")[:2]) >= (1, 6)
 
 
+@wp.func
+def tile_and_vertex(tile_block: int, lane: int, n: int, block: int):
+    """Block index of a launch_tiled grid (ceil(n / block) blocks a frame tile) and a
+    thread's lane -> (frame tile, vertex), the vertex n or more in a tile's last block."""
+    blocks_a_tile = (n + block - 1) // block
+    tile = tile_block // blocks_a_tile
+    return tile, (tile_block - tile * blocks_a_tile) * block + lane
+
+
 def dqs_shared_tile(num_bones: int, frames_per_tile: int, block: int):
     """DQS of 4 influences, a block's frame tile of dual quaternions staged in shared memory.
     Launch: wp.launch_tiled over (ceil(n / block) * L / frames_per_tile,) with block_dim=block;
@@ -37,9 +46,7 @@ def dqs_shared_tile(num_bones: int, frames_per_tile: int, block: int):
     ):
         tile_block, lane = wp.tid()
         n = bone_ids.shape[0]
-        blocks_a_tile = (n + wp.static(block) - 1) // wp.static(block)
-        tile = tile_block // blocks_a_tile
-        i = (tile_block - tile * blocks_a_tile) * wp.static(block) + lane
+        tile, i = tile_and_vertex(tile_block, lane, n, wp.static(block))
         if wp.static(SHAPE_KEYWORD_TILES):
             reals = wp.tile_load(dual_real, shape=(T, K), offset=(tile * T, 0), storage="shared")
             duals = wp.tile_load(dual_dual, shape=(T, K), offset=(tile * T, 0), storage="shared")
@@ -88,9 +95,7 @@ def rigid_shared_tile(num_bones: int, frames_per_tile: int, block: int):
     ):
         tile_block, lane = wp.tid()
         n = bone_ids.shape[0]
-        blocks_a_tile = (n + wp.static(block) - 1) // wp.static(block)
-        tile = tile_block // blocks_a_tile
-        i = (tile_block - tile * blocks_a_tile) * wp.static(block) + lane
+        tile, i = tile_and_vertex(tile_block, lane, n, wp.static(block))
         if wp.static(SHAPE_KEYWORD_TILES):
             staged = wp.tile_load(rows, shape=(T, K2), offset=(tile * T, 0), storage="shared")
         else:
