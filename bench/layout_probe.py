@@ -3,7 +3,9 @@ kernels (kernels/skinning.py) against the one-change variants of bench/layout_ke
 -- frame tiles interleaved by warp, plain or warp-coalesced stores instead of the
 evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic rigid
 blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
-shared memory by Warp tiles, other block sizes -- on the synthetic rig (coherent bones)
+shared memory by Warp tiles, other block sizes, and the held-bone kernels
+(kernels/held_bones.py: a thread walks M vertices in one frame, reloading a slot's bone
+only when it changes; the row gives the share of weighted slots that reload) -- on the synthetic rig (coherent bones)
 and on Soldier's influences repeated in file order and sorted by bone. (A table of a
 tree before the dispatched kernels stored evict-first has "streaming stores" rows
 instead of "plain stores": there the dispatched rows are the plain ones.)
@@ -28,7 +30,8 @@ import skinning
 import warp as wp
 
 import warpskin as ws
-from warpskin.kernel_choice import PACKED_FRAMES_PER_THREAD
+from warpskin.kernel_choice import PACKED_FRAMES_PER_THREAD, held_bone_reloads
+from warpskin.kernels import held_bones as hb
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 
@@ -128,6 +131,11 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     best = lk.dqs_probe(True, True) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, True)
     for block in (128, 512):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
+    held = {"lbs_rigid": hb.skin_lbs_held_rigid4, "lbs": hb.skin_lbs_held4, "dqs": hb.skin_dqs_held4}[method]
+    host_ids, host_w = ids.numpy(), w.numpy()
+    for M in (8, 16, 32):
+        share = held_bone_reloads(host_ids, host_w, M)
+        found.append((f"held bones, {M} vertices a thread ({share:.1%} of slots reload)", launch(held, M, held=True)))
     if synthetic and method != "lbs" and L % 8 == 0:
         found.append(
             (
@@ -139,8 +147,8 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
 
 
 def launcher(method, device, L, n, rest, ids, w, pose, out):
-    def launch(kernel, T, pack=False, block=256):
-        count = -(-L // T) * n
+    def launch(kernel, T, pack=False, block=256, held=False):
+        count = hb.held_launch_count(n, L, T) if held else -(-L // T) * n
         if method == "dqs":
             args = [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T, 0]
             return lambda: wp.launch(kernel, count, inputs=args, outputs=[out], device=device, block_dim=block)

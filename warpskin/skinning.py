@@ -16,10 +16,11 @@ import numpy as np
 import warp as wp
 
 from warpskin.kernels import skinning as ks
+from warpskin.kernels.held_bones import held_launch_count
 
 from . import device as dev
 from .face_blending import FaceBlender, output_dtype
-from .kernel_choice import FRAMES_PER_THREAD, KernelChoice, skinning_kernel
+from .kernel_choice import FRAMES_PER_THREAD, KernelChoice, held_bone_reloads, skinning_kernel
 from .mesh import Mesh, vertex_normals
 from .pose import BonePose
 from .stitching import ANCHORINGS, DEFAULT_ANCHORING, DEFAULT_SCREENING
@@ -116,6 +117,8 @@ class Skinner:
         self._ids = dev.to_warp(ids, wp.int32, device=d)
         self._w = dev.to_warp(w, wp.float32, device=d)
         self._normals = None
+        # how often the held-bone kernels would reload a bone on this vertex order (GPU, 4 influences)
+        self.held_reloads = held_bone_reloads(ids, w) if self.num_influences == 4 and not d.is_cpu else None
 
     # ------------------------------------------------------------ helpers
     def device_arrays(self):
@@ -161,7 +164,12 @@ class Skinner:
         replaces the mesh's rest points with one rest shape per frame. The kernel is
         the table's (warpskin.kernel_choice)."""
         choice = skinning_kernel(
-            "lbs", pose.num_frames, self.num_influences, not self.device.is_cpu, rigid=pose.exactly_rigid
+            "lbs",
+            pose.num_frames,
+            self.num_influences,
+            not self.device.is_cpu,
+            rigid=pose.exactly_rigid,
+            held_reloads=self.held_reloads,
         )
         return self._skin(choice, pose, out, rest)
 
@@ -179,9 +187,14 @@ class Skinner:
             bones = [pose.dual_real, pose.dual_dual, check]
         else:
             bones = [pose.scale_linear, pose.scale_offset, pose.dual_real, pose.dual_dual, check]
-        T = max(choice.frames_per_thread, 1)  # every variant takes it; one thread per (frame, vertex) reads 1
+        if choice.vertices_per_thread:  # held bones: T is the vertices a thread walks in its frame
+            T = choice.vertices_per_thread
+            count = held_launch_count(n, L, T)
+        else:  # every other variant takes frames a thread; one thread per (frame, vertex) reads 1
+            T = max(choice.frames_per_thread, 1)
+            count = -(-L // T) * n
         self.launcher.launch(
-            choice.kernel, -(-L // T) * n, [rest, self._ids, self._w, *bones, T], [out], min_items=self._min_items(T)
+            choice.kernel, count, [rest, self._ids, self._w, *bones, T], [out], min_items=self._min_items(T)
         )
         return out
 
@@ -216,7 +229,14 @@ class Skinner:
         """DQS into a (L*n,) vec3 device array (no host copy); ``rest`` as for lbs_device.
         Bones that scale (pose.scaled) blend their scale parts linearly first. The kernel
         is the table's (warpskin.kernel_choice)."""
-        choice = skinning_kernel("dqs", pose.num_frames, self.num_influences, not self.device.is_cpu, pose.scaled)
+        choice = skinning_kernel(
+            "dqs",
+            pose.num_frames,
+            self.num_influences,
+            not self.device.is_cpu,
+            pose.scaled,
+            held_reloads=self.held_reloads,
+        )
         return self._skin(choice, pose, out, rest, hemisphere_check)
 
     def dqs(

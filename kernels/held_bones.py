@@ -1,0 +1,202 @@
+"""Batched 4-influence skinning that holds each slot's bone transform in registers
+across a run of vertices, for meshes whose neighbouring vertices use the same bones
+(@wp.kernel factories :func:`held_lbs_kernel`, :func:`held_dqs_kernel`).
+
+Why: kernels/skinning.py's batched variants take one vertex through a tile of frames,
+so every (vertex, frame) loads its bones again: 4 x 32 bytes of rigid rows or dual
+quaternions a point, 4 x 48 of affine rows. On a GPU those loads, not memory, bound
+the kernel: the warp's gathers hit cache, but every lane's copy of a row is one more
+transfer into its registers. Here a thread stays in one frame and walks a run of
+vertices; a slot's bone is loaded only when its id differs from the one the thread
+holds (and its weight is not zero), so on a mesh sorted by bone a point costs its
+vertex's rest point, ids and weights (44 bytes) and almost no bone loads. On a mesh
+whose vertices change bones from one to the next, every slot reloads and the vertex
+reads come on top: warpskin.kernel_choice dispatches by how often a run reloads
+(:func:`warpskin.kernel_choice.held_bone_reloads`), bench/layout_probe.py measures both.
+
+Launch layout: 1-D over ``ceil(n / (32 M)) * L`` warps of 32 threads (the count is 32
+times that), ``M`` = ``vertices_per_thread``, plus the ``start`` offset of chunked CPU
+launches. Thread t: lane = t % 32, warp = t // 32, frame = warp % L, run = warp // L;
+it skins vertices ``32 M run + lane + 32 j`` (j < M) in ``frame``: each warp's stores
+cover 32 consecutive points, and the warps of one run's frames are consecutive, so they
+read the run's vertices while those are in cache.
+
+Arguments as kernels/skinning.py's batched variants, ``vertices_per_thread`` in place
+of ``frames_per_thread``: LBS ``(rest, bone_ids, weights, rows, M, start, posed)``,
+rows affine (L, 3K) or rigid (L, 2K) (kernels/packed.py); DQS ``(rest, bone_ids,
+weights, dual_real, dual_dual, hemisphere_check, M, start, posed)``. ``rest`` holds n
+points or L*n (one rest shape per frame); ids and weights are contiguous (n, 4),
+heaviest first, as warpskin's Skinner keeps them.
+"""
+
+import warp as wp
+
+from . import packed as kp
+from .quaternion import blended_dual_quat_transform_point
+from .skinning import rest_point
+from .stores import store_streaming
+
+#: Threads of a warp: the lanes of one run.
+WARP_LANES = 32
+
+
+@wp.func
+def held_run_start(index: int, vertices_per_thread: int, num_frames: int):
+    """Flat thread index -> (frame, the thread's first vertex) of the module's layout."""
+    lane = index % WARP_LANES
+    warp = index // WARP_LANES
+    run = warp // num_frames
+    return warp - run * num_frames, run * WARP_LANES * vertices_per_thread + lane
+
+
+@wp.func
+def affine_bone(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int):
+    """Bone ``bone``'s [M | t] in ``frame`` as its 3 rows: 3 row loads."""
+    return (
+        kp.load_bone_row(rows, frame, bone, 3, 0),
+        kp.load_bone_row(rows, frame, bone, 3, 1),
+        kp.load_bone_row(rows, frame, bone, 3, 2),
+    )
+
+
+@wp.func
+def rigid_bone(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int):
+    """Rigid bone ``bone``'s [R(q) | t] in ``frame`` as 3 rows, from its 2 rows (q, t)."""
+    q = kp.load_bone_row(rows, frame, bone, 2, 0)
+    t = kp.load_bone_row(rows, frame, bone, 2, 1)
+    R = wp.quat_to_matrix(wp.quat(q[0], q[1], q[2], q[3]))
+    return (
+        wp.vec4(R[0, 0], R[0, 1], R[0, 2], t[0]),
+        wp.vec4(R[1, 0], R[1, 1], R[1, 2], t[1]),
+        wp.vec4(R[2, 0], R[2, 1], R[2, 2], t[2]),
+    )
+
+
+@wp.func
+def needs_load(bone: int, weight: float, held: int):
+    """Whether a slot must load ``bone``: it weighs something and is not the one held."""
+    return weight != 0.0 and bone != held
+
+
+@wp.func
+def zero_quat():
+    """(0, 0, 0, 0): a held dual quaternion before its slot first loads."""
+    return wp.quat(0.0, 0.0, 0.0, 0.0)
+
+
+def held_lbs_kernel(rigid: bool):
+    """LBS, v = sum_j w_j (M_j v0 + t_j), with the bones held across a run (module
+    docstring); ``rigid``: rows are (quaternion, translation) pairs, turned into a
+    matrix when loaded."""
+    bone_rows = rigid_bone if rigid else affine_bone
+
+    def skin(
+        rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+        bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4) contiguous
+        weights: wp.array2d(dtype=wp.float32),  # (n, 4) contiguous
+        rows: wp.array2d(dtype=wp.vec4),  # (L, 3K) affine or (L, 2K) rigid rows
+        vertices_per_thread: int,  # M
+        start: int,
+        posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+    ):
+        n = bone_ids.shape[0]
+        frame, i = held_run_start(wp.tid() + start, vertices_per_thread, rows.shape[0])
+        # the held bones start as zero transforms with no id: a slot whose weight is 0
+        # never loads, and adds 0 times a finite row
+        h0, h1, h2, h3 = int(-1), int(-1), int(-1), int(-1)
+        a0, a1, a2 = wp.vec4(0.0), wp.vec4(0.0), wp.vec4(0.0)
+        b0, b1, b2 = wp.vec4(0.0), wp.vec4(0.0), wp.vec4(0.0)
+        c0, c1, c2 = wp.vec4(0.0), wp.vec4(0.0), wp.vec4(0.0)
+        d0, d1, d2 = wp.vec4(0.0), wp.vec4(0.0), wp.vec4(0.0)
+        for _ in range(vertices_per_thread):
+            if i < n:
+                ids = kp.load_four_ids(bone_ids, i)
+                w = kp.load_four_weights(weights, i)
+                if needs_load(ids[0], w[0], h0):
+                    a0, a1, a2 = wp.static(bone_rows)(rows, frame, ids[0])
+                    h0 = ids[0]
+                if needs_load(ids[1], w[1], h1):
+                    b0, b1, b2 = wp.static(bone_rows)(rows, frame, ids[1])
+                    h1 = ids[1]
+                if needs_load(ids[2], w[2], h2):
+                    c0, c1, c2 = wp.static(bone_rows)(rows, frame, ids[2])
+                    h2 = ids[2]
+                if needs_load(ids[3], w[3], h3):
+                    d0, d1, d2 = wp.static(bone_rows)(rows, frame, ids[3])
+                    h3 = ids[3]
+                v = rest_point(rest, n, i, frame * n + i)
+                p = wp.vec4(v[0], v[1], v[2], 1.0)
+                r0 = w[0] * a0 + w[1] * b0 + w[2] * c0 + w[3] * d0
+                r1 = w[0] * a1 + w[1] * b1 + w[2] * c1 + w[3] * d1
+                r2 = w[0] * a2 + w[1] * b2 + w[2] * c2 + w[3] * d2
+                store_streaming(posed, frame * n + i, wp.vec3(wp.dot(r0, p), wp.dot(r1, p), wp.dot(r2, p)))
+            i += WARP_LANES
+
+    skin.__name__ = skin.__qualname__ = "skin_lbs_held_rigid4" if rigid else "skin_lbs_held4"
+    return wp.kernel(enable_backward=False)(skin)
+
+
+def held_dqs_kernel():
+    """DQS with the bones' dual quaternions held across a run (module docstring): blend
+    (sign-aligned to slot 0, the heaviest), normalize, apply, as kernels/packed.dqs_point."""
+
+    def skin(
+        rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
+        bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4) contiguous, heaviest first (the pivot)
+        weights: wp.array2d(dtype=wp.float32),  # (n, 4) contiguous
+        dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
+        dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
+        hemisphere_check: int,  # 1: align each influence with the pivot; 0: blend as given
+        vertices_per_thread: int,  # M
+        start: int,
+        posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+    ):
+        n = bone_ids.shape[0]
+        frame, i = held_run_start(wp.tid() + start, vertices_per_thread, dual_real.shape[0])
+        h0, h1, h2, h3 = int(-1), int(-1), int(-1), int(-1)
+        # each held quaternion its own zero (a call, not x = y: Warp names one variable
+        # for both, and the loop writes a held value back into its variable)
+        r0, r1, r2, r3 = zero_quat(), zero_quat(), zero_quat(), zero_quat()
+        e0, e1, e2, e3 = zero_quat(), zero_quat(), zero_quat(), zero_quat()
+        for _ in range(vertices_per_thread):
+            if i < n:
+                ids = kp.load_four_ids(bone_ids, i)
+                w = kp.load_four_weights(weights, i)
+                if needs_load(ids[0], w[0], h0):
+                    r0 = kp.load_quat(dual_real, frame, ids[0])
+                    e0 = kp.load_quat(dual_dual, frame, ids[0])
+                    h0 = ids[0]
+                if needs_load(ids[1], w[1], h1):
+                    r1 = kp.load_quat(dual_real, frame, ids[1])
+                    e1 = kp.load_quat(dual_dual, frame, ids[1])
+                    h1 = ids[1]
+                if needs_load(ids[2], w[2], h2):
+                    r2 = kp.load_quat(dual_real, frame, ids[2])
+                    e2 = kp.load_quat(dual_dual, frame, ids[2])
+                    h2 = ids[2]
+                if needs_load(ids[3], w[3], h3):
+                    r3 = kp.load_quat(dual_real, frame, ids[3])
+                    e3 = kp.load_quat(dual_dual, frame, ids[3])
+                    h3 = ids[3]
+                s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
+                s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
+                s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
+                real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
+                dual = w[0] * e0 + s1 * e1 + s2 * e2 + s3 * e3
+                v = rest_point(rest, n, i, frame * n + i)
+                store_streaming(posed, frame * n + i, blended_dual_quat_transform_point(real, dual, v))
+            i += WARP_LANES
+
+    skin.__name__ = skin.__qualname__ = "skin_dqs_held4"
+    return wp.kernel(enable_backward=False)(skin)
+
+
+skin_lbs_held4 = held_lbs_kernel(rigid=False)
+skin_lbs_held_rigid4 = held_lbs_kernel(rigid=True)
+skin_dqs_held4 = held_dqs_kernel()
+
+
+def held_launch_count(n: int, num_frames: int, vertices_per_thread: int) -> int:
+    """Threads of a held-bone launch over n vertices and L frames (module docstring)."""
+    runs = -(-n // (WARP_LANES * vertices_per_thread))
+    return runs * num_frames * WARP_LANES
