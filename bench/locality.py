@@ -149,6 +149,21 @@ def scatter_call(method, k, device, L, n, arrays, pose, slots, out):
     return call
 
 
+def dispatched(skinner, method, pose):
+    """Which kernel the Skinner's call runs, and the reload share that chose it."""
+    choice = ws.kernel_choice.skinning_kernel(
+        method,
+        pose.num_frames,
+        skinner.num_influences,
+        not skinner.device.is_cpu,
+        pose.scaled,
+        rigid=pose.exactly_rigid,
+        held_reloads=skinner.held_reloads,
+    )
+    reloads = "" if skinner.held_reloads is None else f" (held-bone reloads {skinner.held_reloads:.1%})"
+    return f"kernel {choice.kernel.key}{reloads}"
+
+
 def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
     import peers
 
@@ -226,7 +241,7 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
 
         base = clock(plain(file_order))
         reference = out.numpy().copy()
-        record(method, "file order", base, base)
+        record(method, "file order", base, base, dispatched(file_order, method, pose))
         seconds = clock(plain(sorted_skinners[None]))
         in_sorted_order = reference.reshape(L, n, 3)[:, orders[None]].reshape(-1, 3)
         record(
@@ -234,7 +249,8 @@ def bench_mesh(device, name, V, ids, w, K, L, rng, clock):
             "sorted by bone, results in sorted order",
             seconds,
             base,
-            f"max difference from file order's {np.abs(out.numpy() - in_sorted_order).max():.2g}",
+            f"max difference from file order's {np.abs(out.numpy() - in_sorted_order).max():.2g}; "
+            + dispatched(sorted_skinners[None], method, pose),
         )
         if method == "dqs" and k != 4:
             continue  # the write-through kernels are the packed ones, for 4 influences

@@ -12,6 +12,10 @@ Why each entry (bench/batched.py, bench/store_probe.py and bench/run.py measure 
   loads unrolled (the ``*4`` variants); one frame on a GPU: the same for DQS;
 - on a GPU, rigid bones of several frames: LBS reads each bone's quaternion and
   translation, 2 rows instead of the 3 of its matrix;
+- on a GPU, several frames, four influences, a vertex order whose neighbours share
+  bones (:func:`held_bone_reloads` at most ``HELD_RELOAD_LIMIT``): a thread walks a run
+  of vertices in one frame and holds each slot's bone in registers (kernels/held_bones.py,
+  bench/layout_probe.py's "held bones" rows);
 - bones that scale: DQS blends their scale parts first (skin_dqs_scaled), whatever else.
 """
 
