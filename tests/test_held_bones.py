@@ -4,7 +4,7 @@ walk written here."""
 
 import numpy as np
 import pytest
-from test_skinning import dense_dqs, dense_lbs, mesh_of, random_rig
+from test_skinning import dense_dqs, dense_lbs, kernel_inputs, mesh_of, random_rig
 
 from warpskin import Skinner
 from warpskin.kernel_choice import HELD_RELOAD_LIMIT, held_bone_reloads, skinning_kernel
@@ -48,16 +48,7 @@ def test_held_bone_kernels_against_dense(device, rng, per_frame_rest, order):
     if order == "shuffled":
         perm = rng.permutation(n)
         V, ids, w = V[perm], ids[perm], w[perm]
-    Wk = dense_weights(ids, w, K)
-    sk = Skinner(mesh_of(V), None, influences=(ids, w, K), device=device)
-    pose = sk.pose(q, t)
-    shared_rest, bone_ids, weights = sk.device_arrays()
-    rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, 0)
-    rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
-
-    def dense(reference, **kw):
-        return np.concatenate([reference(rest_frames[f], Wk, q[f : f + 1], t[f : f + 1], **kw) for f in range(L)])
-
+    pose, rest, bone_ids, weights, dense = kernel_inputs(device, rng, V, (ids, w, K), q, t, per_frame_rest)
     tolerance = 2e-5 * (1 + np.abs(V).max())
     cases = [
         (hb.skin_lbs_held4, [pose.lbs_rows], dense(dense_lbs)),

@@ -246,6 +246,31 @@ def test_skinner_errors(rng):
         sk.faces(q, t)
 
 
+def kernel_inputs(device, rng, V, influences, q, t, per_frame_rest):
+    """What a kernel test launches on: the Skinner's pose and device arrays for rest
+    points V (n, 3) and influences (ids, weights (n, k), K), the rest points one per
+    frame (perturbed) or shared, and dense(reference, **kw): the reference's (L, n, 3)
+    on those same rest shapes. Returns (pose, rest, bone_ids, weights, dense)."""
+    import warp as wp
+
+    from warpskin import device as dev
+
+    ids, w, K = influences
+    L = len(q)
+    Wk = np.zeros((len(V), K))
+    np.put_along_axis(Wk, ids, w, axis=1)
+    sk = Skinner(mesh_of(V), None, influences=influences, device=device)
+    pose = sk.pose(q, t)
+    shared_rest, bone_ids, weights = sk.device_arrays()
+    rest_frames = V[None] + rng.normal(size=(L,) + V.shape) * 0.1 if per_frame_rest else np.repeat(V[None], L, 0)
+    rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
+
+    def dense(reference, **kw):
+        return np.concatenate([reference(rest_frames[f], Wk, q[f : f + 1], t[f : f + 1], **kw) for f in range(L)])
+
+    return pose, rest, bone_ids, weights, dense
+
+
 @pytest.mark.parametrize("per_frame_rest", [False, True])
 def test_every_variant_of_each_factory_against_dense(device, rng, per_frame_rest):
     """Every kernel kernels/skinning.py's factories build (LBS: frame loop or not, 4 or k
@@ -262,17 +287,7 @@ def test_every_variant_of_each_factory_against_dense(device, rng, per_frame_rest
     for k in (3, 4, 6):
         V, W, q, t = random_rig(rng, n=n, K=K, L=L)
         ids, w = prune_influences(W, k)
-        Wk = np.zeros_like(W)
-        np.put_along_axis(Wk, ids, w, axis=1)
-        sk = Skinner(mesh_of(V), None, influences=(ids, w, K), device=device)
-        pose = sk.pose(q, t)
-        shared_rest, bone_ids, weights = sk.device_arrays()
-        rest_frames = V[None] + rng.normal(size=(L, n, 3)) * 0.1 if per_frame_rest else np.repeat(V[None], L, 0)
-        rest = dev.to_warp(rest_frames.reshape(-1, 3), wp.vec3, device=device) if per_frame_rest else shared_rest
-
-        def dense(reference, **kw):
-            return np.concatenate([reference(rest_frames[f], Wk, q[f : f + 1], t[f : f + 1], **kw) for f in range(L)])
-
+        pose, rest, bone_ids, weights, dense = kernel_inputs(device, rng, V, (ids, w, K), q, t, per_frame_rest)
         expected = {"lbs": dense(dense_lbs), "dqs": dense(dense_dqs), "dqs0": dense(dense_dqs, check=False)}
         tolerance = 2e-5 * (1 + np.abs(V).max())
         checked = []
@@ -317,6 +332,8 @@ def test_every_variant_of_each_factory_against_dense(device, rng, per_frame_rest
         # LBS with normals: positions against dense, normals against the blended linear part
         normals = rng.normal(size=(n, 3))
         R = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(L, K, 3, 3)
+        Wk = np.zeros_like(W)
+        np.put_along_axis(Wk, ids, w, axis=1)
         blended = np.einsum("nk,lkij->lnij", Wk, R)
         expected_normals = np.einsum("lnij,nj->lni", blended, normals)
         expected_normals /= np.linalg.norm(expected_normals, axis=-1, keepdims=True)
