@@ -10,7 +10,8 @@ and on Soldier's influences repeated in file order and sorted by bone. (A table 
 tree before the dispatched kernels stored evict-first has "streaming stores" rows
 instead of "plain stores": there the dispatched rows are the plain ones.)
 
-    python bench/layout_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64] [--out NAME]
+    python bench/layout_probe.py [--devices cuda:0] [--sizes 1000000,4000000] [--frames 8,64]
+                                 [--only WORDS] [--out NAME]
 
 Shares of copy count bench/batched.py's minimal bytes. "kernel alone": the pose's rows
 packed once (as BonePose keeps them between calls), as DQS's dual quaternions are;
@@ -59,7 +60,7 @@ def cases(n):
         yield probe_cases.case_name(f"Soldier's influences {order}, repeated", rids), rids, rw, V
 
 
-def bench(device, n, L):
+def bench(device, n, L, only=None):
     _, _, q, t = skinning.synthetic_rig(16, K, L, k=4, coherent=True)
     nbytes = skinning.lbs_bytes(n, 4, L, K)
     for case, ids, w, V in cases(n):
@@ -70,7 +71,9 @@ def bench(device, n, L):
         synthetic = case.startswith("synthetic")
         for method in ("lbs_rigid", "lbs", "dqs"):
             reference = None
-            for label, fn in rows(method, device, L, n, rest, d_ids, d_w, pose, out, synthetic):
+            for index, (label, fn) in enumerate(rows(method, device, L, n, rest, d_ids, d_w, pose, out, synthetic)):
+                if index and only and not any(word in label for word in only):
+                    continue  # --only: the dispatched row (the reference) and the rows named
                 out.fill_(wp.vec3(float("nan")))  # a variant that writes nothing cannot pass its check
                 try:
                     sec = harness.timeit(fn, device=device, inner=harness.STREAMED_LAUNCHES)
@@ -184,14 +187,16 @@ def main():
     def sizes_and_frames(parser):
         parser.add_argument("--sizes", default="1000000,4000000")
         parser.add_argument("--frames", default="8,64")
+        parser.add_argument("--only", default=None, help="comma-separated words: only the rows whose label has one")
 
     args, devices = harness.command_line(__doc__, "layout-probe", sizes_and_frames)
+    only = args.only.split(",") if args.only else None
     for device in devices:
         if not wp.get_device(device).is_cpu:
             harness.bench_copy(device)
         for n in (int(s) for s in args.sizes.split(",")):
             for L in (int(f) for f in args.frames.split(",")):
-                bench(device, n, L)
+                bench(device, n, L, only)
         harness.write(args, devices)
 
 
