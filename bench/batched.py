@@ -40,7 +40,7 @@ def bench(device, n, L, K=50, k=4):
     inner = 1 if wp.get_device(device).is_cpu else harness.STREAMED_LAUNCHES
     for method in ("lbs", "dqs"):
         reference = None
-        for label, fn in variant_rows(method, device, L, n, k, rest, ids, w, pose, out, sk.held_reloads):
+        for label, fn in variant_rows(method, device, L, n, k, rest, ids, w, pose, out, lambda: sk.held_reloads):
             sec = harness.timeit(fn, device=device, inner=inner)
             # every kernel checked against the first (one thread per (frame, vertex)) on the first and last frames
             sample = np.concatenate([out[:n].numpy(), out[(L - 1) * n :].numpy()])
@@ -62,7 +62,7 @@ def bench(device, n, L, K=50, k=4):
 def variant_rows(method, device, L, n, k, rest, ids, w, pose, out, held_reloads=None):
     """(label, launch) of the method's kernel variants (kernels/skinning.py) at several
     frames per thread, the held-bone kernels (kernels/held_bones.py) at several vertices
-    per thread, the table's choice marked (``held_reloads``: the Skinner's), and of the
+    per thread, the table's choice marked (``held_reloads`` gives the Skinner's share), and of the
     two-vertices-a-thread forms (bench/pair_kernels.py, a bone both vertices share loaded
     once). The LBS launches include packing the rows (L*K threads), as a new pose's first
     call does."""

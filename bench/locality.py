@@ -158,7 +158,7 @@ def dispatched(skinner, method, pose):
         not skinner.device.is_cpu,
         pose.scaled,
         rigid=pose.exactly_rigid,
-        held_reloads=skinner.held_reloads,
+        held_reloads=lambda: skinner.held_reloads,
     )
     reloads = "" if skinner.held_reloads is None else f" (held-bone reloads {skinner.held_reloads:.1%})"
     return f"kernel {choice.kernel.key}{reloads}"

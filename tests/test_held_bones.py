@@ -7,7 +7,7 @@ import pytest
 from test_skinning import dense_dqs, dense_lbs, kernel_inputs, mesh_of, random_rig
 
 from warpskin import Skinner
-from warpskin.kernel_choice import HELD_RELOAD_LIMIT, held_bone_reloads, skinning_kernel
+from warpskin.kernel_choice import held_bone_reloads, skinning_kernel
 from warpskin.weights import prune_influences
 
 
@@ -98,21 +98,44 @@ def test_held_bone_reloads_against_a_walk(rng):
     assert held_bone_reloads(same, np.full((32 * 16, 4), 0.25), 16) == pytest.approx(1 / 16)
 
 
-def test_skinner_dispatches_held_bones_by_reload_share(device, rng):
-    """On a GPU a sorted mesh skins with the held-bone kernels and a shuffled one with the
-    frame tiles; both match the dense references through the Skinner's own calls."""
+def test_held_bones_wait_for_a_measured_limit(monkeypatch):
+    """With no limit measured (HELD_RELOAD_LIMIT None) the frame tiles stay, and the mesh's
+    share is not even computed; with one set, the held-bone entry below it, on a GPU only."""
+    from warpskin import kernel_choice as kc
+
+    def never():
+        raise AssertionError("the reload share was computed with no limit to compare it with")
+
+    assert kc.HELD_RELOAD_LIMIT is None
+    assert skinning_kernel("lbs", 8, 4, True, rigid=True, held_reloads=never) == kc.LBS[(True, True, True, True)]
+    monkeypatch.setattr(kc, "HELD_RELOAD_LIMIT", 0.25)
+    assert skinning_kernel("lbs", 8, 4, True, rigid=True, held_reloads=lambda: 0.1) == kc.HELD[("lbs", True)]
+    assert skinning_kernel("dqs", 8, 4, True, held_reloads=lambda: 0.1) == kc.HELD[("dqs", True)]
+    assert skinning_kernel("lbs", 8, 4, True, held_reloads=lambda: 0.5) == kc.LBS[(True, True, True, False)]
+    assert skinning_kernel("lbs", 8, 4, False, held_reloads=lambda: 0.0) == kc.LBS[(True, True, False, False)]
+    assert skinning_kernel("lbs", 1, 4, True, held_reloads=lambda: 0.0) == kc.LBS[(False, True, True, False)]
+    assert skinning_kernel("dqs", 8, 4, True, scaled=True, held_reloads=lambda: 0.0) == kc.DQS_SCALED
+
+
+def test_skinner_launches_held_bone_kernels(device, rng, monkeypatch):
+    """The Skinner's own lbs and dqs calls, made to choose the held-bone kernels (on every
+    device: the launch shape is the Skinner's), against the dense references, on a sorted
+    and a shuffled vertex order; its reload share against the walk (GPU; None on the CPU)."""
+    import warpskin.skinning as skinning_module
+    from warpskin import kernel_choice as kc
+
+    def held_choice(method, num_frames, num_influences, on_gpu, scaled=False, rigid=False, held_reloads=None):
+        return kc.HELD[(method, bool(rigid))]
+
+    monkeypatch.setattr(skinning_module, "skinning_kernel", held_choice)
     n, K, L = 4000, 6, 4
-    V, ids, w, q, t = sorted_rig(rng, n, K, L, zero_slots=False)
-    perm = rng.permutation(n)
-    for order in (np.arange(n), perm):
+    V, ids, w, q, t = sorted_rig(rng, n, K, L, zero_slots=True)
+    for order in (np.arange(n), rng.permutation(n)):
         sk = Skinner(mesh_of(V[order]), None, influences=(ids[order], w[order], K), device=device)
-        on_gpu = device != "cpu"
-        assert (sk.held_reloads is not None) == on_gpu
-        held = on_gpu and sk.held_reloads <= HELD_RELOAD_LIMIT
-        choice = skinning_kernel("lbs", L, 4, on_gpu, rigid=True, held_reloads=sk.held_reloads)
-        assert (choice.vertices_per_thread > 0) == held
-        if on_gpu:
-            assert held == (order is not perm), sk.held_reloads
+        if device == "cpu":
+            assert sk.held_reloads is None
+        else:
+            assert sk.held_reloads == pytest.approx(walked_reloads(ids[order], w[order], kc.HELD_VERTICES_PER_THREAD))
         Wk = dense_weights(ids[order], w[order], K)
         tolerance = 2e-5 * (1 + np.abs(V).max())
         np.testing.assert_allclose(sk.lbs(q, t), dense_lbs(V[order], Wk, q, t), atol=tolerance)

@@ -15,12 +15,13 @@ Why each entry (bench/batched.py, bench/store_probe.py and bench/run.py measure 
 - on a GPU, several frames, four influences, a vertex order whose neighbours share
   bones (:func:`held_bone_reloads` at most ``HELD_RELOAD_LIMIT``): a thread walks a run
   of vertices in one frame and holds each slot's bone in registers (kernels/held_bones.py,
-  bench/layout_probe.py's "held bones" rows);
+  bench/layout_probe.py's "held bones" rows) -- once a GPU run has set the limit;
 - bones that scale: DQS blends their scale parts first (skin_dqs_scaled), whatever else.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,10 +40,11 @@ PACKED_FRAMES_PER_THREAD = 16
 
 #: Held-bone kernels (kernels/held_bones.py): the vertices one thread walks in its frame.
 HELD_VERTICES_PER_THREAD = 16
-#: On a GPU, batched 4-influence skinning holds the bones across runs of vertices when at
-#: most this share of a mesh's weighted slots reload (:func:`held_bone_reloads`); past it
-#: the frame tiles, which load every slot of every point, are faster (bench/layout_probe.py).
-HELD_RELOAD_LIMIT = 0.25
+#: On a GPU, batched 4-influence skinning is to hold the bones across runs of vertices
+#: when at most this share of a mesh's weighted slots reload (:func:`held_bone_reloads`).
+#: None: not dispatched yet -- no GPU run has measured the held-bone kernels against the
+#: frame tiles (bench/layout_probe.py's "held bones" rows give the share and the time).
+HELD_RELOAD_LIMIT: float | None = None
 
 #: What a kernel reads of a BonePose: "rows" (BonePose.lbs_rows, each bone's [M | t] as
 #: 3 rows), "rigid rows" (BonePose.rigid_rows, its quaternion and translation), "duals"
@@ -115,17 +117,20 @@ def skinning_kernel(
     on_gpu: bool,
     scaled: bool = False,
     rigid: bool = False,
-    held_reloads: float | None = None,
+    held_reloads: Callable[[], float | None] | None = None,
 ) -> KernelChoice:
     """The table's entry for ``method`` ("lbs" or "dqs") on a pose of ``num_frames``
     frames; ``scaled``: some bone scales (DQS); ``rigid``: the pose is rigid by
-    construction (LBS; BonePose.exactly_rigid); ``held_reloads``: the mesh's
-    :func:`held_bone_reloads` (None: not known, the frame tiles)."""
+    construction (LBS; BonePose.exactly_rigid); ``held_reloads``: gives the mesh's
+    :func:`held_bone_reloads` (None: not known), called only where a held-bone kernel
+    could be the entry, since it reads every vertex."""
     key = (num_frames > 1, num_influences == 4, bool(on_gpu))
     if method == "dqs" and scaled:
         return DQS_SCALED
-    if all(key) and held_reloads is not None and held_reloads <= HELD_RELOAD_LIMIT:
-        return HELD[(method, bool(rigid))]
+    if all(key) and HELD_RELOAD_LIMIT is not None and held_reloads is not None:
+        share = held_reloads()
+        if share is not None and share <= HELD_RELOAD_LIMIT:
+            return HELD[(method, bool(rigid))]
     if method == "lbs":
         return LBS[(*key, bool(rigid))]
     return DQS[key]

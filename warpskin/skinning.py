@@ -117,14 +117,21 @@ class Skinner:
         self._ids = dev.to_warp(ids, wp.int32, device=d)
         self._w = dev.to_warp(w, wp.float32, device=d)
         self._normals = None
-        # how often the held-bone kernels would reload a bone on this vertex order (GPU, 4 influences)
-        self.held_reloads = held_bone_reloads(ids, w) if self.num_influences == 4 and not d.is_cpu else None
 
     # ------------------------------------------------------------ helpers
     def device_arrays(self):
         """What the per-vertex kernels read, on this Skinner's device: rest points (n,)
         wp.vec3, bone ids (n, k) wp.int32 and weights (n, k) wp.float32, heaviest first."""
         return self._rest, self._ids, self._w
+
+    @cached_property
+    def held_reloads(self) -> float | None:
+        """How often the held-bone kernels (kernels/held_bones.py) would load a bone on
+        this mesh's vertex order: warpskin.kernel_choice.held_bone_reloads of its
+        influences, on a GPU with 4 of them (None otherwise); computed on first use."""
+        if self.num_influences != 4 or self.device.is_cpu:
+            return None
+        return held_bone_reloads(self._ids.numpy(), self._w.numpy())
 
     def pose(self, rotations, translations) -> BonePose:
         """Upload global bone transforms (L, K, 4) and (L, K, 3) to the device once."""
@@ -169,7 +176,7 @@ class Skinner:
             self.num_influences,
             not self.device.is_cpu,
             rigid=pose.exactly_rigid,
-            held_reloads=self.held_reloads,
+            held_reloads=lambda: self.held_reloads,
         )
         return self._skin(choice, pose, out, rest)
 
@@ -235,7 +242,7 @@ class Skinner:
             self.num_influences,
             not self.device.is_cpu,
             pose.scaled,
-            held_reloads=self.held_reloads,
+            held_reloads=lambda: self.held_reloads,
         )
         return self._skin(choice, pose, out, rest, hemisphere_check)
 
