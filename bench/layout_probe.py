@@ -5,7 +5,9 @@ evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic 
 blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
 shared memory by Warp tiles, other block sizes, and the held-bone kernels
 (kernels/held_bones.py: a thread walks M vertices in one frame, reloading a slot's bone
-only when it changes; the row gives the share of weighted slots that reload) -- on the synthetic rig (coherent bones)
+only when it changes; the row gives the share of weighted slots that reload, and
+:func:`loaded_bytes`, the bytes a point loads into registers, the model of what bounds
+them) -- on the synthetic rig (coherent bones)
 and on Soldier's influences repeated in file order and sorted by bone. (A table of a
 tree before the dispatched kernels stored evict-first has "streaming stores" rows
 instead of "plain stores": there the dispatched rows are the plain ones.)
@@ -106,7 +108,14 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     T = PACKED_FRAMES_PER_THREAD
     launch = launcher(method, device, L, n, rest, ids, w, pose, out)
     dispatched = {"lbs_rigid": ks.skin_lbs_tiled_rigid4, "lbs": ks.skin_lbs_tiled4, "dqs": ks.skin_dqs_tiled4}[method]
-    found = [(f"{dispatched.key}, {T} frames a thread, kernel alone", launch(dispatched, T))]
+    host_ids, host_w = ids.numpy(), w.numpy()
+    model = loaded_bytes(method, host_w, frames_per_thread=T)
+    found = [
+        (
+            f"{dispatched.key}, {T} frames a thread, kernel alone (model: {model:.0f} B loaded a point)",
+            launch(dispatched, T),
+        )
+    ]
     if method != "dqs":
         found.append((f"{dispatched.key}, {T} frames a thread, with packing", launch(dispatched, T, pack=True)))
     for Tp in (8, 32, 64):  # frame-major tiles of other lengths: fewer tiles re-read the vertex less often
@@ -135,10 +144,11 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     for block in (128, 512):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
     held = {"lbs_rigid": hb.skin_lbs_held_rigid4, "lbs": hb.skin_lbs_held4, "dqs": hb.skin_dqs_held4}[method]
-    host_ids, host_w = ids.numpy(), w.numpy()
     for M in (8, 16, 32):
         share = held_bone_reloads(host_ids, host_w, M)
-        found.append((f"held bones, {M} vertices a thread ({share:.1%} of slots reload)", launch(held, M, held=True)))
+        model = loaded_bytes(method, host_w, held_share=share)
+        label = f"held bones, {M} vertices a thread ({share:.1%} of slots reload; model: {model:.0f} B loaded a point)"
+        found.append((label, launch(held, M, held=True)))
     if synthetic and method != "lbs" and L % 8 == 0:
         found.append(
             (
@@ -147,6 +157,26 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
             )
         )
     return found
+
+
+#: Bytes of one bone's transform as the kernels load it: affine rows, rigid rows, dual quaternions.
+BONE_BYTES = {"lbs": 48, "lbs_rigid": 32, "dqs": 32}
+#: A vertex's rest point, 4 ids and 4 weights.
+VERTEX_BYTES = 12 + 16 + 16
+
+
+def loaded_bytes(method, weights, frames_per_thread=None, held_share=None):
+    """The model of what bounds these kernels: bytes each point loads into registers.
+    Frame tiles: the bones of the slots they load (LBS up to the last weighted one, DQS
+    all four) every point, the vertex once a tile. Held bones (``held_share`` of the
+    weighted slots reload): those reloads, and the vertex every point. weights (n, 4)."""
+    bone = BONE_BYTES[method]
+    if held_share is not None:
+        return VERTEX_BYTES + held_share * bone * np.count_nonzero(weights, axis=1).mean()
+    weighted = weights != 0
+    used = 4 - np.argmax(weighted[:, ::-1], axis=1)  # 1 + the last weighted slot
+    slots = 4.0 if method == "dqs" else used.mean()
+    return slots * bone + VERTEX_BYTES / frames_per_thread
 
 
 def launcher(method, device, L, n, rest, ids, w, pose, out):
