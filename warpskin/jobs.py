@@ -23,7 +23,7 @@ import numpy as np
 from .io import leftover_partials, partial_path
 from .job_spec import METHODS, Job, JobError, input_digest, is_complete, read_map, write_key
 from .memory import check_frames_fit
-from .progress import check_interrupt
+from .progress import check_interrupt, deferred_interrupt
 
 #: Frames skinned at a time in a job: as many as fill this many bytes of positions (16 at least).
 CHUNK_BYTES = 64 << 20
@@ -185,45 +185,48 @@ class Worker:
                     return
                 yield block
 
-        tick = time.perf_counter()
-        if suffix == ".npz":
-            check_frames_fit(times.size, c.mesh.num_vertices, 1, str(out), bytes_per_value=4)
-            baked, filled = np.empty((times.size, c.mesh.num_vertices, 3), dtype=np.float32), 0
-            for block in frames():
-                baked[filled : filled + len(block)] = block
-                filled += len(block)
-            with open_partial(out) as tmp:
-                np.savez(tmp, frames=baked, times=times, faces=c.mesh.faces)
-        elif suffix in (".usd", ".usdc", ".usda"):
-            from .usd_export import save_usd
+        # a Ctrl-C lands between the frames (check_interrupt) or after the key: never between
+        # the output's rename and its key, which would leave a finished output without one
+        with deferred_interrupt():
+            tick = time.perf_counter()
+            if suffix == ".npz":
+                check_frames_fit(times.size, c.mesh.num_vertices, 1, str(out), bytes_per_value=4)
+                baked, filled = np.empty((times.size, c.mesh.num_vertices, 3), dtype=np.float32), 0
+                for block in frames():
+                    baked[filled : filled + len(block)] = block
+                    filled += len(block)
+                with open_partial(out) as tmp:
+                    np.savez(tmp, frames=baked, times=times, faces=c.mesh.faces)
+            elif suffix in (".usd", ".usdc", ".usda"):
+                from .usd_export import save_usd
 
-            save_usd(out, frames(), c.mesh, fps=job.fps, name=c.name)
-        elif suffix in (".glb", ".gltf") and job.method == "lbs":  # the rig with its clip: players skin it
-            from .gltf_export import save_gltf
+                save_usd(out, frames(), c.mesh, fps=job.fps, name=c.name)
+            elif suffix in (".glb", ".gltf") and job.method == "lbs":  # the rig with its clip: players skin it
+                from .gltf_export import save_gltf
 
-            name = Path(job.motion).stem if job.retargets else str(job.motion)
-            save_gltf(out, c, weights=W, animations={name: clip})
-        elif suffix in (".glb", ".gltf"):  # other methods baked, frame l at l / fps
-            from .baked_gltf import save_baked_gltf
+                name = Path(job.motion).stem if job.retargets else str(job.motion)
+                save_gltf(out, c, weights=W, animations={name: clip})
+            elif suffix in (".glb", ".gltf"):  # other methods baked, frame l at l / fps
+                from .baked_gltf import save_baked_gltf
 
-            save_baked_gltf(out, c.mesh, frames(), fps=job.fps, name=c.name)
-        else:  # .mp4
-            from .cli_render import render_character
+                save_baked_gltf(out, c.mesh, frames(), fps=job.fps, name=c.name)
+            else:  # .mp4
+                from .cli_render import render_character
 
-            render_character(
-                c,
-                [job.method],
-                out,
-                animation=clip,
-                duration=None if job.duration is None else job.duration,
-                fps=job.fps,
-                device=job.device,
-                weights_file=job.weights if job.weights != "file" else None,
-                progress=False,
-            )
-        timings["skin"] = skin[0]
-        timings["write"] = time.perf_counter() - tick - skin[0]
-        write_key(out, key)
+                render_character(
+                    c,
+                    [job.method],
+                    out,
+                    animation=clip,
+                    duration=None if job.duration is None else job.duration,
+                    fps=job.fps,
+                    device=job.device,
+                    weights_file=job.weights if job.weights != "file" else None,
+                    progress=False,
+                )
+            timings["skin"] = skin[0]
+            timings["write"] = time.perf_counter() - tick - skin[0]
+            write_key(out, key)
         return int(times.size), int(c.mesh.num_vertices)
 
 
