@@ -311,6 +311,40 @@ def test_worker_processes_replace_a_killed_one(tmp_path):
     no_partials(tmp_path)
 
 
+def test_ctrl_c_between_an_output_and_its_key_waits_for_the_key(tmp_path, monkeypatch):
+    """A Ctrl-C landing after a job's output is in place but before its key is written
+    (made certain here: SIGINT raised at the start of write_key) takes effect once the key
+    is written: the command ends interrupted, the finished output kept with its key."""
+    need_shared()
+    import warpskin.jobs
+    from warpskin import progress
+    from warpskin.cli import main
+    from warpskin.job_spec import KEY_SUFFIX
+
+    original = warpskin.jobs.write_key
+
+    def interrupted_write_key(output, key):
+        assert os.path.isfile(output)  # the output is already in place
+        signal.raise_signal(signal.SIGINT)
+        original(output, key)
+
+    monkeypatch.setattr(warpskin.jobs, "write_key", interrupted_write_key)
+    out = tmp_path / "out"
+    out.mkdir()
+    specs = job_specs(out, 3, formats=(".npz",))
+    jobs = tmp_path / "jobs.jsonl"
+    jobs.write_text("\n".join(json.dumps(s) for s in specs))
+    try:
+        code = main(["batch", str(jobs), "--no-progress"])
+    finally:
+        progress.interrupted.clear()
+    assert code == 130
+    finished = sorted(p for p in out.iterdir() if p.suffix == ".npz")
+    assert [p.name for p in finished] == [os.path.basename(specs[0]["output"])]
+    assert (out / (finished[0].name + KEY_SUFFIX)).is_file()
+    no_partials(out)
+
+
 @pytest.mark.parametrize("engine", ["local", "ray"])
 def test_ctrl_c_stops_the_command_cleanly(tmp_path, engine):
     need_shared()
