@@ -79,6 +79,48 @@ def needs_load(bone: int, weight: float, held: int):
 
 
 @wp.func
+def hold_rows(
+    rows: wp.array2d(dtype=wp.vec4),
+    frame: int,
+    bone: int,
+    weight: float,
+    held: int,
+    rows_per_bone: int,
+    r0: wp.vec4,
+    r1: wp.vec4,
+    r2: wp.vec4,
+):
+    """One slot's [M | t] rows for a vertex: ``bone``'s, loaded when :func:`needs_load`
+    (rows_per_bone 3: affine rows, 2: rigid rows), else the held r0..r2; and the id
+    held after it. Returns (r0, r1, r2, held)."""
+    if needs_load(bone, weight, held):
+        if rows_per_bone == 2:
+            n0, n1, n2 = rigid_bone(rows, frame, bone)
+            return n0, n1, n2, bone
+        n0, n1, n2 = affine_bone(rows, frame, bone)
+        return n0, n1, n2, bone
+    return r0, r1, r2, held
+
+
+@wp.func
+def hold_duals(
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frame: int,
+    bone: int,
+    weight: float,
+    held: int,
+    real: wp.quat,
+    dual: wp.quat,
+):
+    """One slot's dual quaternion for a vertex: ``bone``'s, loaded when :func:`needs_load`,
+    else the held (real, dual); and the id held after it. Returns (real, dual, held)."""
+    if needs_load(bone, weight, held):
+        return kp.load_quat(dual_real, frame, bone), kp.load_quat(dual_dual, frame, bone), bone
+    return real, dual, held
+
+
+@wp.func
 def zero_quat():
     """(0, 0, 0, 0): a held dual quaternion before its slot first loads."""
     return wp.quat(0.0, 0.0, 0.0, 0.0)
@@ -88,7 +130,7 @@ def held_lbs_kernel(rigid: bool):
     """LBS, v = sum_j w_j (M_j v0 + t_j), with the bones held across a run (module
     docstring); ``rigid``: rows are (quaternion, translation) pairs, turned into a
     matrix when loaded."""
-    bone_rows = rigid_bone if rigid else affine_bone
+    rows_per_bone = 2 if rigid else 3
 
     def skin(
         rest: wp.array(dtype=wp.vec3),  # (n,) or (L*n,)
@@ -100,6 +142,7 @@ def held_lbs_kernel(rigid: bool):
         posed: wp.array(dtype=wp.vec3),  # out (L*n,)
     ):
         n = bone_ids.shape[0]
+        per_bone = wp.static(rows_per_bone)
         frame, i = held_run_start(wp.tid() + start, vertices_per_thread, rows.shape[0])
         # the held bones start as zero transforms with no id: a slot whose weight is 0
         # never loads, and adds 0 times a finite row
@@ -112,18 +155,10 @@ def held_lbs_kernel(rigid: bool):
             if i < n:
                 ids = kp.load_four_ids(bone_ids, i)
                 w = kp.load_four_weights(weights, i)
-                if needs_load(ids[0], w[0], h0):
-                    a0, a1, a2 = wp.static(bone_rows)(rows, frame, ids[0])
-                    h0 = ids[0]
-                if needs_load(ids[1], w[1], h1):
-                    b0, b1, b2 = wp.static(bone_rows)(rows, frame, ids[1])
-                    h1 = ids[1]
-                if needs_load(ids[2], w[2], h2):
-                    c0, c1, c2 = wp.static(bone_rows)(rows, frame, ids[2])
-                    h2 = ids[2]
-                if needs_load(ids[3], w[3], h3):
-                    d0, d1, d2 = wp.static(bone_rows)(rows, frame, ids[3])
-                    h3 = ids[3]
+                a0, a1, a2, h0 = hold_rows(rows, frame, ids[0], w[0], h0, per_bone, a0, a1, a2)
+                b0, b1, b2, h1 = hold_rows(rows, frame, ids[1], w[1], h1, per_bone, b0, b1, b2)
+                c0, c1, c2, h2 = hold_rows(rows, frame, ids[2], w[2], h2, per_bone, c0, c1, c2)
+                d0, d1, d2, h3 = hold_rows(rows, frame, ids[3], w[3], h3, per_bone, d0, d1, d2)
                 v = rest_point(rest, n, i, frame * n + i)
                 p = wp.vec4(v[0], v[1], v[2], 1.0)
                 r0 = w[0] * a0 + w[1] * b0 + w[2] * c0 + w[3] * d0
@@ -162,22 +197,10 @@ def held_dqs_kernel():
             if i < n:
                 ids = kp.load_four_ids(bone_ids, i)
                 w = kp.load_four_weights(weights, i)
-                if needs_load(ids[0], w[0], h0):
-                    r0 = kp.load_quat(dual_real, frame, ids[0])
-                    e0 = kp.load_quat(dual_dual, frame, ids[0])
-                    h0 = ids[0]
-                if needs_load(ids[1], w[1], h1):
-                    r1 = kp.load_quat(dual_real, frame, ids[1])
-                    e1 = kp.load_quat(dual_dual, frame, ids[1])
-                    h1 = ids[1]
-                if needs_load(ids[2], w[2], h2):
-                    r2 = kp.load_quat(dual_real, frame, ids[2])
-                    e2 = kp.load_quat(dual_dual, frame, ids[2])
-                    h2 = ids[2]
-                if needs_load(ids[3], w[3], h3):
-                    r3 = kp.load_quat(dual_real, frame, ids[3])
-                    e3 = kp.load_quat(dual_dual, frame, ids[3])
-                    h3 = ids[3]
+                r0, e0, h0 = hold_duals(dual_real, dual_dual, frame, ids[0], w[0], h0, r0, e0)
+                r1, e1, h1 = hold_duals(dual_real, dual_dual, frame, ids[1], w[1], h1, r1, e1)
+                r2, e2, h2 = hold_duals(dual_real, dual_dual, frame, ids[2], w[2], h2, r2, e2)
+                r3, e3, h3 = hold_duals(dual_real, dual_dual, frame, ids[3], w[3], h3, r3, e3)
                 s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
                 s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
                 s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
