@@ -20,7 +20,7 @@ import warp as wp
 
 import warpskin as ws
 from warpskin import device as dev
-from warpskin.kernel_choice import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, skinning_kernel
+from warpskin.kernel_choice import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
 from warpskin.kernels import held_bones as hb
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
@@ -40,7 +40,7 @@ def bench(device, n, L, K=50, k=4):
     inner = 1 if wp.get_device(device).is_cpu else harness.STREAMED_LAUNCHES
     for method in ("lbs", "dqs"):
         reference = None
-        for label, fn in variant_rows(method, device, L, n, k, rest, ids, w, pose, out, lambda: sk.held_reloads):
+        for label, fn in variant_rows(method, device, L, n, k, rest, ids, w, pose, out, sk.kernel_for(method, pose)):
             sec = harness.timeit(fn, device=device, inner=inner)
             # every kernel checked against the first (one thread per (frame, vertex)) on the first and last frames
             sample = np.concatenate([out[:n].numpy(), out[(L - 1) * n :].numpy()])
@@ -59,14 +59,13 @@ def bench(device, n, L, K=50, k=4):
             )
 
 
-def variant_rows(method, device, L, n, k, rest, ids, w, pose, out, held_reloads=None):
+def variant_rows(method, device, L, n, k, rest, ids, w, pose, out, chosen):
     """(label, launch) of the method's kernel variants (kernels/skinning.py) at several
     frames per thread, the held-bone kernels (kernels/held_bones.py) at several vertices
-    per thread, the table's choice marked (``held_reloads`` gives the Skinner's share), and of the
+    per thread, the Skinner's choice (``chosen``, a KernelChoice) marked, and of the
     two-vertices-a-thread forms (bench/pair_kernels.py, a bone both vertices share loaded
     once). The LBS launches include packing the rows (L*K threads), as a new pose's first
     call does."""
-    on_gpu = not wp.get_device(device).is_cpu
     if method == "lbs":
         variants = [("", ks.skin_lbs, 1), *((f", {T} frames per thread", ks.skin_lbs_tiled, T) for T in TILES[1:])]
         if k == 4:
@@ -79,7 +78,6 @@ def variant_rows(method, device, L, n, k, rest, ids, w, pose, out, held_reloads=
         variants = [("", ks.skin_dqs, 1), *((f", {T} frames per thread", ks.skin_dqs_tiled, T) for T in TILES[1:])]
         if k == 4:
             variants += [(f" (16-byte rows), {T} frames per thread", ks.skin_dqs_tiled4, T) for T in tile_lengths(L)]
-    chosen = skinning_kernel(method, L, k, on_gpu, rigid=True, held_reloads=held_reloads)
     rows = []
     for label, kernel, T in variants:
         rigid = kernel is ks.skin_lbs_tiled_rigid4

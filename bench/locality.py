@@ -151,17 +151,9 @@ def scatter_call(method, k, device, L, n, arrays, pose, slots, out):
 
 def dispatched(skinner, method, pose):
     """Which kernel the Skinner's call runs, and the reload share that chose it."""
-    choice = ws.kernel_choice.skinning_kernel(
-        method,
-        pose.num_frames,
-        skinner.num_influences,
-        not skinner.device.is_cpu,
-        pose.scaled,
-        rigid=pose.exactly_rigid,
-        held_reloads=lambda: skinner.held_reloads,
-    )
+    key = skinner.kernel_for(method, pose).kernel.key
     reloads = "" if skinner.held_reloads is None else f" (held-bone reloads {skinner.held_reloads:.1%})"
-    return f"kernel {choice.kernel.key}{reloads}"
+    return f"kernel {key}{reloads}"
 
 
 def bench_mesh(device, name, V, ids, w, K, L, rng, clock):

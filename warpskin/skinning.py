@@ -170,15 +170,20 @@ class Skinner:
         """LBS into a (L*n,) vec3 device array (no host copy); ``rest`` (L*n,) vec3
         replaces the mesh's rest points with one rest shape per frame. The kernel is
         the table's (warpskin.kernel_choice)."""
-        choice = skinning_kernel(
-            "lbs",
+        return self._skin(self.kernel_for("lbs", pose), pose, out, rest)
+
+    def kernel_for(self, method: str, pose: BonePose) -> KernelChoice:
+        """The kernel table's entry (warpskin.kernel_choice) that skins ``pose`` with
+        ``method`` ("lbs" or "dqs") on this Skinner's mesh and device."""
+        return skinning_kernel(
+            method,
             pose.num_frames,
             self.num_influences,
             not self.device.is_cpu,
+            method == "dqs" and pose.scaled,  # only DQS asks: a pose from matrices splits them to say
             rigid=pose.exactly_rigid,
             held_reloads=lambda: self.held_reloads,
         )
-        return self._skin(choice, pose, out, rest)
 
     def _skin(self, choice: KernelChoice, pose: BonePose, out, rest, hemisphere_check: bool = True) -> wp.array:
         """Launch ``choice`` on ``pose`` into ``out`` (a new (L*n,) vec3 array if None)."""
@@ -236,15 +241,7 @@ class Skinner:
         """DQS into a (L*n,) vec3 device array (no host copy); ``rest`` as for lbs_device.
         Bones that scale (pose.scaled) blend their scale parts linearly first. The kernel
         is the table's (warpskin.kernel_choice)."""
-        choice = skinning_kernel(
-            "dqs",
-            pose.num_frames,
-            self.num_influences,
-            not self.device.is_cpu,
-            pose.scaled,
-            held_reloads=lambda: self.held_reloads,
-        )
-        return self._skin(choice, pose, out, rest, hemisphere_check)
+        return self._skin(self.kernel_for("dqs", pose), pose, out, rest, hemisphere_check)
 
     def dqs(
         self, rotations, translations=None, *, hemisphere_check: bool = True, rest_frames=None, dtype=np.float64
