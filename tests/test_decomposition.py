@@ -24,6 +24,20 @@ def sparse_weights(rng, near, K, k):
     return W
 
 
+def smallest_spread(V, W, R, t):
+    """Per vertex, the smallest singular value of how its weighted bones move it apart
+    over the frames: columns (R_b v + t_b) - (R_a v + t_a) over the frames, b its other
+    bones, a its first. 0 where two bones move it alike (its weights not determined)."""
+    spread = np.full(len(V), np.inf)
+    for i, (v, w) in enumerate(zip(V, W)):
+        bones = np.nonzero(w)[0]
+        if len(bones) > 1:
+            moved = np.einsum("lkij,j->lki", R[:, bones], v) + t[:, bones]  # (L, k, 3)
+            columns = (moved[:, 1:] - moved[:, :1]).transpose(1, 0, 2).reshape(len(bones) - 1, -1)
+            spread[i] = np.linalg.svd(columns, compute_uv=False).min()
+    return spread
+
+
 def test_random_rig_weights_recovered(device, rng):
     skeleton = random_forest(rng, 7)
     n = 300
@@ -36,7 +50,13 @@ def test_random_rig_weights_recovered(device, rng):
     fit = fit_weights(mesh, skeleton, q, targets, max_influences=3, candidates=5, device=device)
     assert np.all(fit.weights >= 0) and np.allclose(fit.weights.sum(1), 1)
     assert (np.count_nonzero(fit.weights, axis=1) <= 3).all()
-    np.testing.assert_allclose(fit.weights, W_true, atol=1e-4)
+    # the weights are determined only where the vertex's bones move it apart: where two
+    # of them move it almost alike, float32 targets leave their split loose (the fit
+    # still matches the targets, the residual check below); such vertices are rare
+    posed = Rotation.from_quat(R.reshape(-1, 4)).as_matrix().reshape(R.shape[:2] + (3, 3))
+    determined = smallest_spread(mesh.vertices, W_true, posed, t) >= 0.5
+    assert determined.mean() > 0.95
+    np.testing.assert_allclose(fit.weights[determined], W_true[determined], atol=1e-4)
     assert fit.residual.max() <= 1e-5 * skeleton.size
 
 
