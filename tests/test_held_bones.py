@@ -98,23 +98,27 @@ def test_held_bone_reloads_against_a_walk(rng):
     assert held_bone_reloads(same, np.full((32 * 16, 4), 0.25), 16) == pytest.approx(1 / 16)
 
 
-def test_held_bones_wait_for_a_measured_limit(monkeypatch):
-    """With no limit measured (HELD_RELOAD_LIMIT None) the frame tiles stay, and the mesh's
-    share is not even computed; with one set, the held-bone entry below it, on a GPU only."""
+def test_held_bones_dispatch_rule(monkeypatch):
+    """With no limit (HELD_RELOAD_LIMIT None) the frame tiles stay, and the mesh's share is
+    not even computed; with one, the held-bone entry at or below it, on a GPU, several
+    frames and four influences only, and never for bones that scale."""
     from warpskin import kernel_choice as kc
 
     def never():
         raise AssertionError("the reload share was computed with no limit to compare it with")
 
-    assert kc.HELD_RELOAD_LIMIT is None
+    monkeypatch.setattr(kc, "HELD_RELOAD_LIMIT", None)
     assert skinning_kernel("lbs", 8, 4, True, rigid=True, held_reloads=never) == kc.LBS[(True, True, True, True)]
     monkeypatch.setattr(kc, "HELD_RELOAD_LIMIT", 0.25)
     assert skinning_kernel("lbs", 8, 4, True, rigid=True, held_reloads=lambda: 0.1) == kc.HELD[("lbs", True)]
+    assert skinning_kernel("lbs", 8, 4, True, held_reloads=lambda: 0.25) == kc.HELD[("lbs", False)]
     assert skinning_kernel("dqs", 8, 4, True, held_reloads=lambda: 0.1) == kc.HELD[("dqs", True)]
     assert skinning_kernel("lbs", 8, 4, True, held_reloads=lambda: 0.5) == kc.LBS[(True, True, True, False)]
-    assert skinning_kernel("lbs", 8, 4, False, held_reloads=lambda: 0.0) == kc.LBS[(True, True, False, False)]
-    assert skinning_kernel("lbs", 1, 4, True, held_reloads=lambda: 0.0) == kc.LBS[(False, True, True, False)]
-    assert skinning_kernel("dqs", 8, 4, True, scaled=True, held_reloads=lambda: 0.0) == kc.DQS_SCALED
+    assert skinning_kernel("dqs", 8, 4, True, held_reloads=lambda: None) == kc.DQS[(True, True, True)]
+    assert skinning_kernel("lbs", 8, 4, False, held_reloads=never) == kc.LBS[(True, True, False, False)]
+    assert skinning_kernel("lbs", 1, 4, True, held_reloads=never) == kc.LBS[(False, True, True, False)]
+    assert skinning_kernel("lbs", 8, 3, True, held_reloads=never) == kc.LBS[(True, False, True, False)]
+    assert skinning_kernel("dqs", 8, 4, True, scaled=True, held_reloads=never) == kc.DQS_SCALED
 
 
 def test_skinner_launches_held_bone_kernels(device, rng, monkeypatch):

@@ -15,7 +15,7 @@ Why each entry (bench/batched.py, bench/store_probe.py and bench/run.py measure 
 - on a GPU, several frames, four influences, a vertex order whose neighbours share
   bones (:func:`held_bone_reloads` at most ``HELD_RELOAD_LIMIT``): a thread walks a run
   of vertices in one frame and holds each slot's bone in registers (kernels/held_bones.py,
-  bench/layout_probe.py's "held bones" rows) -- once a GPU run has set the limit;
+  bench/layout_probe.py's "held bones" rows);
 - bones that scale: DQS blends their scale parts first (skin_dqs_scaled), whatever else.
 """
 
@@ -42,9 +42,9 @@ PACKED_FRAMES_PER_THREAD = 16
 HELD_VERTICES_PER_THREAD = 16
 #: On a GPU, batched 4-influence skinning is to hold the bones across runs of vertices
 #: when at most this share of a mesh's weighted slots reload (:func:`held_bone_reloads`).
-#: None: not dispatched yet -- no GPU run has measured the held-bone kernels against the
-#: frame tiles (bench/layout_probe.py's "held bones" rows give the share and the time).
-HELD_RELOAD_LIMIT: float | None = None
+#: None: never dispatched. (bench/layout_probe.py's "held bones" rows give each mesh's
+#: share and its time against the frame tiles.)
+HELD_RELOAD_LIMIT: float | None = 0.25
 
 #: What a kernel reads of a BonePose: "rows" (BonePose.lbs_rows, each bone's [M | t] as
 #: 3 rows), "rigid rows" (BonePose.rigid_rows, its quaternion and translation), "duals"
