@@ -21,13 +21,10 @@ import warp as wp
 import warpskin as ws
 from warpskin import device as dev
 from warpskin.kernel_choice import FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD
-from warpskin.kernels import held_bones as hb
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 
 TILES = (1, 2, 4, 8, 16)
-#: Vertices per thread of the held-bone rows.
-HELD_RUNS = (8, 16, 32)
 
 
 def bench(device, n, L, K=50, k=4):
@@ -61,11 +58,10 @@ def bench(device, n, L, K=50, k=4):
 
 def variant_rows(method, device, L, n, k, rest, ids, w, pose, out, chosen):
     """(label, launch) of the method's kernel variants (kernels/skinning.py) at several
-    frames per thread, the held-bone kernels (kernels/held_bones.py) at several vertices
-    per thread, the Skinner's choice (``chosen``, a KernelChoice) marked, and of the
-    two-vertices-a-thread forms (bench/pair_kernels.py, a bone both vertices share loaded
-    once). The LBS launches include packing the rows (L*K threads), as a new pose's first
-    call does."""
+    frames per thread, the Skinner's choice (``chosen``, a KernelChoice) marked, and of
+    the two-vertices-a-thread forms (bench/pair_kernels.py, a bone both vertices share
+    loaded once). The LBS launches include packing the rows (L*K threads), as a new
+    pose's first call does."""
     if method == "lbs":
         variants = [("", ks.skin_lbs, 1), *((f", {T} frames per thread", ks.skin_lbs_tiled, T) for T in TILES[1:])]
         if k == 4:
@@ -86,14 +82,6 @@ def variant_rows(method, device, L, n, k, rest, ids, w, pose, out, chosen):
             (f"{kernel.key}{label}{mark}", bone_launch(method, kernel, rigid, device, L, n, T, rest, ids, w, pose, out))
         )
     if k == 4:
-        held = [hb.skin_lbs_held4, hb.skin_lbs_held_rigid4] if method == "lbs" else [hb.skin_dqs_held4]
-        for kernel in held:
-            for M in HELD_RUNS:
-                mark = " [dispatched]" if kernel is chosen.kernel and M == chosen.vertices_per_thread else ""
-                rigid = kernel is hb.skin_lbs_held_rigid4
-                launch = bone_launch(method, kernel, rigid, device, L, n, M, rest, ids, w, pose, out, held=True)
-                rows.append((f"{kernel.key}, {M} vertices per thread{mark}", launch))
-    if k == 4:
         pair = {"lbs": pk.skin_lbs_pairs4, "dqs": pk.skin_dqs_pairs4}[method]
         T = PACKED_FRAMES_PER_THREAD
         rows.append(
@@ -111,10 +99,9 @@ def tile_lengths(L):
     return sorted({FRAMES_PER_THREAD, PACKED_FRAMES_PER_THREAD, L} | ({32} if L > 32 else set()))
 
 
-def bone_launch(method, kernel, rigid, device, L, threads_per_frame_tile, T, rest, ids, w, pose, out, held=False):
-    """A launch of ``kernel`` over ceil(L / T) x threads_per_frame_tile threads, or with
-    ``held`` a held-bone kernel's launch of T vertices a thread; LBS packs its rows first."""
-    count = hb.held_launch_count(threads_per_frame_tile, L, T) if held else -(-L // T) * threads_per_frame_tile
+def bone_launch(method, kernel, rigid, device, L, threads_per_frame_tile, T, rest, ids, w, pose, out):
+    """A launch of ``kernel`` over ceil(L / T) x threads_per_frame_tile threads; LBS packs its rows first."""
+    count = -(-L // T) * threads_per_frame_tile
     if method == "dqs":
         return lambda: dev.launch(
             kernel, count, [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T], [out], device=device

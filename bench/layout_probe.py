@@ -4,7 +4,7 @@ kernels (kernels/skinning.py) against the one-change variants of bench/layout_ke
 evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic rigid
 blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
 shared memory by Warp tiles, other block sizes, and the held-bone kernels
-(kernels/held_bones.py: a thread walks M vertices in one frame, reloading a slot's bone
+(bench/held_kernels.py, not dispatched: a thread walks M vertices in one frame, reloading a slot's bone
 only when it changes; the row gives the share of weighted slots that reload, and
 :func:`loaded_bytes`, the bytes a point loads into registers, the model of what bounds
 them) -- on the synthetic rig (coherent bones)
@@ -25,6 +25,7 @@ last frame); the dispatched LBS is checked against a NumPy LBS of 2,000 sampled 
 from __future__ import annotations
 
 import harness
+import held_kernels as hk
 import layout_kernels as lk
 import numpy as np
 import probe_cases
@@ -33,8 +34,7 @@ import skinning
 import warp as wp
 
 import warpskin as ws
-from warpskin.kernel_choice import PACKED_FRAMES_PER_THREAD, held_bone_reloads
-from warpskin.kernels import held_bones as hb
+from warpskin.kernel_choice import PACKED_FRAMES_PER_THREAD
 from warpskin.kernels import packed as kp
 from warpskin.kernels import skinning as ks
 
@@ -143,9 +143,9 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     best = lk.dqs_probe(True, True) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, True)
     for block in (128, 512):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
-    held = {"lbs_rigid": hb.skin_lbs_held_rigid4, "lbs": hb.skin_lbs_held4, "dqs": hb.skin_dqs_held4}[method]
+    held = {"lbs_rigid": hk.skin_lbs_held_rigid4, "lbs": hk.skin_lbs_held4, "dqs": hk.skin_dqs_held4}[method]
     for M in (8, 16, 32):
-        share = held_bone_reloads(host_ids, host_w, M)
+        share = hk.held_bone_reloads(host_ids, host_w, M)
         model = loaded_bytes(method, host_w, held_share=share)
         label = f"held bones, {M} vertices a thread ({share:.1%} of slots reload; model: {model:.0f} B loaded a point)"
         found.append((label, launch(held, M, held=True)))
@@ -181,7 +181,7 @@ def loaded_bytes(method, weights, frames_per_thread=None, held_share=None):
 
 def launcher(method, device, L, n, rest, ids, w, pose, out):
     def launch(kernel, T, pack=False, block=256, held=False):
-        count = hb.held_launch_count(n, L, T) if held else -(-L // T) * n
+        count = hk.held_launch_count(n, L, T) if held else -(-L // T) * n
         if method == "dqs":
             args = [rest, ids, w, pose.dual_real, pose.dual_dual, 1, T, 0]
             return lambda: wp.launch(kernel, count, inputs=args, outputs=[out], device=device, block_dim=block)

@@ -150,10 +150,8 @@ def scatter_call(method, k, device, L, n, arrays, pose, slots, out):
 
 
 def dispatched(skinner, method, pose):
-    """Which kernel the Skinner's call runs, and the reload share that chose it."""
-    key = skinner.kernel_for(method, pose).kernel.key
-    reloads = "" if skinner.held_reloads is None else f" (held-bone reloads {skinner.held_reloads:.1%})"
-    return f"kernel {key}{reloads}"
+    """Which kernel the Skinner's call runs."""
+    return f"kernel {skinner.kernel_for(method, pose).kernel.key}"
 
 
 def bench_mesh(device, name, V, ids, w, K, L, rng, clock):

@@ -73,38 +73,6 @@ def load_quat(quats: wp.array2d(dtype=wp.quat), row: int, col: int) -> wp.quat:
     ...
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    const int* p = bone_ids.data + 4 * i;
-    int x, y, z, w;
-    asm("ld.global.nc.v4.s32 {%0, %1, %2, %3}, [%4];" : "=r"(x), "=r"(y), "=r"(z), "=r"(w) : "l"(p));
-    return wp::vec4i(x, y, z, w);
-#else
-    const int* p = bone_ids.data + 4 * i;
-    return wp::vec4i(p[0], p[1], p[2], p[3]);
-#endif
-""")
-def load_four_ids(bone_ids: wp.array2d(dtype=wp.int32), i: int) -> wp.vec4i:
-    """Row i of a contiguous (n, 4) id array, in one 128-bit read-only load on CUDA."""
-    ...
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    const float* p = weights.data + 4 * i;
-    float x, y, z, w;
-    asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
-    return wp::vec4(x, y, z, w);
-#else
-    const float* p = weights.data + 4 * i;
-    return wp::vec4(p[0], p[1], p[2], p[3]);
-#endif
-""")
-def load_four_weights(weights: wp.array2d(dtype=wp.float32), i: int) -> wp.vec4:
-    """Row i of a contiguous (n, 4) weight array, in one 128-bit read-only load on CUDA."""
-    ...
-
-
 @wp.kernel(enable_backward=False)
 def pack_lbs_rows(
     matrices: wp.array2d(dtype=wp.mat33),  # (L, K) linear parts

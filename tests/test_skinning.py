@@ -446,6 +446,20 @@ def test_packed_lbs_on_soldier_against_dense(device, rng):
         np.testing.assert_allclose(out.numpy().reshape(L, -1, 3), expected, atol=tolerance, err_msg=kernel.key)
 
 
+def bench_module(name):
+    """bench/<name>.py, a research module: as installed (warpskin.bench), or from the
+    source tree beside tests/ when it is imported without installing."""
+    try:
+        return importlib.import_module(f"warpskin.bench.{name}")
+    except ModuleNotFoundError:
+        spec = importlib.util.spec_from_file_location(
+            name, Path(__file__).resolve().parent.parent / "bench" / f"{name}.py"
+        )
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+
 @pytest.mark.parametrize("per_frame_rest", [False, True])
 def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
     """bench/pair_kernels.skin_*_pairs4 (two consecutive vertices a thread, a shared bone's
@@ -455,14 +469,7 @@ def test_vertex_pair_kernels_against_dense(device, rng, per_frame_rest):
 
     from warpskin import device as dev
 
-    try:
-        from warpskin.bench import pair_kernels as pk
-    except ModuleNotFoundError:  # a source tree imported without installing: bench/ beside tests/
-        spec = importlib.util.spec_from_file_location(
-            "pair_kernels", Path(__file__).resolve().parent.parent / "bench" / "pair_kernels.py"
-        )
-        pk = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(pk)
+    pk = bench_module("pair_kernels")
 
     n, K, L = 257, 9, 11
     V = rng.normal(size=(n, 3))

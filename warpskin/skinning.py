@@ -16,11 +16,10 @@ import numpy as np
 import warp as wp
 
 from warpskin.kernels import skinning as ks
-from warpskin.kernels.held_bones import held_launch_count
 
 from . import device as dev
 from .face_blending import FaceBlender, output_dtype
-from .kernel_choice import FRAMES_PER_THREAD, KernelChoice, held_bone_reloads, skinning_kernel
+from .kernel_choice import FRAMES_PER_THREAD, KernelChoice, skinning_kernel
 from .mesh import Mesh, vertex_normals
 from .pose import BonePose
 from .stitching import ANCHORINGS, DEFAULT_ANCHORING, DEFAULT_SCREENING
@@ -124,15 +123,6 @@ class Skinner:
         wp.vec3, bone ids (n, k) wp.int32 and weights (n, k) wp.float32, heaviest first."""
         return self._rest, self._ids, self._w
 
-    @cached_property
-    def held_reloads(self) -> float | None:
-        """How often the held-bone kernels (kernels/held_bones.py) would load a bone on
-        this mesh's vertex order: warpskin.kernel_choice.held_bone_reloads of its
-        influences, on a GPU with 4 of them (None otherwise); computed on first use."""
-        if self.num_influences != 4 or self.device.is_cpu:
-            return None
-        return held_bone_reloads(self._ids.numpy(), self._w.numpy())
-
     def pose(self, rotations, translations) -> BonePose:
         """Upload global bone transforms (L, K, 4) and (L, K, 3) to the device once."""
         pose = rotations if isinstance(rotations, BonePose) else BonePose(rotations, translations, device=self.device)
@@ -182,7 +172,6 @@ class Skinner:
             not self.device.is_cpu,
             method == "dqs" and pose.scaled,  # only DQS asks: a pose from matrices splits them to say
             rigid=pose.exactly_rigid,
-            held_reloads=lambda: self.held_reloads,
         )
 
     def _skin(self, choice: KernelChoice, pose: BonePose, out, rest, hemisphere_check: bool = True) -> wp.array:
@@ -199,14 +188,9 @@ class Skinner:
             bones = [pose.dual_real, pose.dual_dual, check]
         else:
             bones = [pose.scale_linear, pose.scale_offset, pose.dual_real, pose.dual_dual, check]
-        if choice.vertices_per_thread:  # held bones: T is the vertices a thread walks in its frame
-            T = choice.vertices_per_thread
-            count = held_launch_count(n, L, T)
-        else:  # every other variant takes frames a thread; one thread per (frame, vertex) reads 1
-            T = max(choice.frames_per_thread, 1)
-            count = -(-L // T) * n
+        T = max(choice.frames_per_thread, 1)  # every variant takes it; one thread per (frame, vertex) reads 1
         self.launcher.launch(
-            choice.kernel, count, [rest, self._ids, self._w, *bones, T], [out], min_items=self._min_items(T)
+            choice.kernel, -(-L // T) * n, [rest, self._ids, self._w, *bones, T], [out], min_items=self._min_items(T)
         )
         return out
 

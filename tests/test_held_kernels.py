@@ -1,13 +1,11 @@
-"""The held-bone kernels (kernels/held_bones.py) against the dense references of
-test_skinning, and warpskin.kernel_choice's reload share against a thread-by-thread
+"""The held-bone research kernels (bench/held_kernels.py, not dispatched) against the
+dense references of test_skinning, and their reload share against a thread-by-thread
 walk written here."""
 
 import numpy as np
 import pytest
-from test_skinning import dense_dqs, dense_lbs, kernel_inputs, mesh_of, random_rig
+from test_skinning import bench_module, dense_dqs, dense_lbs, kernel_inputs, random_rig
 
-from warpskin import Skinner
-from warpskin.kernel_choice import held_bone_reloads, skinning_kernel
 from warpskin.weights import prune_influences
 
 
@@ -25,12 +23,6 @@ def sorted_rig(rng, n, K, L, zero_slots):
     return V[order], ids[order], w[order], q, t
 
 
-def dense_weights(ids, w, K):
-    Wk = np.zeros((len(ids), K))
-    np.put_along_axis(Wk, ids, w, axis=1)
-    return Wk
-
-
 @pytest.mark.parametrize("per_frame_rest", [False, True])
 @pytest.mark.parametrize("order", ["sorted", "shuffled"])
 def test_held_bone_kernels_against_dense(device, rng, per_frame_rest, order):
@@ -41,7 +33,8 @@ def test_held_bone_kernels_against_dense(device, rng, per_frame_rest, order):
     import warp as wp
 
     from warpskin import device as dev
-    from warpskin.kernels import held_bones as hb
+
+    hb = bench_module("held_kernels")
 
     n, K, L = 1000, 9, 5
     V, ids, w, q, t = sorted_rig(rng, n, K, L, zero_slots=True)
@@ -67,7 +60,7 @@ def test_held_bone_kernels_against_dense(device, rng, per_frame_rest, order):
 
 
 def walked_reloads(ids, w, M):
-    """held_bone_reloads by walking each thread's vertices one by one."""
+    """held_kernels.held_bone_reloads by walking each thread's vertices one by one."""
     n = len(ids)
     loads = weighted = 0
     for run_start in range(0, n, 32 * M):
@@ -87,6 +80,7 @@ def walked_reloads(ids, w, M):
 
 
 def test_held_bone_reloads_against_a_walk(rng):
+    held_bone_reloads = bench_module("held_kernels").held_bone_reloads
     n, K = 3000, 12
     _, ids, w, _, _ = sorted_rig(rng, n, K, 1, zero_slots=True)
     for M in (1, 4, 16):
@@ -96,51 +90,3 @@ def test_held_bone_reloads_against_a_walk(rng):
     # a mesh whose every run shares its bones reloads once a thread and slot
     same = np.tile(np.arange(4, dtype=np.int32), (32 * 16, 1))
     assert held_bone_reloads(same, np.full((32 * 16, 4), 0.25), 16) == pytest.approx(1 / 16)
-
-
-def test_held_bones_dispatch_rule(monkeypatch):
-    """With no limit (HELD_RELOAD_LIMIT None) the frame tiles stay, and the mesh's share is
-    not even computed; with one, the held-bone entry at or below it, on a GPU, several
-    frames and four influences only, and never for bones that scale."""
-    from warpskin import kernel_choice as kc
-
-    def never():
-        raise AssertionError("the reload share was computed with no limit to compare it with")
-
-    monkeypatch.setattr(kc, "HELD_RELOAD_LIMIT", None)
-    assert skinning_kernel("lbs", 8, 4, True, rigid=True, held_reloads=never) == kc.LBS[(True, True, True, True)]
-    monkeypatch.setattr(kc, "HELD_RELOAD_LIMIT", 0.25)
-    assert skinning_kernel("lbs", 8, 4, True, rigid=True, held_reloads=lambda: 0.1) == kc.HELD[("lbs", True)]
-    assert skinning_kernel("lbs", 8, 4, True, held_reloads=lambda: 0.25) == kc.HELD[("lbs", False)]
-    assert skinning_kernel("dqs", 8, 4, True, held_reloads=lambda: 0.1) == kc.HELD[("dqs", True)]
-    assert skinning_kernel("lbs", 8, 4, True, held_reloads=lambda: 0.5) == kc.LBS[(True, True, True, False)]
-    assert skinning_kernel("dqs", 8, 4, True, held_reloads=lambda: None) == kc.DQS[(True, True, True)]
-    assert skinning_kernel("lbs", 8, 4, False, held_reloads=never) == kc.LBS[(True, True, False, False)]
-    assert skinning_kernel("lbs", 1, 4, True, held_reloads=never) == kc.LBS[(False, True, True, False)]
-    assert skinning_kernel("lbs", 8, 3, True, held_reloads=never) == kc.LBS[(True, False, True, False)]
-    assert skinning_kernel("dqs", 8, 4, True, scaled=True, held_reloads=never) == kc.DQS_SCALED
-
-
-def test_skinner_launches_held_bone_kernels(device, rng, monkeypatch):
-    """The Skinner's own lbs and dqs calls, made to choose the held-bone kernels (on every
-    device: the launch shape is the Skinner's), against the dense references, on a sorted
-    and a shuffled vertex order; its reload share against the walk (GPU; None on the CPU)."""
-    import warpskin.skinning as skinning_module
-    from warpskin import kernel_choice as kc
-
-    def held_choice(method, num_frames, num_influences, on_gpu, scaled=False, rigid=False, held_reloads=None):
-        return kc.HELD[(method, bool(rigid))]
-
-    monkeypatch.setattr(skinning_module, "skinning_kernel", held_choice)
-    n, K, L = 4000, 6, 4
-    V, ids, w, q, t = sorted_rig(rng, n, K, L, zero_slots=True)
-    for order in (np.arange(n), rng.permutation(n)):
-        sk = Skinner(mesh_of(V[order]), None, influences=(ids[order], w[order], K), device=device)
-        if device == "cpu":
-            assert sk.held_reloads is None
-        else:
-            assert sk.held_reloads == pytest.approx(walked_reloads(ids[order], w[order], kc.HELD_VERTICES_PER_THREAD))
-        Wk = dense_weights(ids[order], w[order], K)
-        tolerance = 2e-5 * (1 + np.abs(V).max())
-        np.testing.assert_allclose(sk.lbs(q, t), dense_lbs(V[order], Wk, q, t), atol=tolerance)
-        np.testing.assert_allclose(sk.dqs(q, t), dense_dqs(V[order], Wk, q, t), atol=tolerance)

@@ -1,25 +1,26 @@
 """Batched 4-influence skinning that holds each slot's bone transform in registers
-across a run of vertices, for meshes whose neighbouring vertices use the same bones
-(@wp.kernel factories :func:`held_lbs_kernel`, :func:`held_dqs_kernel`).
+across a run of vertices (skin_lbs_held4, skin_lbs_held_rigid4, skin_dqs_held4):
+research kernels for bench/layout_probe.py, not dispatched by the Skinner.
 
-Why: kernels/skinning.py's batched variants take one vertex through a tile of frames,
-so every (vertex, frame) loads its bones again: 4 x 32 bytes of rigid rows or dual
-quaternions a point, 4 x 48 of affine rows. On a GPU those loads, not memory, bound
-the kernel: the warp's gathers hit cache, but every lane's copy of a row is one more
-transfer into its registers. Here a thread stays in one frame and walks a run of
-vertices; a slot's bone is loaded only when its id differs from the one the thread
-holds (and its weight is not zero), so on a mesh sorted by bone a point costs its
-vertex's rest point, ids and weights (44 bytes) and almost no bone loads. On a mesh
-whose vertices change bones from one to the next, every slot reloads and the vertex
-reads come on top: warpskin.kernel_choice dispatches by how often a run reloads
-(:func:`warpskin.kernel_choice.held_bone_reloads`), bench/layout_probe.py measures both.
+Why they were tried: kernels/skinning.py's batched variants take one vertex through a
+tile of frames, so every (vertex, frame) loads its bones again (4 x 32 bytes of rigid
+rows or dual quaternions, 4 x 48 of affine rows), and bench/store_probe.py showed those
+loads into registers, not memory, bounding the frame tiles. Here a thread stays in one
+frame and walks a run of vertices; a slot's bone is loaded only when its id differs
+from the one the thread holds (and its weight is not zero), so on a mesh sorted by bone
+a point costs its vertex's rest point, ids and weights (44 bytes) and almost no bone
+loads. :func:`held_bone_reloads` gives how often a vertex order reloads.
+Not dispatched: on the GPU they measured several times slower than the frame tiles on
+every mesh, sorted or not (bench/results/layout-probe-h200.md), and on the CPU slower
+too (the batched-cpu table of the tree that had them, in git history). They live here,
+with the probe that measures them, not in the package.
 
 Launch layout: 1-D over ``ceil(n / (32 M)) * L`` warps of 32 threads (the count is 32
-times that), ``M`` = ``vertices_per_thread``, plus the ``start`` offset of chunked CPU
-launches. Thread t: lane = t % 32, warp = t // 32, frame = warp % L, run = warp // L;
-it skins vertices ``32 M run + lane + 32 j`` (j < M) in ``frame``: each warp's stores
-cover 32 consecutive points, and the warps of one run's frames are consecutive, so they
-read the run's vertices while those are in cache.
+times that, :func:`held_launch_count`), ``M`` = ``vertices_per_thread``, plus the
+``start`` offset of chunked CPU launches. Thread t: lane = t % 32, warp = t // 32,
+frame = warp % L, run = warp // L; it skins vertices ``32 M run + lane + 32 j`` (j < M)
+in ``frame``: each warp's stores cover 32 consecutive points, and the warps of one
+run's frames are consecutive, so they read the run's vertices while those are in cache.
 
 Arguments as kernels/skinning.py's batched variants, ``vertices_per_thread`` in place
 of ``frames_per_thread``: LBS ``(rest, bone_ids, weights, rows, M, start, posed)``,
@@ -29,15 +30,48 @@ points or L*n (one rest shape per frame); ids and weights are contiguous (n, 4),
 heaviest first, as warpskin's Skinner keeps them.
 """
 
+import numpy as np
 import warp as wp
 
-from . import packed as kp
-from .quaternion import blended_dual_quat_transform_point
-from .skinning import rest_point
-from .stores import store_streaming
+from warpskin.kernels import packed as kp
+from warpskin.kernels.quaternion import blended_dual_quat_transform_point
+from warpskin.kernels.skinning import rest_point
+from warpskin.kernels.stores import store_streaming
 
 #: Threads of a warp: the lanes of one run.
 WARP_LANES = 32
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    const int* p = bone_ids.data + 4 * i;
+    int x, y, z, w;
+    asm("ld.global.nc.v4.s32 {%0, %1, %2, %3}, [%4];" : "=r"(x), "=r"(y), "=r"(z), "=r"(w) : "l"(p));
+    return wp::vec4i(x, y, z, w);
+#else
+    const int* p = bone_ids.data + 4 * i;
+    return wp::vec4i(p[0], p[1], p[2], p[3]);
+#endif
+""")
+def load_four_ids(bone_ids: wp.array2d(dtype=wp.int32), i: int) -> wp.vec4i:
+    """Row i of a contiguous (n, 4) id array, in one 128-bit read-only load on CUDA."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    const float* p = weights.data + 4 * i;
+    float x, y, z, w;
+    asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    return wp::vec4(x, y, z, w);
+#else
+    const float* p = weights.data + 4 * i;
+    return wp::vec4(p[0], p[1], p[2], p[3]);
+#endif
+""")
+def load_four_weights(weights: wp.array2d(dtype=wp.float32), i: int) -> wp.vec4:
+    """Row i of a contiguous (n, 4) weight array, in one 128-bit read-only load on CUDA."""
+    ...
 
 
 @wp.func
@@ -153,8 +187,8 @@ def held_lbs_kernel(rigid: bool):
         d0, d1, d2 = wp.vec4(0.0), wp.vec4(0.0), wp.vec4(0.0)
         for _ in range(vertices_per_thread):
             if i < n:
-                ids = kp.load_four_ids(bone_ids, i)
-                w = kp.load_four_weights(weights, i)
+                ids = load_four_ids(bone_ids, i)
+                w = load_four_weights(weights, i)
                 a0, a1, a2, h0 = hold_rows(rows, frame, ids[0], w[0], h0, per_bone, a0, a1, a2)
                 b0, b1, b2, h1 = hold_rows(rows, frame, ids[1], w[1], h1, per_bone, b0, b1, b2)
                 c0, c1, c2, h2 = hold_rows(rows, frame, ids[2], w[2], h2, per_bone, c0, c1, c2)
@@ -195,8 +229,8 @@ def held_dqs_kernel():
         e0, e1, e2, e3 = zero_quat(), zero_quat(), zero_quat(), zero_quat()
         for _ in range(vertices_per_thread):
             if i < n:
-                ids = kp.load_four_ids(bone_ids, i)
-                w = kp.load_four_weights(weights, i)
+                ids = load_four_ids(bone_ids, i)
+                w = load_four_weights(weights, i)
                 r0, e0, h0 = hold_duals(dual_real, dual_dual, frame, ids[0], w[0], h0, r0, e0)
                 r1, e1, h1 = hold_duals(dual_real, dual_dual, frame, ids[1], w[1], h1, r1, e1)
                 r2, e2, h2 = hold_duals(dual_real, dual_dual, frame, ids[2], w[2], h2, r2, e2)
@@ -223,3 +257,30 @@ def held_launch_count(n: int, num_frames: int, vertices_per_thread: int) -> int:
     """Threads of a held-bone launch over n vertices and L frames (module docstring)."""
     runs = -(-n // (WARP_LANES * vertices_per_thread))
     return runs * num_frames * WARP_LANES
+
+
+def held_bone_reloads(bone_ids: np.ndarray, weights: np.ndarray, vertices_per_thread: int) -> float:
+    """The share of a mesh's weighted (vertex, slot) pairs at which a held-bone thread
+    loads the slot's bone: its weight is not zero and its id differs from the one the
+    thread holds -- the last id of nonzero weight in that slot among the thread's earlier
+    vertices (32 apart, M of them a run). 0 for a mesh sorted so that 32 M consecutive
+    vertices share their bones, 1 when no two do.
+
+    bone_ids, weights: (n, 4), heaviest first. Returns a float in [0, 1] (0 for no
+    weighted slot)."""
+    ids = np.asarray(bone_ids)
+    weighted = np.asarray(weights) != 0
+    n, k = ids.shape
+    run = WARP_LANES * vertices_per_thread
+    pad = -n % run
+    # (runs, M, 32, k): step j of lane l in a run is vertex 32 M run + 32 j + l
+    ids = np.pad(ids, ((0, pad), (0, 0))).reshape(-1, vertices_per_thread, WARP_LANES, k)
+    weighted = np.pad(weighted, ((0, pad), (0, 0))).reshape(ids.shape)
+    steps = np.arange(vertices_per_thread)[None, :, None, None]
+    last_loaded = np.maximum.accumulate(np.where(weighted, steps, -1), axis=1)
+    # what the thread holds before step j: the id at its last weighted step before j
+    before = np.concatenate([np.full_like(last_loaded[:, :1], -1), last_loaded[:, :-1]], axis=1)
+    held = np.take_along_axis(ids, np.maximum(before, 0), axis=1)
+    reloads = weighted & ((before < 0) | (held != ids))
+    total = int(weighted.sum())
+    return float(reloads.sum()) / total if total else 0.0
