@@ -3,7 +3,9 @@ kernels (kernels/skinning.py) against the one-change variants of bench/layout_ke
 -- frame tiles interleaved by warp, plain or warp-coalesced stores instead of the
 evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic rigid
 blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
-shared memory by Warp tiles, other block sizes, and the held-bone kernels
+shared memory by Warp tiles, other block sizes, the next frame's bones loaded before
+the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), and the
+held-bone kernels
 (bench/held_kernels.py, not dispatched: a thread walks M vertices in one frame, reloading a slot's bone
 only when it changes; the row gives the share of weighted slots that reload, and
 :func:`loaded_bytes`, the bytes a point loads into registers, the model of what bounds
@@ -28,6 +30,7 @@ import harness
 import held_kernels as hk
 import layout_kernels as lk
 import numpy as np
+import prefetch_kernels as pf
 import probe_cases
 import shared_tile_kernels as stk
 import skinning
@@ -143,6 +146,9 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     best = lk.dqs_probe(True, True) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, True)
     for block in (128, 512):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
+    prefetch = {"lbs_rigid": pf.skin_lbs_rigid_prefetch4, "dqs": pf.skin_dqs_prefetch4}.get(method)
+    for Tp in sorted({T, L}) if prefetch is not None else ():
+        found.append((f"prefetch: the next frame's bones loaded first, {Tp} frames a thread", launch(prefetch, Tp)))
     held = {"lbs_rigid": hk.skin_lbs_held_rigid4, "lbs": hk.skin_lbs_held4, "dqs": hk.skin_dqs_held4}[method]
     for M in (8, 16, 32):
         share = hk.held_bone_reloads(host_ids, host_w, M)
