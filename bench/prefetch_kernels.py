@@ -9,6 +9,11 @@ are issued only after the previous frame's store, so a thread has one frame's lo
 flight at a time. Here the loads of frame f + 1 are issued before frame f is blended
 and stored, so their latency overlaps that work; the cost is a second set of bone
 registers (8 quaternions for DQS, 4 x 2 rows for rigid LBS).
+Not dispatched: on the GPU they measured no faster than the frame tiles at best and
+mostly slower, on the synthetic rig and on Soldier alike
+(bench/results/layout-probe-h200.md, its second table), so the latency of a frame's
+loads is not what holds the tiles back. They live here, with the probe that measures
+them, not in the package.
 
 Arguments and launch layout as skin_dqs_tiled4 / skin_lbs_tiled_rigid4: DQS
 ``(rest, bone_ids, weights, dual_real, dual_dual, hemisphere_check, frames_per_thread,
