@@ -4,7 +4,9 @@ kernels (kernels/skinning.py) against the one-change variants of bench/layout_ke
 evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic rigid
 blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
 shared memory by Warp tiles, other block sizes, the next frame's bones loaded before
-the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), and the
+the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), fewer
+instructions a frame (bench/lean_kernels.py: the store's address stepped, DQS's division
+approximate; bench/sass_loops.py counts them), and the
 held-bone kernels
 (bench/held_kernels.py, not dispatched: a thread walks M vertices in one frame, reloading a slot's bone
 only when it changes; the row gives the share of weighted slots that reload, and
@@ -29,6 +31,7 @@ from __future__ import annotations
 import harness
 import held_kernels as hk
 import layout_kernels as lk
+import lean_kernels
 import numpy as np
 import prefetch_kernels as pf
 import probe_cases
@@ -146,6 +149,10 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     best = lk.dqs_probe(True, True) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, True)
     for block in (128, 512):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
+    lean = {"lbs_rigid": lean_kernels.skin_lbs_rigid_lean4, "dqs": lean_kernels.skin_dqs_lean4}.get(method)
+    for Tp in sorted({T, L}) if lean is not None else ():
+        change = "store address stepped" + (", approximate division" if method == "dqs" else "")
+        found.append((f"lean: {change}, {Tp} frames a thread", launch(lean, Tp)))
     prefetch = {"lbs_rigid": pf.skin_lbs_rigid_prefetch4, "dqs": pf.skin_dqs_prefetch4}.get(method)
     for Tp in sorted({T, L}) if prefetch is not None else ():
         found.append((f"prefetch: the next frame's bones loaded first, {Tp} frames a thread", launch(prefetch, Tp)))

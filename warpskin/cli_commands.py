@@ -234,6 +234,7 @@ BENCHMARKS = (
     "context",
     "store_probe",
     "layout_probe",
+    "sass_loops",
     "bvh",
     "batch",
     "peers",

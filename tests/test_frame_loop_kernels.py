@@ -1,22 +1,26 @@
-"""The prefetching research kernels (bench/prefetch_kernels.py, not dispatched) against
-the dense references of test_skinning."""
+"""The prefetching and lean research kernels (bench/prefetch_kernels.py,
+bench/lean_kernels.py, not dispatched) against the dense references of test_skinning."""
 
 import numpy as np
+import pytest
 from test_skinning import bench_module, dense_dqs, dense_lbs, kernel_inputs, random_rig
 
 from warpskin.weights import prune_influences
 
 
-def test_prefetch_kernels_against_dense(device, rng):
+@pytest.mark.parametrize("module", ["prefetch_kernels", "lean_kernels"])
+def test_frame_loop_research_kernels_against_dense(device, rng, module):
     """DQS (with and without the hemisphere check) and rigid LBS, each frame's bones loaded
-    one frame ahead, launched directly at several frames a thread (1, 3: 11 frames not a
+    one frame ahead (prefetch) or the store stepped by address and the division
+    approximate (lean), launched directly at several frames a thread (1, 3: 11 frames not a
     multiple of it, 16: all in one tile), on influences some of whose last slots weigh 0,
     into a strided output whose gaps must stay NaN."""
     import warp as wp
 
     from warpskin import device as dev
 
-    pf = bench_module("prefetch_kernels")
+    found = bench_module(module)
+    kind = "prefetch" if module == "prefetch_kernels" else "lean"
     n, K, L = 300, 9, 11
     V, W, q, t = random_rig(rng, n=n, K=K, L=L)
     ids, w = prune_influences(W, 4)
@@ -26,9 +30,9 @@ def test_prefetch_kernels_against_dense(device, rng):
     pose, rest, bone_ids, weights, dense = kernel_inputs(device, rng, V, (ids, w, K), q, t, False)
     tolerance = 2e-5 * (1 + np.abs(V).max())
     cases = [
-        (pf.skin_lbs_rigid_prefetch4, [pose.rigid_rows], dense(dense_lbs)),
-        (pf.skin_dqs_prefetch4, [pose.dual_real, pose.dual_dual, 1], dense(dense_dqs)),
-        (pf.skin_dqs_prefetch4, [pose.dual_real, pose.dual_dual, 0], dense(dense_dqs, check=False)),
+        (getattr(found, f"skin_lbs_rigid_{kind}4"), [pose.rigid_rows], dense(dense_lbs)),
+        (getattr(found, f"skin_dqs_{kind}4"), [pose.dual_real, pose.dual_dual, 1], dense(dense_dqs)),
+        (getattr(found, f"skin_dqs_{kind}4"), [pose.dual_real, pose.dual_dual, 0], dense(dense_dqs, check=False)),
     ]
     for kernel, bones, expected in cases:
         for T in (1, 3, 16):

@@ -1,0 +1,140 @@
+"""Batched 4-influence DQS and rigid LBS frame tiles with fewer instructions a frame
+(skin_dqs_lean4, skin_lbs_rigid_lean4): research kernels for bench/layout_probe.py and
+bench/sass_loops.py, not dispatched.
+
+Why: bench/sass_loops.py counts the machine instructions of the dispatched tiles' frame
+loop, and at 4 warp instructions a clock and SM that count alone bounds the points an
+H200 can write (its rows say how far below copy bandwidth). Two parts of the loop do
+work a frame need not do:
+- the store: ``posed[frame * n + i]`` is indexed again every frame (index arithmetic,
+  a negative-index check, 64-bit address); here the thread takes its point's address
+  once and steps it by one frame's bytes;
+- DQS's 1 / |r|^2: an IEEE division (a range check and a Newton step around the
+  hardware reciprocal); here the hardware's approximate reciprocal (rcp.approx, within
+  one unit in the last place), as graphics code uses.
+Arguments and launch as skin_dqs_tiled4 / skin_lbs_tiled_rigid4 (kernels/skinning.py),
+``rest`` the n points every frame shares; ``posed`` any 1-D vec3 array, strided too.
+"""
+
+import warp as wp
+
+from warpskin.kernels import packed as kp
+from warpskin.kernels.indexing import frame_tile
+from warpskin.kernels.skinning import influences_in_registers
+
+
+@wp.func_native("""
+return (uint64_t)(&wp::index(out, index));
+""")
+def point_address(out: wp.array(dtype=wp.vec3), index: int) -> wp.uint64:
+    """The address of out[index]."""
+    ...
+
+
+@wp.func_native("""
+return (uint64_t)n * (uint64_t)out.strides[0];
+""")
+def frame_bytes(out: wp.array(dtype=wp.vec3), n: int) -> wp.uint64:
+    """The bytes between out[f * n + i] and out[(f + 1) * n + i]."""
+    ...
+
+
+@wp.func_native("""
+float* p = reinterpret_cast<float*>(address);
+#if defined(__CUDA_ARCH__)
+    __stcs(p, value[0]);
+    __stcs(p + 1, value[1]);
+    __stcs(p + 2, value[2]);
+#else
+    p[0] = value[0];
+    p[1] = value[1];
+    p[2] = value[2];
+#endif
+""")
+def store_streaming_at(address: wp.uint64, value: wp.vec3):
+    """The point at ``address`` (from :func:`point_address`) = value, evict-first on CUDA."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    float r;
+    asm("rcp.approx.ftz.f32 %0, %1;" : "=f"(r) : "f"(x));
+    return r;
+#else
+    return 1.0f / x;
+#endif
+""")
+def approximate_reciprocal(x: float) -> float:
+    """1 / x, on CUDA the hardware's approximation (one instruction)."""
+    ...
+
+
+@wp.func
+def lean_dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
+    """kernels/quaternion.blended_dual_quat_transform_point with its division by |r|^2
+    as an approximate reciprocal."""
+    u = wp.vec3(r[0], r[1], r[2])
+    dv = wp.vec3(d[0], d[1], d[2])
+    w = r[3]
+    n2 = wp.dot(u, u) + w * w
+    twice = (wp.dot(u, v) - d[3]) * u + w * dv + wp.cross(u, w * v + dv)
+    return ((w * w - wp.dot(u, u)) * v + 2.0 * twice) * approximate_reciprocal(n2)
+
+
+@wp.kernel(enable_backward=False)
+def skin_dqs_lean4(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4), heaviest first (the pivot)
+    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
+    dual_real: wp.array2d(dtype=wp.quat),  # (L, K)
+    dual_dual: wp.array2d(dtype=wp.quat),  # (L, K)
+    hemisphere_check: int,
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    n = bone_ids.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
+    b, w, used = influences_in_registers(bone_ids, weights, i)
+    v = rest[i]
+    address = point_address(posed, first * n + i)
+    step = frame_bytes(posed, n)
+    for frame in range(first, last):
+        r0 = kp.load_quat(dual_real, frame, b[0])
+        r1 = kp.load_quat(dual_real, frame, b[1])
+        r2 = kp.load_quat(dual_real, frame, b[2])
+        r3 = kp.load_quat(dual_real, frame, b[3])
+        s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
+        s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
+        s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
+        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
+        dual = (
+            w[0] * kp.load_quat(dual_dual, frame, b[0])
+            + s1 * kp.load_quat(dual_dual, frame, b[1])
+            + s2 * kp.load_quat(dual_dual, frame, b[2])
+            + s3 * kp.load_quat(dual_dual, frame, b[3])
+        )
+        store_streaming_at(address, lean_dual_quat_transform_point(real, dual, v))
+        address += step
+
+
+@wp.kernel(enable_backward=False)
+def skin_lbs_rigid_lean4(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4)
+    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
+    rows: wp.array2d(dtype=wp.vec4),  # (L, 2K) rigid rows
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    n = bone_ids.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, rows.shape[0])
+    b, w, used = influences_in_registers(bone_ids, weights, i)
+    v = rest[i]
+    address = point_address(posed, first * n + i)
+    step = frame_bytes(posed, n)
+    for frame in range(first, last):
+        store_streaming_at(address, kp.rigid_point(rows, frame, b, w, used, v))
+        address += step
