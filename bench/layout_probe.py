@@ -37,6 +37,7 @@ import prefetch_kernels as pf
 import probe_cases
 import shared_tile_kernels as stk
 import skinning
+import variant_kernels as vk
 import warp as wp
 
 import warpskin as ws
@@ -153,6 +154,16 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     for Tp in sorted({T, L}) if lean is not None else ():
         change = "store address stepped" + (", approximate division" if method == "dqs" else "")
         found.append((f"lean: {change}, {Tp} frames a thread", launch(lean, Tp)))
+    if method == "dqs":
+        both = vk.interleaved_duals(pose, device)
+        for Tp in sorted({T, L}):
+            label = f"lean, real and dual parts side by side, {Tp} frames a thread"
+            found.append(
+                (
+                    label,
+                    side_by_side(lean_kernels.skin_dqs_lean_interleaved4, device, L, n, rest, ids, w, both, Tp, out),
+                )
+            )
     prefetch = {"lbs_rigid": pf.skin_lbs_rigid_prefetch4, "dqs": pf.skin_dqs_prefetch4}.get(method)
     for Tp in sorted({T, L}) if prefetch is not None else ():
         found.append((f"prefetch: the next frame's bones loaded first, {Tp} frames a thread", launch(prefetch, Tp)))
@@ -170,6 +181,12 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
             )
         )
     return found
+
+
+def side_by_side(kernel, device, L, n, rest, ids, w, duals, T, out):
+    """A timed launch of a DQS kernel reading (L, 2K) dual quaternions, real and dual parts side by side."""
+    args = [rest, ids, w, duals, 1, T, 0]
+    return lambda: wp.launch(kernel, -(-L // T) * n, inputs=args, outputs=[out], device=device)
 
 
 #: Bytes of one bone's transform as the kernels load it: affine rows, rigid rows, dual quaternions.

@@ -1,6 +1,6 @@
 """Batched 4-influence DQS and rigid LBS frame tiles with fewer instructions a frame
-(skin_dqs_lean4, skin_lbs_rigid_lean4): research kernels for bench/layout_probe.py and
-bench/sass_loops.py, not dispatched.
+(skin_dqs_lean4, skin_dqs_lean_interleaved4, skin_lbs_rigid_lean4): research kernels
+for bench/layout_probe.py and bench/sass_loops.py, not dispatched.
 
 Why: bench/sass_loops.py counts the machine instructions of the dispatched tiles' frame
 loop, and at 4 warp instructions a clock and SM that count alone bounds the points an
@@ -11,7 +11,10 @@ work a frame need not do:
   once and steps it by one frame's bytes;
 - DQS's 1 / |r|^2: an IEEE division (a range check and a Newton step around the
   hardware reciprocal); here the hardware's approximate reciprocal (rcp.approx, within
-  one unit in the last place), as graphics code uses.
+  one unit in the last place), as graphics code uses;
+- DQS's 8 addresses a frame (skin_dqs_lean_interleaved4): with each bone's real and dual
+  parts side by side in one (L, 2K) array, the dual part's load is the real part's
+  address plus an immediate 16 bytes, 4 addresses a frame.
 Arguments and launch as skin_dqs_tiled4 / skin_lbs_tiled_rigid4 (kernels/skinning.py),
 ``rest`` the n points every frame shares; ``posed`` any 1-D vec3 array, strided too.
 """
@@ -67,6 +70,28 @@ def store_streaming_at(address: wp.uint64, value: wp.vec3):
 """)
 def approximate_reciprocal(x: float) -> float:
     """1 / x, on CUDA the hardware's approximation (one instruction)."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    // One address a bone for both parts: the dual part is the real part's address + 16, an
+    // immediate, so a frame computes 4 addresses instead of kp.load_quat's 8.
+    const float* p = reinterpret_cast<const float*>(duals.data + (frame * duals.shape[1] + 2 * bone));
+    float x, y, z, w;
+    if (part == 0) {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    } else {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4+16];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    }
+    return wp::quat(x, y, z, w);
+#else
+    return duals.data[frame * duals.shape[1] + 2 * bone + part];
+#endif
+""")
+def load_dual_part(duals: wp.array2d(dtype=wp.quat), frame: int, bone: int, part: int) -> wp.quat:
+    """duals[frame, 2 bone + part]: bone's real (part 0) or dual (part 1) quaternion of a contiguous
+    (L, 2K) array that interleaves them, in one 128-bit read-only load on CUDA."""
     ...
 
 
@@ -137,4 +162,40 @@ def skin_lbs_rigid_lean4(
     step = frame_bytes(posed, n)
     for frame in range(first, last):
         store_streaming_at(address, kp.rigid_point(rows, frame, b, w, used, v))
+        address += step
+
+
+@wp.kernel(enable_backward=False)
+def skin_dqs_lean_interleaved4(
+    rest: wp.array(dtype=wp.vec3),  # (n,)
+    bone_ids: wp.array2d(dtype=wp.int32),  # (n, 4), heaviest first (the pivot)
+    weights: wp.array2d(dtype=wp.float32),  # (n, 4)
+    duals: wp.array2d(dtype=wp.quat),  # (L, 2K): bone b's real part at 2b, its dual part at 2b + 1
+    hemisphere_check: int,
+    frames_per_thread: int,
+    start: int,
+    posed: wp.array(dtype=wp.vec3),  # out (L*n,)
+):
+    n = bone_ids.shape[0]
+    i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, duals.shape[0])
+    b, w, used = influences_in_registers(bone_ids, weights, i)
+    v = rest[i]
+    address = point_address(posed, first * n + i)
+    step = frame_bytes(posed, n)
+    for frame in range(first, last):
+        r0 = load_dual_part(duals, frame, b[0], 0)
+        r1 = load_dual_part(duals, frame, b[1], 0)
+        r2 = load_dual_part(duals, frame, b[2], 0)
+        r3 = load_dual_part(duals, frame, b[3], 0)
+        s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
+        s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
+        s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
+        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
+        dual = (
+            w[0] * load_dual_part(duals, frame, b[0], 1)
+            + s1 * load_dual_part(duals, frame, b[1], 1)
+            + s2 * load_dual_part(duals, frame, b[2], 1)
+            + s3 * load_dual_part(duals, frame, b[3], 1)
+        )
+        store_streaming_at(address, lean_dual_quat_transform_point(real, dual, v))
         address += step

@@ -50,6 +50,7 @@ DEFAULT_KERNELS = (
     ("prefetch_kernels", "skin_dqs_prefetch4"),
     ("lean_kernels", "skin_lbs_rigid_lean4"),
     ("lean_kernels", "skin_dqs_lean4"),
+    ("lean_kernels", "skin_dqs_lean_interleaved4"),
 )
 #: Bytes of output a warp writes in one frame of a tile: 32 points of 12 bytes.
 WARP_FRAME_BYTES = 32 * 12

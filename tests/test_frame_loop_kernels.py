@@ -12,9 +12,10 @@ from warpskin.weights import prune_influences
 def test_frame_loop_research_kernels_against_dense(device, rng, module):
     """DQS (with and without the hemisphere check) and rigid LBS, each frame's bones loaded
     one frame ahead (prefetch) or the store stepped by address and the division
-    approximate (lean), launched directly at several frames a thread (1, 3: 11 frames not a
-    multiple of it, 16: all in one tile), on influences some of whose last slots weigh 0,
-    into a strided output whose gaps must stay NaN."""
+    approximate (lean, and its DQS reading real and dual parts side by side), launched
+    directly at several frames a thread (1, 3: 11 frames not a multiple of it, 16: all
+    in one tile), on influences some of whose last slots weigh 0, into a strided output
+    whose gaps must stay NaN."""
     import warp as wp
 
     from warpskin import device as dev
@@ -34,6 +35,13 @@ def test_frame_loop_research_kernels_against_dense(device, rng, module):
         (getattr(found, f"skin_dqs_{kind}4"), [pose.dual_real, pose.dual_dual, 1], dense(dense_dqs)),
         (getattr(found, f"skin_dqs_{kind}4"), [pose.dual_real, pose.dual_dual, 0], dense(dense_dqs, check=False)),
     ]
+    if module == "lean_kernels":
+        real, dual = pose.dual_real.numpy(), pose.dual_dual.numpy()
+        both = wp.array(np.stack([real, dual], axis=2).reshape(L, 2 * K, 4), dtype=wp.quat, device=device)
+        cases += [
+            (found.skin_dqs_lean_interleaved4, [both, 1], dense(dense_dqs)),
+            (found.skin_dqs_lean_interleaved4, [both, 0], dense(dense_dqs, check=False)),
+        ]
     for kernel, bones, expected in cases:
         for T in (1, 3, 16):
             both = wp.full(2 * L * n, wp.vec3(np.nan), dtype=wp.vec3, device=device)
