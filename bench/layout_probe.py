@@ -6,7 +6,8 @@ blend, other frame-tile lengths, all four slots loaded, bone transforms staged i
 shared memory by Warp tiles, other block sizes, the next frame's bones loaded before
 the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), fewer
 instructions a frame (bench/lean_kernels.py: the store's address stepped, DQS's division
-approximate; bench/sass_loops.py counts them), and the
+approximate, rigid LBS's rotation by two cross products; bench/sass_loops.py counts
+them), and the
 held-bone kernels
 (bench/held_kernels.py, not dispatched: a thread walks M vertices in one frame, reloading a slot's bone
 only when it changes; the row gives the share of weighted slots that reload, and
@@ -152,7 +153,7 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
     lean = {"lbs_rigid": lean_kernels.skin_lbs_rigid_lean4, "dqs": lean_kernels.skin_dqs_lean4}.get(method)
     for Tp in sorted({T, L}) if lean is not None else ():
-        change = "store address stepped" + (", approximate division" if method == "dqs" else "")
+        change = "store address stepped, " + ("approximate division" if method == "dqs" else "rotation by two cross products")
         found.append((f"lean: {change}, {Tp} frames a thread", launch(lean, Tp)))
     if method == "dqs":
         both = vk.interleaved_duals(pose, device)

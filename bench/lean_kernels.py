@@ -12,6 +12,10 @@ work a frame need not do:
 - DQS's 1 / |r|^2: an IEEE division (a range check and a Newton step around the
   hardware reciprocal); here the hardware's approximate reciprocal (rcp.approx, within
   one unit in the last place), as graphics code uses;
+- rigid LBS's rotation of the point by each bone's quaternion: wp.quat_rotate's form
+  (about 28 instructions a bone here); here sum_j w_j (R_j v + t_j) as
+  (sum_j w_j) v + sum_j [2 w_j (w_j' t_j' + u_j x t_j') + w_j t_j] with t_j' = u_j x v
+  (q_j = (u_j, w_j')), 2 w_j and the weights' sum taken once a thread (about 21 a bone);
 - DQS's 8 addresses a frame (skin_dqs_lean_interleaved4): with each bone's real and dual
   parts side by side in one (L, 2K) array, the dual part's load is the real part's
   address plus an immediate 16 bytes, 4 addresses a frame.
@@ -144,6 +148,49 @@ def skin_dqs_lean4(
         address += step
 
 
+@wp.func
+def half_rotation_offset(q: wp.vec4, v: wp.vec3):
+    """(R(q) v - v) / 2 for a unit quaternion q = (x, y, z, w), u its vector part:
+    w t + u x t with t = u x v (R(q) v = v + 2 w (u x v) + 2 u x (u x v)), two cross
+    products and three multiply-adds."""
+    u = wp.vec3(q[0], q[1], q[2])
+    t = wp.cross(u, v)
+    return q[3] * t + wp.cross(u, t)
+
+
+@wp.func
+def lean_rigid_term(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, twice_w: float, w: float, v: wp.vec3):
+    """w (R v + t) - w v of rigid bone ``bone`` in ``frame`` as 2 w (R v - v) / 2 + w t:
+    2 row loads at one address."""
+    q = kp.load_bone_row(rows, frame, bone, 2, 0)
+    t = kp.load_bone_row(rows, frame, bone, 2, 1)
+    return twice_w * half_rotation_offset(q, v) + w * wp.vec3(t[0], t[1], t[2])
+
+
+@wp.func
+def lean_rigid_point(
+    rows: wp.array2d(dtype=wp.vec4),
+    frame: int,
+    b: wp.vec4i,
+    w: wp.vec4,
+    twice: wp.vec4,
+    total: float,
+    used: int,
+    v: wp.vec3,
+):
+    """kernels/packed.rigid_point, sum_j w_j (R_j v + t_j) over the used slots, as
+    (sum_j w_j) v + sum_j [2 w_j (R_j v - v) / 2 + w_j t_j]: ``twice`` = 2 w and ``total``
+    = sum_j w_j computed once a thread, so a bone costs no term in v of its own."""
+    p = total * v + lean_rigid_term(rows, frame, b[0], twice[0], w[0], v)
+    if used > 1:
+        p += lean_rigid_term(rows, frame, b[1], twice[1], w[1], v)
+    if used > 2:
+        p += lean_rigid_term(rows, frame, b[2], twice[2], w[2], v)
+    if used > 3:
+        p += lean_rigid_term(rows, frame, b[3], twice[3], w[3], v)
+    return p
+
+
 @wp.kernel(enable_backward=False)
 def skin_lbs_rigid_lean4(
     rest: wp.array(dtype=wp.vec3),  # (n,)
@@ -160,8 +207,10 @@ def skin_lbs_rigid_lean4(
     v = rest[i]
     address = point_address(posed, first * n + i)
     step = frame_bytes(posed, n)
+    twice = 2.0 * w
+    total = w[0] + w[1] + w[2] + w[3]
     for frame in range(first, last):
-        store_streaming_at(address, kp.rigid_point(rows, frame, b, w, used, v))
+        store_streaming_at(address, lean_rigid_point(rows, frame, b, w, twice, total, used, v))
         address += step
 
 
