@@ -153,8 +153,8 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
     lean = {"lbs_rigid": lean_kernels.skin_lbs_rigid_lean4, "dqs": lean_kernels.skin_dqs_lean4}.get(method)
     for Tp in sorted({T, L}) if lean is not None else ():
-        change = "store address stepped, " + ("approximate division" if method == "dqs" else "rotation by two cross products")
-        found.append((f"lean: {change}, {Tp} frames a thread", launch(lean, Tp)))
+        change = "approximate division" if method == "dqs" else "rotation by two cross products"
+        found.append((f"lean: store address stepped, {change}, {Tp} frames a thread", launch(lean, Tp)))
     if method == "dqs":
         both = vk.interleaved_duals(pose, device)
         for Tp in sorted({T, L}):
