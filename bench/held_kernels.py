@@ -235,11 +235,7 @@ def held_dqs_kernel():
                 r1, e1, h1 = hold_duals(dual_real, dual_dual, frame, ids[1], w[1], h1, r1, e1)
                 r2, e2, h2 = hold_duals(dual_real, dual_dual, frame, ids[2], w[2], h2, r2, e2)
                 r3, e3, h3 = hold_duals(dual_real, dual_dual, frame, ids[3], w[3], h3, r3, e3)
-                s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
-                s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
-                s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
-                real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-                dual = w[0] * e0 + s1 * e1 + s2 * e2 + s3 * e3
+                real, dual = kp.blend_four_duals(r0, r1, r2, r3, e0, e1, e2, e3, w, hemisphere_check)
                 v = rest_point(rest, n, i, frame * n + i)
                 store_streaming(posed, frame * n + i, blended_dual_quat_transform_point(real, dual, v))
             i += WARP_LANES

@@ -4,18 +4,18 @@ for bench/layout_probe.py and bench/sass_loops.py, not dispatched.
 
 Why: bench/sass_loops.py counts the machine instructions of the dispatched tiles' frame
 loop, and at 4 warp instructions a clock and SM that count alone bounds the points an
-H200 can write (its rows say how far below copy bandwidth). Two parts of the loop do
-work a frame need not do:
+H200 can write (its rows say how far below copy bandwidth). These parts of the loop do
+more work a frame than they need:
 - the store: ``posed[frame * n + i]`` is indexed again every frame (index arithmetic,
   a negative-index check, 64-bit address); here the thread takes its point's address
   once and steps it by one frame's bytes;
 - DQS's 1 / |r|^2: an IEEE division (a range check and a Newton step around the
   hardware reciprocal); here the hardware's approximate reciprocal (rcp.approx, within
   one unit in the last place), as graphics code uses;
-- rigid LBS's rotation of the point by each bone's quaternion: wp.quat_rotate's form
-  (about 28 instructions a bone here); here sum_j w_j (R_j v + t_j) as
-  (sum_j w_j) v + sum_j [2 w_j (w_j' t_j' + u_j x t_j') + w_j t_j] with t_j' = u_j x v
-  (q_j = (u_j, w_j')), 2 w_j and the weights' sum taken once a thread (about 21 a bone);
+- rigid LBS's rotation of the point by each bone's quaternion (wp.quat_rotate's form);
+  here sum_j w_j (R_j v + t_j) as (sum_j w_j) v + sum_j [2 w_j (w_j' t_j' + u_j x t_j')
+  + w_j t_j] with t_j' = u_j x v (q_j = (u_j, w_j')), 2 w_j and the weights' sum taken
+  once a thread, so no bone adds a term in v of its own;
 - DQS's 8 addresses a frame (skin_dqs_lean_interleaved4): with each bone's real and dual
   parts side by side in one (L, 2K) array, the dual part's load is the real part's
   address plus an immediate 16 bytes, 4 addresses a frame.
@@ -27,6 +27,7 @@ import warp as wp
 
 from warpskin.kernels import packed as kp
 from warpskin.kernels.indexing import frame_tile
+from warpskin.kernels.quaternion import dual_quat_transform_parts
 from warpskin.kernels.skinning import influences_in_registers
 
 
@@ -103,12 +104,54 @@ def load_dual_part(duals: wp.array2d(dtype=wp.quat), frame: int, bone: int, part
 def lean_dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
     """kernels/quaternion.blended_dual_quat_transform_point with its division by |r|^2
     as an approximate reciprocal."""
-    u = wp.vec3(r[0], r[1], r[2])
-    dv = wp.vec3(d[0], d[1], d[2])
-    w = r[3]
-    n2 = wp.dot(u, u) + w * w
-    twice = (wp.dot(u, v) - d[3]) * u + w * dv + wp.cross(u, w * v + dv)
-    return ((w * w - wp.dot(u, u)) * v + 2.0 * twice) * approximate_reciprocal(n2)
+    scaled, n2 = dual_quat_transform_parts(r, d, v)
+    return scaled * approximate_reciprocal(n2)
+
+
+@wp.func
+def lean_dqs_point(
+    dual_real: wp.array2d(dtype=wp.quat),
+    dual_dual: wp.array2d(dtype=wp.quat),
+    frame: int,
+    b: wp.vec4i,
+    w: wp.vec4,
+    hemisphere_check: int,
+    v: wp.vec3,
+):
+    """kernels/packed.dqs_point with :func:`lean_dual_quat_transform_point`: 8 loads at 8 addresses."""
+    real, dual = kp.blend_four_duals(
+        kp.load_quat(dual_real, frame, b[0]),
+        kp.load_quat(dual_real, frame, b[1]),
+        kp.load_quat(dual_real, frame, b[2]),
+        kp.load_quat(dual_real, frame, b[3]),
+        kp.load_quat(dual_dual, frame, b[0]),
+        kp.load_quat(dual_dual, frame, b[1]),
+        kp.load_quat(dual_dual, frame, b[2]),
+        kp.load_quat(dual_dual, frame, b[3]),
+        w,
+        hemisphere_check,
+    )
+    return lean_dual_quat_transform_point(real, dual, v)
+
+
+@wp.func
+def lean_dqs_point_side_by_side(
+    duals: wp.array2d(dtype=wp.quat), frame: int, b: wp.vec4i, w: wp.vec4, hemisphere_check: int, v: wp.vec3
+):
+    """:func:`lean_dqs_point` from (L, 2K) real and dual parts side by side: 8 loads at 4 addresses."""
+    real, dual = kp.blend_four_duals(
+        load_dual_part(duals, frame, b[0], 0),
+        load_dual_part(duals, frame, b[1], 0),
+        load_dual_part(duals, frame, b[2], 0),
+        load_dual_part(duals, frame, b[3], 0),
+        load_dual_part(duals, frame, b[0], 1),
+        load_dual_part(duals, frame, b[1], 1),
+        load_dual_part(duals, frame, b[2], 1),
+        load_dual_part(duals, frame, b[3], 1),
+        w,
+        hemisphere_check,
+    )
+    return lean_dual_quat_transform_point(real, dual, v)
 
 
 @wp.kernel(enable_backward=False)
@@ -130,21 +173,7 @@ def skin_dqs_lean4(
     address = point_address(posed, first * n + i)
     step = frame_bytes(posed, n)
     for frame in range(first, last):
-        r0 = kp.load_quat(dual_real, frame, b[0])
-        r1 = kp.load_quat(dual_real, frame, b[1])
-        r2 = kp.load_quat(dual_real, frame, b[2])
-        r3 = kp.load_quat(dual_real, frame, b[3])
-        s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
-        s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
-        s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
-        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-        dual = (
-            w[0] * kp.load_quat(dual_dual, frame, b[0])
-            + s1 * kp.load_quat(dual_dual, frame, b[1])
-            + s2 * kp.load_quat(dual_dual, frame, b[2])
-            + s3 * kp.load_quat(dual_dual, frame, b[3])
-        )
-        store_streaming_at(address, lean_dual_quat_transform_point(real, dual, v))
+        store_streaming_at(address, lean_dqs_point(dual_real, dual_dual, frame, b, w, hemisphere_check, v))
         address += step
 
 
@@ -232,19 +261,5 @@ def skin_dqs_lean_interleaved4(
     address = point_address(posed, first * n + i)
     step = frame_bytes(posed, n)
     for frame in range(first, last):
-        r0 = load_dual_part(duals, frame, b[0], 0)
-        r1 = load_dual_part(duals, frame, b[1], 0)
-        r2 = load_dual_part(duals, frame, b[2], 0)
-        r3 = load_dual_part(duals, frame, b[3], 0)
-        s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
-        s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
-        s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
-        real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-        dual = (
-            w[0] * load_dual_part(duals, frame, b[0], 1)
-            + s1 * load_dual_part(duals, frame, b[1], 1)
-            + s2 * load_dual_part(duals, frame, b[2], 1)
-            + s3 * load_dual_part(duals, frame, b[3], 1)
-        )
-        store_streaming_at(address, lean_dual_quat_transform_point(real, dual, v))
+        store_streaming_at(address, lean_dqs_point_side_by_side(duals, frame, b, w, hemisphere_check, v))
         address += step

@@ -60,13 +60,8 @@ def dqs_of_duals(
     hemisphere_check: int,
     v: wp.vec3,
 ):
-    """DQS of rest point v from loaded dual quaternions (slot 0 the pivot), as
-    kernels/packed.dqs_point blends them."""
-    s1 = kp.signed_weight(w[1], r1, r0, hemisphere_check)
-    s2 = kp.signed_weight(w[2], r2, r0, hemisphere_check)
-    s3 = kp.signed_weight(w[3], r3, r0, hemisphere_check)
-    real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-    dual = w[0] * e0 + s1 * e1 + s2 * e2 + s3 * e3
+    """DQS of rest point v from loaded dual quaternions (slot 0 the pivot)."""
+    real, dual = kp.blend_four_duals(r0, r1, r2, r3, e0, e1, e2, e3, w, hemisphere_check)
     return blended_dual_quat_transform_point(real, dual, v)
 
 

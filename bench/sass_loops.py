@@ -78,9 +78,8 @@ def tool(name: str) -> str:
     return found
 
 
-def function_sass(cubin: Path, kernel_key: str) -> list[str]:
-    """nvdisasm's lines of the one function whose name starts with ``kernel_key``."""
-    text = subprocess.run([tool("nvdisasm"), "-c", str(cubin)], check=True, capture_output=True, text=True).stdout
+def function_sass(text: str, kernel_key: str) -> list[str]:
+    """The lines of nvdisasm's ``text`` in the one function whose name starts with ``kernel_key``."""
     lines, inside = [], False
     for line in text.splitlines():
         if line.startswith(".text."):
@@ -88,7 +87,7 @@ def function_sass(cubin: Path, kernel_key: str) -> list[str]:
         elif inside:
             lines.append(line)
     if not lines:
-        raise ValueError(f"sass_loops: no function {kernel_key} in {cubin}")
+        raise ValueError(f"sass_loops: no function {kernel_key} in the disassembly")
     return lines
 
 
@@ -114,13 +113,13 @@ def loops(lines: list[str]) -> list[list[str]]:
     return [body[a:b] for a, b in innermost]
 
 
-def compiled(module_name: str, folder: Path) -> Path:
-    """The module's sm_90 cubin, built through Warp's PTX and ptxas."""
+def disassembly(module_name: str, folder: Path) -> str:
+    """nvdisasm's text of the module's sm_90 code, built in ``folder`` through Warp's PTX and ptxas."""
     module = importlib.import_module(module_name)
     (ptx,) = wp.compile_aot_module(module, arch=90, module_dir=str(folder), use_ptx=True)
     cubin = Path(ptx).with_suffix(".cubin")
     subprocess.run([tool("ptxas"), "-arch=sm_90", "-O3", str(ptx), "-o", str(cubin)], check=True)
-    return cubin
+    return subprocess.run([tool("nvdisasm"), "-c", str(cubin)], check=True, capture_output=True, text=True).stdout
 
 
 def issue_bound_pct(instructions: int, clock_ghz: float, sms: int, copy_gbps: float) -> float:
@@ -140,14 +139,14 @@ def main():
     args, _ = harness.command_line(__doc__, "sass-loops", options)
     chosen = set(args.kernels.split(",")) if args.kernels else None
     with tempfile.TemporaryDirectory() as tmp:
-        cubins = {}
+        disassembled = {}
         for module_name, kernel in DEFAULT_KERNELS:
             if chosen and kernel not in chosen:
                 continue
-            if module_name not in cubins:
-                cubins[module_name] = compiled(module_name, Path(tmp) / module_name)
+            if module_name not in disassembled:
+                disassembled[module_name] = disassembly(module_name, Path(tmp) / module_name)
             key = getattr(importlib.import_module(module_name), kernel).key
-            found = loops(function_sass(cubins[module_name], key))
+            found = loops(function_sass(disassembled[module_name], key))
             # the dispatched tiles branch on the rest shapes before their loops: per frame first
             cases = ["one rest shape a frame", "one rest shape for all"][-len(found) :] if len(found) <= 2 else None
             for number, body in enumerate(found):

@@ -174,6 +174,31 @@ def signed_weight(w: float, r: wp.quat, pivot: wp.quat, hemisphere_check: int):
 
 
 @wp.func
+def blend_four_duals(
+    r0: wp.quat,
+    r1: wp.quat,
+    r2: wp.quat,
+    r3: wp.quat,
+    e0: wp.quat,
+    e1: wp.quat,
+    e2: wp.quat,
+    e3: wp.quat,
+    w: wp.vec4,
+    hemisphere_check: int,
+):
+    """The DQS blend of 4 slots' loaded dual quaternions (real parts r, dual parts e,
+    slot 0 the pivot, weights w), each other slot's weight signed against the pivot:
+    (real, dual), unnormalized, as :func:`dqs_point` blends them (for kernels that load
+    the bones their own way: bench/'s research variants). dqs_point keeps its own
+    blend: loading all 8 parts before blending, as a call here needs, reorders the
+    dispatched kernels' sm_90 code (bench/sass_loops.py)."""
+    s1 = signed_weight(w[1], r1, r0, hemisphere_check)
+    s2 = signed_weight(w[2], r2, r0, hemisphere_check)
+    s3 = signed_weight(w[3], r3, r0, hemisphere_check)
+    return w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3, w[0] * e0 + s1 * e1 + s2 * e2 + s3 * e3
+
+
+@wp.func
 def dqs_point(
     dual_real: wp.array2d(dtype=wp.quat),
     dual_dual: wp.array2d(dtype=wp.quat),

@@ -65,6 +65,20 @@ def dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
 
 
 @wp.func
+def dual_quat_transform_parts(r: wp.quat, d: wp.quat, v: wp.vec3):
+    """The blended dual quaternion (r, d) applied to v before normalizing: (n2 v', n2),
+    n2 = |r|^2 (blended_dual_quat_transform_point divides; a caller may take 1 / n2 its
+    own way)."""
+    u = wp.vec3(r[0], r[1], r[2])
+    dv = wp.vec3(d[0], d[1], d[2])
+    w = r[3]
+    n2 = wp.dot(u, u) + w * w
+    # w (u x v) + u x d_v = u x (w v + d_v): one cross product instead of two
+    twice = (wp.dot(u, v) - d[3]) * u + w * dv + wp.cross(u, w * v + dv)
+    return (w * w - wp.dot(u, u)) * v + 2.0 * twice, n2
+
+
+@wp.func
 def blended_dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
     """Normalize the blended dual quaternion (r, d) and apply it to v, in one step.
 
@@ -74,13 +88,8 @@ def blended_dual_quat_transform_point(r: wp.quat, d: wp.quat, v: wp.vec3):
     v' = ((w^2 - |u|^2) v + 2 (u . v) u + 2 w u x v + 2 (w d_v - d_w u + u x d_v)) / n2,
     u the vector part of r and w its scalar part (about 40 flops, one division).
     """
-    u = wp.vec3(r[0], r[1], r[2])
-    dv = wp.vec3(d[0], d[1], d[2])
-    w = r[3]
-    n2 = wp.dot(u, u) + w * w
-    # w (u x v) + u x d_v = u x (w v + d_v): one cross product instead of two
-    twice = (wp.dot(u, v) - d[3]) * u + w * dv + wp.cross(u, w * v + dv)
-    return ((w * w - wp.dot(u, u)) * v + 2.0 * twice) * (1.0 / n2)
+    scaled, n2 = dual_quat_transform_parts(r, d, v)
+    return scaled * (1.0 / n2)
 
 
 @wp.func
