@@ -46,25 +46,6 @@ def load_duals(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype
     )
 
 
-@wp.func
-def dqs_of_duals(
-    r0: wp.quat,
-    r1: wp.quat,
-    r2: wp.quat,
-    r3: wp.quat,
-    e0: wp.quat,
-    e1: wp.quat,
-    e2: wp.quat,
-    e3: wp.quat,
-    w: wp.vec4,
-    hemisphere_check: int,
-    v: wp.vec3,
-):
-    """DQS of rest point v from loaded dual quaternions (slot 0 the pivot)."""
-    real, dual = kp.blend_four_duals(r0, r1, r2, r3, e0, e1, e2, e3, w, hemisphere_check)
-    return blended_dual_quat_transform_point(real, dual, v)
-
-
 @wp.kernel(enable_backward=False)
 def skin_dqs_prefetch4(
     rest: wp.array(dtype=wp.vec3),  # (n,)
@@ -85,7 +66,8 @@ def skin_dqs_prefetch4(
     for frame in range(first, last):
         ahead = wp.min(frame + 1, last - 1)  # the last frame loads itself again (a cache hit)
         n0, n1, n2, n3, m0, m1, m2, m3 = load_duals(dual_real, dual_dual, ahead, b)
-        p = dqs_of_duals(r0, r1, r2, r3, e0, e1, e2, e3, w, hemisphere_check, v)
+        real, dual = kp.blend_four_duals(r0, r1, r2, r3, e0, e1, e2, e3, w, hemisphere_check)
+        p = blended_dual_quat_transform_point(real, dual, v)
         store_streaming(posed, frame * n + i, p)
         r0, r1, r2, r3, e0, e1, e2, e3 = n0, n1, n2, n3, m0, m1, m2, m3
 
