@@ -4,16 +4,12 @@ kernels (kernels/skinning.py) against the one-change variants of bench/layout_ke
 evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic rigid
 blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
 shared memory by Warp tiles, other block sizes, the next frame's bones loaded before
-the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), fewer
-instructions a frame (bench/lean_kernels.py: the store's address stepped, DQS's division
-approximate, rigid LBS's rotation by two cross products; bench/sass_loops.py counts
-them), and the
-held-bone kernels
-(bench/held_kernels.py, not dispatched: a thread walks M vertices in one frame, reloading a slot's bone
-only when it changes; the row gives the share of weighted slots that reload, and
-:func:`loaded_bytes`, the bytes a point loads into registers, the model of what bounds
-them) -- on the synthetic rig (coherent bones)
-and on Soldier's influences repeated in file order and sorted by bone. (A table of a
+the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), and the
+held-bone kernels (bench/held_kernels.py, not dispatched: a thread walks M vertices in
+one frame, reloading a slot's bone only when it changes; the row gives the share of
+weighted slots that reload, and :func:`loaded_bytes`, the bytes a point loads into
+registers, the model of what bounds them) -- on the synthetic rig (coherent bones) and
+on Soldier's influences repeated in file order and sorted by bone. (A table of a
 tree before the dispatched kernels stored evict-first has "streaming stores" rows
 instead of "plain stores": there the dispatched rows are the plain ones.)
 
@@ -32,13 +28,11 @@ from __future__ import annotations
 import harness
 import held_kernels as hk
 import layout_kernels as lk
-import lean_kernels
 import numpy as np
 import prefetch_kernels as pf
 import probe_cases
 import shared_tile_kernels as stk
 import skinning
-import variant_kernels as vk
 import warp as wp
 
 import warpskin as ws
@@ -151,20 +145,6 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     best = lk.dqs_probe(True, True) if method == "dqs" else lk.lbs_probe(method == "lbs_rigid", True, True)
     for block in (128, 512):
         found.append((f"interleaved, {T} frames a thread, {block}-thread blocks", launch(best, T, block=block)))
-    lean = {"lbs_rigid": lean_kernels.skin_lbs_rigid_lean4, "dqs": lean_kernels.skin_dqs_lean4}.get(method)
-    for Tp in sorted({T, L}) if lean is not None else ():
-        change = "approximate division" if method == "dqs" else "rotation by two cross products"
-        found.append((f"lean: store address stepped, {change}, {Tp} frames a thread", launch(lean, Tp)))
-    if method == "dqs":
-        both = vk.interleaved_duals(pose, device)
-        for Tp in sorted({T, L}):
-            label = f"lean, real and dual parts side by side, {Tp} frames a thread"
-            found.append(
-                (
-                    label,
-                    side_by_side(lean_kernels.skin_dqs_lean_interleaved4, device, L, n, rest, ids, w, both, Tp, out),
-                )
-            )
     prefetch = {"lbs_rigid": pf.skin_lbs_rigid_prefetch4, "dqs": pf.skin_dqs_prefetch4}.get(method)
     for Tp in sorted({T, L}) if prefetch is not None else ():
         found.append((f"prefetch: the next frame's bones loaded first, {Tp} frames a thread", launch(prefetch, Tp)))
@@ -182,12 +162,6 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
             )
         )
     return found
-
-
-def side_by_side(kernel, device, L, n, rest, ids, w, duals, T, out):
-    """A timed launch of a DQS kernel reading (L, 2K) dual quaternions, real and dual parts side by side."""
-    args = [rest, ids, w, duals, 1, T, 0]
-    return lambda: wp.launch(kernel, -(-L // T) * n, inputs=args, outputs=[out], device=device)
 
 
 #: Bytes of one bone's transform as the kernels load it: affine rows, rigid rows, dual quaternions.

@@ -14,8 +14,8 @@ same table the kernel's measured share comes from).
 Each row: one frame loop of a kernel (the innermost loops that store; the dispatched
 tiles have two, one rest shape a frame, then one rest shape for all, in code order,
 the research kernels only the second), its static instruction count (both sides of a
-hemisphere-check branch; the reciprocal's slow path, a call out of the loop, counted as
-its few call instructions), and its loads and stores.
+hemisphere-check branch; an IEEE division's slow path, a call out of the loop, counted
+as its few call instructions), and its loads and stores.
 
     pip install nvidia-cuda-nvcc nvidia-cuda-nvdisasm   # ptxas and nvdisasm, CUDA 13
     python bench/sass_loops.py [--kernels NAMES] [--clock-ghz 1.98] [--sms 132]
@@ -48,9 +48,6 @@ DEFAULT_KERNELS = (
     ("warpskin.kernels.skinning", "skin_dqs_tiled4"),
     ("prefetch_kernels", "skin_lbs_rigid_prefetch4"),
     ("prefetch_kernels", "skin_dqs_prefetch4"),
-    ("lean_kernels", "skin_lbs_rigid_lean4"),
-    ("lean_kernels", "skin_dqs_lean4"),
-    ("lean_kernels", "skin_dqs_lean_interleaved4"),
 )
 #: Bytes of output a warp writes in one frame of a tile: 32 points of 12 bytes.
 WARP_FRAME_BYTES = 32 * 12

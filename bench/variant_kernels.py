@@ -7,11 +7,32 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
-from lean_kernels import load_dual_part
 
 from warpskin.kernels import packed as kp
 from warpskin.kernels.indexing import frame_tile
 from warpskin.kernels.skinning import four_influences
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    // One address a bone for both parts: the dual part is the real part's address + 16, an
+    // immediate, so a frame computes 4 addresses instead of kp.load_quat's 8.
+    const float* p = reinterpret_cast<const float*>(duals.data + (frame * duals.shape[1] + 2 * bone));
+    float x, y, z, w;
+    if (part == 0) {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    } else {
+        asm("ld.global.nc.v4.f32 {%0, %1, %2, %3}, [%4+16];" : "=f"(x), "=f"(y), "=f"(z), "=f"(w) : "l"(p));
+    }
+    return wp::quat(x, y, z, w);
+#else
+    return duals.data[frame * duals.shape[1] + 2 * bone + part];
+#endif
+""")
+def load_dual_part(duals: wp.array2d(dtype=wp.quat), frame: int, bone: int, part: int) -> wp.quat:
+    """duals[frame, 2 bone + part]: bone's real (part 0) or dual (part 1) quaternion of a contiguous
+    (L, 2K) array that interleaves them, in one 128-bit read-only load on CUDA."""
+    ...
 
 
 @wp.func_native("""

@@ -28,7 +28,7 @@ rigid ``rows`` (L, 2K) vec4, row 2b = q_f,b (xyzw), row 2b + 1 = (t_f,b, 0);
 
 import warp as wp
 
-from .quaternion import blended_dual_quat_transform_point
+from .quaternion import dual_quat_transform_parts
 
 
 @wp.func_native("""
@@ -144,24 +144,37 @@ def lbs_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.ve
 
 
 @wp.func
-def rigid_term(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, v: wp.vec3):
-    """R v + t of rigid bone ``bone`` in ``frame``, R applied as its quaternion: 2 row loads."""
+def half_rotation_offset(q: wp.vec4, v: wp.vec3):
+    """(R(q) v - v) / 2 for a unit quaternion q = (x, y, z, w), u its vector part:
+    w t + u x t with t = u x v (R(q) v = v + 2 w (u x v) + 2 u x (u x v)), two cross
+    products and three multiply-adds."""
+    u = wp.vec3(q[0], q[1], q[2])
+    t = wp.cross(u, v)
+    return q[3] * t + wp.cross(u, t)
+
+
+@wp.func
+def rigid_offset(rows: wp.array2d(dtype=wp.vec4), frame: int, bone: int, w: float, v: wp.vec3):
+    """w (R v + t) - w v of rigid bone ``bone`` in ``frame``, as 2 w (R v - v) / 2 + w t:
+    2 row loads at one address."""
     q = load_bone_row(rows, frame, bone, 2, 0)
     t = load_bone_row(rows, frame, bone, 2, 1)
-    return wp.quat_rotate(wp.quat(q[0], q[1], q[2], q[3]), v) + wp.vec3(t[0], t[1], t[2])
+    return (2.0 * w) * half_rotation_offset(q, v) + w * wp.vec3(t[0], t[1], t[2])
 
 
 @wp.func
 def rigid_point(rows: wp.array2d(dtype=wp.vec4), frame: int, b: wp.vec4i, w: wp.vec4, used: int, v: wp.vec3):
     """LBS of rest point v over rigid bones, sum_j w_j (R_j v + t_j) (the same as blending
-    the matrices): 2 row loads a used slot instead of the 3 of :func:`lbs_point`."""
-    p = w[0] * rigid_term(rows, frame, b[0], v)
+    the matrices), 2 row loads a used slot instead of the 3 of :func:`lbs_point`, summed
+    as (sum_j w_j) v + sum_j (w_j (R_j v + t_j) - w_j v): no bone adds a term in v of its
+    own, and the slots past ``used`` weigh 0."""
+    p = (w[0] + w[1] + w[2] + w[3]) * v + rigid_offset(rows, frame, b[0], w[0], v)
     if used > 1:
-        p += w[1] * rigid_term(rows, frame, b[1], v)
+        p += rigid_offset(rows, frame, b[1], w[1], v)
     if used > 2:
-        p += w[2] * rigid_term(rows, frame, b[2], v)
+        p += rigid_offset(rows, frame, b[2], w[2], v)
     if used > 3:
-        p += w[3] * rigid_term(rows, frame, b[3], v)
+        p += rigid_offset(rows, frame, b[3], w[3], v)
     return p
 
 
@@ -188,14 +201,27 @@ def blend_four_duals(
 ):
     """The DQS blend of 4 slots' loaded dual quaternions (real parts r, dual parts e,
     slot 0 the pivot, weights w), each other slot's weight signed against the pivot:
-    (real, dual), unnormalized, as :func:`dqs_point` blends them (for kernels that load
-    the bones their own way: bench/'s research variants). dqs_point keeps its own
-    blend: loading all 8 parts before blending, as a call here needs, reorders the
-    dispatched kernels' sm_90 code (bench/sass_loops.py)."""
+    (real, dual), unnormalized (:func:`dqs_point`; bench/'s research variants that load
+    the bones their own way)."""
     s1 = signed_weight(w[1], r1, r0, hemisphere_check)
     s2 = signed_weight(w[2], r2, r0, hemisphere_check)
     s3 = signed_weight(w[3], r3, r0, hemisphere_check)
     return w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3, w[0] * e0 + s1 * e1 + s2 * e2 + s3 * e3
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    float r;
+    asm("rcp.approx.ftz.f32 %0, %1;" : "=f"(r) : "f"(x));
+    return r;
+#else
+    return 1.0f / x;
+#endif
+""")
+def approximate_reciprocal(x: float) -> float:
+    """1 / x; on CUDA the hardware's approximation, one instruction (within one unit in
+    the last place) instead of an IEEE division's range check and Newton step."""
+    ...
 
 
 @wp.func
@@ -208,19 +234,20 @@ def dqs_point(
     hemisphere_check: int,
     v: wp.vec3,
 ):
-    """DQS of rest point v in one frame (b[0] the pivot): 8 quaternion loads."""
-    r0 = load_quat(dual_real, frame, b[0])
-    r1 = load_quat(dual_real, frame, b[1])
-    r2 = load_quat(dual_real, frame, b[2])
-    r3 = load_quat(dual_real, frame, b[3])
-    s1 = signed_weight(w[1], r1, r0, hemisphere_check)
-    s2 = signed_weight(w[2], r2, r0, hemisphere_check)
-    s3 = signed_weight(w[3], r3, r0, hemisphere_check)
-    real = w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3
-    dual = (
-        w[0] * load_quat(dual_dual, frame, b[0])
-        + s1 * load_quat(dual_dual, frame, b[1])
-        + s2 * load_quat(dual_dual, frame, b[2])
-        + s3 * load_quat(dual_dual, frame, b[3])
+    """DQS of rest point v in one frame (b[0] the pivot): 8 quaternion loads, the blend
+    normalized as kernels/quaternion.blended_dual_quat_transform_point does, its
+    division by |r|^2 an :func:`approximate_reciprocal`."""
+    real, dual = blend_four_duals(
+        load_quat(dual_real, frame, b[0]),
+        load_quat(dual_real, frame, b[1]),
+        load_quat(dual_real, frame, b[2]),
+        load_quat(dual_real, frame, b[3]),
+        load_quat(dual_dual, frame, b[0]),
+        load_quat(dual_dual, frame, b[1]),
+        load_quat(dual_dual, frame, b[2]),
+        load_quat(dual_dual, frame, b[3]),
+        w,
+        hemisphere_check,
     )
-    return blended_dual_quat_transform_point(real, dual, v)
+    scaled, n2 = dual_quat_transform_parts(real, dual, v)
+    return scaled * approximate_reciprocal(n2)

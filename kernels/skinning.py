@@ -18,8 +18,9 @@ frames_per_thread, start, posed)``. The variants are built when this module is
 imported (``LBS_KERNELS``, ``DQS_KERNELS``), so its compiled module is the same
 whichever a program launches first.
 
-Stores: the ``frames_loop`` variants write their points evict-first on CUDA
-(kernels/stores.py; bench/layout_probe.py measures it against plain stores).
+Stores: the ``frames_loop`` variants take their point's address once, step it a frame
+at a time and write evict-first on CUDA (kernels/stores.py; bench/layout_probe.py
+measures evict-first against plain stores).
 
 Launch layout: 1-D over ``ceil(frames / frames_per_thread) * n`` (frame-major; n
 threads a frame without ``frames_loop``), plus a ``start`` offset for chunked CPU
@@ -37,7 +38,7 @@ import warp as wp
 from . import packed as kp
 from .indexing import frame_tile, split_index
 from .quaternion import blended_dual_quat_transform_point
-from .stores import store_streaming
+from .stores import frame_bytes, point_address, store_streaming_at
 
 
 @wp.func
@@ -194,16 +195,18 @@ def lbs_kernel(frames_loop: bool, four: bool, rigid: bool = False):
         if wp.static(frames_loop):
             i, first, last = frame_tile(index, n, frames_per_thread, rows.shape[0])
             b, w, used = wp.static(influences)(bone_ids, weights, i)
+            address = point_address(posed, first * n + i)  # stepped a frame at a time (kernels/stores.py)
+            step = frame_bytes(posed, n)
             if rest.shape[0] == n:  # one rest shape for all frames: no branch inside the frame loop
                 v = rest[i]
                 for frame in range(first, last):
-                    p = wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v)
-                    store_streaming(posed, frame * n + i, p)
+                    store_streaming_at(address, wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v))
+                    address += step
             else:
                 for frame in range(first, last):
                     v = rest[frame * n + i]
-                    p = wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v)
-                    store_streaming(posed, frame * n + i, p)
+                    store_streaming_at(address, wp.static(point)(rows, frame, i, bone_ids, weights, b, w, used, v))
+                    address += step
         else:
             frame, i = split_index(index, n)
             b, w, used = wp.static(influences)(bone_ids, weights, i)
@@ -339,16 +342,20 @@ def dqs_kernel(frames_loop: bool, four: bool):
         if wp.static(frames_loop):
             i, first, last = frame_tile(index, n, frames_per_thread, dual_real.shape[0])
             b, w, used = wp.static(influences)(bone_ids, weights, i)
+            address = point_address(posed, first * n + i)  # stepped a frame at a time (kernels/stores.py)
+            step = frame_bytes(posed, n)
             if rest.shape[0] == n:
                 v = rest[i]
                 for frame in range(first, last):
                     p = wp.static(point)(dual_real, dual_dual, check, frame, i, bone_ids, weights, b, w, v)
-                    store_streaming(posed, frame * n + i, p)
+                    store_streaming_at(address, p)
+                    address += step
             else:
                 for frame in range(first, last):
                     v = rest[frame * n + i]
                     p = wp.static(point)(dual_real, dual_dual, check, frame, i, bone_ids, weights, b, w, v)
-                    store_streaming(posed, frame * n + i, p)
+                    store_streaming_at(address, p)
+                    address += step
         else:
             frame, i = split_index(index, n)
             b, w, used = wp.static(influences)(bone_ids, weights, i)

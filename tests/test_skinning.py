@@ -373,7 +373,8 @@ def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
     to its last nonzero weight: against dense LBS on vertices using 1, 2, 3 or 4 slots (and a zero weight
     between two nonzero ones), over 11 frames. Every padding slot names a bone whose
     transform is NaN in every frame, so a zero-weight slot that were loaded (0 * NaN)
-    would show as NaN; a zero weight between nonzero ones is loaded and names a finite bone."""
+    would show as NaN; a zero weight between nonzero ones is loaded and names a finite bone.
+    Every fifth vertex's weights sum to 0.7, not 1."""
     import warp as wp
 
     from warpskin import device as dev
@@ -392,6 +393,7 @@ def test_packed_lbs_skips_zero_weight_slots(device, rng, per_frame_rest):
     gap = np.flatnonzero(used == 4)[::2]  # [w0, 0, w2, w3]: a zero weight before the last nonzero one
     w[gap, 1] = 0
     w[gap] /= w[gap].sum(1, keepdims=True)
+    w[::5] *= 0.7  # weights that do not sum to 1: the rigid sum's (sum_j w_j) v term must follow them
     q = random_quaternions(rng, (L, K))
     t = rng.normal(size=(L, K, 3))
     # padding slots put weight 0 in W's column nan_bone
