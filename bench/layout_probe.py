@@ -4,8 +4,9 @@ kernels (kernels/skinning.py) against the one-change variants of bench/layout_ke
 evict-first ones the dispatched kernels make (kernels/stores.py), the quadratic rigid
 blend, other frame-tile lengths, all four slots loaded, bone transforms staged in
 shared memory by Warp tiles, other block sizes, the next frame's bones loaded before
-the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), and the
-held-bone kernels (bench/held_kernels.py, not dispatched: a thread walks M vertices in
+the current frame is stored (bench/prefetch_kernels.py, rigid LBS and DQS), DQS's
+hemisphere check by sign bits instead of a branch and a select (bench/signbit_kernels.py),
+and the held-bone kernels (bench/held_kernels.py, not dispatched: a thread walks M vertices in
 one frame, reloading a slot's bone only when it changes; the row gives the share of
 weighted slots that reload, and :func:`loaded_bytes`, the bytes a point loads into
 registers, the model of what bounds them) -- on the synthetic rig (coherent bones) and
@@ -32,6 +33,7 @@ import numpy as np
 import prefetch_kernels as pf
 import probe_cases
 import shared_tile_kernels as stk
+import signbit_kernels
 import skinning
 import warp as wp
 
@@ -148,6 +150,9 @@ def rows(method, device, L, n, rest, ids, w, pose, out, synthetic):
     prefetch = {"lbs_rigid": pf.skin_lbs_rigid_prefetch4, "dqs": pf.skin_dqs_prefetch4}.get(method)
     for Tp in sorted({T, L}) if prefetch is not None else ():
         found.append((f"prefetch: the next frame's bones loaded first, {Tp} frames a thread", launch(prefetch, Tp)))
+    for Tp in sorted({T, L}) if method == "dqs" else ():
+        label = f"signbit: the hemisphere check by sign bits, no branch, {Tp} frames a thread"
+        found.append((label, launch(signbit_kernels.skin_dqs_signbit4, Tp)))
     held = {"lbs_rigid": hk.skin_lbs_held_rigid4, "lbs": hk.skin_lbs_held4, "dqs": hk.skin_dqs_held4}[method]
     for M in (8, 16, 32):
         share = hk.held_bone_reloads(host_ids, host_w, M)

@@ -48,6 +48,7 @@ DEFAULT_KERNELS = (
     ("warpskin.kernels.skinning", "skin_dqs_tiled4"),
     ("prefetch_kernels", "skin_lbs_rigid_prefetch4"),
     ("prefetch_kernels", "skin_dqs_prefetch4"),
+    ("signbit_kernels", "skin_dqs_signbit4"),
 )
 #: Bytes of output a warp writes in one frame of a tile: 32 points of 12 bytes.
 WARP_FRAME_BYTES = 32 * 12
