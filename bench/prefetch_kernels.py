@@ -31,21 +31,6 @@ from warpskin.kernels.skinning import influences_in_registers
 from warpskin.kernels.stores import store_streaming
 
 
-@wp.func
-def load_duals(dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, b: wp.vec4i):
-    """The 4 slots' dual quaternions in ``frame``: (real 0..3, dual 0..3), 8 loads."""
-    return (
-        kp.load_quat(dual_real, frame, b[0]),
-        kp.load_quat(dual_real, frame, b[1]),
-        kp.load_quat(dual_real, frame, b[2]),
-        kp.load_quat(dual_real, frame, b[3]),
-        kp.load_quat(dual_dual, frame, b[0]),
-        kp.load_quat(dual_dual, frame, b[1]),
-        kp.load_quat(dual_dual, frame, b[2]),
-        kp.load_quat(dual_dual, frame, b[3]),
-    )
-
-
 @wp.kernel(enable_backward=False)
 def skin_dqs_prefetch4(
     rest: wp.array(dtype=wp.vec3),  # (n,)
@@ -62,10 +47,10 @@ def skin_dqs_prefetch4(
     i, first, last = frame_tile(wp.tid() + start, n, frames_per_thread, dual_real.shape[0])
     b, w, used = influences_in_registers(bone_ids, weights, i)
     v = rest[i]
-    r0, r1, r2, r3, e0, e1, e2, e3 = load_duals(dual_real, dual_dual, first, b)
+    r0, r1, r2, r3, e0, e1, e2, e3 = kp.load_four_duals(dual_real, dual_dual, first, b)
     for frame in range(first, last):
         ahead = wp.min(frame + 1, last - 1)  # the last frame loads itself again (a cache hit)
-        n0, n1, n2, n3, m0, m1, m2, m3 = load_duals(dual_real, dual_dual, ahead, b)
+        n0, n1, n2, n3, m0, m1, m2, m3 = kp.load_four_duals(dual_real, dual_dual, ahead, b)
         real, dual = kp.blend_four_duals(r0, r1, r2, r3, e0, e1, e2, e3, w, hemisphere_check)
         p = blended_dual_quat_transform_point(real, dual, v)
         store_streaming(posed, frame * n + i, p)

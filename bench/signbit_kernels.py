@@ -69,7 +69,8 @@ def blend_four_duals_signbit(
     s1 = weight_signed_by(w[1], wp.dot(r1, r0), mask)
     s2 = weight_signed_by(w[2], wp.dot(r2, r0), mask)
     s3 = weight_signed_by(w[3], wp.dot(r3, r0), mask)
-    return w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3, w[0] * e0 + s1 * e1 + s2 * e2 + s3 * e3
+    real, dual = kp.blend_signed_duals(r0, r1, r2, r3, e0, e1, e2, e3, w[0], s1, s2, s3)
+    return real, dual  # not the call's tuple itself: warp-lang 1.5.1 cannot return one
 
 
 @wp.func
@@ -83,18 +84,8 @@ def dqs_point_signbit(
     v: wp.vec3,
 ):
     """kernels/packed.dqs_point with the weights signed by bits."""
-    real, dual = blend_four_duals_signbit(
-        kp.load_quat(dual_real, frame, b[0]),
-        kp.load_quat(dual_real, frame, b[1]),
-        kp.load_quat(dual_real, frame, b[2]),
-        kp.load_quat(dual_real, frame, b[3]),
-        kp.load_quat(dual_dual, frame, b[0]),
-        kp.load_quat(dual_dual, frame, b[1]),
-        kp.load_quat(dual_dual, frame, b[2]),
-        kp.load_quat(dual_dual, frame, b[3]),
-        w,
-        mask,
-    )
+    r0, r1, r2, r3, e0, e1, e2, e3 = kp.load_four_duals(dual_real, dual_dual, frame, b)
+    real, dual = blend_four_duals_signbit(r0, r1, r2, r3, e0, e1, e2, e3, w, mask)
     scaled, n2 = dual_quat_transform_parts(real, dual, v)
     return scaled * kp.approximate_reciprocal(n2)
 

@@ -187,6 +187,44 @@ def signed_weight(w: float, r: wp.quat, pivot: wp.quat, hemisphere_check: int):
 
 
 @wp.func
+def load_four_duals(
+    dual_real: wp.array2d(dtype=wp.quat), dual_dual: wp.array2d(dtype=wp.quat), frame: int, b: wp.vec4i
+):
+    """The 4 slots' dual quaternions in ``frame``: (real 0..3, dual 0..3), 8 loads."""
+    return (
+        load_quat(dual_real, frame, b[0]),
+        load_quat(dual_real, frame, b[1]),
+        load_quat(dual_real, frame, b[2]),
+        load_quat(dual_real, frame, b[3]),
+        load_quat(dual_dual, frame, b[0]),
+        load_quat(dual_dual, frame, b[1]),
+        load_quat(dual_dual, frame, b[2]),
+        load_quat(dual_dual, frame, b[3]),
+    )
+
+
+@wp.func
+def blend_signed_duals(
+    r0: wp.quat,
+    r1: wp.quat,
+    r2: wp.quat,
+    r3: wp.quat,
+    e0: wp.quat,
+    e1: wp.quat,
+    e2: wp.quat,
+    e3: wp.quat,
+    w0: float,
+    s1: float,
+    s2: float,
+    s3: float,
+):
+    """sum_j s_j (r_j, e_j) of 4 slots' dual quaternions (real parts r, dual parts e) with
+    slot 0's weight w0 and the others' weights already signed (s1..s3): (real, dual),
+    unnormalized."""
+    return w0 * r0 + s1 * r1 + s2 * r2 + s3 * r3, w0 * e0 + s1 * e1 + s2 * e2 + s3 * e3
+
+
+@wp.func
 def blend_four_duals(
     r0: wp.quat,
     r1: wp.quat,
@@ -200,13 +238,13 @@ def blend_four_duals(
     hemisphere_check: int,
 ):
     """The DQS blend of 4 slots' loaded dual quaternions (real parts r, dual parts e,
-    slot 0 the pivot, weights w), each other slot's weight signed against the pivot:
-    (real, dual), unnormalized (:func:`dqs_point`; bench/'s research variants that load
-    the bones their own way)."""
+    slot 0 the pivot, weights w), each other slot's weight signed against the pivot
+    (:func:`signed_weight`): (real, dual), unnormalized."""
     s1 = signed_weight(w[1], r1, r0, hemisphere_check)
     s2 = signed_weight(w[2], r2, r0, hemisphere_check)
     s3 = signed_weight(w[3], r3, r0, hemisphere_check)
-    return w[0] * r0 + s1 * r1 + s2 * r2 + s3 * r3, w[0] * e0 + s1 * e1 + s2 * e2 + s3 * e3
+    real, dual = blend_signed_duals(r0, r1, r2, r3, e0, e1, e2, e3, w[0], s1, s2, s3)
+    return real, dual  # not the call's tuple itself: warp-lang 1.5.1 cannot return one
 
 
 @wp.func_native("""
@@ -237,17 +275,7 @@ def dqs_point(
     """DQS of rest point v in one frame (b[0] the pivot): 8 quaternion loads, the blend
     normalized as kernels/quaternion.blended_dual_quat_transform_point does, its
     division by |r|^2 an :func:`approximate_reciprocal`."""
-    real, dual = blend_four_duals(
-        load_quat(dual_real, frame, b[0]),
-        load_quat(dual_real, frame, b[1]),
-        load_quat(dual_real, frame, b[2]),
-        load_quat(dual_real, frame, b[3]),
-        load_quat(dual_dual, frame, b[0]),
-        load_quat(dual_dual, frame, b[1]),
-        load_quat(dual_dual, frame, b[2]),
-        load_quat(dual_dual, frame, b[3]),
-        w,
-        hemisphere_check,
-    )
+    r0, r1, r2, r3, e0, e1, e2, e3 = load_four_duals(dual_real, dual_dual, frame, b)
+    real, dual = blend_four_duals(r0, r1, r2, r3, e0, e1, e2, e3, w, hemisphere_check)
     scaled, n2 = dual_quat_transform_parts(real, dual, v)
     return scaled * approximate_reciprocal(n2)
